@@ -1,0 +1,41 @@
+"""The core's own hook implementations: tasks, the distance tool, every_k, default describer and parser."""
+
+from __future__ import annotations
+
+from lafite_core.hookspecs import hookimpl
+
+
+@hookimpl
+def register_tasks(register):
+    from lafite_core.tasks import BUILTIN_TASKS
+
+    for task in BUILTIN_TASKS.values():
+        register(task)
+
+
+@hookimpl
+def register_tools(register):
+    from lafite_core.tools import DISTANCE
+
+    register(DISTANCE)
+
+
+@hookimpl
+def register_schedulers(register):
+    from lafite_core.schedulers import every_k
+
+    register("every_k", every_k)
+
+
+@hookimpl(trylast=True)
+def describe_scene(task, transition):
+    from lafite_core.describe import describe_transition
+
+    return describe_transition(task, transition)
+
+
+@hookimpl(trylast=True)
+def parse_verdict(text):
+    from lafite_core.verdicts import parse_verdict as default
+
+    return default(text)

@@ -1,0 +1,119 @@
+"""The ``lafite`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from datetime import datetime
+from pathlib import Path
+
+from lafite_core.config import ConfigError, load_config
+from lafite_core.plugins import PluginError, collect_registry, make_plugin_manager
+
+
+def _default_out(cfg_path: str | None, source: str) -> Path:
+    stem = Path(cfg_path).stem if cfg_path else "run"
+    return Path("runs") / f"{stem}-{source}-{datetime.now():%Y%m%d-%H%M%S}"
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from lafite_core.training import train
+
+    cfg = load_config(args.config, args.set or [])
+    out = Path(args.out) if args.out else _default_out(args.config, cfg.feedback.source)
+    if (out / "metrics.csv").exists():
+        raise ConfigError(f"--out {out}: already holds a run (metrics.csv); choose another directory")
+    print(f"lafite: training {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
+    result = train(cfg, out, progress=not args.no_progress)
+    if "success_rate" in result:
+        print(
+            f"lafite: eval success {result['success_rate']:.1%} over {result['episodes']} episodes, "
+            f"mean length {result['mean_episode_length']:.1f}; results in {out}",
+            file=sys.stderr,
+        )
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from lafite_core.training import evaluate_run
+
+    result = evaluate_run(args.run_dir, args.episodes)
+    summary = {k: v for k, v in result.items() if k != "per_episode"}
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def plugins_report() -> dict:
+    pm = make_plugin_manager()
+    registry = collect_registry(pm)
+    plugins = []
+    for name, plugin in pm.list_name_plugin():
+        registered = registry.by_plugin(name)
+        plugins.append(
+            {
+                "name": name,
+                "status": "active",
+                "module": getattr(plugin, "__name__", repr(plugin)),
+                "registers": {k: sorted(v) for k, v in sorted(registered.items())},
+            }
+        )
+    for p in pm.lafite_inactive:
+        plugins.append({"name": p.name, "status": "inactive", "reason": p.reason, "install": p.install})
+    return {
+        "plugins": sorted(plugins, key=lambda p: p["name"]),
+        "sources": sorted(registry.sources),
+        "tasks": sorted(registry.tasks),
+        "tools": sorted(registry.tools),
+        "schedulers": sorted(registry.schedulers),
+    }
+
+
+def cmd_plugins(args: argparse.Namespace) -> int:
+    report = plugins_report()
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    for p in report["plugins"]:
+        if p["status"] == "active":
+            what = "; ".join(f"{k}: {', '.join(v)}" for k, v in p["registers"].items()) or "hooks only"
+            print(f"{p['name']:<16} active    {what}")
+        else:
+            fix = f"  -> {p['install']}" if p.get("install") else ""
+            print(f"{p['name']:<16} inactive  {p['reason']}{fix}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lafite", description="Teach RL robots with LLM, human or scripted feedback.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("train", help="train PPO with a teacher, then evaluate and plot")
+    p.add_argument("config", nargs="?", help="YAML config (e.g. configs/lift_oracle.yaml)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key, e.g. train.total_steps=4000")
+    p.add_argument("--out", help="run directory (default runs/<config>-<source>-<time>)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+    p = sub.add_parser("eval", help="re-evaluate a saved run")
+    p.add_argument("run_dir")
+    p.add_argument("--episodes", type=int, help="episodes (default: the run's eval.episodes)")
+    p.set_defaults(func=cmd_eval)
+    p = sub.add_parser("plugins", help="list plugins, their status and what they register")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_plugins)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (ConfigError, PluginError) as exc:
+        print(f"lafite: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("lafite: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

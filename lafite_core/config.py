@@ -1,0 +1,284 @@
+"""Configuration: YAML to typed, validated objects.
+
+Unknown keys, wrong types and out-of-range values fail with one line naming the key path,
+the value received and what is valid. The ``train.rsl_rl`` block is passed to rsl-rl's
+``OnPolicyRunner`` unchanged (merged over Lafite's defaults).
+
+Example:
+    >>> cfg = config_from_dict({"task": "lift", "train": {"total_steps": 4000}})
+    >>> cfg.feedback.schedule
+    {'name': 'every_k', 'k': 4}
+    >>> config_from_dict({"trian": {}})
+    Traceback (most recent call last):
+    ...
+    lafite_core.config.ConfigError: trian: unknown key; valid keys are ['env', 'eval', 'feedback', 'task', 'train']
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration mistake; its message is one line a user can act on."""
+
+
+def default_rsl_rl() -> dict[str, Any]:
+    """Lafite's PPO defaults for rsl-rl-lib 5.x (any key can be overridden in ``train.rsl_rl``)."""
+    return {
+        "num_steps_per_env": 32,
+        "save_interval": 50,
+        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "actor": {
+            "class_name": "MLPModel",
+            "hidden_dims": [256, 256],
+            "activation": "elu",
+            "obs_normalization": True,
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"},
+        },
+        "critic": {"class_name": "MLPModel", "hidden_dims": [256, 256], "activation": "elu", "obs_normalization": True},
+        "algorithm": {
+            "class_name": "PPO",
+            "num_learning_epochs": 5,
+            "num_mini_batches": 4,
+            "clip_param": 0.2,
+            "gamma": 0.99,
+            "lam": 0.95,
+            "value_loss_coef": 1.0,
+            "entropy_coef": 0.005,
+            "learning_rate": 3.0e-4,
+            "max_grad_norm": 1.0,
+            "schedule": "adaptive",
+            "desired_kl": 0.01,
+        },
+        "logger": "tensorboard",
+    }
+
+
+@dataclass
+class EnvConfig:
+    num_envs: int = 32
+    """Parallel environments."""
+    workers: int = 2
+    """Worker processes that step them (one per core is best)."""
+    success_reward: float = 100.0
+    """Reward on the step that solves the task (the episode then terminates)."""
+    horizon: int = 100
+    """Steps before an episode is truncated."""
+    control_freq: int = 20
+    """Controller frequency in Hz."""
+
+
+@dataclass
+class FeedbackConfig:
+    source: str = "rule_oracle"
+    """A registered feedback source (``lafite plugins``), or ``none`` for the sparse baseline."""
+    weight: float = 1.0
+    """``w`` in ``r = r_env + w * score``."""
+    reference: str = "since_last_verdict"
+    """What a query compares against: ``since_last_verdict`` (anchored) or ``since_last_query`` (paper)."""
+    schedule: dict[str, Any] = field(default_factory=lambda: {"name": "every_k", "k": 4})
+    """A registered scheduler (``name``) and its options."""
+    options: dict[str, Any] = field(default_factory=dict)
+    """Options of the feedback source (see its docs)."""
+
+
+@dataclass
+class TrainConfig:
+    total_steps: int = 200_000
+    """Environment steps (all envs together); rounded up to whole PPO iterations."""
+    seed: int = 0
+    """Seeds torch, the policy and the envs (env i gets seed + i)."""
+    device: str = "cpu"
+    """Torch device for PPO."""
+    rsl_rl: dict[str, Any] = field(default_factory=default_rsl_rl)
+    """Passed to ``rsl_rl.runners.OnPolicyRunner`` (merged over the defaults)."""
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = 100
+    """Deterministic evaluation episodes after training (teacher off)."""
+    seed: int = 1_000_000
+    """Seed of the first evaluation episode (fresh: far from training seeds)."""
+
+
+@dataclass
+class Config:
+    task: str = "lift"
+    """A registered task: lift, stack, door, pick_place_can, nut_assembly_square, or a plugin's."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+_RANGES: dict[str, tuple[float | None, float | None]] = {
+    "env.num_envs": (1, None),
+    "env.workers": (1, None),
+    "env.horizon": (1, None),
+    "env.control_freq": (1, None),
+    "env.success_reward": (0, None),
+    "feedback.weight": (0, None),
+    "train.total_steps": (1, None),
+    "eval.episodes": (0, None),
+}
+
+
+def _type_name(t: Any) -> str:
+    return {int: "an integer", float: "a number", str: "a string", bool: "true/false"}.get(t, "a mapping")
+
+
+def _build(cls: type, data: Any, path: str) -> Any:
+    if not isinstance(data, dict):
+        where = path or "the config"
+        raise ConfigError(f"{where}: expected a mapping, received {data!r}")
+    hints = get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        key_path = f"{path}.{key}" if path else str(key)
+        if key not in names:
+            raise ConfigError(f"{key_path}: unknown key; valid keys are {sorted(names)}")
+        t = hints[key]
+        if dataclasses.is_dataclass(t):
+            kwargs[key] = _build(t, value, key_path)  # type: ignore[arg-type]
+        elif key_path == "train.rsl_rl":
+            if not isinstance(value, dict):
+                raise ConfigError(f"{key_path}: expected a mapping, received {value!r}")
+            kwargs[key] = _deep_merge(default_rsl_rl(), value)
+        else:
+            kwargs[key] = _check_scalar(key_path, value, t)
+    obj = cls(**kwargs)
+    return obj
+
+
+def _check_scalar(key_path: str, value: Any, t: Any) -> Any:
+    origin = getattr(t, "__origin__", t)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key_path}: expected a mapping, received {value!r}")
+        return value
+    ok = isinstance(value, t) and not (isinstance(value, bool) and t is not bool)
+    if t is float and isinstance(value, int) and not isinstance(value, bool):
+        value, ok = float(value), True
+    if not ok:
+        raise ConfigError(f"{key_path}: expected {_type_name(t)}, received {value!r}")
+    lo, hi = _RANGES.get(key_path, (None, None))
+    if lo is not None and value < lo:
+        raise ConfigError(f"{key_path}: must be >= {lo}, received {value!r}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{key_path}: must be <= {hi}, received {value!r}")
+    return value
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and "class_name" not in v:
+            out[k] = _deep_merge(out[k], v)
+        elif isinstance(v, dict) and isinstance(out.get(k), dict) and v.get("class_name") == out[k].get("class_name"):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def config_from_dict(data: dict[str, Any]) -> Config:
+    """Validate a plain dict (as loaded from YAML) into a :class:`Config`."""
+    cfg: Config = _build(Config, data, "")
+    sched = cfg.feedback.schedule
+    if "name" not in sched or not isinstance(sched["name"], str):
+        raise ConfigError(f"feedback.schedule.name: expected a scheduler name, received {sched.get('name')!r}")
+    from lafite_core.feedback import REFERENCES
+
+    if cfg.feedback.reference not in REFERENCES:
+        raise ConfigError(
+            f"feedback.reference: expected one of {list(REFERENCES)}, received {cfg.feedback.reference!r}"
+        )
+    return cfg
+
+
+def apply_override(data: dict[str, Any], assignment: str) -> None:
+    """Apply ``KEY=VALUE`` (dotted key, YAML value) to a raw config dict in place.
+
+    Example:
+        >>> d = {}
+        >>> apply_override(d, "train.total_steps=4000")
+        >>> d
+        {'train': {'total_steps': 4000}}
+    """
+    if "=" not in assignment:
+        raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE, e.g. train.total_steps=4000")
+    key, raw = assignment.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise ConfigError(f"--set {assignment!r}: expected a dotted key such as feedback.weight")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {key}: value {raw!r} is not valid YAML ({exc.__class__.__name__})") from None
+    node = data
+    parts = key.split(".")
+    for part in parts[:-1]:
+        if not isinstance(node.get(part, {}), dict):
+            raise ConfigError(f"--set {key}: {part!r} is not a mapping")
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+
+
+def load_config(path: str | os.PathLike[str] | None, overrides: list[str] = ()) -> Config:  # type: ignore[assignment]
+    """Load a YAML config file (safely), apply ``--set`` overrides, validate."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config file {str(p)!r} not found")
+        try:
+            loaded = yaml.safe_load(p.read_text(encoding="utf-8"))
+        except yaml.MarkedYAMLError as exc:
+            mark = exc.problem_mark
+            where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"
+            raise ConfigError(f"{p}: YAML syntax error at {where}: {exc.problem}") from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+        if loaded is None:
+            loaded = {}
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"{p}: expected a mapping at the top level, received {type(loaded).__name__}")
+        data = loaded
+    for assignment in overrides:
+        apply_override(data, assignment)
+    return config_from_dict(data)
+
+
+def write_atomic(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` to ``path`` through a temp file and a rename: never a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def dump_config(cfg: Config) -> str:
+    return yaml.safe_dump(cfg.to_dict(), sort_keys=False)

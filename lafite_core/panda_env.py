@@ -1,0 +1,226 @@
+"""A gymnasium environment for each Lafite task on robosuite's Panda robot.
+
+4-D action (dx, dy, dz in [-1, 1], about +-5 cm per step, and the gripper: -1 open, +1 close),
+low-dimensional float32 observations (robosuite's ``object-state`` + ``robot0_proprio-state``),
+reward ``success_reward`` on the step that solves the task, which also terminates the episode,
+and truncation at ``horizon`` steps. Every step's ``info["scene"]`` is the :class:`SceneState`
+a teacher may see.
+
+Example:
+    >>> import gymnasium as gym, lafite_core
+    >>> env = gym.make("lafite/PandaLift-v0")        # doctest: +SKIP
+    >>> obs, info = env.reset(seed=0)                # doctest: +SKIP
+    >>> info["scene"].distance("gripper", "cube")    # doctest: +SKIP
+    0.167...
+"""
+
+from __future__ import annotations
+
+import sys
+import types
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from lafite_core.tasks import BUILTIN_TASKS, TaskSpec
+from lafite_core.values import SceneState
+
+
+def import_robosuite() -> Any:
+    """Import robosuite quietly (no warnings about private macros, no numba cache in site-packages)."""
+    if "robosuite" not in sys.modules:
+        macros = types.ModuleType("robosuite.macros_private")
+        macros.CONSOLE_LOGGING_LEVEL = "ERROR"  # type: ignore[attr-defined]
+        macros.ENABLE_NUMBA = False  # type: ignore[attr-defined]
+        sys.modules.setdefault("robosuite.macros_private", macros)
+    import robosuite
+
+    return robosuite
+
+
+def _controller_config(robosuite: Any) -> dict:
+    from robosuite.controllers import load_composite_controller_config, load_part_controller_config
+
+    cfg = load_composite_controller_config(robot="Panda")
+    arm = load_part_controller_config(default_controller="OSC_POSITION")
+    arm["gripper"] = {"type": "GRIP"}
+    cfg["body_parts"]["right"] = arm
+    return cfg
+
+
+def _pos(x: Any) -> tuple[float, float, float]:
+    return (float(x[0]), float(x[1]), float(x[2]))
+
+
+class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
+    """A Lafite task as a gymnasium environment (see the module docstring).
+
+    Args:
+        task: a task name (``lift``, ``stack``, ``door``, ``pick_place_can``, ``nut_assembly_square``)
+            or a :class:`TaskSpec` whose ``robosuite_env`` is one of those.
+        success_reward: reward on the step that solves the task.
+        horizon: steps before truncation.
+        control_freq: controller frequency in Hz.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        task: str | TaskSpec = "lift",
+        success_reward: float = 100.0,
+        horizon: int = 100,
+        control_freq: int = 20,
+        render_mode: str | None = None,
+    ) -> None:
+        if isinstance(task, str):
+            if task not in BUILTIN_TASKS:
+                raise ValueError(f"unknown task {task!r}; valid tasks are {sorted(BUILTIN_TASKS)}")
+            task = BUILTIN_TASKS[task]
+        if task.robosuite_env not in _SCENES:
+            raise ValueError(
+                f"task {task.name!r} uses robosuite env {task.robosuite_env!r}; "
+                f"PandaTaskEnv supports {sorted(_SCENES)}"
+            )
+        if horizon < 1:
+            raise ValueError(f"horizon must be >= 1; received {horizon}")
+        self.task = task
+        self.success_reward = float(success_reward)
+        self.horizon = int(horizon)
+        self.render_mode = render_mode
+        robosuite = import_robosuite()
+        self._env = robosuite.make(
+            task.robosuite_env,
+            robots="Panda",
+            has_renderer=False,
+            has_offscreen_renderer=False,
+            use_camera_obs=False,
+            reward_shaping=False,
+            control_freq=control_freq,
+            horizon=self.horizon,
+            ignore_done=True,
+            hard_reset=False,
+            controller_configs=_controller_config(robosuite),
+            **task.robosuite_kwargs,
+        )
+        self._scene_fn = _SCENES[task.robosuite_env]
+        self._steps = 0
+        self._gripper_cmd = -1.0
+        raw = self._env.reset()
+        dim = self._flatten(raw).shape[0]
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self._last_raw = raw
+
+    @staticmethod
+    def _flatten(raw: dict) -> np.ndarray:
+        return np.concatenate([raw["object-state"], raw["robot0_proprio-state"]]).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        if seed is not None:
+            # robosuite's samplers hold a reference to env.rng: reseed it in place.
+            self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+        raw = self._env.reset()
+        self._steps = 0
+        self._gripper_cmd = -1.0
+        self._last_raw = raw
+        scene = self.scene()
+        return self._flatten(raw), {"scene": scene, "success": False}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(4), -1.0, 1.0)
+        self._gripper_cmd = float(a[3])
+        raw, _, _, _ = self._env.step(a)
+        self._last_raw = raw
+        self._steps += 1
+        scene = self.scene()
+        terminated = scene.success
+        truncated = (not terminated) and self._steps >= self.horizon
+        reward = self.success_reward if terminated else 0.0
+        return self._flatten(raw), reward, terminated, truncated, {"scene": scene, "success": terminated}
+
+    def scene(self) -> SceneState:
+        """The current :class:`SceneState` (privileged positions, grasp, success)."""
+        env = self._env
+        objects, grasped, measures = self._scene_fn(env)
+        objects = {"gripper": _pos(env.sim.data.site_xpos[env.robots[0].eef_site_id["right"]]), **objects}
+        q = self._last_raw["robot0_gripper_qpos"]
+        return SceneState(
+            objects=objects,
+            gripper_opening=float(q[0] - q[1]),
+            gripper_closed=self._gripper_cmd > 0,
+            grasped=bool(grasped),
+            success=bool(env._check_success()),
+            measures=measures,
+            step=self._steps,
+        )
+
+    def close(self) -> None:
+        self._env.close()
+
+
+def _gripper(env: Any) -> Any:
+    return env.robots[0].gripper["right"]
+
+
+def _lift(env: Any) -> tuple[dict, bool, dict]:
+    cube = _pos(env.sim.data.body_xpos[env.cube_body_id])
+    table_z = float(env.model.mujoco_arena.table_offset[2])
+    goal = (cube[0], cube[1], table_z + 0.10)
+    return {"cube": cube, "goal": goal}, env._check_grasp(gripper=_gripper(env), object_geoms=env.cube), {}
+
+
+def _stack(env: Any) -> tuple[dict, bool, dict]:
+    a = _pos(env.sim.data.body_xpos[env.cubeA_body_id])
+    b = _pos(env.sim.data.body_xpos[env.cubeB_body_id])
+    goal = (b[0], b[1], b[2] + 0.045)
+    grasped = env._check_grasp(gripper=_gripper(env), object_geoms=env.cubeA)
+    return {"cubeA": a, "cubeB": b, "goal": goal}, grasped, {}
+
+
+def _door(env: Any) -> tuple[dict, bool, dict]:
+    handle = _pos(env.sim.data.site_xpos[env.door_handle_site_id])
+    door = _pos(env.sim.data.body_xpos[env.object_body_ids["door"]])
+    angle = float(env.sim.data.qpos[env.hinge_qpos_addr])
+    return {"handle": handle, "door": door}, False, {"door_angle": angle}
+
+
+def _pick_place_can(env: Any) -> tuple[dict, bool, dict]:
+    obj = env.objects[env.object_id]
+    can = _pos(env.sim.data.body_xpos[env.obj_body_id[obj.name]])
+    target = env.target_bin_placements[env.object_id]
+    goal = (float(target[0]), float(target[1]), float(env.bin2_pos[2]) + 0.10)
+    return {"can": can, "goal": goal}, env._check_grasp(gripper=_gripper(env), object_geoms=obj), {}
+
+
+def _nut_assembly_square(env: Any) -> tuple[dict, bool, dict]:
+    nut_obj = env.nuts[env.nut_id]
+    nut = _pos(env.sim.data.body_xpos[env.obj_body_id[nut_obj.name]])
+    handle = _pos(env.sim.data.site_xpos[env.sim.model.site_name2id(nut_obj.important_sites["handle"])])
+    peg = env.sim.data.body_xpos[env.peg1_body_id]
+    goal = (float(peg[0]), float(peg[1]), float(env.table_offset[2]) + 0.04)
+    grasped = env._check_grasp(gripper=_gripper(env), object_geoms=nut_obj)
+    return {"nut_handle": handle, "nut": nut, "goal": goal}, grasped, {}
+
+
+_SCENES = {
+    "Lift": _lift,
+    "Stack": _stack,
+    "Door": _door,
+    "PickPlaceCan": _pick_place_can,
+    "NutAssemblySquare": _nut_assembly_square,
+}
+
+
+def register_gym_envs() -> None:
+    """Register every built-in task with gymnasium (``lafite/Panda...-v0``)."""
+    for task in BUILTIN_TASKS.values():
+        if task.env_id not in gym.registry:
+            gym.register(
+                id=task.env_id,
+                entry_point="lafite_core.panda_env:PandaTaskEnv",
+                kwargs={"task": task.name},
+                disable_env_checker=True,
+            )

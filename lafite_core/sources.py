@@ -1,0 +1,58 @@
+"""What a teacher is: a :class:`FeedbackSource` judges a batch of queries."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+from lafite_core.values import Query, Verdict
+
+
+class MissingExtra(ImportError):
+    """A plugin's optional dependency is not installed; the message names the pip command."""
+
+    def __init__(self, plugin: str, package: str, extra: str) -> None:
+        self.plugin, self.package, self.extra = plugin, package, extra
+        super().__init__(f'{plugin} needs {package}: pip install "lafite[{extra}]"')
+
+
+class FeedbackSource(ABC):
+    """A teacher. Subclasses implement :meth:`judge`; ``name`` is recorded with every verdict.
+
+    ``judge`` receives all queries of one step at once (so that an LLM backend can send them
+    concurrently) and returns one :class:`Verdict` per query, in order. It should not raise
+    for a failed answer: return ``Verdict(0, error=...)`` instead. The feedback loop also
+    catches exceptions and turns them into neutral, counted errors.
+    """
+
+    name: str = "source"
+
+    @abstractmethod
+    def judge(self, queries: list[Query]) -> list[Verdict]: ...
+
+    def close(self) -> None:
+        """Release servers, files or terminals. Called once at the end of training."""
+
+    def stats(self) -> dict[str, Any]:
+        """Counters to add to ``metrics.csv`` (e.g. tokens); summed per iteration by the caller."""
+        return {}
+
+
+def check_options(where: str, options: dict[str, Any], valid: dict[str, type | tuple[type, ...]]) -> None:
+    """Fail with one line naming the option, the value and what is valid.
+
+    Example:
+        >>> check_options("feedback.options", {"near": "x"}, {"near": float})
+        Traceback (most recent call last):
+        ...
+        ValueError: feedback.options.near: expected float, received 'x'
+    """
+    for key, value in options.items():
+        if key not in valid:
+            raise ValueError(f"{where}: unknown option {key!r}; valid options are {sorted(valid)}")
+        types = valid[key] if isinstance(valid[key], tuple) else (valid[key],)
+        if float in types and isinstance(value, int) and not isinstance(value, bool):
+            continue
+        if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+            names = " or ".join(t.__name__ for t in types)
+            raise ValueError(f"{where}.{key}: expected {names}, received {value!r}")

@@ -1,0 +1,156 @@
+"""Tasks: what a Lafite task is (:class:`TaskSpec`) and the built-in robosuite Panda tasks.
+
+A task names its robosuite environment, the objects a teacher can see, its phases and the
+geometry its rules refer to. Nothing here imports robosuite; the environment is built lazily
+by :mod:`lafite_core.panda_env`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+from lafite_core.values import SceneState
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A manipulation task as Lafite sees it.
+
+    Attributes:
+        name: config name, e.g. ``"lift"``.
+        env_id: gymnasium id, e.g. ``"lafite/PandaLift-v0"``.
+        robosuite_env: robosuite environment class name, e.g. ``"Lift"``.
+        description: one sentence a teacher reads.
+        objects: names in ``SceneState.objects`` besides ``"gripper"``.
+        reach: object the gripper must reach (and grasp, when ``grasp`` is true).
+        carry: object that must be moved to ``goal`` (``None``: nothing is carried).
+        goal: object/point the ``carry`` object must reach.
+        goal_measure: ``SceneState.measures`` key that must increase instead (e.g. door angle).
+        grasp: whether the task needs the gripper to close on ``reach``.
+        release: whether the object must be let go at the goal (stack, pick-place).
+        phases: phase names in order.
+        robosuite_kwargs: extra keyword arguments for ``robosuite.make``.
+    """
+
+    name: str
+    env_id: str
+    robosuite_env: str
+    description: str
+    objects: tuple[str, ...]
+    reach: str
+    carry: str | None = None
+    goal: str | None = None
+    goal_measure: str | None = None
+    grasp: bool = True
+    release: bool = False
+    phases: tuple[str, ...] = ("approach", "grasp", "lift")
+    robosuite_kwargs: dict[str, Any] = field(default_factory=dict)
+    near: float = 0.03
+    """Distance (m) under which the gripper counts as at the ``reach`` object."""
+
+    def phase(self, scene: SceneState) -> str:
+        """The phase ``scene`` is in, from privileged state.
+
+        Example:
+            >>> s = SceneState(objects={"gripper": (0, 0, 1), "cube": (0, 0, 0.83), "goal": (0, 0, 0.9)})
+            >>> BUILTIN_TASKS["lift"].phase(s)
+            'approach'
+        """
+        if scene.success:
+            return "done"
+        if self.goal_measure is not None:
+            if scene.distance("gripper", self.reach) > self.near:
+                return self.phases[0]
+            return self.phases[-1]
+        if not scene.grasped:
+            if scene.distance("gripper", self.reach) > self.near:
+                return self.phases[0]
+            return self.phases[1]
+        if self.release and self.carry and self.goal and self.at_goal(scene):
+            return self.phases[-1]
+        return self.phases[2]
+
+    def at_goal(self, scene: SceneState) -> bool:
+        """Whether the carried object is over its goal (within 2 cm horizontally, 3 cm vertically)."""
+        assert self.carry and self.goal
+        c, g = scene.position(self.carry), scene.position(self.goal)
+        return abs(c[0] - g[0]) < 0.02 and abs(c[1] - g[1]) < 0.02 and abs(c[2] - g[2]) < 0.03
+
+    def prompt(self, kind: str) -> str:
+        """The shipped prompt text ``kind`` (``"observer"`` or ``"evaluator"``) of this task."""
+        if kind not in ("observer", "evaluator"):
+            raise ValueError(f"prompt kind must be 'observer' or 'evaluator'; received {kind!r}")
+        path = resources.files("lafite_core") / "prompts" / f"{self.name}_{kind}.txt"
+        if not path.is_file():
+            path = resources.files("lafite_core") / "prompts" / f"generic_{kind}.txt"
+        text = path.read_text(encoding="utf-8")
+        return text.format(task=self)
+
+
+BUILTIN_TASKS: dict[str, TaskSpec] = {
+    t.name: t
+    for t in [
+        TaskSpec(
+            name="lift",
+            env_id="lafite/PandaLift-v0",
+            robosuite_env="Lift",
+            description="Pick up the red cube from the table and lift it.",
+            objects=("cube", "goal"),
+            reach="cube",
+            carry="cube",
+            goal="goal",
+            phases=("approach", "grasp", "lift"),
+        ),
+        TaskSpec(
+            name="stack",
+            env_id="lafite/PandaStack-v0",
+            robosuite_env="Stack",
+            description="Pick up the red cube (cubeA) and place it on top of the green cube (cubeB).",
+            objects=("cubeA", "cubeB", "goal"),
+            reach="cubeA",
+            carry="cubeA",
+            goal="goal",
+            release=True,
+            phases=("approach", "grasp", "transport", "place"),
+        ),
+        TaskSpec(
+            name="door",
+            env_id="lafite/PandaDoor-v0",
+            robosuite_env="Door",
+            description="Reach the door handle and pull the door open.",
+            objects=("handle", "door"),
+            reach="handle",
+            goal_measure="door_angle",
+            grasp=False,
+            phases=("approach", "open"),
+            robosuite_kwargs={"use_latch": False},
+            near=0.04,
+        ),
+        TaskSpec(
+            name="pick_place_can",
+            env_id="lafite/PandaPickPlaceCan-v0",
+            robosuite_env="PickPlaceCan",
+            description="Pick up the can and drop it into its compartment of the target bin.",
+            objects=("can", "goal"),
+            reach="can",
+            carry="can",
+            goal="goal",
+            release=True,
+            phases=("approach", "grasp", "transport", "place"),
+        ),
+        TaskSpec(
+            name="nut_assembly_square",
+            env_id="lafite/PandaNutAssemblySquare-v0",
+            robosuite_env="NutAssemblySquare",
+            description="Grasp the square nut by its handle and fit it onto the square peg.",
+            objects=("nut_handle", "nut", "goal"),
+            reach="nut_handle",
+            carry="nut",
+            goal="goal",
+            release=True,
+            phases=("approach", "grasp", "transport", "place"),
+        ),
+    ]
+}

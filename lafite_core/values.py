@@ -1,0 +1,115 @@
+"""Typed values that flow between the environment, the feedback loop and the teachers."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SceneState:
+    """What a teacher may know about one instant of a scene (privileged, low-dimensional).
+
+    Attributes:
+        objects: named 3-D positions in metres, world frame; always includes ``"gripper"``.
+        gripper_opening: distance between the two fingers in metres (Panda: ~0.08 open, ~0 closed).
+        gripper_closed: whether the last command closed the gripper.
+        grasped: whether the gripper holds the task's target object.
+        success: whether the task is solved in this state.
+        measures: task-specific scalars (e.g. ``{"door_angle": 0.12}``).
+        step: step index inside the episode (0 right after reset).
+    """
+
+    objects: dict[str, Vec3]
+    gripper_opening: float = 0.0
+    gripper_closed: bool = False
+    grasped: bool = False
+    success: bool = False
+    measures: dict[str, float] = field(default_factory=dict)
+    step: int = 0
+
+    def position(self, name: str) -> Vec3:
+        """Position of object ``name``; raises ``KeyError`` listing the known names."""
+        try:
+            return self.objects[name]
+        except KeyError:
+            raise KeyError(f"unknown object {name!r}; this scene has {sorted(self.objects)}") from None
+
+    def distance(self, a: str, b: str) -> float:
+        """Euclidean distance in metres between objects ``a`` and ``b``."""
+        return math.dist(self.position(a), self.position(b))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "objects": {k: [round(c, 5) for c in v] for k, v in self.objects.items()},
+            "gripper_opening": round(self.gripper_opening, 5),
+            "gripper_closed": self.gripper_closed,
+            "grasped": self.grasped,
+            "success": self.success,
+            "measures": {k: round(v, 5) for k, v in self.measures.items()},
+            "step": self.step,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SceneState:
+        return cls(
+            objects={k: (float(v[0]), float(v[1]), float(v[2])) for k, v in d["objects"].items()},
+            gripper_opening=float(d.get("gripper_opening", 0.0)),
+            gripper_closed=bool(d.get("gripper_closed", False)),
+            grasped=bool(d.get("grasped", False)),
+            success=bool(d.get("success", False)),
+            measures={k: float(v) for k, v in d.get("measures", {}).items()},
+            step=int(d.get("step", 0)),
+        )
+
+
+@dataclass(frozen=True)
+class Transition:
+    """The motion a teacher judges: from the reference state ``before`` to ``after``.
+
+    ``before`` is chosen by the feedback loop (``feedback.reference``), not by the teacher:
+    the state at the last non-neutral verdict (default) or at the last query (the paper).
+    """
+
+    before: SceneState
+    after: SceneState
+    actions: tuple[tuple[float, ...], ...] = ()
+
+
+@dataclass(frozen=True)
+class Query:
+    """One question to a teacher: judge ``transition`` of env ``env_index`` at global ``step``."""
+
+    env_index: int
+    step: int
+    task: str
+    transition: Transition
+    scene_text: str
+    phase: str = ""
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """A teacher's answer. ``score`` is +1 (good move), -1 (bad move) or 0 (neutral / no answer).
+
+    ``error`` is set when the teacher failed (timeout, garbage): the score is then 0.
+    ``info`` holds accounting such as tokens, tool calls or a person's reaction time.
+    """
+
+    score: int
+    text: str = ""
+    source: str = ""
+    latency_s: float = 0.0
+    error: str | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.score not in (-1, 0, 1):
+            raise ValueError(f"Verdict.score must be -1, 0 or 1; received {self.score!r}")
+
+    @property
+    def label(self) -> str:
+        return {1: "good", -1: "bad", 0: "neutral"}[self.score]

@@ -1,0 +1,129 @@
+"""The rule oracle's rules: one function, :func:`judge_transition`, for every task.
+
+By the phase of the reference state:
+
+* approach: +1 if the gripper got ``move`` metres closer to the object to reach, -1 if farther.
+* grasp (at the object, not holding it): +1 for grasping it or closing the gripper on it,
+  -1 for opening it again or moving away.
+* lift / transport / place (holding it): +1 if the carried object got ``move`` metres closer
+  to its goal, -1 if farther; losing the grasp away from the goal is -1.
+* door (a measure instead of a goal): +1 if the door angle grew by ``angle`` radians, -1 if it
+  shrank; otherwise the approach rule on the handle.
+* solving the task is always +1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from lafite_core.sources import FeedbackSource, check_options
+from lafite_core.tasks import TaskSpec
+from lafite_core.values import Query, Transition, Verdict
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """Oracle thresholds.
+
+    Attributes:
+        move: metres of progress that count as a move (default 5 mm).
+        near: metres under which the gripper is at the object (default: the task's ``near``).
+        angle: radians of door opening that count as progress.
+    """
+
+    move: float = 0.005
+    near: float | None = None
+    angle: float = 0.02
+
+    def __post_init__(self) -> None:
+        for key in ("move", "angle"):
+            if getattr(self, key) <= 0:
+                raise ValueError(f"feedback.options.{key} must be > 0; received {getattr(self, key)!r}")
+        if self.near is not None and self.near <= 0:
+            raise ValueError(f"feedback.options.near must be > 0; received {self.near!r}")
+
+
+def _sign(progress: float, threshold: float) -> int:
+    return 1 if progress > threshold else (-1 if progress < -threshold else 0)
+
+
+def judge_transition(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tuple[int, str]:
+    """Judge ``tr`` on ``task``: returns (score, reason).
+
+    Example:
+        >>> from lafite_core.tasks import BUILTIN_TASKS
+        >>> from lafite_core.values import SceneState, Transition
+        >>> a = SceneState(objects={"gripper": (0, 0, 1.0), "cube": (0, 0, 0.83), "goal": (0, 0, 0.9)})
+        >>> b = SceneState(objects={"gripper": (0, 0, 0.95), "cube": (0, 0, 0.83), "goal": (0, 0, 0.9)})
+        >>> judge_transition(BUILTIN_TASKS["lift"], Transition(a, b))
+        (1, 'approach: gripper 5.0 cm closer to cube')
+    """
+    a, b = tr.before, tr.after
+    near = th.near if th.near is not None else task.near
+    if b.success and not a.success:
+        return 1, "task solved"
+    da, db = a.distance("gripper", task.reach), b.distance("gripper", task.reach)
+    reach_progress = da - db
+    if task.goal_measure is not None:
+        dm = b.measures[task.goal_measure] - a.measures[task.goal_measure]
+        s = _sign(dm, th.angle)
+        if s:
+            return s, f"{task.goal_measure} {'grew' if s > 0 else 'shrank'} by {abs(dm):.3f}"
+        if da <= near and db <= near:
+            return 0, f"at {task.reach}, no change"
+        s = _sign(reach_progress, th.move)
+        return s, _approach_reason(s, reach_progress, task.reach)
+    if a.grasped and not b.grasped:
+        if task.release and task.carry and task.goal and task.at_goal(a):
+            return 1, f"released {task.carry} at the goal"
+        return -1, f"lost the grasp of {task.reach}"
+    if b.grasped and not a.grasped:
+        return 1, f"grasped {task.reach}"
+    if a.grasped:
+        assert task.carry and task.goal
+        ca, cb = a.distance(task.carry, task.goal), b.distance(task.carry, task.goal)
+        s = _sign(ca - cb, th.move)
+        word = {1: "closer to", -1: "farther from", 0: "no progress toward"}[s]
+        return s, f"{task.phase(a)}: {task.carry} {abs(ca - cb) * 100:.1f} cm {word} {task.goal}"
+    if da <= near:
+        if db > near and reach_progress < -th.move:
+            return -1, f"grasp: moved away from {task.reach}"
+        if b.gripper_closed and not a.gripper_closed:
+            return 1, f"grasp: closed the gripper at {task.reach}"
+        if a.gripper_closed and not b.gripper_closed:
+            return -1, f"grasp: opened the gripper at {task.reach}"
+        return 0, f"grasp: at {task.reach}, no change"
+    s = _sign(reach_progress, th.move)
+    return s, _approach_reason(s, reach_progress, task.reach)
+
+
+def _approach_reason(s: int, progress: float, target: str) -> str:
+    word = {1: "closer to", -1: "farther from", 0: "no progress toward"}[s]
+    return f"approach: gripper {abs(progress) * 100:.1f} cm {word} {target}"
+
+
+class RuleOracle(FeedbackSource):
+    """The scripted teacher: :func:`judge_transition` on every query.
+
+    Options (``feedback.options``): ``move``, ``near``, ``angle`` (see :class:`Thresholds`).
+    """
+
+    name = "rule_oracle"
+
+    def __init__(self, task: TaskSpec, thresholds: Thresholds = Thresholds()) -> None:
+        self.task = task
+        self.thresholds = thresholds
+
+    @classmethod
+    def from_options(cls, task: TaskSpec, options: dict[str, Any]) -> RuleOracle:
+        check_options("feedback.options", options, {"move": float, "near": float, "angle": float})
+        return cls(task, Thresholds(**options))
+
+    def judge(self, queries: list[Query]) -> list[Verdict]:
+        out = []
+        for q in queries:
+            score, reason = judge_transition(self.task, q.transition, self.thresholds)
+            text = {1: "good move", -1: "bad move", 0: "neutral"}[score]
+            out.append(Verdict(score, text=f"{text} ({reason})", source=self.name))
+        return out
