@@ -24,7 +24,6 @@ def cmd_train(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else _default_out(args.config, cfg.feedback.source)
     if (out / "metrics.csv").exists():
         raise ConfigError(f"--out {out}: already holds a run (metrics.csv); choose another directory")
-    print(f"lafite: training {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
     result = train(cfg, out, progress=not args.no_progress)
     if "success_rate" in result:
         print(

@@ -56,7 +56,7 @@ def default_rsl_rl() -> dict[str, Any]:
             "entropy_coef": 0.005,
             "learning_rate": 3.0e-4,
             "max_grad_norm": 1.0,
-            "schedule": "adaptive",
+            "schedule": "fixed",
             "desired_kl": 0.01,
         },
         "logger": "tensorboard",
@@ -65,7 +65,7 @@ def default_rsl_rl() -> dict[str, Any]:
 
 @dataclass
 class EnvConfig:
-    num_envs: int = 32
+    num_envs: int = 16
     """Parallel environments."""
     workers: int = 2
     """Worker processes that step them (one per core is best)."""
@@ -158,6 +158,10 @@ def _build(cls: type, data: Any, path: str) -> Any:
             if not isinstance(value, dict):
                 raise ConfigError(f"{key_path}: expected a mapping, received {value!r}")
             kwargs[key] = _deep_merge(default_rsl_rl(), value)
+        elif key_path == "feedback.schedule" and isinstance(value, dict):
+            default = FeedbackConfig().schedule
+            same = value.get("name", default["name"]) == default["name"]
+            kwargs[key] = {**default, **value} if same else dict(value)
         else:
             kwargs[key] = _check_scalar(key_path, value, t)
     obj = cls(**kwargs)

@@ -123,6 +123,8 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
             # robosuite's samplers hold a reference to env.rng: reseed it in place.
             self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
         raw = self._env.reset()
+        for _ in range(self.task.settle_steps):
+            raw, _, _, _ = self._env.step(np.array([0.0, 0.0, 0.0, -1.0]))
         self._steps = 0
         self._gripper_cmd = -1.0
         self._last_raw = raw

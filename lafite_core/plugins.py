@@ -10,6 +10,7 @@ Example:
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -81,11 +82,7 @@ def make_plugin_manager(load_entrypoints: bool = True, only: set[str] | None = N
                     install = str(exc).split(": ", 1)[-1]
                 inactive.append(InactivePlugin(ep.name, str(exc), install))
                 continue
-            try:
-                pm.register(plugin, name=ep.name)
-            except pluggy.PluginValidationError as exc:
-                raise PluginError(f"plugin {ep.name!r} ({ep.value}): {exc}") from None
-    _check_hooks(pm)
+            register_plugin(pm, plugin, ep.name)
     pm.lafite_inactive = inactive  # type: ignore[attr-defined]
     return pm
 
@@ -94,23 +91,36 @@ class PluginError(Exception):
     """A plugin is broken in a way its author must fix (misspelt hook, duplicate name)."""
 
 
-def _check_hooks(pm: pluggy.PluginManager) -> None:
-    valid = sorted(n for n in dir(hookspecs) if not n.startswith("_") and callable(getattr(hookspecs, n)))
-    valid = [n for n in valid if n not in ("hookspec", "hookimpl", "HookimplMarker", "HookspecMarker")]
-    for name, hook in pm.hook.__dict__.items():
-        if name.startswith("_") or hook.spec is not None:
+def _valid_hooks() -> dict[str, list[str]]:
+    return {
+        name: list(inspect.signature(fn).parameters)
+        for name, fn in vars(hookspecs).items()
+        if callable(fn) and hasattr(fn, "lafite_spec")
+    }
+
+
+def _check_plugin(pm: pluggy.PluginManager, plugin: object, name: str) -> None:
+    valid = _valid_hooks()
+    for attr in dir(plugin):
+        if attr.startswith("_") or pm.parse_hookimpl_opts(plugin, attr) is None:
             continue
-        plugins = ", ".join(repr(pm.get_name(impl.plugin)) for impl in hook.get_hookimpls())
-        raise PluginError(f"plugin {plugins} implements unknown hook {name!r}; valid hooks are {valid}")
+        if attr not in valid:
+            raise PluginError(f"plugin {name!r} implements unknown hook {attr!r}; valid hooks are {sorted(valid)}")
+        args = [a for a in inspect.signature(getattr(plugin, attr)).parameters if a != "self"]
+        bad = [a for a in args if a not in valid[attr]]
+        if bad:
+            raise PluginError(
+                f"plugin {name!r}: hook {attr!r} takes unknown argument(s) {bad}; valid arguments are {valid[attr]}"
+            )
 
 
 def register_plugin(pm: pluggy.PluginManager, plugin: object, name: str) -> None:
-    """Register ``plugin`` (e.g. a test's fake) and check its hooks, with errors naming it."""
+    """Register ``plugin`` (an entry point's module, or a test's fake) with errors that name it."""
+    _check_plugin(pm, plugin, name)
     try:
         pm.register(plugin, name=name)
     except pluggy.PluginValidationError as exc:
-        raise PluginError(f"plugin {name!r}: {exc}") from None
-    _check_hooks(pm)
+        raise PluginError(f"plugin {name!r}: {str(exc).splitlines()[0]}") from None
 
 
 def collect_registry(pm: pluggy.PluginManager) -> Registry:
@@ -138,6 +148,6 @@ def collect_registry(pm: pluggy.PluginManager) -> Registry:
     for kind in ("sources", "tasks", "tools", "schedulers"):
         hook_name = "register_feedback_sources" if kind == "sources" else f"register_{kind}"
         hook = getattr(pm.hook, hook_name)
-        for impl in reversed(hook.get_hookimpls()):
+        for impl in hook.get_hookimpls():  # registration order
             impl.function(register=collector(kind, pm.get_name(impl.plugin) or "?"))
     return reg

@@ -49,6 +49,8 @@ class TaskSpec:
     robosuite_kwargs: dict[str, Any] = field(default_factory=dict)
     near: float = 0.03
     """Distance (m) under which the gripper counts as at the ``reach`` object."""
+    settle_steps: int = 0
+    """Still steps run inside ``reset`` so that objects robosuite drops into place have landed."""
 
     def phase(self, scene: SceneState) -> str:
         """The phase ``scene`` is in, from privileged state.
@@ -151,6 +153,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
             goal="goal",
             release=True,
             phases=("approach", "grasp", "transport", "place"),
+            settle_steps=4,
         ),
     ]
 }

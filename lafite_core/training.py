@@ -172,6 +172,8 @@ def train(
     source = make_source(setup)
     scheduler = make_scheduler(setup) if source is not None else None
     write_atomic(out / "config.yaml", dump_config(cfg))
+    if progress:
+        print(f"lafite: training {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
     seed_everything(cfg.train.seed)
 
     describe = setup.pm.hook.describe_scene
@@ -259,7 +261,7 @@ def train(
                 "steps_per_s": steps_per_iter / (collect + learn),
                 "wall_s": time.perf_counter() - t_start,
                 "learning_rate": alg.learning_rate,
-                "action_std": float(alg.get_policy().output_std.mean()),
+                "action_std": float(alg.get_policy().output_std.detach().mean()),
                 "value_loss": loss.get("value", loss.get("value_function", "")),
                 "surrogate_loss": loss.get("surrogate", ""),
             }

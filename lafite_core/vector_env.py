@@ -92,6 +92,9 @@ class PandaVectorEnv:
         workers = min(workers, num_envs)
         self.num_envs = num_envs
         self.num_actions = 4
+        # one BLAS/OpenMP thread per worker: small matrices, and the cores are shared
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
         ctx = mp.get_context("spawn")
         splits = np.array_split(np.arange(num_envs), workers)
         self._slices = [list(map(int, s)) for s in splits]

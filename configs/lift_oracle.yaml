@@ -1,0 +1,22 @@
+# PPO on Panda Lift with the scripted rule oracle as teacher (the paper's settings:
+# feedback every k = 4 steps, weight 1, goal reward 100, horizon 100, 200k steps).
+task: lift
+env:
+  num_envs: 16
+  workers: 2
+  success_reward: 100.0
+  horizon: 100
+feedback:
+  source: rule_oracle
+  weight: 1.0
+  reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (DESIGN.md §6)
+  schedule: {name: every_k, k: 4}
+  options: {move: 0.005}
+train:
+  total_steps: 200000
+  seed: 0
+  rsl_rl:
+    num_steps_per_env: 32
+    save_interval: 50
+eval:
+  episodes: 100

@@ -1,0 +1,52 @@
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
+
+from lafite_core.describe import describe_transition  # noqa: E402
+from lafite_core.feedback import FeedbackLoop  # noqa: E402
+from lafite_core.schedulers import EveryK  # noqa: E402
+from lafite_core.tasks import BUILTIN_TASKS  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def envs():
+    """One real robosuite env per task, shared by the tests of a session (creating one takes ~1 s)."""
+    from lafite_core.panda_env import PandaTaskEnv
+
+    made = {name: PandaTaskEnv(name) for name in BUILTIN_TASKS}
+    yield made
+    for env in made.values():
+        env.close()
+
+
+def run_policy(env, policy, steps, source, reference="since_last_verdict", seed=0, k=4):
+    """Drive ``env`` with ``policy(scene)`` through a real FeedbackLoop; return (feedback sum, solved, verdicts)."""
+    task = env.task
+    loop = FeedbackLoop(task, source, EveryK(1, k), 1.0, reference, describe_transition, None, 1)
+    _, info = env.reset(seed=seed)
+    scene = info["scene"]
+    loop.start([scene])
+    total, solved, scores = 0.0, False, []
+    for s in range(steps):
+        action = np.asarray(policy(scene), dtype=np.float32)
+        _, r, term, trunc, info = env.step(action)
+        scene = info["scene"]
+        before = loop.stats.queries
+        rew = loop.process(s, action[None], np.array([r]), [scene], np.array([term or trunc]), [scene])
+        if loop.stats.queries > before:
+            scores.append(int(rew[0] - r))
+        total += float(rew[0] - r)
+        solved |= bool(term)
+        if term or trunc:
+            break
+    return total, solved, scores

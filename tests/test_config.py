@@ -1,0 +1,82 @@
+import subprocess
+import sys
+
+import pytest
+
+from lafite_core.config import ConfigError, config_from_dict, load_config
+
+CASES = [
+    ({"trian": {}}, "trian: unknown key; valid keys are ['env', 'eval', 'feedback', 'task', 'train']"),
+    ({"env": {"num_env": 4}}, "env.num_env: unknown key; valid keys are"),
+    ({"env": {"num_envs": "four"}}, "env.num_envs: expected an integer, received 'four'"),
+    ({"env": {"num_envs": 0}}, "env.num_envs: must be >= 1, received 0"),
+    ({"env": {"num_envs": 2.5}}, "env.num_envs: expected an integer, received 2.5"),
+    ({"env": {"workers": True}}, "env.workers: expected an integer, received True"),
+    ({"feedback": {"weight": -1}}, "feedback.weight: must be >= 0, received -1.0"),
+    ({"feedback": {"weight": "high"}}, "feedback.weight: expected a number, received 'high'"),
+    ({"feedback": {"reference": "previous"}}, "feedback.reference: expected one of ['since_last_verdict'"),
+    ({"feedback": {"schedule": "every_k"}}, "feedback.schedule: expected a mapping, received 'every_k'"),
+    ({"feedback": {"schedule": {"name": 4}}}, "feedback.schedule.name: expected a scheduler name, received 4"),
+    ({"train": {"total_steps": -5}}, "train.total_steps: must be >= 1, received -5"),
+    ({"train": {"rsl_rl": [1]}}, "train.rsl_rl: expected a mapping, received [1]"),
+    ({"eval": {"episodes": "all"}}, "eval.episodes: expected an integer, received 'all'"),
+    ({"task": 3}, "task: expected a string, received 3"),
+    ({"env": 3}, "env: expected a mapping, received 3"),
+]
+
+
+@pytest.mark.parametrize("data,message", CASES)
+def test_bad_config_messages(data, message):
+    with pytest.raises(ConfigError) as exc:
+        config_from_dict(data)
+    assert message in str(exc.value)
+    assert "\n" not in str(exc.value)
+
+
+def test_rsl_rl_block_merges_over_defaults_and_passes_through():
+    cfg = config_from_dict({"train": {"rsl_rl": {"num_steps_per_env": 8, "algorithm": {"learning_rate": 1e-3}}}})
+    assert cfg.train.rsl_rl["num_steps_per_env"] == 8
+    assert cfg.train.rsl_rl["algorithm"]["learning_rate"] == 1e-3
+    assert cfg.train.rsl_rl["algorithm"]["class_name"] == "PPO"
+
+
+def test_overrides_and_yaml_errors(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("task: lift\nenv:\n  num_envs: 4\n")
+    cfg = load_config(p, ["env.num_envs=8", "feedback.schedule.k=2", "train.rsl_rl.num_steps_per_env=4"])
+    assert cfg.env.num_envs == 8 and cfg.feedback.schedule == {"name": "every_k", "k": 2}
+    p.write_text("task: lift\nenv: [1, 2\n")
+    with pytest.raises(ConfigError, match=r"YAML syntax error at line \d+, column \d+"):
+        load_config(p)
+    p.write_text("!!python/object/apply:os.system ['echo pwned']\n")
+    with pytest.raises(ConfigError, match="could not determine a constructor"):
+        load_config(p)
+    with pytest.raises(ConfigError, match="expected KEY=VALUE"):
+        load_config(None, ["train.total_steps"])
+    with pytest.raises(ConfigError, match="config file 'missing.yaml' not found"):
+        load_config("missing.yaml")
+
+
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ("task=lfit", "task: unknown task 'lfit'; valid tasks are ['door', 'lift', 'nut_assembly_square'"),
+        ("feedback.source=oracle", "feedback.source: unknown source 'oracle'; valid sources are ['none'"),
+        ("feedback.schedule.name=sometimes", "feedback.schedule.name: unknown scheduler 'sometimes'"),
+        ("feedback.schedule.k=0", "feedback.schedule.k must be an integer >= 1; received 0"),
+        ("feedback.options.move=-1", "feedback.options.move must be > 0; received -1"),
+        ("env.num_envs=zero", "env.num_envs: expected an integer, received 'zero'"),
+    ],
+)
+def test_cli_reports_one_line_without_traceback(override, message, tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", "train", "configs/lift_oracle.yaml", "--set", override,
+         "--out", str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr

@@ -1,0 +1,100 @@
+"""Real PPO (rsl-rl) on real robosuite Lift, with tiny budgets."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from lafite_core.feedback import read_jsonl
+
+TINY = [
+    "env.num_envs=4",
+    "env.workers=2",
+    "env.horizon=20",
+    "train.total_steps=256",
+    "train.rsl_rl.num_steps_per_env=16",
+    "train.rsl_rl.save_interval=2",
+    "eval.episodes=3",
+]
+
+
+def lafite(*args, timeout=600):
+    proc = subprocess.run([sys.executable, "-m", "lafite_core.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+@pytest.fixture(scope="module")
+def oracle_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "oracle"
+    lafite("train", "configs/lift_oracle.yaml", *sum((["--set", s] for s in TINY), []), "--out", str(out))
+    return out
+
+
+def test_run_directory_has_every_file(oracle_run):
+    names = {p.name for p in oracle_run.iterdir()}
+    for f in ("config.yaml", "metrics.csv", "feedback.jsonl", "eval.json", "curves.png"):
+        assert f in names, f"{f} missing from {sorted(names)}"
+    assert any(n.startswith("model_") and n.endswith(".pt") for n in names)
+    assert any(n.startswith("events.out.tfevents") for n in names)
+    cfg = yaml.safe_load((oracle_run / "config.yaml").read_text())
+    assert cfg["env"]["num_envs"] == 4 and cfg["feedback"]["source"] == "rule_oracle"
+
+
+def test_metrics_count_feedback(oracle_run):
+    rows = list(csv.DictReader(open(oracle_run / "metrics.csv")))
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3]
+    assert rows[-1]["env_steps"] == "256"
+    for r in rows:
+        q = int(r["queries"])
+        # every_k with k = 4, 4 envs, 16 steps: 16 queries per iteration
+        assert q == 16 and int(r["good"]) + int(r["bad"]) + int(r["neutral"]) == q
+    assert sum(int(r["good"]) + int(r["bad"]) for r in rows) > 0
+    assert any(r["success_rate"] != "" for r in rows)  # horizon 20: episodes end inside the run
+
+
+def test_feedback_log_matches_metrics(oracle_run):
+    rows = read_jsonl(oracle_run / "feedback.jsonl")
+    metrics = list(csv.DictReader(open(oracle_run / "metrics.csv")))
+    assert len(rows) == sum(int(r["queries"]) for r in metrics)
+    assert {r["source"] for r in rows} == {"rule_oracle"}
+    assert all(r["score"] in (-1, 0, 1) and r["scene_text"].startswith("Task: ") for r in rows)
+    assert sum(r["score"] == 1 for r in rows) == sum(int(r["good"]) for r in metrics)
+
+
+def test_eval_json(oracle_run):
+    ev = json.loads((oracle_run / "eval.json").read_text())
+    assert ev["episodes"] == 3 and len(ev["per_episode"]) == 3
+    assert [e["seed"] for e in ev["per_episode"]] == [1_000_000, 1_000_001, 1_000_002]
+    assert 0.0 <= ev["success_rate"] <= 1.0 and 1 <= ev["mean_episode_length"] <= 20
+
+
+def test_lafite_eval_loads_checkpoint(oracle_run):
+    before = json.loads((oracle_run / "eval.json").read_text())
+    proc = lafite("eval", str(oracle_run), "--episodes", "2")
+    summary = json.loads(proc.stdout)
+    assert summary["episodes"] == 2 and summary["checkpoint"] == "model_3.pt"
+    after = json.loads((oracle_run / "eval.json").read_text())
+    # deterministic policy, same seeds: the reloaded checkpoint replays the run's own first two episodes
+    assert after["per_episode"] == before["per_episode"][:2]
+
+
+def test_baseline_has_no_queries(tmp_path):
+    out = tmp_path / "baseline"
+    lafite("train", "configs/lift_baseline.yaml", *sum((["--set", s] for s in TINY), []), "--set", "eval.episodes=1",
+           "--out", str(out))
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert rows and all(int(r["queries"]) == 0 for r in rows)
+    assert (out / "feedback.jsonl").read_text() == ""
+    ev = json.loads((out / "eval.json").read_text())
+    assert ev["source"] == "none"
+
+
+def test_refuses_to_overwrite_a_run(oracle_run):
+    proc = subprocess.run([sys.executable, "-m", "lafite_core.cli", "train", "--out", str(oracle_run)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "already holds a run" in proc.stderr
