@@ -90,9 +90,8 @@ def main() -> None:
     ]
     for arm, s in summary["arms"].items():
         reach = ", ".join(str(p["steps_to_50pct_train_success"] or "never") for p in s["runs"])
-        lines.append(
-            f"| {arm} | {s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%} | {s['eval_length_mean']:.1f} | {reach} |"
-        )
+        success = f"{s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%}"
+        lines.append(f"| {arm} | {success} | {s['eval_length_mean']:.1f} | {reach} |")
     table = "\n".join(lines)
     print(table)
     out = Path(a.out)

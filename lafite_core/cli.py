@@ -57,7 +57,7 @@ def plugins_report() -> dict:
                 "registers": {k: sorted(v) for k, v in sorted(registered.items())},
             }
         )
-    for p in pm.lafite_inactive:
+    for p in getattr(pm, "lafite_inactive", []):
         plugins.append({"name": p.name, "status": "inactive", "reason": p.reason, "install": p.install})
     return {
         "plugins": sorted(plugins, key=lambda p: p["name"]),
@@ -88,7 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("train", help="train PPO with a teacher, then evaluate and plot")
     p.add_argument("config", nargs="?", help="YAML config (e.g. configs/lift_oracle.yaml)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key, e.g. train.total_steps=4000")
+    p.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a config key, e.g. train.total_steps=4000"
+    )
     p.add_argument("--out", help="run directory (default runs/<config>-<source>-<time>)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)

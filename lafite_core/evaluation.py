@@ -25,7 +25,13 @@ def evaluate(
     Returns success rate, mean env return and mean episode length, and the per-episode rows.
     """
     if episodes <= 0:
-        return {"episodes": 0, "success_rate": None, "mean_return": None, "mean_episode_length": None, "per_episode": []}
+        return {
+            "episodes": 0,
+            "success_rate": None,
+            "mean_return": None,
+            "mean_episode_length": None,
+            "per_episode": [],
+        }
     n = max(1, min(num_envs, episodes))
     venv = PandaVectorEnv(env_kwargs, num_envs=n, workers=workers)
     rows: list[dict[str, Any]] = []
@@ -51,7 +57,12 @@ def evaluate(
             for i in range(n):
                 if len(rows) < episodes:
                     rows.append(
-                        {"seed": base + i, "success": bool(success[i]), "return": float(ret[i]), "length": int(length[i])}
+                        {
+                            "seed": base + i,
+                            "success": bool(success[i]),
+                            "return": float(ret[i]),
+                            "length": int(length[i]),
+                        }
                     )
             batch += 1
     finally:

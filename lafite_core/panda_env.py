@@ -80,8 +80,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
             task = BUILTIN_TASKS[task]
         if task.robosuite_env not in _SCENES:
             raise ValueError(
-                f"task {task.name!r} uses robosuite env {task.robosuite_env!r}; "
-                f"PandaTaskEnv supports {sorted(_SCENES)}"
+                f"task {task.name!r} uses robosuite env {task.robosuite_env!r}; PandaTaskEnv supports {sorted(_SCENES)}"
             )
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1; received {horizon}")

@@ -8,7 +8,12 @@ from pathlib import Path
 
 
 def _read_metrics(path: str | os.PathLike[str]) -> dict[str, list[float]]:
-    cols: dict[str, list[float]] = {"env_steps": [], "success_rate": [], "mean_env_return": [], "mean_episode_length": []}
+    cols: dict[str, list[float]] = {
+        "env_steps": [],
+        "success_rate": [],
+        "mean_env_return": [],
+        "mean_episode_length": [],
+    }
     with open(path, encoding="utf-8") as fh:
         for row in csv.DictReader(fh):
             if row.get("success_rate", "") == "":

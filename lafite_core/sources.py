@@ -50,7 +50,8 @@ def check_options(where: str, options: dict[str, Any], valid: dict[str, type | t
     for key, value in options.items():
         if key not in valid:
             raise ValueError(f"{where}: unknown option {key!r}; valid options are {sorted(valid)}")
-        types = valid[key] if isinstance(valid[key], tuple) else (valid[key],)
+        spec = valid[key]
+        types: tuple[type, ...] = spec if isinstance(spec, tuple) else (spec,)
         if float in types and isinstance(value, int) and not isinstance(value, bool):
             continue
         if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):

@@ -210,7 +210,9 @@ def train(
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=iterations * steps_per_iter, unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stderr)
+            bar = tqdm(
+                total=iterations * steps_per_iter, unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stderr
+            )
         alg = runner.alg
         obs = env.get_observations().to(runner.device)
         alg.train_mode()

@@ -40,7 +40,7 @@ def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
 
     try:
         envs = [PandaTaskEnv(**env_kwargs) for _ in indices]
-        conn.send(("ready", envs[0].observation_space.shape[0]))
+        conn.send(("ready", int(np.prod(envs[0].observation_space.shape or (0,)))))
         while True:
             cmd, payload = conn.recv()
             if cmd == "reset":

@@ -70,8 +70,17 @@ def test_overrides_and_yaml_errors(tmp_path):
 )
 def test_cli_reports_one_line_without_traceback(override, message, tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "lafite_core.cli", "train", "configs/lift_oracle.yaml", "--set", override,
-         "--out", str(tmp_path / "run")],
+        [
+            sys.executable,
+            "-m",
+            "lafite_core.cli",
+            "train",
+            "configs/lift_oracle.yaml",
+            "--set",
+            override,
+            "--out",
+            str(tmp_path / "run"),
+        ],
         capture_output=True,
         text=True,
         timeout=120,

@@ -3,13 +3,13 @@
 import json
 
 import numpy as np
+from lafite_rule_oracle import RuleOracle
 
 from lafite_core import FeedbackSource, SceneState, Verdict
 from lafite_core.describe import describe_transition
 from lafite_core.feedback import FeedbackLog, FeedbackLoop, combine_rewards, read_jsonl
 from lafite_core.schedulers import EveryK
 from lafite_core.tasks import BUILTIN_TASKS
-from lafite_rule_oracle import RuleOracle
 
 LIFT = BUILTIN_TASKS["lift"]
 
@@ -63,8 +63,9 @@ def test_since_last_query_moves_every_time():
 
 def test_weight_and_schedule():
     src = Recorder([1, -1])
-    loop = FeedbackLoop(LIFT, src, EveryK(1, k=2, at_episode_end=False), 0.5, "since_last_verdict",
-                        describe_transition, None, 1)
+    loop = FeedbackLoop(
+        LIFT, src, EveryK(1, k=2, at_episode_end=False), 0.5, "since_last_verdict", describe_transition, None, 1
+    )
     rewards = drive(loop, [1.0, 0.99, 0.98, 0.97, 0.96])
     assert rewards == [0.0, 0.5, 0.0, -0.5]
     assert combine_rewards(np.array([100.0]), np.array([1]), 2.0).tolist() == [102.0]

@@ -2,11 +2,11 @@
 
 import pytest
 from conftest import run_policy
+from lafite_rule_oracle import RuleOracle, Thresholds, judge_transition
 from scripted import Farmer, LiftSolver, approach, retreat
 
 from lafite_core.tasks import BUILTIN_TASKS
 from lafite_core.values import SceneState, Transition
-from lafite_rule_oracle import RuleOracle, Thresholds, judge_transition
 
 TASKS = sorted(BUILTIN_TASKS)
 
@@ -40,8 +40,9 @@ def test_scripted_solver_earns_positive_feedback_on_lift(envs):
 
 
 def _scene(g, cube, grasped=False, closed=False):
-    return SceneState(objects={"gripper": g, "cube": cube, "goal": (cube[0], cube[1], 0.9)}, grasped=grasped,
-                      gripper_closed=closed)
+    return SceneState(
+        objects={"gripper": g, "cube": cube, "goal": (cube[0], cube[1], 0.9)}, grasped=grasped, gripper_closed=closed
+    )
 
 
 def test_rules_by_phase():

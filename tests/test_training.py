@@ -22,8 +22,9 @@ TINY = [
 
 
 def lafite(*args, timeout=600):
-    proc = subprocess.run([sys.executable, "-m", "lafite_core.cli", *args], capture_output=True, text=True,
-                          timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
 
@@ -85,8 +86,15 @@ def test_lafite_eval_loads_checkpoint(oracle_run):
 
 def test_baseline_has_no_queries(tmp_path):
     out = tmp_path / "baseline"
-    lafite("train", "configs/lift_baseline.yaml", *sum((["--set", s] for s in TINY), []), "--set", "eval.episodes=1",
-           "--out", str(out))
+    lafite(
+        "train",
+        "configs/lift_baseline.yaml",
+        *sum((["--set", s] for s in TINY), []),
+        "--set",
+        "eval.episodes=1",
+        "--out",
+        str(out),
+    )
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert rows and all(int(r["queries"]) == 0 for r in rows)
     assert (out / "feedback.jsonl").read_text() == ""
@@ -95,6 +103,7 @@ def test_baseline_has_no_queries(tmp_path):
 
 
 def test_refuses_to_overwrite_a_run(oracle_run):
-    proc = subprocess.run([sys.executable, "-m", "lafite_core.cli", "train", "--out", str(oracle_run)],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", "train", "--out", str(oracle_run)], capture_output=True, text=True
+    )
     assert proc.returncode == 2 and "already holds a run" in proc.stderr
