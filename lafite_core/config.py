@@ -89,6 +89,8 @@ class FeedbackConfig:
     """A registered scheduler (``name``) and its options."""
     options: dict[str, Any] = field(default_factory=dict)
     """Options of the feedback source (see its docs)."""
+    prompts: dict[str, str] = field(default_factory=dict)
+    """LLM prompt files overriding the task's own: ``{observer: path, evaluator: path}``."""
 
 
 @dataclass
@@ -206,6 +208,12 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     if "name" not in sched or not isinstance(sched["name"], str):
         raise ConfigError(f"feedback.schedule.name: expected a scheduler name, received {sched.get('name')!r}")
     from lafite_core.feedback import REFERENCES
+
+    for key, value in cfg.feedback.prompts.items():
+        if key not in ("observer", "evaluator") or not isinstance(value, str):
+            raise ConfigError(
+                f"feedback.prompts.{key}: expected observer/evaluator: <path to a text file>, received {value!r}"
+            )
 
     if cfg.feedback.reference not in REFERENCES:
         raise ConfigError(

@@ -3,9 +3,28 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 from lafite_core.values import Query, Verdict
+
+
+@dataclass
+class SourceContext:
+    """What a source factory gets besides the task and its options.
+
+    Attributes:
+        tools: the registered tools by name (``register_tools``).
+        parse_verdict: the ``parse_verdict`` hook as a function of the reply text.
+        prompts: ``feedback.prompts`` (``{observer: path, evaluator: path}``), possibly empty.
+        run_dir: the run directory, when there is one.
+    """
+
+    tools: dict[str, Any] = field(default_factory=dict)
+    parse_verdict: Callable[[str], Verdict] | None = None
+    prompts: dict[str, str] = field(default_factory=dict)
+    run_dir: str | None = None
 
 
 class MissingExtra(ImportError):

@@ -80,15 +80,43 @@ class TaskSpec:
         c, g = scene.position(self.carry), scene.position(self.goal)
         return abs(c[0] - g[0]) < 0.02 and abs(c[1] - g[1]) < 0.02 and abs(c[2] - g[2]) < 0.03
 
-    def prompt(self, kind: str) -> str:
-        """The shipped prompt text ``kind`` (``"observer"`` or ``"evaluator"``) of this task."""
+    def prompt(self, kind: str, tools_text: str = "") -> str:
+        """The shipped prompt ``kind`` (``"observer"`` or ``"evaluator"``) of this task, filled in.
+
+        A file ``prompts/<task>_<kind>.txt`` overrides the generic template for one task.
+        """
         if kind not in ("observer", "evaluator"):
             raise ValueError(f"prompt kind must be 'observer' or 'evaluator'; received {kind!r}")
         path = resources.files("lafite_core") / "prompts" / f"{self.name}_{kind}.txt"
         if not path.is_file():
             path = resources.files("lafite_core") / "prompts" / f"generic_{kind}.txt"
-        text = path.read_text(encoding="utf-8")
-        return text.format(task=self)
+        return self.fill_prompt(path.read_text(encoding="utf-8"), tools_text)
+
+    def fill_prompt(self, template: str, tools_text: str = "") -> str:
+        """Fill ``{task.*}``, ``{objects}``, ``{phases}``, ``{grasp_rule}``, ``{goal_rule}``, ``{tools}``."""
+        if self.goal_measure:
+            goal_rule = f"- {self.phases[-1]}: a good move increases {self.goal_measure}; decreasing it is bad."
+        elif self.carry and self.goal:
+            goal_rule = (
+                f"- {', '.join(self.phases[2:])}: while holding it, a good move brings the {self.carry} "
+                f"closer to the {self.goal}; moving it away is bad."
+            )
+        else:
+            goal_rule = ""
+        grasp_rule = (
+            f"- grasp: at the {self.reach}, closing the gripper on it or grasping it is good; "
+            "opening it again or leaving is bad."
+            if self.grasp
+            else ""
+        )
+        return template.format(
+            task=self,
+            grasp_rule=grasp_rule,
+            objects=", ".join(self.objects),
+            phases=", ".join(self.phases),
+            goal_rule=goal_rule,
+            tools=tools_text,
+        ).strip()
 
 
 BUILTIN_TASKS: dict[str, TaskSpec] = {

@@ -27,7 +27,7 @@ import numpy as np
 from lafite_core.config import Config, ConfigError, dump_config, load_config, write_atomic
 from lafite_core.feedback import FeedbackLog, FeedbackLoop
 from lafite_core.plugins import Registry, collect_registry, make_plugin_manager
-from lafite_core.sources import FeedbackSource
+from lafite_core.sources import FeedbackSource, SourceContext
 from lafite_core.tasks import TaskSpec
 
 METRICS_FIELDS = [
@@ -43,6 +43,11 @@ METRICS_FIELDS = [
     "bad",
     "neutral",
     "teacher_errors",
+    "llm_errors",
+    "prompt_tokens",
+    "completion_tokens",
+    "tool_calls",
+    "cost_usd",
     "mean_latency_s",
     "steps_per_s",
     "wall_s",
@@ -84,12 +89,18 @@ def resolve(cfg: Config, pm: Any = None) -> Setup:
     return Setup(cfg, registry.tasks[cfg.task], registry, pm)
 
 
-def make_source(setup: Setup) -> FeedbackSource | None:
+def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | None:
     fb = setup.cfg.feedback
     if fb.source == "none":
         return None
+    ctx = SourceContext(
+        tools=dict(setup.registry.tools),
+        parse_verdict=lambda text: setup.pm.hook.parse_verdict(text=text),
+        prompts=dict(fb.prompts),
+        run_dir=run_dir,
+    )
     try:
-        return setup.registry.sources[fb.source](setup.task, dict(fb.options))
+        return setup.registry.sources[fb.source](setup.task, dict(fb.options), ctx)
     except (TypeError, ValueError) as exc:
         raise ConfigError(str(exc).splitlines()[0]) from None
 
@@ -169,7 +180,7 @@ def train(
     setup = resolve(cfg, pm)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    source = make_source(setup)
+    source = make_source(setup, str(out))
     scheduler = make_scheduler(setup) if source is not None else None
     write_atomic(out / "config.yaml", dump_config(cfg))
     if progress:
@@ -259,6 +270,11 @@ def train(
                 "bad": fb.bad,
                 "neutral": fb.neutral,
                 "teacher_errors": fb.errors,
+                "llm_errors": int(fb.extra.get("llm_errors", 0)),
+                "prompt_tokens": int(fb.extra.get("prompt_tokens", 0)),
+                "completion_tokens": int(fb.extra.get("completion_tokens", 0)),
+                "tool_calls": int(fb.extra.get("tool_calls", 0)),
+                "cost_usd": round(fb.extra.get("cost_usd", 0.0), 6),
                 "mean_latency_s": fb.latency_sum / fb.queries if fb.queries else "",
                 "steps_per_s": steps_per_iter / (collect + learn),
                 "wall_s": time.perf_counter() - t_start,

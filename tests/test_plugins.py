@@ -13,7 +13,7 @@ from lafite_core.plugins import PluginError, collect_registry, make_plugin_manag
 class EchoSource(FeedbackSource):
     name = "echo"
 
-    def __init__(self, task, options):
+    def __init__(self, task, options, ctx=None):
         self.task = task
 
     def judge(self, queries):

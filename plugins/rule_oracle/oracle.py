@@ -116,7 +116,7 @@ class RuleOracle(FeedbackSource):
         self.thresholds = thresholds
 
     @classmethod
-    def from_options(cls, task: TaskSpec, options: dict[str, Any]) -> RuleOracle:
+    def from_options(cls, task: TaskSpec, options: dict[str, Any], ctx: Any = None) -> RuleOracle:
         check_options("feedback.options", options, {"move": float, "near": float, "angle": float})
         return cls(task, Thresholds(**options))
 

@@ -1,0 +1,438 @@
+"""The LLM teacher machinery every backend shares; a backend adds only its transport details.
+
+One :class:`LLMTeacher` query is a short chat: the static prompts first (scene observer, then
+motion evaluator, so that servers reuse the cached prefix), then the scene text. The model may
+call tools (natively, or by writing ``distance(gripper, cube)`` in the text protocol); the core
+runs them on the transition's geometry and answers. Its final reply is parsed by the
+``parse_verdict`` hook. All queries of a step go out concurrently; failures (timeouts, 429/5xx
+after retries, garbage) give a neutral verdict with ``error`` set, never an exception.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import json
+import logging
+import os
+import random
+import re
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from lafite_core.sources import FeedbackSource, MissingExtra
+from lafite_core.tasks import TaskSpec
+from lafite_core.tools import ToolSpec
+from lafite_core.values import Query, SceneState, Verdict
+
+log = logging.getLogger("lafite.llm")
+
+ANSWERS = ("good move", "bad move")
+GRAMMAR = 'root ::= "good move" | "bad move"'
+_TEXT_CALL = re.compile(r"\b([A-Za-z_]\w*)\(\s*([^()]*?)\s*\)")
+
+
+@dataclass
+class LLMOptions:
+    """``feedback.options`` of an LLM source (validated; unknown keys are errors)."""
+
+    model: str = "judge"
+    base_url: str | None = None
+    """Server URL up to ``/v1``; default from ``OPENAI_BASE_URL``, else the backend's default."""
+    api_key_env: str = "OPENAI_API_KEY"
+    """Environment variable that holds the API key (keys never go into configs)."""
+    key_file: str | None = None
+    """File whose content is the API key (used when the environment variable is unset)."""
+    temperature: float = 0.0
+    max_tokens: int = 48
+    concurrency: int = 16
+    timeout_s: float = 30.0
+    retries: int = 3
+    backoff_s: float = 0.5
+    max_backoff_s: float = 8.0
+    breaker_failures: int = 8
+    """Consecutive failed queries that open the circuit breaker."""
+    breaker_cooldown_s: float = 15.0
+    cache: bool = True
+    """Reuse responses to identical requests (only at temperature 0)."""
+    tools: str = "text"
+    """``native`` (OpenAI tool calls), ``text`` (the model writes ``distance(a, b)``) or ``none``."""
+    max_tool_rounds: int = 2
+    constrain: str = "none"
+    """Force the final answer: ``none``, ``grammar`` (llama.cpp), ``structured_outputs`` (vLLM)."""
+    price_prompt_per_1k: float = 0.0
+    price_completion_per_1k: float = 0.0
+    extra_body: dict[str, Any] = field(default_factory=dict)
+    """Added to every request body (e.g. ``{"top_p": 1}``)."""
+
+    @classmethod
+    def from_dict(cls, where: str, options: dict[str, Any]) -> LLMOptions:
+        """Validate ``options``; every error names the option, the value and what is valid."""
+        if "api_key" in options:
+            env = options.get("api_key_env", "OPENAI_API_KEY")
+            raise ValueError(
+                f"{where}.api_key: keys are never read from configs; set the {env} environment variable"
+                " or point key_file at a file"
+            )
+        valid = {f.name: f for f in fields(cls)}
+        defaults = cls()
+        kwargs: dict[str, Any] = {}
+        for key, value in options.items():
+            if key not in valid:
+                raise ValueError(f"{where}: unknown option {key!r}; valid options are {sorted(valid)}")
+            want = type(getattr(defaults, key))
+            if key in ("base_url", "key_file"):
+                want = str
+            ok = isinstance(value, want) and not (isinstance(value, bool) and want is not bool)
+            if want is float and isinstance(value, int) and not isinstance(value, bool):
+                value, ok = float(value), True
+            if value is None and key in ("base_url", "key_file"):
+                ok = True
+            if not ok:
+                raise ValueError(f"{where}.{key}: expected {want.__name__}, received {value!r}")
+            kwargs[key] = value
+        opts = cls(**kwargs)
+        choices = {"tools": ("native", "text", "none"), "constrain": ("none", "grammar", "structured_outputs")}
+        for key, allowed in choices.items():
+            if getattr(opts, key) not in allowed:
+                raise ValueError(f"{where}.{key}: expected one of {list(allowed)}, received {getattr(opts, key)!r}")
+        for key in ("concurrency", "max_tokens"):
+            if getattr(opts, key) < 1:
+                raise ValueError(f"{where}.{key}: must be >= 1, received {getattr(opts, key)!r}")
+        for key in ("timeout_s", "retries", "max_tool_rounds", "backoff_s", "breaker_failures"):
+            if getattr(opts, key) < 0:
+                raise ValueError(f"{where}.{key}: must be >= 0, received {getattr(opts, key)!r}")
+        return opts
+
+
+def read_api_key(opts: LLMOptions) -> str | None:
+    """The API key from the environment variable ``opts.api_key_env``, else from ``opts.key_file``."""
+    key = os.environ.get(opts.api_key_env)
+    if key:
+        return key.strip()
+    if opts.key_file:
+        path = Path(opts.key_file).expanduser()
+        if not path.is_file():
+            raise ValueError(f"feedback.options.key_file: {str(path)!r} does not exist")
+        return path.read_text(encoding="utf-8").strip() or None
+    return None
+
+
+class TeacherError(Exception):
+    """A query failed (after retries); the message is safe to log (no headers, no key)."""
+
+
+@dataclass
+class _Breaker:
+    failures: int
+    cooldown_s: float
+    consecutive: int = 0
+    open_until: float = 0.0
+
+    def allow(self) -> bool:
+        return time.monotonic() >= self.open_until
+
+    def record(self, ok: bool) -> None:
+        if ok:
+            self.consecutive = 0
+            return
+        self.consecutive += 1
+        if self.failures and self.consecutive >= self.failures:
+            self.open_until = time.monotonic() + self.cooldown_s
+            self.consecutive = 0
+
+
+class LLMTeacher(FeedbackSource):
+    """A teacher that asks an OpenAI-compatible chat server.
+
+    Args:
+        task: the task (its prompts and objects).
+        options: validated :class:`LLMOptions`.
+        tools: tools the model may call, by name (``register_tools`` hook).
+        parse: ``parse(text) -> Verdict`` (the ``parse_verdict`` hook).
+        name: source name written to every verdict.
+        default_base_url: used when neither the options nor ``OPENAI_BASE_URL`` give one.
+    """
+
+    def __init__(
+        self,
+        task: TaskSpec,
+        options: LLMOptions,
+        tools: dict[str, ToolSpec],
+        parse: Callable[[str], Verdict],
+        name: str,
+        default_base_url: str,
+        prompts: dict[str, str] | None = None,
+    ) -> None:
+        try:
+            import httpx
+        except ImportError:
+            raise MissingExtra(name, "httpx", name.removeprefix("llm_")) from None
+        self._httpx = httpx
+        self.name = name
+        self.task = task
+        self.opts = options
+        self.tools = tools if options.tools != "none" else {}
+        self.parse = parse
+        self.prompts = dict(prompts or {})
+        self.base_url = (options.base_url or os.environ.get("OPENAI_BASE_URL") or default_base_url).rstrip("/")
+        key = read_api_key(options)
+        self._headers = {"Content-Type": "application/json"}
+        if key:
+            self._headers["Authorization"] = f"Bearer {key}"
+        self.system_prompt = self._system_prompt()
+        self._cache: dict[str, dict] = {}
+        self._breaker = _Breaker(options.breaker_failures, options.breaker_cooldown_s)
+        self._loop = asyncio.new_event_loop()
+        self._client: Any = None
+        self.counters = {"requests": 0, "retries": 0, "cache_hits": 0}
+
+    # -- prompts ---------------------------------------------------------------------------
+    def _system_prompt(self) -> str:
+        tools_text = ""
+        if self.opts.tools == "text" and self.tools:
+            calls = "; ".join(
+                f"{t.name}({', '.join(t.parameters.get('properties', {}))}): {t.description}"
+                for t in self.tools.values()
+            )
+            tools_text = (
+                f"Tools: {calls}. To use one, reply with only the call, e.g. distance(gripper, {self.task.reach}); "
+                "you will get its result. Then answer."
+            )
+        elif self.opts.tools == "native" and self.tools:
+            tools_text = "You may call the provided tools to measure the scene before you answer."
+        parts = []
+        for kind in ("observer", "evaluator"):
+            path = self.prompts.get(kind)
+            if path:
+                p = Path(path).expanduser()
+                if not p.is_file():
+                    raise ValueError(f"feedback.prompts.{kind}: file {str(p)!r} not found")
+                parts.append(self.task.fill_prompt(p.read_text(encoding="utf-8"), tools_text))
+            else:
+                parts.append(self.task.prompt(kind, tools_text))
+        return "\n\n".join(parts)
+
+    def messages(self, query: Query) -> list[dict[str, Any]]:
+        return [
+            {"role": "system", "content": self.system_prompt},
+            {"role": "user", "content": f"{query.scene_text}\nWas the latest motion a good move or a bad move?"},
+        ]
+
+    # -- transport hooks a backend may override ---------------------------------------------
+    def constrain_body(self) -> dict[str, Any]:
+        if self.opts.constrain == "grammar":
+            return {"grammar": GRAMMAR}
+        if self.opts.constrain == "structured_outputs":
+            return {"structured_outputs": {"choice": list(ANSWERS)}}
+        return {}
+
+    def tool_schemas(self) -> list[dict[str, Any]]:
+        return [
+            {"type": "function", "function": {"name": t.name, "description": t.description, "parameters": t.parameters}}
+            for t in self.tools.values()
+        ]
+
+    # -- the FeedbackSource API -------------------------------------------------------------
+    def judge(self, queries: list[Query]) -> list[Verdict]:
+        return self._loop.run_until_complete(self._judge_all(queries))
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._loop.run_until_complete(self._client.aclose())
+            self._client = None
+        if not self._loop.is_closed():
+            self._loop.close()
+
+    async def _judge_all(self, queries: list[Query]) -> list[Verdict]:
+        if self._client is None:
+            limits = self._httpx.Limits(
+                max_connections=self.opts.concurrency, max_keepalive_connections=self.opts.concurrency
+            )
+            self._client = self._httpx.AsyncClient(
+                base_url=self.base_url, headers=self._headers, limits=limits, timeout=self.opts.timeout_s
+            )
+        sem = asyncio.Semaphore(self.opts.concurrency)
+
+        async def one(q: Query) -> Verdict:
+            async with sem:
+                return await self._judge_one(q)
+
+        return list(await asyncio.gather(*(one(q) for q in queries)))
+
+    async def _judge_one(self, q: Query) -> Verdict:
+        t0 = time.perf_counter()
+        info: dict[str, Any] = {"prompt_tokens": 0, "completion_tokens": 0, "tool_calls": 0, "cache_hits": 0}
+        messages = self.messages(q)
+        text = ""
+        try:
+            rounds = self.opts.max_tool_rounds if self.tools else 0
+            for r in range(rounds + 1):
+                final = r == rounds
+                body: dict[str, Any] = {
+                    "model": self.opts.model,
+                    "messages": messages,
+                    "temperature": self.opts.temperature,
+                    "max_tokens": self.opts.max_tokens,
+                    **self.opts.extra_body,
+                }
+                if self.opts.tools == "native" and self.tools and not final:
+                    body["tools"] = self.tool_schemas()
+                if final or not self.tools:
+                    body.update(self.constrain_body())
+                data = await self._post(body, info)
+                message = self._message(data)
+                calls = message.get("tool_calls") or []
+                text = message.get("content") or ""
+                if calls and not final:
+                    messages = messages + [{"role": "assistant", "content": text, "tool_calls": calls}]
+                    for call in calls:
+                        messages.append(self._run_native_call(call, q.transition.after, info))
+                    continue
+                if self.opts.tools == "text" and not final:
+                    m = _TEXT_CALL.search(text)
+                    if m and m.group(1) in self.tools and self.parse(text).score == 0:
+                        result = self._run_text_call(m.group(1), m.group(2), q.transition.after, info)
+                        messages = messages + [
+                            {"role": "assistant", "content": text},
+                            {"role": "user", "content": f"{m.group(0)} = {result}\nNow answer: good move or bad move?"},
+                        ]
+                        continue
+                break
+        except TeacherError as exc:
+            info["llm_errors"] = 1
+            return Verdict(
+                0, text=text, source=self.name, latency_s=time.perf_counter() - t0, error=str(exc), info=info
+            )
+        verdict = self.parse(text)
+        if self.opts.constrain != "none" and text.strip().lower() not in ANSWERS:
+            info["unconstrained_replies"] = 1
+        info["cost_usd"] = (
+            info["prompt_tokens"] / 1000 * self.opts.price_prompt_per_1k
+            + info["completion_tokens"] / 1000 * self.opts.price_completion_per_1k
+        )
+        return Verdict(
+            verdict.score,
+            text=text,
+            source=self.name,
+            latency_s=time.perf_counter() - t0,
+            error=verdict.error,
+            info=info,
+        )
+
+    def _message(self, data: Any) -> dict[str, Any]:
+        try:
+            message = data["choices"][0]["message"]
+        except (KeyError, IndexError, TypeError):
+            raise TeacherError(f"{self.name}: response has no choices[0].message: {json.dumps(data)[:200]}") from None
+        if not isinstance(message, dict):
+            raise TeacherError(f"{self.name}: choices[0].message is not an object")
+        return message
+
+    def _run_native_call(self, call: dict[str, Any], scene: SceneState, info: dict[str, Any]) -> dict[str, Any]:
+        info["tool_calls"] += 1
+        fn = call.get("function") or {}
+        name = fn.get("name", "")
+        try:
+            args = json.loads(fn.get("arguments") or "{}")
+            if not isinstance(args, dict):
+                raise ValueError
+        except ValueError:
+            result = f"error: arguments must be a JSON object; received {fn.get('arguments')!r}"
+        else:
+            result = self._call_tool(name, args, scene)
+        return {"role": "tool", "tool_call_id": call.get("id", ""), "content": result}
+
+    def _run_text_call(self, name: str, raw_args: str, scene: SceneState, info: dict[str, Any]) -> str:
+        info["tool_calls"] += 1
+        values = [a.strip().strip("'\"") for a in raw_args.split(",") if a.strip()]
+        params = list(self.tools[name].parameters.get("properties", {}))
+        if len(values) != len(params):
+            return f"error: {name} takes {len(params)} arguments ({', '.join(params)}); received {len(values)}"
+        return self._call_tool(name, dict(zip(params, values)), scene)
+
+    def _call_tool(self, name: str, args: dict[str, Any], scene: SceneState) -> str:
+        tool = self.tools.get(name)
+        if tool is None:
+            return f"error: unknown tool {name!r}; available tools are {sorted(self.tools)}"
+        return tool.call(scene, args)
+
+    async def _post(self, body: dict[str, Any], info: dict[str, Any]) -> Any:
+        key = None
+        if self.opts.cache and self.opts.temperature == 0:
+            key = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+            if key in self._cache:
+                info["cache_hits"] += 1
+                self.counters["cache_hits"] += 1
+                return self._cache[key]
+        if not self._breaker.allow():
+            raise TeacherError(f"{self.name}: circuit open after repeated failures; retrying later")
+        httpx = self._httpx
+        last = ""
+        for attempt in range(self.opts.retries + 1):
+            wait = min(self.opts.max_backoff_s, self.opts.backoff_s * 2**attempt) * (0.5 + random.random() / 2)
+            try:
+                self.counters["requests"] += 1
+                resp = await self._client.post("/chat/completions", json=body)
+            except httpx.TimeoutException:
+                last = f"timed out after {self.opts.timeout_s} s"
+            except httpx.TransportError as exc:
+                last = f"connection failed ({type(exc).__name__})"
+            else:
+                if resp.status_code == 200:
+                    try:
+                        data = resp.json()
+                    except ValueError:
+                        self._breaker.record(False)
+                        raise TeacherError(f"{self.name}: malformed JSON from server: {resp.text[:120]!r}") from None
+                    usage = data.get("usage") or {} if isinstance(data, dict) else {}
+                    info["prompt_tokens"] += int(usage.get("prompt_tokens") or 0)
+                    info["completion_tokens"] += int(usage.get("completion_tokens") or 0)
+                    self._breaker.record(True)
+                    if key is not None:
+                        self._cache[key] = data
+                    return data
+                last = f"HTTP {resp.status_code}: {resp.text[:120]!r}"
+                if resp.status_code != 429 and resp.status_code < 500:
+                    break
+                retry_after = resp.headers.get("retry-after")
+                if retry_after:
+                    try:
+                        wait = min(self.opts.max_backoff_s, float(retry_after))
+                    except ValueError:
+                        pass
+            if attempt < self.opts.retries:
+                self.counters["retries"] += 1
+                await asyncio.sleep(wait)
+        self._breaker.record(False)
+        raise TeacherError(f"{self.name}: {last}")
+
+    def stats(self) -> dict[str, Any]:
+        return dict(self.counters)
+
+
+def make_llm_teacher(
+    cls: type[LLMTeacher],
+    name: str,
+    default_base_url: str,
+    task: TaskSpec,
+    options: dict[str, Any],
+    ctx: Any,
+    **overrides: Any,
+) -> LLMTeacher:
+    """Build an :class:`LLMTeacher` (or subclass) from a source factory's arguments."""
+    from lafite_core.verdicts import parse_verdict
+
+    opts = LLMOptions.from_dict("feedback.options", {**overrides, **options})
+    return cls(
+        task,
+        opts,
+        dict(getattr(ctx, "tools", {}) or {}),
+        getattr(ctx, "parse_verdict", None) or parse_verdict,
+        name,
+        default_base_url,
+        getattr(ctx, "prompts", None),
+    )

@@ -1,0 +1,95 @@
+"""A loopback OpenAI Chat Completions server whose behaviour each test scripts.
+
+It really speaks HTTP and the protocol; ``behaviours`` is a queue of what to do with the next
+requests (the ``default`` applies when it is empty):
+
+- ``("reply", text)``: a normal completion with usage counts
+- ``("status", code, headers)``: an error status (e.g. 500, or 429 with Retry-After)
+- ``("hang", seconds)``: sleep before replying (past the client's timeout)
+- ``("malformed",)``: HTTP 200 with a body that is not JSON
+- ``("empty",)``: HTTP 200 with ``"choices": []``
+- ``("tool", name, arguments_json)``: a native tool call
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+
+class FakeOpenAI:
+    def __init__(self, default: tuple = ("reply", "good move"), port: int = 0) -> None:
+        self.default = default
+        self.behaviours: deque[tuple] = deque()
+        self.requests: list[dict[str, Any]] = []
+        self.headers: list[dict[str, str]] = []
+        self.lock = threading.Lock()
+        outer = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args: Any) -> None:
+                pass
+
+            def do_POST(self) -> None:
+                length = int(self.headers.get("content-length", 0))
+                body = json.loads(self.rfile.read(length) or b"{}")
+                with outer.lock:
+                    outer.requests.append(body)
+                    outer.headers.append(dict(self.headers))
+                    b = outer.behaviours.popleft() if outer.behaviours else outer.default
+                kind = b[0]
+                if kind == "hang":
+                    time.sleep(b[1])
+                    b = ("reply", "good move")
+                    kind = "reply"
+                if kind == "status":
+                    self.send_response(b[1])
+                    for k, v in (b[2] if len(b) > 2 else {}).items():
+                        self.send_header(k, v)
+                    self.end_headers()
+                    self.wfile.write(b'{"error": {"message": "scripted failure"}}')
+                    return
+                if kind == "malformed":
+                    return self._send(200, b"{not json")
+                if kind == "empty":
+                    return self._send(200, json.dumps({"choices": []}).encode())
+                if kind == "tool":
+                    message = {
+                        "role": "assistant",
+                        "content": None,
+                        "tool_calls": [
+                            {"id": "call_1", "type": "function", "function": {"name": b[1], "arguments": b[2]}}
+                        ],
+                    }
+                else:
+                    message = {"role": "assistant", "content": b[1]}
+                data = {
+                    "id": "x",
+                    "object": "chat.completion",
+                    "model": body.get("model"),
+                    "choices": [{"index": 0, "message": message, "finish_reason": "stop"}],
+                    "usage": {"prompt_tokens": 100, "completion_tokens": 2, "total_tokens": 102},
+                }
+                self._send(200, json.dumps(data).encode())
+
+            def _send(self, code: int, payload: bytes) -> None:
+                self.send_response(code)
+                self.send_header("content-type", "application/json")
+                self.send_header("content-length", str(len(payload)))
+                self.end_headers()
+                self.wfile.write(payload)
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
+        self.server.daemon_threads = True
+        self.port = self.server.server_address[1]
+        self.base_url = f"http://127.0.0.1:{self.port}/v1"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
