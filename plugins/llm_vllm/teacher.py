@@ -107,5 +107,6 @@ def make_source(task: Any, options: dict[str, Any], ctx: Any = None) -> VLLMTeac
     teacher = make_llm_teacher(
         VLLMTeacher, "llm_vllm", DEFAULT_BASE_URL, task, options, ctx, constrain="structured_outputs"
     )
+    assert isinstance(teacher, VLLMTeacher)
     teacher.server = server
-    return teacher  # type: ignore[return-value]
+    return teacher
