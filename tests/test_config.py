@@ -89,3 +89,15 @@ def test_cli_reports_one_line_without_traceback(override, message, tmp_path):
     assert message in proc.stderr
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+@pytest.mark.parametrize("name", ["lift_oracle", "lift_baseline", "lift_openai", "lift_vllm"])
+def test_shipped_configs_validate(name):
+    from conftest import REPO
+
+    from lafite_core.training import resolve
+
+    cfg = load_config(REPO / "configs" / f"{name}.yaml")
+    setup = resolve(cfg)
+    assert setup.task.name == "lift" and cfg.feedback.schedule == {"name": "every_k", "k": 4}
+    assert cfg.env.horizon == 100 and cfg.env.success_reward == 100.0 and cfg.train.total_steps == 200_000
