@@ -1,4 +1,4 @@
-"""The core's own hook implementations: tasks, the distance tool, every_k, default describer and parser."""
+"""The core's own hook implementations: tasks, replay, the distance tool, every_k, default describer and parser."""
 
 from __future__ import annotations
 
@@ -11,6 +11,13 @@ def register_tasks(register):
 
     for task in BUILTIN_TASKS.values():
         register(task)
+
+
+@hookimpl
+def register_feedback_sources(register):
+    from lafite_core.replay import make_replay
+
+    register("replay", make_replay)
 
 
 @hookimpl

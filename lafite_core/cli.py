@@ -25,7 +25,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     if (out / "metrics.csv").exists():
         raise ConfigError(f"--out {out}: already holds a run (metrics.csv); choose another directory")
     result = train(cfg, out, progress=not args.no_progress)
-    if "success_rate" in result:
+    if "stopped" in result:
+        last = result["final_metrics"].get("iteration", "none")
+        print(
+            f"lafite: stopped ({result['stopped']}) after iteration {last}; checkpoint and logs in {out}",
+            file=sys.stderr,
+        )
+    elif "success_rate" in result:
         print(
             f"lafite: eval success {result['success_rate']:.1%} over {result['episodes']} episodes, "
             f"mean length {result['mean_episode_length']:.1f}; results in {out}",

@@ -20,7 +20,7 @@ import json
 import logging
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -28,7 +28,7 @@ from typing import IO, Any
 import numpy as np
 
 from lafite_core.schedulers import ScheduleContext, Scheduler
-from lafite_core.sources import FeedbackSource
+from lafite_core.sources import FeedbackSource, StopTraining
 from lafite_core.tasks import TaskSpec
 from lafite_core.values import Query, SceneState, Transition, Verdict
 
@@ -179,6 +179,7 @@ class FeedbackLoop:
         return combine_rewards(env_rewards, scores, self.weight)
 
     def _ask(self, step: int, idx: list[int], scenes: list[SceneState]) -> list[int]:
+        verdicts: Sequence[Verdict | None]
         queries = []
         for i in idx:
             before = self.anchors[i] or scenes[i]
@@ -191,6 +192,8 @@ class FeedbackLoop:
             verdicts = self.source.judge(queries)
             if len(verdicts) != len(queries):
                 raise RuntimeError(f"{self.source.name} returned {len(verdicts)} verdicts for {len(queries)} queries")
+        except StopTraining:
+            raise
         except Exception as exc:  # a failing teacher never stops training
             log.warning("teacher %s failed: %s", self.source.name, exc)
             err = f"{type(exc).__name__}: {exc}"
@@ -198,6 +201,9 @@ class FeedbackLoop:
         elapsed = time.perf_counter() - t0
         records, out = [], []
         for q, v in zip(queries, verdicts):
+            if v is None:  # not asked (e.g. a person is shown one env per step)
+                out.append(0)
+                continue
             self._count(v, elapsed / len(queries))
             if v.score != 0 or self.reference == "since_last_query":
                 self.anchors[q.env_index] = q.transition.after

@@ -35,6 +35,10 @@ class MissingExtra(ImportError):
         super().__init__(f'{plugin} needs {package}: pip install "lafite[{extra}]"')
 
 
+class StopTraining(Exception):
+    """Raised by a source to end training cleanly (checkpoint, flushed logs), e.g. a person pressing quit."""
+
+
 class FeedbackSource(ABC):
     """A teacher. Subclasses implement :meth:`judge`; ``name`` is recorded with every verdict.
 

@@ -27,7 +27,7 @@ import numpy as np
 from lafite_core.config import Config, ConfigError, dump_config, load_config, write_atomic
 from lafite_core.feedback import FeedbackLog, FeedbackLoop
 from lafite_core.plugins import Registry, collect_registry, make_plugin_manager
-from lafite_core.sources import FeedbackSource, SourceContext
+from lafite_core.sources import FeedbackSource, SourceContext, StopTraining
 from lafite_core.tasks import TaskSpec
 
 METRICS_FIELDS = [
@@ -228,76 +228,83 @@ def train(
         obs = env.get_observations().to(runner.device)
         alg.train_mode()
         t_start = time.perf_counter()
-        for it in range(iterations):
-            t0 = time.perf_counter()
-            with torch.inference_mode():
-                for _ in range(rcfg["num_steps_per_env"]):
-                    actions = alg.act(obs)
-                    obs, rewards, dones, extras = env.step(actions.to(env.device))
-                    obs, rewards, dones = obs.to(runner.device), rewards.to(runner.device), dones.to(runner.device)
-                    alg.process_env_step(obs, rewards, dones, extras)
-                    runner.logger.process_env_step(rewards, dones, extras, None)
-                collect = time.perf_counter() - t0
-                t1 = time.perf_counter()
-                alg.compute_returns(obs)
-            loss = alg.update()
-            learn = time.perf_counter() - t1
-            runner.current_learning_iteration = it
-            with contextlib.redirect_stdout(rsl_log):
-                runner.logger.log(
-                    it=it,
-                    start_it=0,
-                    total_it=iterations,
-                    collect_time=collect,
-                    learn_time=learn,
-                    loss_dict=loss,
-                    learning_rate=alg.learning_rate,
-                    action_std=alg.get_policy().output_std,
-                    rnd_weight=None,
-                )
-            eps = env.pop_episodes()
-            fb = loop.pop_stats()
-            row = {
-                "iteration": it,
-                "env_steps": (it + 1) * steps_per_iter,
-                "episodes": len(eps.success),
-                "success_rate": _mean([float(s) for s in eps.success]),
-                "mean_env_return": _mean(eps.env_return),
-                "mean_episode_length": _mean([float(x) for x in eps.length]),
-                "mean_feedback": _mean(eps.feedback),
-                "queries": fb.queries,
-                "good": fb.good,
-                "bad": fb.bad,
-                "neutral": fb.neutral,
-                "teacher_errors": fb.errors,
-                "llm_errors": int(fb.extra.get("llm_errors", 0)),
-                "prompt_tokens": int(fb.extra.get("prompt_tokens", 0)),
-                "completion_tokens": int(fb.extra.get("completion_tokens", 0)),
-                "tool_calls": int(fb.extra.get("tool_calls", 0)),
-                "cost_usd": round(fb.extra.get("cost_usd", 0.0), 6),
-                "mean_latency_s": fb.latency_sum / fb.queries if fb.queries else "",
-                "steps_per_s": steps_per_iter / (collect + learn),
-                "wall_s": time.perf_counter() - t_start,
-                "learning_rate": alg.learning_rate,
-                "action_std": float(alg.get_policy().output_std.detach().mean()),
-                "value_loss": loss.get("value", loss.get("value_function", "")),
-                "surrogate_loss": loss.get("surrogate", ""),
-            }
-            writer.writerow(row)
-            metrics_fh.flush()
-            if runner.logger.writer is not None:
-                for key in ("success_rate", "mean_env_return", "mean_feedback", "queries", "teacher_errors"):
-                    if row[key] != "":
-                        runner.logger.writer.add_scalar(f"Lafite/{key}", row[key], it)
-            last_row = row
-            if (it + 1) % rcfg["save_interval"] == 0 or it == iterations - 1:
-                runner.save(str(out / f"model_{it}.pt"))
-            if bar is not None:
-                bar.update(steps_per_iter)
-                sr = row["success_rate"]
-                bar.set_postfix(
-                    success=f"{sr:.0%}" if sr != "" else "-", sps=f"{row['steps_per_s']:.0f}", queries=fb.queries
-                )
+
+        stopped: str | None = None
+        try:
+            for it in range(iterations):
+                t0 = time.perf_counter()
+                with torch.inference_mode():
+                    for _ in range(rcfg["num_steps_per_env"]):
+                        actions = alg.act(obs)
+                        obs, rewards, dones, extras = env.step(actions.to(env.device))
+                        obs, rewards, dones = obs.to(runner.device), rewards.to(runner.device), dones.to(runner.device)
+                        alg.process_env_step(obs, rewards, dones, extras)
+                        runner.logger.process_env_step(rewards, dones, extras, None)
+                    collect = time.perf_counter() - t0
+                    t1 = time.perf_counter()
+                    alg.compute_returns(obs)
+                loss = alg.update()
+                learn = time.perf_counter() - t1
+                runner.current_learning_iteration = it
+                with contextlib.redirect_stdout(rsl_log):
+                    runner.logger.log(
+                        it=it,
+                        start_it=0,
+                        total_it=iterations,
+                        collect_time=collect,
+                        learn_time=learn,
+                        loss_dict=loss,
+                        learning_rate=alg.learning_rate,
+                        action_std=alg.get_policy().output_std,
+                        rnd_weight=None,
+                    )
+                eps = env.pop_episodes()
+                fb = loop.pop_stats()
+                row = {
+                    "iteration": it,
+                    "env_steps": (it + 1) * steps_per_iter,
+                    "episodes": len(eps.success),
+                    "success_rate": _mean([float(s) for s in eps.success]),
+                    "mean_env_return": _mean(eps.env_return),
+                    "mean_episode_length": _mean([float(x) for x in eps.length]),
+                    "mean_feedback": _mean(eps.feedback),
+                    "queries": fb.queries,
+                    "good": fb.good,
+                    "bad": fb.bad,
+                    "neutral": fb.neutral,
+                    "teacher_errors": fb.errors,
+                    "llm_errors": int(fb.extra.get("llm_errors", 0)),
+                    "prompt_tokens": int(fb.extra.get("prompt_tokens", 0)),
+                    "completion_tokens": int(fb.extra.get("completion_tokens", 0)),
+                    "tool_calls": int(fb.extra.get("tool_calls", 0)),
+                    "cost_usd": round(fb.extra.get("cost_usd", 0.0), 6),
+                    "mean_latency_s": fb.latency_sum / fb.queries if fb.queries else "",
+                    "steps_per_s": steps_per_iter / (collect + learn),
+                    "wall_s": time.perf_counter() - t_start,
+                    "learning_rate": alg.learning_rate,
+                    "action_std": float(alg.get_policy().output_std.detach().mean()),
+                    "value_loss": loss.get("value", loss.get("value_function", "")),
+                    "surrogate_loss": loss.get("surrogate", ""),
+                }
+                writer.writerow(row)
+                metrics_fh.flush()
+                if runner.logger.writer is not None:
+                    for key in ("success_rate", "mean_env_return", "mean_feedback", "queries", "teacher_errors"):
+                        if row[key] != "":
+                            runner.logger.writer.add_scalar(f"Lafite/{key}", row[key], it)
+                last_row = row
+                if (it + 1) % rcfg["save_interval"] == 0 or it == iterations - 1:
+                    runner.save(str(out / f"model_{it}.pt"))
+                if bar is not None:
+                    bar.update(steps_per_iter)
+                    sr = row["success_rate"]
+                    bar.set_postfix(
+                        success=f"{sr:.0%}" if sr != "" else "-", sps=f"{row['steps_per_s']:.0f}", queries=fb.queries
+                    )
+        except StopTraining as exc:
+            # the rollout in progress is dropped; the policy is the one after the last full update
+            stopped = str(exc)
+            runner.save(str(out / f"model_{int(last_row['iteration']) if last_row else 0}.pt"))
         if runner.logger.writer is not None:
             runner.logger.writer.flush()
             runner.logger.stop_logging_writer()
@@ -312,7 +319,9 @@ def train(
             source.close()
 
     result: dict[str, Any] = {"final_metrics": last_row}
-    if evaluate_after:
+    if stopped is not None:
+        result["stopped"] = stopped
+    elif evaluate_after:
         policy = runner.get_inference_policy(device=cfg.train.device)
         ev = evaluate(policy, kwargs, cfg.eval.episodes, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
         result = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}

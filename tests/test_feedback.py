@@ -3,13 +3,13 @@
 import json
 
 import numpy as np
-from lafite_rule_oracle import RuleOracle
 
 from lafite_core import FeedbackSource, SceneState, Verdict
 from lafite_core.describe import describe_transition
 from lafite_core.feedback import FeedbackLog, FeedbackLoop, combine_rewards, read_jsonl
 from lafite_core.schedulers import EveryK
 from lafite_core.tasks import BUILTIN_TASKS
+from lafite_rule_oracle import RuleOracle
 
 LIFT = BUILTIN_TASKS["lift"]
 

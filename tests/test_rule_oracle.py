@@ -2,11 +2,11 @@
 
 import pytest
 from conftest import run_policy
-from lafite_rule_oracle import RuleOracle, Thresholds, judge_transition
 from scripted import Farmer, LiftSolver, approach, retreat
 
 from lafite_core.tasks import BUILTIN_TASKS
 from lafite_core.values import SceneState, Transition
+from lafite_rule_oracle import RuleOracle, Thresholds, judge_transition
 
 TASKS = sorted(BUILTIN_TASKS)
 

@@ -1,8 +1,7 @@
 """rule_oracle: a scripted teacher that judges transitions from privileged state, by task phase."""
 
-from lafite_rule_oracle.oracle import RuleOracle, Thresholds, judge_transition
-
 from lafite_core.hookspecs import hookimpl
+from lafite_rule_oracle.oracle import RuleOracle, Thresholds, judge_transition
 
 __all__ = ["RuleOracle", "Thresholds", "judge_transition"]
 

@@ -1,0 +1,22 @@
+# PPO on Panda Lift with you at the keyboard as teacher: the same task, envs, schedule, scene text and logging as the LLM and oracle configs.
+# Keys: g good, b bad, space skip, p pause, q quit (checkpoint, then stop). One env (env 0) is shown per step.
+task: lift
+env:
+  num_envs: 16
+  workers: 2
+  success_reward: 100.0
+  horizon: 100
+feedback:
+  source: keyboard_human
+  weight: 1.0
+  reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (DESIGN.md §6)
+  schedule: {name: every_k, k: 4}
+  options: {timeout_s: 30.0, envs: [0], max_per_step: 1, keys: {good: g, bad: b, skip: " "}}
+train:
+  total_steps: 20000
+  seed: 0
+  rsl_rl:
+    num_steps_per_env: 32
+    save_interval: 50
+eval:
+  episodes: 100

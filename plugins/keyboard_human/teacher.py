@@ -1,0 +1,166 @@
+"""The keyboard teacher: one key per query (good / bad / skip), pause, quit, timeout."""
+
+from __future__ import annotations
+
+import os
+import select
+import sys
+import termios
+import time
+import tty
+from typing import IO, Any
+
+from lafite_core.sources import FeedbackSource, StopTraining, check_options
+from lafite_core.tasks import TaskSpec
+from lafite_core.values import Query, Verdict
+
+DEFAULT_KEYS = {"good": "g", "bad": "b", "skip": " ", "pause": "p", "quit": "q"}
+
+
+class KeyboardTeacher(FeedbackSource):
+    """Asks a person about ``max_per_step`` of the scheduled queries of each step.
+
+    Queries about other envs are not asked (the feedback loop treats them as not queried).
+
+    Args:
+        task: the task being trained.
+        keys: key map for ``good``, ``bad``, ``skip``, ``pause``, ``quit`` (one character each).
+        timeout_s: seconds to wait for a key; then the query is neutral (0 waits forever).
+        envs: which env indices may be asked about (default: only env 0).
+        max_per_step: at most this many questions per step.
+    """
+
+    name = "keyboard_human"
+
+    def __init__(
+        self,
+        task: TaskSpec,
+        keys: dict[str, str] | None = None,
+        timeout_s: float = 30.0,
+        envs: list[int] | None = None,
+        max_per_step: int = 1,
+        stdin: IO[str] | None = None,
+        out: IO[str] | None = None,
+    ) -> None:
+        self.task = task
+        self.keys = {**DEFAULT_KEYS, **(keys or {})}
+        for action, key in self.keys.items():
+            if action not in DEFAULT_KEYS:
+                raise ValueError(f"feedback.options.keys: unknown action {action!r}; valid are {sorted(DEFAULT_KEYS)}")
+            if not isinstance(key, str) or len(key) != 1:
+                raise ValueError(f"feedback.options.keys.{action}: expected one character, received {key!r}")
+        if len(set(self.keys.values())) != len(self.keys):
+            raise ValueError(f"feedback.options.keys: two actions share a key: {self.keys}")
+        if timeout_s < 0:
+            raise ValueError(f"feedback.options.timeout_s: must be >= 0, received {timeout_s!r}")
+        if max_per_step < 1:
+            raise ValueError(f"feedback.options.max_per_step: must be >= 1, received {max_per_step!r}")
+        self.timeout_s = float(timeout_s)
+        self.envs = set(envs if envs is not None else [0])
+        self.max_per_step = int(max_per_step)
+        self.stdin = stdin or sys.stdin
+        self.out = out or sys.stderr
+        try:
+            fd = self.stdin.fileno()
+        except (AttributeError, ValueError, OSError):
+            fd = -1
+        if fd < 0 or not os.isatty(fd):
+            raise ValueError(
+                "feedback.source: keyboard_human needs an interactive terminal on stdin (none here: stdin is "
+                "not a TTY, e.g. in CI); run `lafite train` from a terminal, or replay a recorded session "
+                "with feedback.source=replay"
+            )
+        self.fd = fd
+        self.tally = {"good": 0, "bad": 0, "skip": 0, "timeout": 0}
+        by_key = {v: k for k, v in self.keys.items()}
+        self._by_key = by_key
+
+    def _say(self, text: str) -> None:
+        self.out.write(text + "\n")
+        self.out.flush()
+
+    def _read_key(self, timeout: float | None) -> str | None:
+        old = termios.tcgetattr(self.fd)
+        try:
+            tty.setcbreak(self.fd)
+            ready, _, _ = select.select([self.fd], [], [], timeout)
+            if not ready:
+                return None
+            ch = os.read(self.fd, 1)
+            if not ch:
+                raise StopTraining("keyboard_human: the terminal closed")
+            return ch.decode(errors="replace")
+        finally:
+            termios.tcsetattr(self.fd, termios.TCSADRAIN, old)
+
+    def judge(self, queries: list[Query]) -> list[Verdict | None]:  # type: ignore[override]
+        out: list[Verdict | None] = [None] * len(queries)
+        asked = [i for i, q in enumerate(queries) if q.env_index in self.envs][: self.max_per_step]
+        for i in asked:
+            out[i] = self._ask(queries[i])
+        return out
+
+    def _ask(self, q: Query) -> Verdict:
+        k = self.keys
+        label = {k["good"]: "good", k["bad"]: "bad", k["skip"]: "skip"}
+        t = self.tally
+        self._say(
+            f"\n--- {self.task.name} | step {q.step} | env {q.env_index} | "
+            f"so far: {t['good']} good, {t['bad']} bad, {t['skip']} skipped, {t['timeout']} timed out ---\n"
+            f"{q.scene_text}\n"
+            f"[{k['good']}] good move  [{k['bad']}] bad move  [{_show(k['skip'])}] skip  "
+            f"[{k['pause']}] pause  [{k['quit']}] quit"
+            + (f"  (neutral after {self.timeout_s:g} s)" if self.timeout_s else "")
+        )
+        t0 = time.perf_counter()
+        paused = 0.0
+        while True:
+            remaining = None
+            if self.timeout_s:
+                remaining = self.timeout_s - (time.perf_counter() - t0 - paused)
+                if remaining <= 0:
+                    break
+            key = self._read_key(remaining)
+            if key is None:
+                break
+            if key in label:
+                action = label[key]
+                reaction = time.perf_counter() - t0 - paused
+                self.tally[action] += 1
+                score = {"good": 1, "bad": -1, "skip": 0}[action]
+                text = {"good": "good move", "bad": "bad move", "skip": "skip"}[action]
+                self._say(f"-> {text}")
+                return Verdict(
+                    score,
+                    text=text,
+                    source=self.name,
+                    latency_s=reaction,
+                    info={"reaction_s": round(reaction, 3), "key": key},
+                )
+            if key == k["quit"]:
+                self._say("-> quit: saving a checkpoint and stopping")
+                raise StopTraining("keyboard_human: the teacher pressed quit")
+            if key == k["pause"]:
+                p0 = time.perf_counter()
+                self._say(f"paused; press [{k['pause']}] to resume")
+                while self._read_key(None) != k["pause"]:
+                    pass
+                paused += time.perf_counter() - p0
+                self._say("resumed")
+                continue
+            self._say(
+                f"key {key!r} ignored; use [{k['good']}] good, [{k['bad']}] bad, [{_show(k['skip'])}] skip, "
+                f"[{k['pause']}] pause, [{k['quit']}] quit"
+            )
+        self.tally["timeout"] += 1
+        self._say(f"-> no answer in {self.timeout_s:g} s: neutral")
+        return Verdict(0, text="", source=self.name, latency_s=self.timeout_s, info={"timeout": 1})
+
+
+def _show(key: str) -> str:
+    return "space" if key == " " else key
+
+
+def make_source(task: TaskSpec, options: dict[str, Any], ctx: Any = None) -> KeyboardTeacher:
+    check_options("feedback.options", options, {"keys": dict, "timeout_s": float, "envs": list, "max_per_step": int})
+    return KeyboardTeacher(task, **options)

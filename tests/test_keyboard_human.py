@@ -1,0 +1,167 @@
+"""The keyboard teacher driven through a real pseudo-terminal, and replay of recorded sessions."""
+
+import csv
+import json
+import os
+import pty
+import select
+import subprocess
+import sys
+import time
+
+from lafite_core.feedback import read_jsonl
+
+HUMAN = [
+    "feedback.source=keyboard_human",
+    "feedback.options={timeout_s: 1.5, envs: [0], max_per_step: 1}",
+    "env.num_envs=2",
+    "env.workers=1",
+    "env.horizon=20",
+    "train.total_steps=100000",
+    "train.rsl_rl.num_steps_per_env=8",
+    "eval.episodes=1",
+]
+PROMPT = b"[g] good move"
+
+
+def sets(overrides):
+    return sum((["--set", s] for s in overrides), [])
+
+
+def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_path):
+    out = tmp_path / "human"
+    args = [
+        sys.executable,
+        "-m",
+        "lafite_core.cli",
+        "train",
+        "configs/lift_human.yaml",
+        *sets(HUMAN),
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: lafite with the pty as its terminal
+        os.execvp(args[0], args)
+    # what the person types at each prompt; None: type nothing (the prompt times out)
+    script = [b"xg", b"b", b" ", None, b"q"]
+    buf, prompts, deadline = b"", 0, time.time() + 240
+    while time.time() < deadline:
+        ready, _, _ = select.select([fd], [], [], 0.2)
+        if ready:
+            try:
+                chunk = os.read(fd, 4096)
+            except OSError:
+                break
+            if not chunk:
+                break
+            buf += chunk
+        while prompts < len(script) and buf.count(PROMPT) > prompts:
+            keys = script[prompts]
+            prompts += 1
+            if keys:
+                time.sleep(0.2)
+                for k in keys:
+                    os.write(fd, bytes([k]))
+                    time.sleep(0.1)
+    _, status = os.waitpid(pid, 0)
+    text = buf.decode(errors="replace")
+    assert os.WEXITSTATUS(status) == 0, text[-2000:]
+    assert "key 'x' ignored" in text
+    assert "no answer in 1.5 s: neutral" in text
+    assert "stopped (keyboard_human: the teacher pressed quit)" in text
+
+    rows = read_jsonl(out / "feedback.jsonl")
+    assert [r["score"] for r in rows] == [1, -1, 0, 0]
+    assert [r["info"].get("key") for r in rows] == ["g", "b", " ", None]
+    assert rows[3]["info"]["timeout"] == 1
+    assert all(r["source"] == "keyboard_human" and r["env"] == 0 for r in rows)
+    assert rows[0]["info"]["reaction_s"] > 0
+    assert rows[0]["scene_text"] in text.replace("\r", "")  # the person saw exactly the logged scene text
+    metrics = list(csv.DictReader(open(out / "metrics.csv")))
+    assert [int(m["iteration"]) for m in metrics] == [0, 1]
+    assert sum(int(m["queries"]) for m in metrics) == 4
+    assert (out / "model_1.pt").exists()
+    assert not (out / "eval.json").exists()
+
+
+def test_without_a_terminal_it_fails_at_start():
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", "train", "configs/lift_human.yaml", "--out", "/tmp/never"],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "keyboard_human needs an interactive terminal" in proc.stderr and "Traceback" not in proc.stderr
+
+
+TINY = [
+    "env.num_envs=4",
+    "env.workers=2",
+    "env.horizon=20",
+    "train.total_steps=128",
+    "train.rsl_rl.num_steps_per_env=16",
+    "eval.episodes=2",
+]
+COMPARED = [
+    "success_rate",
+    "mean_env_return",
+    "mean_episode_length",
+    "mean_feedback",
+    "queries",
+    "good",
+    "bad",
+    "neutral",
+]
+
+
+def lafite(*args):
+    proc = subprocess.run([sys.executable, "-m", "lafite_core.cli", *args], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc
+
+
+def test_replay_reproduces_verdicts_and_metrics(tmp_path):
+    rec, rep, other = tmp_path / "recorded", tmp_path / "replayed", tmp_path / "other_seed"
+    lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--no-progress", "--out", str(rec))
+    lafite(
+        "train",
+        "configs/lift_oracle.yaml",
+        *sets(TINY),
+        "--set",
+        "feedback.source=replay",
+        "--set",
+        f"feedback.options={{path: {rec}}}",
+        "--no-progress",
+        "--out",
+        str(rep),
+    )
+    a, b = read_jsonl(rec / "feedback.jsonl"), read_jsonl(rep / "feedback.jsonl")
+    assert [(r["env"], r["step"], r["score"]) for r in a] == [(r["env"], r["step"], r["score"]) for r in b]
+    assert {r["source"] for r in b} == {"replay:rule_oracle"}
+    ma, mb = list(csv.DictReader(open(rec / "metrics.csv"))), list(csv.DictReader(open(rep / "metrics.csv")))
+    assert [[r[k] for k in COMPARED] for r in ma] == [[r[k] for k in COMPARED] for r in mb]
+    assert (
+        json.loads((rec / "eval.json").read_text())["per_episode"]
+        == json.loads((rep / "eval.json").read_text())["per_episode"]
+    )
+    # a rerun that diverges (another seed and more steps) says how many queries missed
+    proc = lafite(
+        "train",
+        "configs/lift_oracle.yaml",
+        *sets(TINY),
+        "--set",
+        "train.total_steps=192",
+        "--set",
+        "feedback.source=replay",
+        "--set",
+        f"feedback.options={{path: {rec}}}",
+        "--no-progress",
+        "--out",
+        str(other),
+    )
+    assert "queries had no recorded verdict" in proc.stderr
+    assert "replay: 16 of 48 queries had no recorded verdict" in proc.stderr
