@@ -89,6 +89,17 @@ def cmd_plugins(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_new_plugin(args: argparse.Namespace) -> int:
+    from lafite_core.scaffold import new_plugin
+
+    try:
+        root = new_plugin(args.name, args.kind, args.dir)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    print(f"lafite: wrote {root}; next: pip install -e {root} && lafite plugins")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lafite", description="Teach RL robots with LLM, human or scripted feedback.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -104,6 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=int, help="episodes (default: the run's eval.episodes)")
     p.set_defaults(func=cmd_eval)
+    p = sub.add_parser("new-plugin", help="write a ready-to-install plugin package")
+    p.add_argument("name", help="plugin name, e.g. my_teacher")
+    p.add_argument("--kind", default="source", choices=["source", "scheduler", "tool", "describer", "parser"])
+    p.add_argument("--dir", default=".", help="folder to write it in (default: here)")
+    p.set_defaults(func=cmd_new_plugin)
     p = sub.add_parser("plugins", help="list plugins, their status and what they register")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plugins)

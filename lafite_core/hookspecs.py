@@ -13,7 +13,7 @@ hookimpl = HookimplMarker("lafite")
 
 @hookspec
 def register_feedback_sources(register):
-    """Register teacher factories: ``register(name, factory)``; ``factory(task, options) -> FeedbackSource``."""
+    """Register teachers: ``register(name, factory)``; ``factory(task, options, ctx) -> FeedbackSource``."""
 
 
 @hookspec

@@ -19,12 +19,14 @@ class SourceContext:
         parse_verdict: the ``parse_verdict`` hook as a function of the reply text.
         prompts: ``feedback.prompts`` (``{observer: path, evaluator: path}``), possibly empty.
         run_dir: the run directory, when there is one.
+        sources: every registered source factory by name (to build sources out of sources).
     """
 
     tools: dict[str, Any] = field(default_factory=dict)
     parse_verdict: Callable[[str], Verdict] | None = None
     prompts: dict[str, str] = field(default_factory=dict)
     run_dir: str | None = None
+    sources: dict[str, Callable[..., Any]] = field(default_factory=dict)
 
 
 class MissingExtra(ImportError):

@@ -98,6 +98,7 @@ def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | No
         parse_verdict=lambda text: setup.pm.hook.parse_verdict(text=text),
         prompts=dict(fb.prompts),
         run_dir=run_dir,
+        sources=dict(setup.registry.sources),
     )
     try:
         return setup.registry.sources[fb.source](setup.task, dict(fb.options), ctx)

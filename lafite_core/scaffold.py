@@ -1,0 +1,223 @@
+"""``lafite new-plugin NAME``: write a ready-to-install plugin package into the current folder."""
+
+from __future__ import annotations
+
+import keyword
+import re
+from pathlib import Path
+
+KINDS = ("source", "scheduler", "tool", "describer", "parser")
+
+_PYPROJECT = """[build-system]
+requires = ["setuptools>=68"]
+build-backend = "setuptools.build_meta"
+
+[project]
+name = "lafite-plugin-{dash}"
+version = "0.1.0"
+description = "A Lafite plugin: {kind} {name}"
+requires-python = ">=3.10"
+dependencies = ["lafite"]
+
+[project.entry-points.lafite]
+{name} = "lafite_plugin_{name}"
+
+[tool.setuptools]
+packages = ["lafite_plugin_{name}"]
+"""
+
+_HEADER = '''"""Lafite plugin {name!r} ({kind}). Installed, it is listed by `lafite plugins`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lafite_core import FeedbackSource, SceneState, ToolSpec, Transition, Verdict, hookimpl
+from lafite_core.schedulers import ScheduleContext
+'''
+
+_BODIES = {
+    "source": '''
+
+class Teacher(FeedbackSource):
+    """Good move when the gripper got at least `move` metres closer to the task's object, else bad."""
+
+    name = "{name}"
+
+    def __init__(self, task, options, ctx=None):
+        unknown = set(options) - {{"move"}}
+        if unknown:
+            raise ValueError(f"feedback.options: unknown option(s) {{sorted(unknown)}}; valid: ['move']")
+        self.task = task
+        self.move = float(options.get("move", 0.005))
+
+    def judge(self, queries):
+        out = []
+        for q in queries:
+            t = q.transition
+            progress = t.before.distance("gripper", self.task.reach) - t.after.distance("gripper", self.task.reach)
+            score = 1 if progress > self.move else -1
+            out.append(Verdict(score, text="good move" if score > 0 else "bad move", source=self.name))
+        return out
+
+
+@hookimpl
+def register_feedback_sources(register):
+    register("{name}", Teacher)
+''',
+    "scheduler": '''
+
+class EveryOther:
+    """Ask about even-numbered envs on even steps and odd-numbered envs on odd steps."""
+
+    def __init__(self, num_envs, options):
+        self.num_envs = num_envs
+
+    def select(self, ctx: ScheduleContext):
+        return (np.arange(self.num_envs) % 2) == (ctx.step % 2)
+
+
+@hookimpl
+def register_schedulers(register):
+    register("{name}", EveryOther)
+''',
+    "tool": """
+
+def height(scene: SceneState, object: str) -> float:
+    return scene.position(object)[2]
+
+
+TOOL = ToolSpec(
+    name="{name}",
+    description="Height (z, metres) of a named object of the scene.",
+    parameters={{"type": "object", "properties": {{"object": {{"type": "string"}}}}, "required": ["object"]}},
+    function=height,
+)
+
+
+@hookimpl
+def register_tools(register):
+    register(TOOL)
+""",
+    "describer": """
+
+@hookimpl
+def describe_scene(task, transition: Transition):
+    d0 = transition.before.distance("gripper", task.reach)
+    d1 = transition.after.distance("gripper", task.reach)
+    return f"{{task.description}} The gripper is {{d1:.3f}} m from the {{task.reach}} (was {{d0:.3f}} m)."
+""",
+    "parser": """
+
+@hookimpl
+def parse_verdict(text):
+    t = text.strip().lower()
+    if t in ("yes", "y", "+1"):
+        return Verdict(1, text=text)
+    if t in ("no", "n", "-1"):
+        return Verdict(-1, text=text)
+    return None  # let the next parser (the core's default) decide
+""",
+}
+
+_TESTS = {
+    "source": """from lafite_core.tasks import BUILTIN_TASKS
+from lafite_core.values import Query, SceneState, Transition
+
+from lafite_plugin_{name} import Teacher
+
+
+def scene(z):
+    return SceneState(objects={{"gripper": (0.0, 0.0, z), "cube": (0.0, 0.0, 0.83), "goal": (0.0, 0.0, 0.9)}})
+
+
+def test_closer_is_good_farther_is_bad():
+    teacher = Teacher(BUILTIN_TASKS["lift"], {{}})
+    closer = Query(0, 0, "lift", Transition(scene(1.0), scene(0.95)), "")
+    farther = Query(0, 0, "lift", Transition(scene(0.95), scene(1.0)), "")
+    assert [v.score for v in teacher.judge([closer, farther])] == [1, -1]
+""",
+    "scheduler": """import numpy as np
+
+from lafite_core.schedulers import ScheduleContext
+
+from lafite_plugin_{name} import EveryOther
+
+
+def test_alternates():
+    s = EveryOther(4, {{}})
+    ctx = ScheduleContext(step=0, episode_steps=np.ones(4, int), scenes=[], done=np.zeros(4, bool))
+    assert s.select(ctx).tolist() == [True, False, True, False]
+""",
+    "tool": """from lafite_core.values import SceneState
+
+from lafite_plugin_{name} import TOOL
+
+
+def test_height():
+    s = SceneState(objects={{"gripper": (0.0, 0.0, 1.0), "cube": (0.0, 0.0, 0.83)}})
+    assert TOOL.call(s, {{"object": "cube"}}) == "0.8300"
+    assert TOOL.call(s, {{"object": "ball"}}).startswith("error: unknown object")
+""",
+    "describer": """from lafite_core.tasks import BUILTIN_TASKS
+from lafite_core.values import SceneState, Transition
+
+from lafite_plugin_{name} import describe_scene
+
+
+def test_text():
+    a = SceneState(objects={{"gripper": (0.0, 0.0, 1.0), "cube": (0.0, 0.0, 0.83), "goal": (0.0, 0.0, 0.9)}})
+    text = describe_scene(BUILTIN_TASKS["lift"], Transition(a, a))
+    assert "0.170 m from the cube" in text
+""",
+    "parser": """from lafite_plugin_{name} import parse_verdict
+
+
+def test_yes_no():
+    assert parse_verdict("Yes").score == 1 and parse_verdict("no").score == -1 and parse_verdict("?") is None
+""",
+}
+
+_README = """# lafite-plugin-{dash}
+
+A Lafite {kind} plugin. Install it next to Lafite and it is found through the `lafite`
+entry-point group:
+
+```bash
+pip install -e .
+lafite plugins            # lists {name}
+pytest                    # its own test
+```
+
+{usage}
+See Lafite's docs/writing-plugins.md and docs/hooks.md.
+"""
+
+_USAGE = {
+    "source": "Use it as a teacher: `lafite train CONFIG --set feedback.source={name}`.",
+    "scheduler": "Use it as a schedule: `lafite train CONFIG --set feedback.schedule.name={name}`.",
+    "tool": "LLM teachers can now call `{name}(object)`.",
+    "describer": "It replaces the default scene text for every teacher.",
+    "parser": "It parses teacher replies before the default parser.",
+}
+
+
+def new_plugin(name: str, kind: str = "source", where: str | Path = ".") -> Path:
+    """Write ``lafite-plugin-<name>/`` (pyproject, module, a passing test, README) and return its path."""
+    if not re.fullmatch(r"[a-z][a-z0-9_]*", name) or keyword.iskeyword(name):
+        raise ValueError(f"plugin name {name!r}: use lower-case letters, digits and _, starting with a letter")
+    if kind not in KINDS:
+        raise ValueError(f"--kind {kind!r}: valid kinds are {list(KINDS)}")
+    dash = name.replace("_", "-")
+    root = Path(where) / f"lafite-plugin-{dash}"
+    if root.exists():
+        raise ValueError(f"{root} already exists; choose another name or folder")
+    fill = {"name": name, "dash": dash, "kind": kind}
+    (root / f"lafite_plugin_{name}").mkdir(parents=True)
+    (root / "tests").mkdir()
+    (root / "pyproject.toml").write_text(_PYPROJECT.format(**fill))
+    (root / f"lafite_plugin_{name}" / "__init__.py").write_text(_HEADER.format(**fill) + _BODIES[kind].format(**fill))
+    (root / "tests" / f"test_{name}.py").write_text(_TESTS[kind].format(**fill))
+    usage = _USAGE[kind].format(**fill)
+    (root / "README.md").write_text(_README.format(usage=usage, **fill))
+    return root
