@@ -89,6 +89,15 @@ def cmd_plugins(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from lafite_core.compare import run_compare
+
+    out = Path(args.out) if args.out else Path("runs") / f"compare-{Path(args.config).stem}"
+    run_compare(args.config, out)
+    print(f"lafite: summary.md, summary.json and compare.png in {out}", file=sys.stderr)
+    return 0
+
+
 def cmd_new_plugin(args: argparse.Namespace) -> int:
     from lafite_core.scaffold import new_plugin
 
@@ -115,6 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=int, help="episodes (default: the run's eval.episodes)")
     p.set_defaults(func=cmd_eval)
+    p = sub.add_parser("compare", help="run several teachers (arms) on identical setups and seeds")
+    p.add_argument("config", help="compare config (e.g. configs/compare_lift.yaml)")
+    p.add_argument("--out", help="sweep directory (default runs/compare-<config>); rerun it to resume")
+    p.set_defaults(func=cmd_compare)
     p = sub.add_parser("new-plugin", help="write a ready-to-install plugin package")
     p.add_argument("name", help="plugin name, e.g. my_teacher")
     p.add_argument("--kind", default="source", choices=["source", "scheduler", "tool", "describer", "parser"])

@@ -1,0 +1,253 @@
+"""``lafite compare CONFIG``: several teachers (arms) on identical setups and seeds.
+
+A compare config names a base config, the seeds and the arms; each arm is a set of overrides::
+
+    base: configs/lift_oracle.yaml
+    seeds: [0, 1, 2]
+    set: {train.total_steps: 200000}          # applied to every arm
+    arms:
+      - {name: none, set: {feedback.source: none}}
+      - {name: rule_oracle, set: {feedback.source: rule_oracle}}
+    parallel: 1                               # (arm, seed) runs in parallel processes
+
+Each (arm, seed) is an ordinary run directory ``OUT/<arm>/seed<seed>``; a finished one
+(``eval.json`` present) is reused, an unfinished one is moved aside (never deleted) and rerun.
+Writes ``summary.json``, ``summary.md`` (a table like the paper's Table 1) and ``compare.png``
+(success, return and episode length against env steps: mean and min-max band over seeds).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from lafite_core.config import ConfigError, load_config, write_atomic
+
+_KEYS = {"base", "seeds", "set", "arms", "parallel"}
+
+
+def _overrides(mapping: Any, where: str) -> list[str]:
+    if mapping is None:
+        return []
+    if not isinstance(mapping, dict):
+        raise ConfigError(f"{where}: expected a mapping of KEY: VALUE overrides, received {mapping!r}")
+    return [
+        f"{k}={yaml.safe_dump(v, default_flow_style=True).strip().removesuffix('...').strip()}"
+        for k, v in mapping.items()
+    ]
+
+
+def load_compare(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read and validate a compare config; every (arm, seed) config is validated up front."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"compare config {str(p)!r} not found")
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8")) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{p}: not valid YAML: {str(exc).splitlines()[0]}") from None
+    unknown = set(data) - _KEYS
+    if unknown:
+        raise ConfigError(f"{sorted(unknown)[0]}: unknown key; valid keys are {sorted(_KEYS)}")
+    seeds = data.get("seeds", [0])
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) for s in seeds):
+        raise ConfigError(f"seeds: expected a list of integers, received {seeds!r}")
+    arms = data.get("arms")
+    if not isinstance(arms, list) or not arms:
+        raise ConfigError(f"arms: expected a list of {{name, set}} mappings, received {arms!r}")
+    base = data.get("base")
+    base_path = None if base is None else str((p.parent / base) if not Path(base).is_absolute() else base)
+    if base_path is not None and not Path(base_path).is_file():
+        base_path = str(Path(base)) if Path(base).is_file() else base_path
+    common = _overrides(data.get("set"), "set")
+    from lafite_core.plugins import make_plugin_manager
+    from lafite_core.training import resolve
+
+    pm = make_plugin_manager()
+    parsed, names = [], set()
+    for i, arm in enumerate(arms):
+        if not isinstance(arm, dict) or not isinstance(arm.get("name"), str):
+            raise ConfigError(f"arms[{i}]: expected {{name: ..., set: {{...}}}}, received {arm!r}")
+        extra = set(arm) - {"name", "set"}
+        if extra:
+            raise ConfigError(f"arms[{i}].{sorted(extra)[0]}: unknown key; valid keys are ['name', 'set']")
+        if arm["name"] in names or "/" in arm["name"]:
+            raise ConfigError(f"arms[{i}].name: {arm['name']!r} is repeated or contains '/'")
+        names.add(arm["name"])
+        sets = common + _overrides(arm.get("set"), f"arms[{i}].set")
+        for seed in seeds:
+            resolve(load_config(base_path, [*sets, f"train.seed={seed}"]), pm)  # fail now, not an hour in
+        parsed.append({"name": arm["name"], "set": sets})
+    parallel = data.get("parallel", 1)
+    if not isinstance(parallel, int) or parallel < 1:
+        raise ConfigError(f"parallel: expected an integer >= 1, received {parallel!r}")
+    return {"base": base_path, "seeds": seeds, "arms": parsed, "parallel": parallel}
+
+
+def _run_one(base: str | None, sets: list[str], seed: int, out: str, progress: bool) -> dict[str, Any]:
+    from lafite_core.training import train
+
+    cfg = load_config(base, [*sets, f"train.seed={seed}"])
+    t0 = time.perf_counter()
+    result = train(cfg, out, progress=progress)
+    result["wall_s"] = time.perf_counter() - t0
+    write_atomic(Path(out) / "wall.json", json.dumps({"wall_s": result["wall_s"]}))
+    return result
+
+
+def run_compare(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> dict[str, Any]:
+    spec = load_compare(path)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = []
+    for arm in spec["arms"]:
+        for seed in spec["seeds"]:
+            run_dir = out / arm["name"] / f"seed{seed}"
+            if (run_dir / "eval.json").is_file():
+                print(f"lafite compare: {arm['name']} seed {seed}: finished earlier, reused", file=sys.stderr)
+                continue
+            if run_dir.exists():
+                aside = run_dir.with_name(f"{run_dir.name}.incomplete-{datetime.now():%Y%m%d-%H%M%S}")
+                run_dir.rename(aside)
+                print(f"lafite compare: {arm['name']} seed {seed}: unfinished run moved to {aside}", file=sys.stderr)
+            jobs.append((arm, seed, run_dir))
+    t_start = time.perf_counter()
+    if spec["parallel"] == 1:
+        for k, (arm, seed, run_dir) in enumerate(jobs):
+            eta = ""
+            if k:
+                per = (time.perf_counter() - t_start) / k
+                eta = f", ETA {per * (len(jobs) - k) / 60:.0f} min"
+            print(f"lafite compare: [{k + 1}/{len(jobs)}] {arm['name']} seed {seed}{eta}", file=sys.stderr)
+            _run_one(spec["base"], arm["set"], seed, str(run_dir), True)
+    elif jobs:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(spec["parallel"], mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_run_one, spec["base"], a["set"], s, str(d), False): (a, s) for a, s, d in jobs}
+            for k, fut in enumerate(futures):
+                arm, seed = futures[fut]
+                fut.result()
+                print(f"lafite compare: [{k + 1}/{len(jobs)}] {arm['name']} seed {seed} done", file=sys.stderr)
+    summary = summarize(out, [a["name"] for a in spec["arms"]], spec["seeds"])
+    return summary
+
+
+def _metrics(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "metrics.csv", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _steps_to(rows: list[dict[str, str]], level: float = 0.5, window: int = 3) -> int | None:
+    done = [r for r in rows if r["success_rate"] != ""]
+    rates = [float(r["success_rate"]) for r in done]
+    for i in range(len(rates)):
+        if np.mean(rates[max(0, i - window + 1) : i + 1]) >= level:
+            return int(done[i]["env_steps"])
+    return None
+
+
+def summarize(out: Path, arms: list[str], seeds: list[int]) -> dict[str, Any]:
+    """Aggregate the runs' own ``eval.json`` and ``metrics.csv`` into summary.json/.md and compare.png."""
+    summary: dict[str, Any] = {"arms": {}, "seeds": seeds}
+    for arm in arms:
+        runs = []
+        for seed in seeds:
+            d = out / arm / f"seed{seed}"
+            ev = json.loads((d / "eval.json").read_text())
+            rows = _metrics(d)
+            wall = json.loads((d / "wall.json").read_text())["wall_s"] if (d / "wall.json").exists() else None
+            runs.append(
+                {
+                    "seed": seed,
+                    "eval_success": ev["success_rate"],
+                    "eval_length": ev["mean_episode_length"],
+                    "steps_to_50pct": _steps_to(rows),
+                    "queries": sum(int(r["queries"]) for r in rows),
+                    "teacher_errors": sum(int(r["teacher_errors"]) for r in rows),
+                    "tokens": sum(
+                        int(r.get("prompt_tokens") or 0) + int(r.get("completion_tokens") or 0) for r in rows
+                    ),
+                    "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
+                    "wall_s": wall,
+                }
+            )
+        succ = [r["eval_success"] for r in runs]
+        summary["arms"][arm] = {
+            "runs": runs,
+            "eval_success_mean": float(np.mean(succ)),
+            "eval_success_std": float(np.std(succ)),
+            "eval_length_mean": float(np.mean([r["eval_length"] for r in runs])),
+            "queries_mean": float(np.mean([r["queries"] for r in runs])),
+            "teacher_errors": int(sum(r["teacher_errors"] for r in runs)),
+            "tokens": int(sum(r["tokens"] for r in runs)),
+            "wall_s": float(sum(r["wall_s"] or 0 for r in runs)),
+        }
+    lines = [
+        f"seeds {seeds}; evaluation: deterministic, teacher off",
+        "",
+        "| arm | eval success (mean ± std) | episode length | steps to 50% training success | queries / run "
+        "| teacher errors | tokens | wall time |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for arm, s in summary["arms"].items():
+        reach = ", ".join(str(r["steps_to_50pct"] or "never") for r in s["runs"])
+        lines.append(
+            f"| {arm} | {s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%} | {s['eval_length_mean']:.1f} "
+            f"| {reach} | {s['queries_mean']:.0f} | {s['teacher_errors']} | {s['tokens']} "
+            f"| {s['wall_s'] / 60:.1f} min |"
+        )
+    table = "\n".join(lines) + "\n"
+    write_atomic(out / "summary.json", json.dumps(summary, indent=2))
+    write_atomic(out / "summary.md", table)
+    plot_compare(out, arms, seeds, out / "compare.png")
+    print(table)
+    return summary
+
+
+def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    keys = [
+        ("success_rate", "training success rate"),
+        ("mean_env_return", "env return"),
+        ("mean_episode_length", "episode length"),
+    ]
+    for i, arm in enumerate(arms):
+        color = f"C{i}"
+        per_seed = [_metrics(out / arm / f"seed{s}") for s in seeds]
+        steps = np.array([int(r["env_steps"]) for r in per_seed[0]])
+        for ax, (key, title) in zip(axes, keys):
+            curves = []
+            for rows in per_seed:
+                vals, last = [], np.nan
+                for r in rows[: len(steps)]:
+                    last = float(r[key]) if r[key] != "" else last  # carry the last value over iterations
+                    vals.append(last)
+                curves.append(vals)
+            arr = np.array(curves, dtype=float)
+            ax.plot(steps, np.nanmean(arr, 0), color=color, label=arm)
+            ax.fill_between(steps, np.nanmin(arr, 0), np.nanmax(arr, 0), color=color, alpha=0.2)
+            ax.set_title(title)
+            ax.set_xlabel("env steps")
+            ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    tmp = png.with_name(f".{png.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, png)
