@@ -66,9 +66,10 @@ def load_compare(path: str | os.PathLike[str]) -> dict[str, Any]:
     if not isinstance(arms, list) or not arms:
         raise ConfigError(f"arms: expected a list of {{name, set}} mappings, received {arms!r}")
     base = data.get("base")
-    base_path = None if base is None else str((p.parent / base) if not Path(base).is_absolute() else base)
-    if base_path is not None and not Path(base_path).is_file():
-        base_path = str(Path(base)) if Path(base).is_file() else base_path
+    base_path = None
+    if base is not None:
+        cand = Path(base) if Path(base).is_absolute() else p.parent / base
+        base_path = str(cand if cand.is_file() else Path(base))
     common = _overrides(data.get("set"), "set")
     from lafite_core.plugins import make_plugin_manager
     from lafite_core.training import resolve
