@@ -98,6 +98,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_judge_bench(args: argparse.Namespace) -> int:
+    from lafite_core.judge_bench import run_judge_bench
+
+    out = Path(args.out) if args.out else Path("runs") / f"judge-bench-{args.task}"
+    run_judge_bench(args.task, args.source, out, args.episodes, args.seed, args.transitions, args.limit)
+    print(f"lafite: judge_bench.md, judge_bench.json, judge_bench.png and transitions.jsonl in {out}", file=sys.stderr)
+    return 0
+
+
 def cmd_new_plugin(args: argparse.Namespace) -> int:
     from lafite_core.scaffold import new_plugin
 
@@ -128,6 +137,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", help="compare config (e.g. configs/compare_lift.yaml)")
     p.add_argument("--out", help="sweep directory (default runs/compare-<config>); rerun it to resume")
     p.set_defaults(func=cmd_compare)
+    p = sub.add_parser("judge-bench", help="score teachers against the oracle on a fixed set of transitions")
+    p.add_argument("--task", default="lift")
+    p.add_argument(
+        "--source",
+        action="append",
+        required=True,
+        metavar="[LABEL=]NAME[ YAML]",
+        help="a teacher, e.g. rule_oracle or 'noisy=rule_oracle {mistake: 0.2}' (repeatable)",
+    )
+    p.add_argument("--episodes", type=int, default=6, help="episodes collected (scripted, perturbed, random)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--transitions", help="score on a saved transitions.jsonl instead of collecting")
+    p.add_argument("--limit", type=int, help="use only the first N transitions")
+    p.add_argument("--out", help="output directory (default runs/judge-bench-<task>)")
+    p.set_defaults(func=cmd_judge_bench)
     p = sub.add_parser("new-plugin", help="write a ready-to-install plugin package")
     p.add_argument("name", help="plugin name, e.g. my_teacher")
     p.add_argument("--kind", default="source", choices=["source", "scheduler", "tool", "describer", "parser"])

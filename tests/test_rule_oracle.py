@@ -67,5 +67,7 @@ def test_thresholds_are_configurable_and_validated():
     assert judge_transition(lift, Transition(a, b), Thresholds(move=0.02))[0] == 0
     with pytest.raises(ValueError, match=r"feedback.options.move must be > 0; received -1"):
         Thresholds(move=-1)
-    with pytest.raises(ValueError, match=r"unknown option 'mvoe'; valid options are \['angle', 'move', 'near'\]"):
+    with pytest.raises(
+        ValueError, match=r"unknown option 'mvoe'; valid options are \[.angle., .mistake., .move., .near., .seed.\]"
+    ):
         RuleOracle.from_options(lift, {"mvoe": 0.1})

@@ -14,6 +14,7 @@ By the phase of the reference state:
 
 from __future__ import annotations
 
+import random
 from dataclasses import dataclass
 from typing import Any
 
@@ -106,24 +107,39 @@ def _approach_reason(s: int, progress: float, target: str) -> str:
 class RuleOracle(FeedbackSource):
     """The scripted teacher: :func:`judge_transition` on every query.
 
-    Options (``feedback.options``): ``move``, ``near``, ``angle`` (see :class:`Thresholds`).
+    Options (``feedback.options``): ``move``, ``near``, ``angle`` (see :class:`Thresholds`);
+    ``mistake`` (probability of flipping a non-neutral verdict, a simulated teacher's error
+    rate) and its ``seed``.
     """
 
     name = "rule_oracle"
 
-    def __init__(self, task: TaskSpec, thresholds: Thresholds = Thresholds()) -> None:
+    def __init__(
+        self, task: TaskSpec, thresholds: Thresholds = Thresholds(), mistake: float = 0.0, seed: int = 0
+    ) -> None:
+        if not 0.0 <= mistake <= 1.0:
+            raise ValueError(f"feedback.options.mistake must be in [0, 1]; received {mistake!r}")
         self.task = task
         self.thresholds = thresholds
+        self.mistake = mistake
+        self.rng = random.Random(seed)
 
     @classmethod
     def from_options(cls, task: TaskSpec, options: dict[str, Any], ctx: Any = None) -> RuleOracle:
-        check_options("feedback.options", options, {"move": float, "near": float, "angle": float})
-        return cls(task, Thresholds(**options))
+        check_options(
+            "feedback.options", options, {"move": float, "near": float, "angle": float, "mistake": float, "seed": int}
+        )
+        noise = {k: options[k] for k in ("mistake", "seed") if k in options}
+        th = {k: v for k, v in options.items() if k not in noise}
+        return cls(task, Thresholds(**th), **noise)
 
     def judge(self, queries: list[Query]) -> list[Verdict]:
         out = []
         for q in queries:
             score, reason = judge_transition(self.task, q.transition, self.thresholds)
+            info: dict[str, Any] = {}
+            if self.mistake and score != 0 and self.rng.random() < self.mistake:
+                score, reason, info = -score, f"flipped by noise: {reason}", {"flipped": 1}
             text = {1: "good move", -1: "bad move", 0: "neutral"}[score]
-            out.append(Verdict(score, text=f"{text} ({reason})", source=self.name))
+            out.append(Verdict(score, text=f"{text} ({reason})", source=self.name, info=info))
         return out
