@@ -20,13 +20,10 @@ import numpy as np
 ARMS = {"baseline": "none", "oracle": "rule_oracle"}
 
 
-def steps_to(metrics_csv: Path, level: float = 0.5, window: int = 3) -> int | None:
-    rows = [r for r in csv.DictReader(open(metrics_csv)) if r["success_rate"] != ""]
-    rates = [float(r["success_rate"]) for r in rows]
-    for i in range(len(rates)):
-        if np.mean(rates[max(0, i - window + 1) : i + 1]) >= level:
-            return int(rows[i]["env_steps"])
-    return None
+def steps_to(metrics_csv: Path) -> int | None:
+    from lafite_core.compare import steps_to_success
+
+    return steps_to_success(list(csv.DictReader(open(metrics_csv))))
 
 
 def run_arm(arm: str, seed: int, a: argparse.Namespace) -> dict:

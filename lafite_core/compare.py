@@ -149,7 +149,8 @@ def _metrics(run_dir: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def _steps_to(rows: list[dict[str, str]], level: float = 0.5, window: int = 3) -> int | None:
+def steps_to_success(rows: list[dict[str, str]], level: float = 0.5, window: int = 3) -> int | None:
+    """Env steps at which the training success rate (mean of ``window`` iterations) first reaches ``level``."""
     done = [r for r in rows if r["success_rate"] != ""]
     rates = [float(r["success_rate"]) for r in done]
     for i in range(len(rates)):
@@ -173,7 +174,7 @@ def summarize(out: Path, arms: list[str], seeds: list[int]) -> dict[str, Any]:
                     "seed": seed,
                     "eval_success": ev["success_rate"],
                     "eval_length": ev["mean_episode_length"],
-                    "steps_to_50pct": _steps_to(rows),
+                    "steps_to_50pct": steps_to_success(rows),
                     "queries": sum(int(r["queries"]) for r in rows),
                     "teacher_errors": sum(int(r["teacher_errors"]) for r in rows),
                     "tokens": sum(
