@@ -31,11 +31,21 @@ def test_server_killed_mid_run_training_completes_and_key_never_written(tmp_path
     port = server.port
     state = {"server": server}
 
+    out = tmp_path / "run"
+
+    def logged_errors():
+        try:
+            return sum('"error": null' not in line for line in (out / "feedback.jsonl").read_text().splitlines())
+        except FileNotFoundError:
+            return 0
+
     def kill_and_restart():
         while len(server.requests) < 12:
-            time.sleep(0.05)
+            time.sleep(0.02)
         server.close()
-        time.sleep(4.0)
+        # restart once the outage has visibly cost queries (driven by the run, not by the clock)
+        while logged_errors() < 3:
+            time.sleep(0.02)
         state["server"] = FakeOpenAI(default=("reply", "bad move"), port=port)
 
     killer = threading.Thread(target=kill_and_restart, daemon=True)
@@ -47,10 +57,9 @@ def test_server_killed_mid_run_training_completes_and_key_never_written(tmp_path
         "retries": 1,
         "backoff_s": 0.05,
         "breaker_failures": 4,
-        "breaker_cooldown_s": 1.0,
+        "breaker_cooldown_s": 0.3,
         "cache": False,
     }
-    out = tmp_path / "run"
     train(tiny("llm_openai", options, steps=256), out, progress=False)
     killer.join(timeout=10)
     state["server"].close()
