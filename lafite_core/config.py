@@ -192,10 +192,14 @@ def _check_scalar(key_path: str, value: Any, t: Any) -> Any:
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(base)
     for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict) and "class_name" not in v:
-            out[k] = _deep_merge(out[k], v)
-        elif isinstance(v, dict) and isinstance(out.get(k), dict) and v.get("class_name") == out[k].get("class_name"):
-            out[k] = _deep_merge(out[k], v)
+        old = out.get(k)
+        # merge into the default block unless the override names another class (then it replaces it)
+        if (
+            isinstance(v, dict)
+            and isinstance(old, dict)
+            and v.get("class_name", old.get("class_name")) == old.get("class_name")
+        ):
+            out[k] = _deep_merge(old, v)
         else:
             out[k] = copy.deepcopy(v)
     return out

@@ -410,9 +410,6 @@ class LLMTeacher(FeedbackSource):
         self._breaker.record(False)
         raise TeacherError(f"{self.name}: {last}")
 
-    def stats(self) -> dict[str, Any]:
-        return dict(self.counters)
-
 
 def make_llm_teacher(
     cls: type[LLMTeacher],

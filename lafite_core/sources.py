@@ -58,10 +58,6 @@ class FeedbackSource(ABC):
     def close(self) -> None:
         """Release servers, files or terminals. Called once at the end of training."""
 
-    def stats(self) -> dict[str, Any]:
-        """Counters to add to ``metrics.csv`` (e.g. tokens); summed per iteration by the caller."""
-        return {}
-
 
 def check_options(where: str, options: dict[str, Any], valid: dict[str, type | tuple[type, ...]]) -> None:
     """Fail with one line naming the option, the value and what is valid.

@@ -18,6 +18,22 @@ from lafite_core.tasks import BUILTIN_TASKS  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 
 
+def sets(overrides):
+    """``["a=1", "b=2"]`` -> ``["--set", "a=1", "--set", "b=2"]``."""
+    return sum((["--set", s] for s in overrides), [])
+
+
+def lafite(*args, timeout=600):
+    """Run the ``lafite`` CLI in a subprocess; fail the test with its stderr unless it exits 0."""
+    import subprocess
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
 @pytest.fixture(scope="session")
 def envs():
     """One real robosuite env per task, shared by the tests of a session (creating one takes ~1 s)."""

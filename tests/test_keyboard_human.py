@@ -9,6 +9,8 @@ import subprocess
 import sys
 import time
 
+from conftest import lafite, sets
+
 from lafite_core.feedback import read_jsonl
 
 HUMAN = [
@@ -22,10 +24,6 @@ HUMAN = [
     "eval.episodes=1",
 ]
 PROMPT = b"[g] good move"
-
-
-def sets(overrides):
-    return sum((["--set", s] for s in overrides), [])
 
 
 def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_path):
@@ -116,12 +114,6 @@ COMPARED = [
     "bad",
     "neutral",
 ]
-
-
-def lafite(*args):
-    proc = subprocess.run([sys.executable, "-m", "lafite_core.cli", *args], capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return proc
 
 
 def test_replay_reproduces_verdicts_and_metrics(tmp_path):

@@ -7,6 +7,7 @@ import sys
 
 import pytest
 import yaml
+from conftest import lafite, sets
 
 from lafite_core.feedback import read_jsonl
 
@@ -21,18 +22,10 @@ TINY = [
 ]
 
 
-def lafite(*args, timeout=600):
-    proc = subprocess.run(
-        [sys.executable, "-m", "lafite_core.cli", *args], capture_output=True, text=True, timeout=timeout
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return proc
-
-
 @pytest.fixture(scope="module")
 def oracle_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "oracle"
-    lafite("train", "configs/lift_oracle.yaml", *sum((["--set", s] for s in TINY), []), "--out", str(out))
+    lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--out", str(out))
     return out
 
 
@@ -89,7 +82,7 @@ def test_baseline_has_no_queries(tmp_path):
     lafite(
         "train",
         "configs/lift_baseline.yaml",
-        *sum((["--set", s] for s in TINY), []),
+        *sets(TINY),
         "--set",
         "eval.episodes=1",
         "--out",

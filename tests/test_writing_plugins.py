@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import REPO
+from conftest import REPO, sets
 
 from lafite_core.feedback import read_jsonl
 
@@ -51,10 +51,6 @@ def run(args, site, cwd=None, check=True):
 
 def lafite(args, site):
     return run([sys.executable, "-m", "lafite_core.cli", *args], site, cwd=REPO)
-
-
-def sets(overrides):
-    return sum((["--set", s] for s in overrides), [])
 
 
 def test_scaffolded_plugin_installs_lists_tests_and_teaches(tmp_path):

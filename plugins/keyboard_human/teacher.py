@@ -72,8 +72,6 @@ class KeyboardTeacher(FeedbackSource):
             )
         self.fd = fd
         self.tally = {"good": 0, "bad": 0, "skip": 0, "timeout": 0}
-        by_key = {v: k for k, v in self.keys.items()}
-        self._by_key = by_key
 
     def _say(self, text: str) -> None:
         self.out.write(text + "\n")
