@@ -18,19 +18,34 @@ def _default_out(cfg_path: str | None, source: str) -> Path:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from lafite_core.training import train
+    from lafite_core.training import resume_config, train
 
-    cfg = load_config(args.config, args.set or [])
-    out = Path(args.out) if args.out else _default_out(args.config, cfg.feedback.source)
-    if (out / "metrics.csv").exists():
-        raise ConfigError(f"--out {out}: already holds a run (metrics.csv); choose another directory")
-    result = train(cfg, out, progress=not args.no_progress)
-    if "stopped" in result:
-        last = result["final_metrics"].get("iteration", "none")
-        print(
-            f"lafite: stopped ({result['stopped']}) after iteration {last}; checkpoint and logs in {out}",
-            file=sys.stderr,
+    if args.resume:
+        if not args.out:
+            raise ConfigError("--resume needs --out DIR: the run directory to continue")
+        out = Path(args.out)
+        given = load_config(args.config or out / "config.yaml", args.set or []) if (args.config or args.set) else None
+        cfg = resume_config(out, given)
+    else:
+        cfg = load_config(args.config, args.set or [])
+        out = Path(args.out) if args.out else _default_out(args.config, cfg.feedback.source)
+        if (out / "metrics.csv").exists():
+            raise ConfigError(
+                f"--out {out}: already holds a run (metrics.csv); continue it with --resume or choose another directory"
+            )
+    result = train(cfg, out, progress=not args.no_progress, resume=args.resume)
+    last = result.get("final_metrics", {}).get("iteration", "none")
+    if "interrupted" in result:
+        how = (
+            f"resume with: lafite train --out {out} --resume"
+            if result["resumable"]
+            else "no iteration had finished, so there is nothing to resume; start it again"
         )
+        print(f"lafite: interrupted by {result['interrupted']} after iteration {last}; {how}", file=sys.stderr)
+        return 143 if result["interrupted"] == "SIGTERM" else 130
+    if "stopped" in result:
+        msg = f"lafite: stopped ({result['stopped']}) after iteration {last}; checkpoint and logs in {out}"
+        print(msg, file=sys.stderr)
     elif "success_rate" in result:
         print(
             f"lafite: eval success {result['success_rate']:.1%} over {result['episodes']} episodes, "
@@ -90,10 +105,14 @@ def cmd_plugins(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from lafite_core.compare import run_compare
+    from lafite_core.compare import CompareInterrupted, run_compare
 
     out = Path(args.out) if args.out else Path("runs") / f"compare-{Path(args.config).stem}"
-    run_compare(args.config, out)
+    try:
+        run_compare(args.config, out)
+    except CompareInterrupted as exc:
+        print(f"lafite: {exc}; rerun `lafite compare {args.config} --out {out}` to resume", file=sys.stderr)
+        return 130
     print(f"lafite: summary.md, summary.json and compare.png in {out}", file=sys.stderr)
     return 0
 
@@ -128,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", help="run directory (default runs/<config>-<source>-<time>)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the interrupted run in --out from its last iteration"
+    )
     p.set_defaults(func=cmd_train)
     p = sub.add_parser("eval", help="re-evaluate a saved run")
     p.add_argument("run_dir")

@@ -11,7 +11,8 @@ A compare config names a base config, the seeds and the arms; each arm is a set 
     parallel: 1                               # (arm, seed) runs in parallel processes
 
 Each (arm, seed) is an ordinary run directory ``OUT/<arm>/seed<seed>``; a finished one
-(``eval.json`` present) is reused, an unfinished one is moved aside (never deleted) and rerun.
+(``eval.json`` present) is reused, an interrupted one (``resume.pt`` present, same config) is
+resumed, any other unfinished one is moved aside (never deleted) and rerun.
 Writes ``summary.json``, ``summary.md`` (a table like the paper's Table 1) and ``compare.png``
 (success, return and episode length against env steps: mean and min-max band over seeds).
 """
@@ -95,18 +96,29 @@ def load_compare(path: str | os.PathLike[str]) -> dict[str, Any]:
     return {"base": base_path, "seeds": seeds, "arms": parsed, "parallel": parallel}
 
 
+class CompareInterrupted(Exception):
+    """A run of the sweep was stopped by SIGINT / SIGTERM (it is resumable)."""
+
+
 def _run_one(base: str | None, sets: list[str], seed: int, out: str, progress: bool) -> dict[str, Any]:
-    from lafite_core.training import train
+    from lafite_core.training import RESUME_FILE, resume_config, train
 
     cfg = load_config(base, [*sets, f"train.seed={seed}"])
+    resume = (Path(out) / RESUME_FILE).is_file()
+    if resume:
+        cfg = resume_config(out, cfg)
     t0 = time.perf_counter()
-    result = train(cfg, out, progress=progress)
+    result = train(cfg, out, progress=progress, resume=resume)
+    if "interrupted" in result:
+        raise CompareInterrupted(f"{out}: interrupted by {result['interrupted']}")
     result["wall_s"] = time.perf_counter() - t0
     write_atomic(Path(out) / "wall.json", json.dumps({"wall_s": result["wall_s"]}))
     return result
 
 
 def run_compare(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> dict[str, Any]:
+    from lafite_core.training import RESUME_FILE, resume_config
+
     spec = load_compare(path)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -117,6 +129,15 @@ def run_compare(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> di
             if (run_dir / "eval.json").is_file():
                 print(f"lafite compare: {arm['name']} seed {seed}: finished earlier, reused", file=sys.stderr)
                 continue
+            if (run_dir / RESUME_FILE).is_file():
+                try:
+                    resume_config(run_dir, load_config(spec["base"], [*arm["set"], f"train.seed={seed}"]))
+                except ConfigError as exc:
+                    print(f"lafite compare: {arm['name']} seed {seed}: not resumable ({exc})", file=sys.stderr)
+                else:
+                    print(f"lafite compare: {arm['name']} seed {seed}: interrupted earlier, resuming", file=sys.stderr)
+                    jobs.append((arm, seed, run_dir))
+                    continue
             if run_dir.exists():
                 aside = run_dir.with_name(f"{run_dir.name}.incomplete-{datetime.now():%Y%m%d-%H%M%S}")
                 run_dir.rename(aside)

@@ -75,6 +75,8 @@ class EnvConfig:
     """Steps before an episode is truncated."""
     control_freq: int = 20
     """Controller frequency in Hz."""
+    max_worker_restarts: int = 10
+    """Crashed env workers replaced in one run before it stops with an error."""
 
 
 @dataclass
@@ -131,6 +133,7 @@ _RANGES: dict[str, tuple[float | None, float | None]] = {
     "env.workers": (1, None),
     "env.horizon": (1, None),
     "env.control_freq": (1, None),
+    "env.max_worker_restarts": (0, None),
     "env.success_reward": (0, None),
     "feedback.weight": (0, None),
     "train.total_steps": (1, None),

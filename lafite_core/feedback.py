@@ -157,8 +157,13 @@ class FeedbackLoop:
         scenes: list[SceneState],
         done: np.ndarray,
         reset_scenes: list[SceneState | None],
+        crashed: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Run one step of the loop and return the rewards the agent trains on."""
+        """Run one step of the loop and return the rewards the agent trains on.
+
+        Envs in ``crashed`` (their worker died this step) are not asked about: their final
+        scene is the last one seen before the crash.
+        """
         self.episode_steps += 1
         for i in range(self.num_envs):
             acts = self.actions[i]
@@ -169,6 +174,8 @@ class FeedbackLoop:
         if self.source is not None and self.scheduler is not None:
             ctx = ScheduleContext(step=step, episode_steps=self.episode_steps.copy(), scenes=scenes, done=done)
             ask = np.asarray(self.scheduler.select(ctx), dtype=bool)
+            if crashed is not None:
+                ask = ask & ~crashed
             idx = [int(i) for i in np.flatnonzero(ask)]
             if idx:
                 scores[idx] = self._ask(step, idx, scenes)

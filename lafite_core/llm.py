@@ -121,6 +121,38 @@ def read_api_key(opts: LLMOptions) -> str | None:
     return None
 
 
+def check_prompt(where: str, path: Path, text: str, task: TaskSpec, tools: dict[str, Any]) -> None:
+    """A user's prompt file: placeholders must be known and tool calls must name the task's objects.
+
+    Example:
+        >>> from lafite_core.tasks import BUILTIN_TASKS
+        >>> from lafite_core.tools import DISTANCE
+        >>> lift = BUILTIN_TASKS["lift"]
+        >>> check_prompt("p", Path("p.txt"), "e.g. distance(gripper, cub)", lift, {"distance": DISTANCE})
+        Traceback (most recent call last):
+        ...
+        ValueError: p: p.txt line 1: distance(gripper, cub) names 'cub', not an object of task lift; ...
+    """
+    names = ["gripper", *task.objects]
+    for n, line in enumerate(text.splitlines(), 1):
+        for m in _TEXT_CALL.finditer(line):
+            if m.group(1) not in tools:
+                continue
+            for arg in (a.strip().strip("'\"") for a in m.group(2).split(",") if a.strip()):
+                if arg not in names and not arg.startswith("{"):
+                    raise ValueError(
+                        f"{where}: {path} line {n}: {m.group(0)} names {arg!r}, not an object of task {task.name}; "
+                        f"valid objects are {names}"
+                    )
+    try:
+        task.fill_prompt(text)
+    except (KeyError, AttributeError, IndexError, ValueError) as exc:
+        raise ValueError(
+            f"{where}: {path}: bad placeholder ({type(exc).__name__}: {exc}); valid: {{task.reach}}, {{task.name}}, "
+            "{objects}, {phases}, {grasp_rule}, {goal_rule}, {tools} (write {{ }} for a literal brace)"
+        ) from None
+
+
 class TeacherError(Exception):
     """A query failed (after retries); the message is safe to log (no headers, no key)."""
 
@@ -211,7 +243,9 @@ class LLMTeacher(FeedbackSource):
                 p = Path(path).expanduser()
                 if not p.is_file():
                     raise ValueError(f"feedback.prompts.{kind}: file {str(p)!r} not found")
-                parts.append(self.task.fill_prompt(p.read_text(encoding="utf-8"), tools_text))
+                text = p.read_text(encoding="utf-8")
+                check_prompt(f"feedback.prompts.{kind}", p, text, self.task, self.tools)
+                parts.append(self.task.fill_prompt(text, tools_text))
             else:
                 parts.append(self.task.prompt(kind, tools_text))
         return "\n\n".join(parts)
@@ -246,6 +280,14 @@ class LLMTeacher(FeedbackSource):
             self._client = None
         if not self._loop.is_closed():
             self._loop.close()
+
+    def state_dict(self) -> dict[str, Any]:
+        # the response cache (no key or headers in it) and counters survive a resume
+        return {"cache": dict(self._cache), "counters": dict(self.counters)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._cache.update(state.get("cache", {}))
+        self.counters.update(state.get("counters", {}))
 
     async def _judge_all(self, queries: list[Query]) -> list[Verdict]:
         if self._client is None:

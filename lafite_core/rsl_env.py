@@ -54,7 +54,7 @@ class LafiteRslEnv(VecEnv):
         act = actions.detach().clamp(-1.0, 1.0).cpu().numpy()
         res = self.venv.step(act)
         done = res.terminated | res.truncated
-        rewards = self.loop.process(self.steps, act, res.rewards, res.scenes, done, res.reset_scenes)
+        rewards = self.loop.process(self.steps, act, res.rewards, res.scenes, done, res.reset_scenes, res.crashed)
         self.steps += 1
         self._env_return += res.rewards
         self._fb_return += rewards - res.rewards

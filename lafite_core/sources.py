@@ -58,6 +58,13 @@ class FeedbackSource(ABC):
     def close(self) -> None:
         """Release servers, files or terminals. Called once at the end of training."""
 
+    def state_dict(self) -> dict[str, Any]:
+        """State to carry across ``lafite train --resume`` (RNG, budgets, caches); picklable."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned (called before the first query of a resumed run)."""
+
 
 def check_options(where: str, options: dict[str, Any], valid: dict[str, type | tuple[type, ...]]) -> None:
     """Fail with one line naming the option, the value and what is valid.

@@ -16,8 +16,11 @@ import math
 import os
 import random
 import re
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -29,6 +32,9 @@ from lafite_core.feedback import FeedbackLog, FeedbackLoop
 from lafite_core.plugins import Registry, collect_registry, make_plugin_manager
 from lafite_core.sources import FeedbackSource, SourceContext, StopTraining
 from lafite_core.tasks import TaskSpec
+
+RESUME_FILE = "resume.pt"
+"""Written after every iteration: what ``--resume`` continues from."""
 
 METRICS_FIELDS = [
     "iteration",
@@ -51,6 +57,7 @@ METRICS_FIELDS = [
     "mean_latency_s",
     "steps_per_s",
     "wall_s",
+    "worker_restarts",
     "learning_rate",
     "action_std",
     "value_loss",
@@ -114,6 +121,22 @@ def make_scheduler(setup: Setup) -> Any:
         raise ConfigError(str(exc).splitlines()[0]) from None
 
 
+def check_run_config(cfg: Config, pm: Any = None) -> None:
+    """Everything ``lafite train`` checks before it starts workers: names, source and scheduler options.
+
+    Raises :class:`ConfigError` with one line; builds (and closes) the teacher, so a
+    teacher that starts a server (``llm_vllm`` with ``serve``) starts it here.
+    """
+    setup = resolve(cfg, pm)
+    source = make_source(setup)
+    try:
+        if source is not None:
+            make_scheduler(setup)
+    finally:
+        if source is not None:
+            source.close()
+
+
 def env_kwargs(cfg: Config, task: TaskSpec) -> dict[str, Any]:
     return {
         "task": task,
@@ -160,10 +183,159 @@ def _mean(xs: list[float]) -> float | str:
     return float(np.mean(xs)) if xs else ""
 
 
+class Interrupted(Exception):
+    """SIGINT / SIGTERM arrived: stop after the current step."""
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[dict[str, str]]:
+    """First SIGINT/SIGTERM sets a flag (checked every step); a second one stops at once."""
+    flag: dict[str, str] = {}
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        name = signal.Signals(signum).name
+        if flag:
+            raise KeyboardInterrupt
+        flag["signal"] = name
+        print(f"lafite: {name}: stopping after this step (send it again to stop at once)", file=sys.stderr)
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _save_checkpoint(runner: Any, path: Path, infos: dict[str, Any]) -> None:
+    """rsl-rl's checkpoint format (loadable with ``OnPolicyRunner.load``), written atomically."""
+    import torch
+
+    saved = runner.alg.save()
+    saved["iter"] = runner.current_learning_iteration
+    saved["infos"] = infos
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        torch.save(saved, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _rng_state() -> dict[str, Any]:
+    import torch
+
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    import torch
+
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+
+
+def _state_of(obj: Any) -> dict[str, Any]:
+    fn = getattr(obj, "state_dict", None)
+    return dict(fn()) if callable(fn) else {}
+
+
+def _load_state(obj: Any, state: dict[str, Any]) -> None:
+    fn = getattr(obj, "load_state_dict", None)
+    if state and callable(fn):
+        fn(state)
+
+
+def trim_to_checkpoint(run_dir: Path, last_iteration: int, vector_steps: int) -> dict[str, int]:
+    """Make ``metrics.csv`` and ``feedback.jsonl`` end where the checkpoint ends.
+
+    Rows of iterations after ``last_iteration`` and queries at or after ``vector_steps`` (work
+    done after the checkpoint, which a resumed run does again) and torn last lines are moved
+    to ``metrics.discarded.csv`` / ``feedback.discarded.jsonl``, never deleted.
+    """
+    moved = {"metrics": 0, "feedback": 0}
+    metrics = run_dir / "metrics.csv"
+    if metrics.is_file():
+        lines = metrics.read_text(encoding="utf-8").splitlines(keepends=True)
+        keep, drop = lines[:1], list[str]()
+        for line in lines[1:]:
+            head = line.split(",", 1)[0]
+            ok = line.endswith("\n") and head.isdigit() and int(head) <= last_iteration
+            (keep if ok else drop).append(line)
+        if drop:
+            with open(run_dir / "metrics.discarded.csv", "a", encoding="utf-8") as fh:
+                fh.writelines(lines[:1] + [d if d.endswith("\n") else d + "\n" for d in drop])
+            write_atomic(metrics, "".join(keep))
+        moved["metrics"] = len(drop)
+    feedback = run_dir / "feedback.jsonl"
+    if feedback.is_file():
+        lines = feedback.read_text(encoding="utf-8").splitlines(keepends=True)
+        keep, drop = [], []
+        for line in lines:
+            try:
+                ok = line.endswith("\n") and int(json.loads(line)["step"]) < vector_steps
+            except (ValueError, KeyError, TypeError):
+                ok = False
+            (keep if ok else drop).append(line)
+        if drop:
+            with open(run_dir / "feedback.discarded.jsonl", "a", encoding="utf-8") as fh:
+                fh.writelines(d if d.endswith("\n") else d + "\n" for d in drop)
+            write_atomic(feedback, "".join(keep))
+        moved["feedback"] = len(drop)
+    return moved
+
+
+def resume_config(run_dir: str | os.PathLike[str], cfg: Config | None) -> Config:
+    """The config of the run in ``run_dir``; ``cfg`` (if given) may differ only in ``train.total_steps``."""
+    run = Path(run_dir)
+    if not (run / RESUME_FILE).is_file():
+        what = "not a run directory" if not (run / "config.yaml").is_file() else f"no {RESUME_FILE} in it"
+        raise ConfigError(
+            f"--resume {run}: {what} (the run stopped before its first iteration ended); "
+            "start it again without --resume"
+        )
+    saved = load_config(run / "config.yaml")
+    if cfg is None:
+        return saved
+    a, b = _flat(saved.to_dict()), _flat(cfg.to_dict())
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k != "train.total_steps")
+    if diff:
+        k = diff[0]
+        raise ConfigError(
+            f"--resume {run}: the config differs from the run's in {diff}; e.g. {k} was {a.get(k)!r}, now "
+            f"{b.get(k)!r} (only train.total_steps may change; drop the config to use the run's own)"
+        )
+    return cfg
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
 def train(
-    cfg: Config, out_dir: str | os.PathLike[str], pm: Any = None, progress: bool = True, evaluate_after: bool = True
+    cfg: Config,
+    out_dir: str | os.PathLike[str],
+    pm: Any = None,
+    progress: bool = True,
+    evaluate_after: bool = True,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Train one run into ``out_dir`` and return its ``eval.json`` content (or the last metrics row).
+
+    With ``resume=True`` the run in ``out_dir`` continues from its ``resume.pt`` (written after
+    every iteration): PPO state, iteration, RNG, scheduler and teacher state. SIGINT / SIGTERM
+    stop after the current step; the result then holds ``interrupted`` (the signal's name).
 
     Example:
         >>> from lafite_core.config import config_from_dict
@@ -181,11 +353,25 @@ def train(
     setup = resolve(cfg, pm)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    state: dict[str, Any] | None = None
+    if resume:
+        if not (out / RESUME_FILE).is_file():
+            raise ConfigError(f"--resume {out}: no {RESUME_FILE}; start the run again without --resume")
+        state = torch.load(out / RESUME_FILE, weights_only=False, map_location=cfg.train.device)
+        moved = trim_to_checkpoint(out, int(state["iter"]), int(state["infos"]["lafite"]["vector_steps"]))
+        if any(moved.values()) and progress:
+            print(
+                f"lafite: resuming after iteration {state['iter']}; moved {moved['metrics']} metrics row(s) and "
+                f"{moved['feedback']} feedback record(s) written after it to *.discarded.*",
+                file=sys.stderr,
+            )
     source = make_source(setup, str(out))
     scheduler = make_scheduler(setup) if source is not None else None
-    write_atomic(out / "config.yaml", dump_config(cfg))
+    if not resume:
+        write_atomic(out / "config.yaml", dump_config(cfg))
     if progress:
-        print(f"lafite: training {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
+        verb = "resuming" if resume else "training"
+        print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
     seed_everything(cfg.train.seed)
 
     describe = setup.pm.hook.describe_scene
@@ -201,7 +387,7 @@ def train(
         cfg.env.num_envs,
     )
     kwargs = env_kwargs(cfg, setup.task)
-    venv = PandaVectorEnv(kwargs, cfg.env.num_envs, cfg.env.workers)
+    venv = PandaVectorEnv(kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts)
     rsl_log = open(out / "rsl_rl.log", "a", encoding="utf-8")
     metrics_path = out / "metrics.csv"
     new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
@@ -211,101 +397,120 @@ def train(
         writer.writeheader()
     bar = None
     last_row: dict[str, Any] = {}
+    stopped: str | None = None
+    interrupted: str | None = None
+    start_it, wall_before, restarts_before = 0, 0.0, 0
     try:
-        env = LafiteRslEnv(venv, loop, cfg.env.horizon, cfg.train.seed, cfg.train.device)
+        lafite_state = state["infos"]["lafite"] if state else {}
+        if state:
+            start_it = int(state["iter"]) + 1
+            wall_before = float(lafite_state["wall_s"])
+            restarts_before = int(lafite_state.get("worker_restarts", 0))
+        # a resumed run starts fresh episodes (the interrupted ones are gone) with new seeds
+        env_seed = cfg.train.seed + 104_729 * start_it
+        env = LafiteRslEnv(venv, loop, cfg.env.horizon, env_seed, cfg.train.device)
+        env.steps = int(lafite_state.get("vector_steps", 0))
         runner = make_runner(env, cfg, str(out), rsl_log)
         rcfg = runner.cfg
         steps_per_iter = cfg.env.num_envs * rcfg["num_steps_per_env"]
         iterations = max(1, math.ceil(cfg.train.total_steps / steps_per_iter))
+        if state:
+            runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
+            _set_rng_state(lafite_state["rng"])
+            _load_state(scheduler, lafite_state.get("scheduler", {}))
+            _load_state(source, lafite_state.get("source", {}))
+            last_row = dict(lafite_state.get("last_row", {}))
         with contextlib.redirect_stdout(rsl_log):
             runner.logger.init_logging_writer()
         if progress:
             from tqdm import tqdm
 
             bar = tqdm(
-                total=iterations * steps_per_iter, unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stderr
+                total=iterations * steps_per_iter,
+                initial=min(start_it, iterations) * steps_per_iter,
+                unit="step",
+                unit_scale=True,
+                dynamic_ncols=True,
+                file=sys.stderr,
             )
         alg = runner.alg
         obs = env.get_observations().to(runner.device)
         alg.train_mode()
         t_start = time.perf_counter()
 
-        stopped: str | None = None
-        try:
-            for it in range(iterations):
-                t0 = time.perf_counter()
-                with torch.inference_mode():
-                    for _ in range(rcfg["num_steps_per_env"]):
-                        actions = alg.act(obs)
-                        obs, rewards, dones, extras = env.step(actions.to(env.device))
-                        obs, rewards, dones = obs.to(runner.device), rewards.to(runner.device), dones.to(runner.device)
-                        alg.process_env_step(obs, rewards, dones, extras)
-                        runner.logger.process_env_step(rewards, dones, extras, None)
-                    collect = time.perf_counter() - t0
-                    t1 = time.perf_counter()
-                    alg.compute_returns(obs)
-                loss = alg.update()
-                learn = time.perf_counter() - t1
-                runner.current_learning_iteration = it
-                with contextlib.redirect_stdout(rsl_log):
-                    runner.logger.log(
-                        it=it,
-                        start_it=0,
-                        total_it=iterations,
-                        collect_time=collect,
-                        learn_time=learn,
-                        loss_dict=loss,
-                        learning_rate=alg.learning_rate,
-                        action_std=alg.get_policy().output_std,
-                        rnd_weight=None,
-                    )
-                eps = env.pop_episodes()
-                fb = loop.pop_stats()
-                row = {
-                    "iteration": it,
-                    "env_steps": (it + 1) * steps_per_iter,
-                    "episodes": len(eps.success),
-                    "success_rate": _mean([float(s) for s in eps.success]),
-                    "mean_env_return": _mean(eps.env_return),
-                    "mean_episode_length": _mean([float(x) for x in eps.length]),
-                    "mean_feedback": _mean(eps.feedback),
-                    "queries": fb.queries,
-                    "good": fb.good,
-                    "bad": fb.bad,
-                    "neutral": fb.neutral,
-                    "teacher_errors": fb.errors,
-                    "llm_errors": int(fb.extra.get("llm_errors", 0)),
-                    "prompt_tokens": int(fb.extra.get("prompt_tokens", 0)),
-                    "completion_tokens": int(fb.extra.get("completion_tokens", 0)),
-                    "tool_calls": int(fb.extra.get("tool_calls", 0)),
-                    "cost_usd": round(fb.extra.get("cost_usd", 0.0), 6),
-                    "mean_latency_s": fb.latency_sum / fb.queries if fb.queries else "",
-                    "steps_per_s": steps_per_iter / (collect + learn),
-                    "wall_s": time.perf_counter() - t_start,
-                    "learning_rate": alg.learning_rate,
-                    "action_std": float(alg.get_policy().output_std.detach().mean()),
-                    "value_loss": loss.get("value", loss.get("value_function", "")),
-                    "surrogate_loss": loss.get("surrogate", ""),
-                }
-                writer.writerow(row)
-                metrics_fh.flush()
-                if runner.logger.writer is not None:
-                    for key in ("success_rate", "mean_env_return", "mean_feedback", "queries", "teacher_errors"):
-                        if row[key] != "":
-                            runner.logger.writer.add_scalar(f"Lafite/{key}", row[key], it)
-                last_row = row
-                if (it + 1) % rcfg["save_interval"] == 0 or it == iterations - 1:
-                    runner.save(str(out / f"model_{it}.pt"))
-                if bar is not None:
-                    bar.update(steps_per_iter)
-                    sr = row["success_rate"]
-                    bar.set_postfix(
-                        success=f"{sr:.0%}" if sr != "" else "-", sps=f"{row['steps_per_s']:.0f}", queries=fb.queries
-                    )
-        except StopTraining as exc:
-            # the rollout in progress is dropped; the policy is the one after the last full update
-            stopped = str(exc)
-            runner.save(str(out / f"model_{int(last_row['iteration']) if last_row else 0}.pt"))
+        with _stop_on_signals() as flag:
+            try:
+                for it in range(start_it, iterations):
+                    t0 = time.perf_counter()
+                    with torch.inference_mode():
+                        for _ in range(rcfg["num_steps_per_env"]):
+                            actions = alg.act(obs)
+                            obs, rewards, dones, extras = env.step(actions.to(env.device))
+                            obs, rewards = obs.to(runner.device), rewards.to(runner.device)
+                            dones = dones.to(runner.device)
+                            alg.process_env_step(obs, rewards, dones, extras)
+                            runner.logger.process_env_step(rewards, dones, extras, None)
+                            if flag:
+                                raise Interrupted(flag["signal"])
+                        collect = time.perf_counter() - t0
+                        t1 = time.perf_counter()
+                        alg.compute_returns(obs)
+                    loss = alg.update()
+                    learn = time.perf_counter() - t1
+                    runner.current_learning_iteration = it
+                    with contextlib.redirect_stdout(rsl_log):
+                        runner.logger.log(
+                            it=it,
+                            start_it=start_it,
+                            total_it=iterations,
+                            collect_time=collect,
+                            learn_time=learn,
+                            loss_dict=loss,
+                            learning_rate=alg.learning_rate,
+                            action_std=alg.get_policy().output_std,
+                            rnd_weight=None,
+                        )
+                    row = _metrics_row(it, steps_per_iter, env, loop, alg, loss, collect + learn)
+                    row["wall_s"] = wall_before + time.perf_counter() - t_start
+                    row["worker_restarts"] = restarts_before + venv.restarts
+                    writer.writerow(row)
+                    metrics_fh.flush()
+                    if runner.logger.writer is not None:
+                        for key in ("success_rate", "mean_env_return", "mean_feedback", "queries", "teacher_errors"):
+                            if row[key] != "":
+                                runner.logger.writer.add_scalar(f"Lafite/{key}", row[key], it)
+                    last_row = row
+                    infos = {
+                        "lafite": {
+                            "vector_steps": env.steps,
+                            "wall_s": row["wall_s"],
+                            "worker_restarts": row["worker_restarts"],
+                            "rng": _rng_state(),
+                            "scheduler": _state_of(scheduler),
+                            "source": _state_of(source),
+                            "last_row": row,
+                        }
+                    }
+                    # metrics row first, then the checkpoint: a crash in between leaves a row that
+                    # --resume moves aside (the iteration is redone), never a missing one
+                    _save_checkpoint(runner, out / RESUME_FILE, infos)
+                    if (it + 1) % rcfg["save_interval"] == 0 or it == iterations - 1:
+                        _save_checkpoint(runner, out / f"model_{it}.pt", infos)
+                    if bar is not None:
+                        bar.update(steps_per_iter)
+                        sr = row["success_rate"]
+                        bar.set_postfix(
+                            success=f"{sr:.0%}" if sr != "" else "-",
+                            sps=f"{row['steps_per_s']:.0f}",
+                            queries=row["queries"],
+                        )
+            except StopTraining as exc:
+                # the rollout in progress is dropped; the policy is the one after the last full update
+                stopped = str(exc)
+                _save_checkpoint(runner, out / f"model_{int(last_row['iteration']) if last_row else 0}.pt", {})
+            except (Interrupted, KeyboardInterrupt) as exc:
+                # resume.pt already holds the last full iteration; the rollout in progress is dropped
+                interrupted = str(exc) or "SIGINT"
         if runner.logger.writer is not None:
             runner.logger.writer.flush()
             runner.logger.stop_logging_writer()
@@ -320,6 +525,10 @@ def train(
             source.close()
 
     result: dict[str, Any] = {"final_metrics": last_row}
+    if interrupted is not None:
+        result["interrupted"] = interrupted
+        result["resumable"] = (out / RESUME_FILE).is_file()
+        return result
     if stopped is not None:
         result["stopped"] = stopped
     elif evaluate_after:
@@ -332,6 +541,36 @@ def train(
 
     plot_run(out / "metrics.csv", out / "curves.png", title=f"{cfg.task} / {cfg.feedback.source}")
     return result
+
+
+def _metrics_row(it: int, steps_per_iter: int, env: Any, loop: FeedbackLoop, alg: Any, loss: dict, secs: float) -> dict:
+    eps = env.pop_episodes()
+    fb = loop.pop_stats()
+    return {
+        "iteration": it,
+        "env_steps": (it + 1) * steps_per_iter,
+        "episodes": len(eps.success),
+        "success_rate": _mean([float(s) for s in eps.success]),
+        "mean_env_return": _mean(eps.env_return),
+        "mean_episode_length": _mean([float(x) for x in eps.length]),
+        "mean_feedback": _mean(eps.feedback),
+        "queries": fb.queries,
+        "good": fb.good,
+        "bad": fb.bad,
+        "neutral": fb.neutral,
+        "teacher_errors": fb.errors,
+        "llm_errors": int(fb.extra.get("llm_errors", 0)),
+        "prompt_tokens": int(fb.extra.get("prompt_tokens", 0)),
+        "completion_tokens": int(fb.extra.get("completion_tokens", 0)),
+        "tool_calls": int(fb.extra.get("tool_calls", 0)),
+        "cost_usd": round(fb.extra.get("cost_usd", 0.0), 6),
+        "mean_latency_s": fb.latency_sum / fb.queries if fb.queries else "",
+        "steps_per_s": steps_per_iter / secs,
+        "learning_rate": alg.learning_rate,
+        "action_std": float(alg.get_policy().output_std.detach().mean()),
+        "value_loss": loss.get("value", loss.get("value_function", "")),
+        "surrogate_loss": loss.get("surrogate", ""),
+    }
 
 
 def evaluate_run(run_dir: str | os.PathLike[str], episodes: int | None = None, pm: Any = None) -> dict[str, Any]:

@@ -5,12 +5,19 @@ main process sends one batch of actions per step and gets back observations, rew
 terminations, truncations and the :class:`SceneState` of every env. When an episode ends the
 worker resets that env at once and returns the first observation of the next episode along
 with the final scene of the one that ended (``final_scenes``).
+
+A worker that dies (segfault, ``kill -9``, an exception inside MuJoCo or robosuite) is
+replaced: a new process re-creates its envs, their episodes are reported as truncated
+(``crashed`` marks them) and stepping goes on. More than ``max_restarts`` crashes in one run
+raise :class:`WorkerCrashed`.
 """
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
+import signal
 import traceback
 from dataclasses import dataclass
 from typing import Any
@@ -18,6 +25,12 @@ from typing import Any
 import numpy as np
 
 from lafite_core.values import SceneState
+
+log = logging.getLogger("lafite.vector_env")
+
+
+class WorkerCrashed(RuntimeError):
+    """Env workers crashed more often than allowed (``env.max_worker_restarts``)."""
 
 
 @dataclass
@@ -32,10 +45,15 @@ class StepResult:
     """Scene after the step; for an env that just ended, the final scene of that episode."""
     reset_scenes: list[SceneState | None]
     """For an env that just ended, the first scene of its next episode; otherwise ``None``."""
+    crashed: np.ndarray | None = None
+    """Per env, whether its worker crashed at this step (the episode is then reported truncated,
+    with reward 0 and its last known scene as the final scene)."""
 
 
 def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # Ctrl-C reaches the whole process group: the main process decides how to stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     from lafite_core.panda_env import PandaTaskEnv
 
     try:
@@ -84,7 +102,7 @@ class PandaVectorEnv:
         >>> venv.close()                                                   # doctest: +SKIP
     """
 
-    def __init__(self, env_kwargs: dict, num_envs: int, workers: int = 2) -> None:
+    def __init__(self, env_kwargs: dict, num_envs: int, workers: int = 2, max_restarts: int = 10) -> None:
         if num_envs < 1:
             raise ValueError(f"env.num_envs must be >= 1; received {num_envs}")
         if workers < 1:
@@ -92,24 +110,37 @@ class PandaVectorEnv:
         workers = min(workers, num_envs)
         self.num_envs = num_envs
         self.num_actions = 4
+        self.max_restarts = max_restarts
+        self.restarts = 0
+        self._env_kwargs = env_kwargs
         # one BLAS/OpenMP thread per worker: small matrices, and the cores are shared
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(var, "1")
-        ctx = mp.get_context("spawn")
+        self._ctx = mp.get_context("spawn")
         splits = np.array_split(np.arange(num_envs), workers)
         self._slices = [list(map(int, s)) for s in splits]
-        self._conns = []
-        self._procs = []
+        self._conns: list[Any] = []
+        self._procs: list[Any] = []
         for idx in self._slices:
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker, args=(child, env_kwargs, idx), daemon=True)
-            proc.start()
-            child.close()
-            self._conns.append(parent)
+            conn, proc = self._spawn(idx)
+            self._conns.append(conn)
             self._procs.append(proc)
         dims = [self._recv(c) for c in self._conns]
         self.obs_dim = int(dims[0])
+        self._seed = 0
+        self._last_scenes: list[SceneState | None] = [None] * num_envs
         self._closed = False
+
+    def _spawn(self, idx: list[int]) -> tuple[Any, Any]:
+        parent, child = self._ctx.Pipe()
+        proc = self._ctx.Process(target=_worker, args=(child, self._env_kwargs, idx), daemon=True)
+        proc.start()
+        child.close()
+        return parent, proc
+
+    @property
+    def worker_pids(self) -> list[int]:
+        return [int(p.pid) for p in self._procs]
 
     def _recv(self, conn: Any) -> Any:
         try:
@@ -122,6 +153,7 @@ class PandaVectorEnv:
 
     def reset(self, seed: int) -> tuple[np.ndarray, list[SceneState]]:
         """Reset every env; env ``i`` is seeded with ``seed + i``."""
+        self._seed = seed
         for conn, idx in zip(self._conns, self._slices):
             conn.send(("reset", [seed + i for i in idx]))
         obs, scenes = [], []
@@ -129,23 +161,70 @@ class PandaVectorEnv:
             o, s = self._recv(conn)
             obs.append(o)
             scenes.extend(s)
+        self._last_scenes = list(scenes)
         return np.concatenate(obs), scenes
 
     def step(self, actions: np.ndarray) -> StepResult:
         actions = np.asarray(actions, dtype=np.float32)
-        for conn, idx in zip(self._conns, self._slices):
-            conn.send(("step", actions[idx]))
-        rows = []
-        for conn in self._conns:
-            rows.extend(self._recv(conn))
-        return StepResult(
+        failed: dict[int, str] = {}
+        for w, (conn, idx) in enumerate(zip(self._conns, self._slices)):
+            try:
+                conn.send(("step", actions[idx]))
+            except (BrokenPipeError, OSError) as exc:
+                failed[w] = f"{type(exc).__name__} sending to the worker"
+        rows: list[tuple] = []
+        crashed = np.zeros(self.num_envs, dtype=bool)
+        for w, (conn, idx) in enumerate(zip(self._conns, self._slices)):
+            if w not in failed:
+                try:
+                    status, payload = conn.recv()
+                except (EOFError, OSError):
+                    failed[w] = f"worker process exited (exit code {self._procs[w].exitcode})"
+                else:
+                    if status == "ok":
+                        rows.extend(payload)
+                        continue
+                    failed[w] = str(payload).strip().splitlines()[-1]
+            rows.extend(self._restart(w, failed[w]))
+            crashed[idx] = True
+        res = StepResult(
             obs=np.stack([r[0] for r in rows]),
             rewards=np.array([r[1] for r in rows], dtype=np.float32),
             terminated=np.array([r[2] for r in rows], dtype=bool),
             truncated=np.array([r[3] for r in rows], dtype=bool),
             scenes=[r[4] for r in rows],
             reset_scenes=[r[5] for r in rows],
+            crashed=crashed,
         )
+        for i, (scene, reset_scene) in enumerate(zip(res.scenes, res.reset_scenes)):
+            self._last_scenes[i] = reset_scene if reset_scene is not None else scene
+        return res
+
+    def _restart(self, w: int, reason: str) -> list[tuple]:
+        """Replace worker ``w``; its envs start new episodes, reported as truncated this step."""
+        self.restarts += 1
+        idx = self._slices[w]
+        if self.restarts > self.max_restarts:
+            raise WorkerCrashed(
+                f"env workers crashed {self.restarts} times, more than env.max_worker_restarts="
+                f"{self.max_restarts}; last: envs {idx}: {reason}"
+            )
+        log.warning("env worker for envs %s crashed (%s); restarting it (%d so far)", idx, reason, self.restarts)
+        old = self._procs[w]
+        if old.is_alive():
+            old.kill()
+        old.join(timeout=5)
+        self._conns[w].close()
+        conn, proc = self._spawn(idx)
+        self._conns[w], self._procs[w] = conn, proc
+        self._recv(conn)
+        conn.send(("reset", [self._seed + 7919 * self.restarts + i for i in idx]))
+        obs, scenes = self._recv(conn)
+        rows = []
+        for k, i in enumerate(idx):
+            last = self._last_scenes[i] or scenes[k]
+            rows.append((obs[k], 0.0, False, True, last, scenes[k]))
+        return rows
 
     def close(self) -> None:
         if getattr(self, "_closed", True):
@@ -154,7 +233,8 @@ class PandaVectorEnv:
         for conn in self._conns:
             try:
                 conn.send(("close", None))
-                conn.recv()
+                if conn.poll(10):
+                    conn.recv()
             except (BrokenPipeError, EOFError, OSError):
                 pass
         for proc in self._procs:
