@@ -29,9 +29,10 @@ def register_tools(register):
 
 @hookimpl
 def register_schedulers(register):
-    from lafite_core.schedulers import every_k
+    from lafite_core.schedulers import BUILTIN
 
-    register("every_k", every_k)
+    for name, factory in BUILTIN.items():
+        register(name, factory)
 
 
 @hookimpl(trylast=True)

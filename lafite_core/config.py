@@ -93,6 +93,10 @@ class FeedbackConfig:
     """Options of the feedback source (see its docs)."""
     prompts: dict[str, str] = field(default_factory=dict)
     """LLM prompt files overriding the task's own: ``{observer: path, evaluator: path}``."""
+    weight_schedule: dict[str, Any] = field(default_factory=dict)
+    """Anneal ``weight``: ``{final: 0.0, start: 0.5, end: 1.0, shape: linear|cosine}`` (fractions of training)."""
+    credit: str = "queried_step"
+    """Where a verdict's reward goes: ``queried_step`` (the paper) or ``spread`` over the steps since the last query."""
 
 
 @dataclass
@@ -222,6 +226,14 @@ def config_from_dict(data: dict[str, Any]) -> Config:
                 f"feedback.prompts.{key}: expected observer/evaluator: <path to a text file>, received {value!r}"
             )
 
+    from lafite_core.feedback import CREDITS, WeightSchedule
+
+    try:
+        WeightSchedule.from_dict(cfg.feedback.weight_schedule)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if cfg.feedback.credit not in CREDITS:
+        raise ConfigError(f"feedback.credit: expected one of {list(CREDITS)}, received {cfg.feedback.credit!r}")
     if cfg.feedback.reference not in REFERENCES:
         raise ConfigError(
             f"feedback.reference: expected one of {list(REFERENCES)}, received {cfg.feedback.reference!r}"

@@ -12,12 +12,19 @@ The reference state is owned here, not by teachers:
   roughly net progress. Judging against the previous query instead can be farmed (fast in,
   slow out): DESIGN.md section 6 measured 0/100 vs 96/100 on Lift.
 * ``since_last_query``: the paper's s_t -> s_t+k.
+
+Beyond the paper's ``r_env + w * score``: ``feedback.weight_schedule`` anneals ``w`` (e.g. to 0
+by the end of training, :class:`WeightSchedule`), and ``feedback.credit: spread`` divides a
+verdict over the steps since the env's previous query instead of crediting the queried step
+(:meth:`FeedbackLoop.pop_credits`; the training loop adds them to the rollout before PPO's
+returns are computed).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -35,6 +42,7 @@ from lafite_core.values import Query, SceneState, Transition, Verdict
 log = logging.getLogger("lafite.feedback")
 
 REFERENCES = ("since_last_verdict", "since_last_query")
+CREDITS = ("queried_step", "spread")
 MAX_ACTIONS_KEPT = 32
 
 
@@ -89,6 +97,63 @@ def read_jsonl(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     return rows
 
 
+@dataclass(frozen=True)
+class WeightSchedule:
+    """The teacher's weight over training: ``weight`` until ``start``, ``final`` from ``end``.
+
+    ``start`` and ``end`` are fractions of the run; in between ``shape`` (``linear`` or
+    ``cosine``) interpolates. The default keeps ``weight`` constant.
+
+    Example:
+        >>> ws = WeightSchedule(final=0.0, start=0.5, end=1.0)
+        >>> [ws.factor(f) for f in (0.0, 0.5, 0.75, 1.0)]
+        [1.0, 1.0, 0.5, 0.0]
+    """
+
+    final: float = 1.0
+    """Factor of ``feedback.weight`` at the end (0: teacher off)."""
+    start: float = 0.0
+    end: float = 1.0
+    shape: str = "linear"
+
+    @classmethod
+    def from_dict(cls, options: dict[str, Any]) -> WeightSchedule:
+        valid = {"final", "start", "end", "shape"}
+        unknown = set(options) - valid
+        if unknown:
+            raise ValueError(
+                f"feedback.weight_schedule: unknown key(s) {sorted(unknown)}; valid keys are {sorted(valid)}"
+            )
+        for key in ("final", "start", "end"):
+            v = options.get(key, 0.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0 or (key != "final" and v > 1):
+                what = ">= 0" if key == "final" else "in [0, 1] (a fraction of training)"
+                raise ValueError(f"feedback.weight_schedule.{key}: must be a number {what}, received {v!r}")
+        if options.get("shape", "linear") not in ("linear", "cosine"):
+            raise ValueError(
+                f"feedback.weight_schedule.shape: expected linear or cosine, received {options['shape']!r}"
+            )
+        ws = cls(
+            final=float(options.get("final", 1.0)),
+            start=float(options.get("start", 0.0)),
+            end=float(options.get("end", 1.0)),
+            shape=str(options.get("shape", "linear")),
+        )
+        if ws.end < ws.start:
+            raise ValueError(f"feedback.weight_schedule: end ({ws.end}) must be >= start ({ws.start})")
+        return ws
+
+    def factor(self, f: float) -> float:
+        if f <= self.start:
+            return 1.0
+        if f >= self.end:
+            return self.final
+        x = (f - self.start) / (self.end - self.start)
+        if self.shape == "cosine":
+            x = (1 - math.cos(math.pi * x)) / 2
+        return 1.0 + (self.final - 1.0) * x
+
+
 @dataclass
 class FeedbackStats:
     """Counters since the last :meth:`FeedbackLoop.pop_stats`."""
@@ -98,7 +163,6 @@ class FeedbackStats:
     bad: int = 0
     neutral: int = 0
     errors: int = 0
-    feedback_sum: float = 0.0
     latency_sum: float = 0.0
     extra: dict[str, float] = field(default_factory=dict)
 
@@ -115,6 +179,9 @@ class FeedbackLoop:
         describe: ``describe(task, transition) -> str`` (the ``describe_scene`` hook).
         log: where each query is recorded (``feedback.jsonl``), or ``None``.
         num_envs: number of envs.
+        weight_schedule: how ``weight`` changes over the run (needs ``total_steps``).
+        credit: ``queried_step`` (the paper) or ``spread``.
+        total_steps: planned vector-env steps of the run (schedulers and weight schedule use it).
     """
 
     def __init__(
@@ -127,9 +194,21 @@ class FeedbackLoop:
         describe: Callable[[TaskSpec, Transition], str],
         log: FeedbackLog | None,
         num_envs: int,
+        weight_schedule: WeightSchedule | None = None,
+        credit: str = "queried_step",
+        total_steps: int = 0,
     ) -> None:
         if reference not in REFERENCES:
             raise ValueError(f"feedback.reference must be one of {list(REFERENCES)}; received {reference!r}")
+        if credit not in CREDITS:
+            raise ValueError(f"feedback.credit must be one of {list(CREDITS)}; received {credit!r}")
+        self.weight_schedule = weight_schedule or WeightSchedule()
+        self.credit = credit
+        self.total_steps = total_steps
+        self.previous: list[SceneState | None] = [None] * num_envs
+        self.last_query_step = np.full(num_envs, -1, dtype=np.int64)
+        self.last_feedback = np.zeros(num_envs, dtype=np.float32)
+        self.credits: list[tuple[int, int, int, float]] = []
         self.task = task
         self.source = source
         self.scheduler = scheduler
@@ -146,8 +225,16 @@ class FeedbackLoop:
     def start(self, scenes: list[SceneState]) -> None:
         """Set every env's reference state to its first scene."""
         self.anchors = list(scenes)
+        self.previous = list(scenes)
         self.actions = [[] for _ in range(self.num_envs)]
         self.episode_steps[:] = 0
+        self.last_query_step[:] = -1
+        self.credits = []
+
+    def weight_at(self, step: int) -> float:
+        """``w`` at vector step ``step`` (``feedback.weight`` times the weight schedule)."""
+        f = step / self.total_steps if self.total_steps > 0 else 0.0
+        return self.weight * self.weight_schedule.factor(f)
 
     def process(
         self,
@@ -158,6 +245,7 @@ class FeedbackLoop:
         done: np.ndarray,
         reset_scenes: list[SceneState | None],
         crashed: np.ndarray | None = None,
+        policy: dict[str, np.ndarray] | None = None,
     ) -> np.ndarray:
         """Run one step of the loop and return the rewards the agent trains on.
 
@@ -172,25 +260,62 @@ class FeedbackLoop:
                 del acts[0]
         scores = np.zeros(self.num_envs, dtype=np.float32)
         if self.source is not None and self.scheduler is not None:
-            ctx = ScheduleContext(step=step, episode_steps=self.episode_steps.copy(), scenes=scenes, done=done)
-            ask = np.asarray(self.scheduler.select(ctx), dtype=bool)
+            ctx = ScheduleContext(
+                step=step,
+                episode_steps=self.episode_steps.copy(),
+                scenes=scenes,
+                done=done,
+                phases=[self.task.phase(sc) for sc in scenes],
+                total_steps=self.total_steps,
+                policy=dict(policy or {}),
+            )
+            decision = self.scheduler.select(ctx)
+            reasons: list[str] | None = None
+            if isinstance(decision, tuple):
+                decision, reasons = decision
+            ask = np.asarray(decision, dtype=bool)
+            if ask.shape != (self.num_envs,):
+                raise RuntimeError(f"scheduler returned shape {ask.shape}; expected ({self.num_envs},)")
             if crashed is not None:
                 ask = ask & ~crashed
             idx = [int(i) for i in np.flatnonzero(ask)]
             if idx:
-                scores[idx] = self._ask(step, idx, scenes)
+                scores[idx] = self._ask(step, idx, scenes, reasons)
+        weight = self.weight_at(step)
+        self.last_feedback = np.float32(weight) * scores
+        shaped = scores
+        if self.credit == "spread":
+            shaped = np.zeros_like(scores)
+            for i in np.flatnonzero(scores):
+                first = max(int(self.last_query_step[i]) + 1, step - int(self.episode_steps[i]) + 1)
+                self.credits.append((int(i), first, step, float(self.last_feedback[i])))
+        for i in np.flatnonzero(scores):
+            self.last_query_step[i] = step
+        for i, sc in enumerate(scenes):
+            self.previous[i] = sc
         for i in np.flatnonzero(done):
             self.anchors[int(i)] = reset_scenes[int(i)]
+            self.previous[int(i)] = reset_scenes[int(i)]
             self.actions[int(i)] = []
             self.episode_steps[int(i)] = 0
-        return combine_rewards(env_rewards, scores, self.weight)
+            self.last_query_step[int(i)] = step
+        return combine_rewards(env_rewards, shaped, weight)
 
-    def _ask(self, step: int, idx: list[int], scenes: list[SceneState]) -> list[int]:
+    def pop_credits(self) -> list[tuple[int, int, int, float]]:
+        """Spread verdicts since the last call: ``(env, first_step, last_step, total)`` each.
+
+        ``total`` (weighted score) is meant to be divided evenly over vector steps
+        ``first_step .. last_step`` of env ``env`` (the steps since its previous query).
+        """
+        credits, self.credits = self.credits, []
+        return credits
+
+    def _ask(self, step: int, idx: list[int], scenes: list[SceneState], reasons: list[str] | None) -> list[int]:
         verdicts: Sequence[Verdict | None]
         queries = []
         for i in idx:
             before = self.anchors[i] or scenes[i]
-            tr = Transition(before=before, after=scenes[i], actions=tuple(self.actions[i]))
+            tr = Transition(before, scenes[i], tuple(self.actions[i]), self.previous[i] or before)
             phase = self.task.phase(before)
             queries.append(Query(i, step, self.task.name, tr, self.describe(self.task, tr), phase))
         t0 = time.perf_counter()
@@ -222,6 +347,7 @@ class FeedbackLoop:
                     "env": q.env_index,
                     "episode_step": q.transition.after.step,
                     "phase": q.phase,
+                    "schedule_reason": reasons[q.env_index] if reasons else None,
                     "source": v.source or self.source.name,
                     "score": v.score,
                     "verdict": v.label,
@@ -245,7 +371,6 @@ class FeedbackLoop:
         s.bad += v.score == -1
         s.neutral += v.score == 0
         s.errors += v.error is not None
-        s.feedback_sum += v.score * self.weight
         s.latency_sum += v.latency_s or latency
         for key, value in v.info.items():
             if isinstance(value, (int, float)) and not isinstance(value, bool):

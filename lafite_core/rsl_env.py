@@ -46,6 +46,8 @@ class LafiteRslEnv(VecEnv):
         self._env_return = np.zeros(self.num_envs)
         self._fb_return = np.zeros(self.num_envs)
         self.episodes = EpisodeStats()
+        self.policy_stats: dict[str, np.ndarray] = {}
+        """Per-env statistics of the policy for the next step (set by the training loop)."""
 
     def get_observations(self) -> TensorDict:
         return TensorDict({"policy": self._obs}, batch_size=[self.num_envs], device=self.device)
@@ -54,10 +56,12 @@ class LafiteRslEnv(VecEnv):
         act = actions.detach().clamp(-1.0, 1.0).cpu().numpy()
         res = self.venv.step(act)
         done = res.terminated | res.truncated
-        rewards = self.loop.process(self.steps, act, res.rewards, res.scenes, done, res.reset_scenes, res.crashed)
+        rewards = self.loop.process(
+            self.steps, act, res.rewards, res.scenes, done, res.reset_scenes, res.crashed, self.policy_stats
+        )
         self.steps += 1
         self._env_return += res.rewards
-        self._fb_return += rewards - res.rewards
+        self._fb_return += self.loop.last_feedback
         self.episode_length_buf += 1
         for i in np.flatnonzero(done):
             self.episodes.success.append(bool(res.terminated[i]))
@@ -70,7 +74,7 @@ class LafiteRslEnv(VecEnv):
         self._obs = torch.as_tensor(res.obs, device=self.device)
         extras = {
             "time_outs": torch.as_tensor(res.truncated, device=self.device),
-            "log": {"/lafite/feedback_per_step": float(np.mean(rewards - res.rewards))},
+            "log": {"/lafite/feedback_per_step": float(np.mean(self.loop.last_feedback))},
         }
         return (
             self.get_observations(),

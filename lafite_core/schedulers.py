@@ -1,17 +1,34 @@
 """Query schedules: which envs the teacher is asked about at a step.
 
-A scheduler sees the step and each env's state, never the teacher's answer, and returns one
-boolean per env. The paper's schedule is :class:`EveryK` with ``k = 4``.
+A scheduler sees the step, each env's scene and phase, and the policy's statistics; never the
+teacher's answers. ``select`` returns one boolean per env, or ``(booleans, reasons)`` where
+``reasons[i]`` (a short string) is logged with the query as ``schedule_reason``.
+
+Built in (``feedback.schedule.name``):
+
+* ``every_k``: each env every ``k`` steps of its episode and at its last step (the paper, k = 4).
+* ``budget``: ``budget`` queries spread over training, at a ``constant``, ``decreasing`` or
+  ``increasing`` rate; the env that waited longest is asked first.
+* ``phase_change``: when an env's phase (approach / grasp / lift ...) changes, at most once every
+  ``min_gap`` steps, and at least every ``k`` steps if ``k`` is set.
+* ``uncertainty``: when the policy is unsure (``signal``: the change of the value estimate since
+  the env's previous step, or the surprise ``-log pi(a|s)`` of the sampled action), for the
+  ``rate`` most uncertain env-steps (a running quantile) and never more than ``rate`` on average.
+* ``warmup_then_stop``: ``every_k`` until ``stop_after`` env steps, then never.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+from collections import deque
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
 from lafite_core.values import SceneState
+
+log = logging.getLogger("lafite.schedulers")
 
 
 @dataclass(frozen=True)
@@ -23,18 +40,51 @@ class ScheduleContext:
         episode_steps: per env, steps taken in its current episode, this step included.
         scenes: per env, the scene after this step (final scene when the episode ended).
         done: per env, whether the episode ended at this step.
+        phases: per env, the task phase of ``scenes[i]`` (``TaskSpec.phase``).
+        total_steps: planned vector-env steps of the whole run (0 when unknown).
+        policy: per-env statistics of the policy at this step: ``value`` (critic estimate of the
+            state the action was taken in) and ``log_prob`` (of the sampled action), when the
+            training loop provides them.
     """
 
     step: int
     episode_steps: np.ndarray
     scenes: list[SceneState]
     done: np.ndarray
+    phases: list[str] = field(default_factory=list)
+    total_steps: int = 0
+    policy: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class Scheduler(Protocol):
-    def select(self, ctx: ScheduleContext) -> np.ndarray:
-        """Boolean array, one entry per env: ask the teacher about this env now."""
+    def select(self, ctx: ScheduleContext) -> Any:
+        """Boolean array, one entry per env (ask the teacher about it now), or ``(array, reasons)``."""
         ...
+
+
+def _int(where: str, value: Any, lo: int) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < lo:
+        raise ValueError(f"feedback.schedule.{where} must be an integer >= {lo}; received {value!r}")
+    return value
+
+
+def _check(name: str, options: dict[str, Any], valid: set[str]) -> None:
+    unknown = set(options) - valid
+    if unknown:
+        raise ValueError(f"feedback.schedule: unknown option(s) {sorted(unknown)} for {name}; valid: {sorted(valid)}")
+
+
+class _Gaps:
+    """Per env: steps since its last query (or since its episode began)."""
+
+    def __init__(self, num_envs: int) -> None:
+        self.since = np.zeros(num_envs, dtype=np.int64)
+
+    def tick(self) -> None:
+        self.since += 1
+
+    def asked(self, mask: np.ndarray, done: np.ndarray) -> None:
+        self.since[mask | done] = 0
 
 
 class EveryK:
@@ -43,27 +93,199 @@ class EveryK:
     Example:
         >>> s = EveryK(num_envs=2, k=4)
         >>> ctx = ScheduleContext(step=3, episode_steps=np.array([4, 3]), scenes=[], done=np.array([False, True]))
-        >>> s.select(ctx).tolist()
+        >>> s.select(ctx)[0].tolist()
         [True, True]
     """
 
     def __init__(self, num_envs: int, k: int = 4, at_episode_end: bool = True) -> None:
-        if not isinstance(k, int) or isinstance(k, bool) or k < 1:
-            raise ValueError(f"feedback.schedule.k must be an integer >= 1; received {k!r}")
-        self.k = k
+        self.k = _int("k", k, 1)
         self.at_episode_end = bool(at_episode_end)
 
-    def select(self, ctx: ScheduleContext) -> np.ndarray:
-        ask = (ctx.episode_steps % self.k) == 0
-        if self.at_episode_end:
-            ask = ask | ctx.done
-        return ask
+    def select(self, ctx: ScheduleContext) -> tuple[np.ndarray, list[str]]:
+        periodic = (ctx.episode_steps % self.k) == 0
+        ask = periodic | ctx.done if self.at_episode_end else periodic
+        return ask, ["every_k" if p else "episode_end" for p in periodic]
 
 
-def every_k(num_envs: int, options: dict[str, Any]) -> EveryK:
-    unknown = set(options) - {"k", "at_episode_end"}
-    if unknown:
-        raise ValueError(
-            f"feedback.schedule: unknown option(s) {sorted(unknown)} for every_k; valid: ['at_episode_end', 'k']"
-        )
-    return EveryK(num_envs, **options)
+class Budget:
+    """``budget`` queries over the run; cumulative target ``budget * F(progress)``.
+
+    ``F`` is ``f`` (constant rate), ``1 - (1 - f)^2`` (decreasing: twice the mean rate at the
+    start, none at the end) or ``f^2`` (increasing). Needs the run's planned length.
+    """
+
+    PROFILES = ("constant", "decreasing", "increasing")
+
+    def __init__(self, num_envs: int, budget: int, profile: str = "constant", min_gap: int = 1) -> None:
+        self.budget = _int("budget", budget, 0)
+        if profile not in self.PROFILES:
+            raise ValueError(f"feedback.schedule.profile must be one of {list(self.PROFILES)}; received {profile!r}")
+        self.profile = profile
+        self.min_gap = _int("min_gap", min_gap, 1)
+        self.used = 0
+        self.gaps = _Gaps(num_envs)
+
+    def target(self, f: float) -> float:
+        f = min(max(f, 0.0), 1.0)
+        shape = {"constant": f, "decreasing": 1 - (1 - f) ** 2, "increasing": f * f}[self.profile]
+        return self.budget * shape
+
+    def select(self, ctx: ScheduleContext) -> tuple[np.ndarray, list[str]]:
+        if ctx.total_steps <= 0:
+            raise ValueError("the budget scheduler needs the run's planned length (ScheduleContext.total_steps)")
+        self.gaps.tick()
+        allowance = min(int(self.target((ctx.step + 1) / ctx.total_steps)) - self.used, self.budget - self.used)
+        ask = np.zeros(len(ctx.done), dtype=bool)
+        eligible = np.flatnonzero(self.gaps.since >= self.min_gap)
+        if allowance > 0 and eligible.size:
+            order = eligible[np.argsort(-self.gaps.since[eligible], kind="stable")]
+            ask[order[:allowance]] = True
+        self.used += int(ask.sum())
+        self.gaps.asked(ask, ctx.done)
+        return ask, [f"budget {self.used}/{self.budget}"] * len(ask)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"used": self.used}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.used = int(state["used"])
+
+
+class PhaseChange:
+    """Ask when an env's phase changes (at most every ``min_gap`` steps), and every ``k`` steps if set."""
+
+    def __init__(self, num_envs: int, k: int | None = None, min_gap: int = 1) -> None:
+        self.k = None if k is None else _int("k", k, 1)
+        self.min_gap = _int("min_gap", min_gap, 1)
+        self.last: list[str | None] = [None] * num_envs
+        self.gaps = _Gaps(num_envs)
+
+    def select(self, ctx: ScheduleContext) -> tuple[np.ndarray, list[str]]:
+        if len(ctx.phases) != len(ctx.done):
+            raise ValueError("the phase_change scheduler needs each env's phase (ScheduleContext.phases)")
+        self.gaps.tick()
+        ask = np.zeros(len(ctx.done), dtype=bool)
+        reasons = [""] * len(ask)
+        for i, phase in enumerate(ctx.phases):
+            if self.last[i] is None:
+                self.last[i] = phase
+            if phase != self.last[i] and self.gaps.since[i] >= self.min_gap:
+                ask[i], reasons[i] = True, f"phase {self.last[i]} -> {phase}"
+                self.last[i] = phase
+            elif self.k is not None and self.gaps.since[i] >= self.k:
+                ask[i], reasons[i] = True, f"{self.k} steps in {phase}"
+        self.gaps.asked(ask, ctx.done)
+        for i in np.flatnonzero(ctx.done):
+            self.last[int(i)] = None
+        return ask, reasons
+
+
+class Uncertainty:
+    """Ask about the env-steps where the policy is least sure, at most ``rate`` of them on average.
+
+    A score per env and step (``signal``) is compared with the ``1 - rate`` quantile of the last
+    ``window`` scores; a token bucket (``rate * num_envs`` per step, at most ``num_envs`` saved)
+    caps the rate. ``value_change`` is ``|V(s_t) - V(s_t-1)|``: estimates of consecutive states
+    that disagree.
+    """
+
+    SIGNALS = ("value_change", "surprise")
+
+    def __init__(
+        self, num_envs: int, rate: float = 0.0625, signal: str = "value_change", window: int = 4096, min_gap: int = 1
+    ) -> None:
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 1:
+            raise ValueError(f"feedback.schedule.rate must be in (0, 1] (queries per env-step); received {rate!r}")
+        if signal not in self.SIGNALS:
+            raise ValueError(f"feedback.schedule.signal must be one of {list(self.SIGNALS)}; received {signal!r}")
+        self.rate = float(rate)
+        self.signal = signal
+        self.window: deque[float] = deque(maxlen=_int("window", window, 16))
+        self.min_gap = _int("min_gap", min_gap, 1)
+        self.num_envs = num_envs
+        self.tokens = 0.0
+        self.prev_value: np.ndarray | None = None
+        self.gaps = _Gaps(num_envs)
+
+    def score(self, ctx: ScheduleContext) -> np.ndarray:
+        if self.signal == "surprise":
+            if "log_prob" not in ctx.policy:
+                raise ValueError("the uncertainty scheduler (signal surprise) needs the policy's log_prob")
+            return -np.asarray(ctx.policy["log_prob"], dtype=np.float64).reshape(-1)
+        if "value" not in ctx.policy:
+            raise ValueError("the uncertainty scheduler (signal value_change) needs the policy's value estimates")
+        value = np.asarray(ctx.policy["value"], dtype=np.float64).reshape(-1)
+        prev = value if self.prev_value is None else self.prev_value
+        score = np.abs(value - prev)
+        score[ctx.episode_steps <= 1] = 0.0  # no previous estimate in this episode
+        self.prev_value = value
+        return score
+
+    def select(self, ctx: ScheduleContext) -> tuple[np.ndarray, list[str]]:
+        score = self.score(ctx)
+        self.gaps.tick()
+        self.tokens = min(self.tokens + self.rate * len(score), float(len(score)))
+        threshold = float(np.quantile(self.window, 1 - self.rate)) if len(self.window) >= 16 else -np.inf
+        self.window.extend(float(s) for s in score)
+        ask = np.zeros(len(score), dtype=bool)
+        cand = np.flatnonzero((score > threshold) & (self.gaps.since >= self.min_gap))
+        n = min(int(self.tokens), cand.size)
+        if n:
+            ask[cand[np.argsort(-score[cand], kind="stable")[:n]]] = True
+            self.tokens -= n
+        self.gaps.asked(ask, ctx.done)
+        return ask, [f"{self.signal} {s:.3g} > {threshold:.3g}" for s in score]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"window": list(self.window), "tokens": self.tokens}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.window.extend(state["window"])
+        self.tokens = float(state["tokens"])
+
+
+class WarmupThenStop(EveryK):
+    """``every_k`` until ``stop_after`` env steps (all envs together), then no teacher at all."""
+
+    def __init__(self, num_envs: int, stop_after: int, k: int = 4, at_episode_end: bool = True) -> None:
+        super().__init__(num_envs, k, at_episode_end)
+        self.stop_after = _int("stop_after", stop_after, 0)
+        self.num_envs = num_envs
+        self.stopped = False
+
+    def select(self, ctx: ScheduleContext) -> tuple[np.ndarray, list[str]]:
+        if ctx.step * self.num_envs >= self.stop_after:
+            if not self.stopped:
+                log.info("warmup_then_stop: teacher off after %d env steps", ctx.step * self.num_envs)
+                self.stopped = True
+            return np.zeros(len(ctx.done), dtype=bool), ["stopped"] * len(ctx.done)
+        ask, reasons = super().select(ctx)
+        return ask, [f"warmup {r}" for r in reasons]
+
+
+def _factory(cls: type, name: str, valid: set[str]) -> Any:
+    def make(num_envs: int, options: dict[str, Any]) -> Any:
+        _check(name, options, valid)
+        try:
+            return cls(num_envs, **options)
+        except TypeError as exc:  # a required option is missing
+            raise ValueError(f"feedback.schedule: {name} {str(exc).split(')', 1)[-1].strip()}") from None
+
+    make.__name__ = name
+    make.__doc__ = f"Build :class:`{cls.__name__}` from ``feedback.schedule`` options {sorted(valid)}."
+    return make
+
+
+every_k = _factory(EveryK, "every_k", {"k", "at_episode_end"})
+budget = _factory(Budget, "budget", {"budget", "profile", "min_gap"})
+phase_change = _factory(PhaseChange, "phase_change", {"k", "min_gap"})
+uncertainty = _factory(Uncertainty, "uncertainty", {"rate", "signal", "window", "min_gap"})
+warmup_then_stop = _factory(WarmupThenStop, "warmup_then_stop", {"k", "stop_after", "at_episode_end"})
+
+BUILTIN = {
+    "every_k": every_k,
+    "budget": budget,
+    "phase_change": phase_change,
+    "uncertainty": uncertainty,
+    "warmup_then_stop": warmup_then_stop,
+}

@@ -28,7 +28,7 @@ from typing import IO, Any
 import numpy as np
 
 from lafite_core.config import Config, ConfigError, dump_config, load_config, write_atomic
-from lafite_core.feedback import FeedbackLog, FeedbackLoop
+from lafite_core.feedback import FeedbackLog, FeedbackLoop, WeightSchedule
 from lafite_core.plugins import Registry, collect_registry, make_plugin_manager
 from lafite_core.sources import FeedbackSource, SourceContext, StopTraining
 from lafite_core.tasks import TaskSpec
@@ -385,6 +385,8 @@ def train(
         lambda task, tr: describe(task=task, transition=tr),
         fb_log,
         cfg.env.num_envs,
+        WeightSchedule.from_dict(cfg.feedback.weight_schedule),
+        cfg.feedback.credit,
     )
     kwargs = env_kwargs(cfg, setup.task)
     venv = PandaVectorEnv(kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts)
@@ -414,6 +416,7 @@ def train(
         rcfg = runner.cfg
         steps_per_iter = cfg.env.num_envs * rcfg["num_steps_per_env"]
         iterations = max(1, math.ceil(cfg.train.total_steps / steps_per_iter))
+        loop.total_steps = iterations * rcfg["num_steps_per_env"]
         if state:
             runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
             _set_rng_state(lafite_state["rng"])
@@ -445,6 +448,10 @@ def train(
                     with torch.inference_mode():
                         for _ in range(rcfg["num_steps_per_env"]):
                             actions = alg.act(obs)
+                            env.policy_stats = {
+                                "value": alg.transition.values.view(-1).cpu().numpy(),
+                                "log_prob": alg.transition.actions_log_prob.view(-1).cpu().numpy(),
+                            }
                             obs, rewards, dones, extras = env.step(actions.to(env.device))
                             obs, rewards = obs.to(runner.device), rewards.to(runner.device)
                             dones = dones.to(runner.device)
@@ -452,6 +459,7 @@ def train(
                             runner.logger.process_env_step(rewards, dones, extras, None)
                             if flag:
                                 raise Interrupted(flag["signal"])
+                        _apply_credits(alg.storage.rewards, loop.pop_credits(), env.steps - rcfg["num_steps_per_env"])
                         collect = time.perf_counter() - t0
                         t1 = time.perf_counter()
                         alg.compute_returns(obs)
@@ -541,6 +549,17 @@ def train(
 
     plot_run(out / "metrics.csv", out / "curves.png", title=f"{cfg.task} / {cfg.feedback.source}")
     return result
+
+
+def _apply_credits(rewards: Any, credits: list[tuple[int, int, int, float]], rollout_start: int) -> None:
+    """Add spread verdicts to the rollout's rewards (``[steps, envs, 1]``), evenly over their steps.
+
+    Shares of steps before this rollout (already trained on) go to its first step.
+    """
+    for env, first, last, total in credits:
+        share = total / (last - first + 1)
+        for step in range(first, last + 1):
+            rewards[max(step - rollout_start, 0), env, 0] += share
 
 
 def _metrics_row(it: int, steps_per_iter: int, env: Any, loop: FeedbackLoop, alg: Any, loss: dict, secs: float) -> dict:

@@ -77,6 +77,8 @@ class Transition:
     before: SceneState
     after: SceneState
     actions: tuple[tuple[float, ...], ...] = ()
+    previous: SceneState | None = None
+    """The scene one step before ``after`` (for teachers that judge only the latest step)."""
 
 
 @dataclass(frozen=True)

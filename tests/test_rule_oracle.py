@@ -68,6 +68,6 @@ def test_thresholds_are_configurable_and_validated():
     with pytest.raises(ValueError, match=r"feedback.options.move must be > 0; received -1"):
         Thresholds(move=-1)
     with pytest.raises(
-        ValueError, match=r"unknown option 'mvoe'; valid options are \[.angle., .mistake., .move., .near., .seed.\]"
+        ValueError, match=r"unknown option 'mvoe'; valid options are \[.angle., .delay., .equal., .mistake., .move."
     ):
         RuleOracle.from_options(lift, {"mvoe": 0.1})

@@ -14,13 +14,13 @@ By the phase of the reference state:
 
 from __future__ import annotations
 
-import random
 from dataclasses import dataclass
 from typing import Any
 
 from lafite_core.sources import FeedbackSource, check_options
 from lafite_core.tasks import TaskSpec
 from lafite_core.values import Query, Transition, Verdict
+from lafite_rule_oracle.noise import NOISE_OPTIONS, Noise
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,10 @@ class Thresholds:
             raise ValueError(f"feedback.options.near must be > 0; received {self.near!r}")
 
 
+EVENT = 1.0
+"""Progress of a discrete event (1 m: far above any threshold)."""
+
+
 def _sign(progress: float, threshold: float) -> int:
     return 1 if progress > threshold else (-1 if progress < -threshold else 0)
 
@@ -60,43 +64,53 @@ def judge_transition(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds
         >>> judge_transition(BUILTIN_TASKS["lift"], Transition(a, b))
         (1, 'approach: gripper 5.0 cm closer to cube')
     """
+    score, reason, _ = assess(task, tr, th)
+    return score, reason
+
+
+def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tuple[int, str, float]:
+    """:func:`judge_transition` plus the signed progress it judged (metres, or radians for a door).
+
+    Events (solving, grasping, losing the grasp, closing or opening the gripper at the object)
+    have progress ``EVENT`` times their sign: decisive for every noise model.
+    """
     a, b = tr.before, tr.after
     near = th.near if th.near is not None else task.near
     if b.success and not a.success:
-        return 1, "task solved"
+        return 1, "task solved", EVENT
     da, db = a.distance("gripper", task.reach), b.distance("gripper", task.reach)
     reach_progress = da - db
     if task.goal_measure is not None:
         dm = b.measures[task.goal_measure] - a.measures[task.goal_measure]
         s = _sign(dm, th.angle)
         if s:
-            return s, f"{task.goal_measure} {'grew' if s > 0 else 'shrank'} by {abs(dm):.3f}"
+            return s, f"{task.goal_measure} {'grew' if s > 0 else 'shrank'} by {abs(dm):.3f}", dm
         if da <= near and db <= near:
-            return 0, f"at {task.reach}, no change"
+            return 0, f"at {task.reach}, no change", dm
         s = _sign(reach_progress, th.move)
-        return s, _approach_reason(s, reach_progress, task.reach)
+        return s, _approach_reason(s, reach_progress, task.reach), reach_progress
     if a.grasped and not b.grasped:
         if task.release and task.carry and task.goal and task.at_goal(a):
-            return 1, f"released {task.carry} at the goal"
-        return -1, f"lost the grasp of {task.reach}"
+            return 1, f"released {task.carry} at the goal", EVENT
+        return -1, f"lost the grasp of {task.reach}", -EVENT
     if b.grasped and not a.grasped:
-        return 1, f"grasped {task.reach}"
+        return 1, f"grasped {task.reach}", EVENT
     if a.grasped:
         assert task.carry and task.goal
         ca, cb = a.distance(task.carry, task.goal), b.distance(task.carry, task.goal)
         s = _sign(ca - cb, th.move)
         word = {1: "closer to", -1: "farther from", 0: "no progress toward"}[s]
-        return s, f"{task.phase(a)}: {task.carry} {abs(ca - cb) * 100:.1f} cm {word} {task.goal}"
+        return s, f"{task.phase(a)}: {task.carry} {abs(ca - cb) * 100:.1f} cm {word} {task.goal}", ca - cb
     if da <= near:
         if db > near and reach_progress < -th.move:
-            return -1, f"grasp: moved away from {task.reach}"
+            return -1, f"grasp: moved away from {task.reach}", reach_progress
         if b.gripper_closed and not a.gripper_closed:
-            return 1, f"grasp: closed the gripper at {task.reach}"
+            return 1, f"grasp: closed the gripper at {task.reach}", EVENT
         if a.gripper_closed and not b.gripper_closed:
-            return -1, f"grasp: opened the gripper at {task.reach}"
-        return 0, f"grasp: at {task.reach}, no change"
+            return -1, f"grasp: opened the gripper at {task.reach}", -EVENT
+        return 0, f"grasp: at {task.reach}, no change", 0.0
     s = _sign(reach_progress, th.move)
-    return s, _approach_reason(s, reach_progress, task.reach)
+    return s, _approach_reason(s, reach_progress, task.reach), reach_progress
 
 
 def _approach_reason(s: int, progress: float, target: str) -> str:
@@ -105,41 +119,41 @@ def _approach_reason(s: int, progress: float, target: str) -> str:
 
 
 class RuleOracle(FeedbackSource):
-    """The scripted teacher: :func:`judge_transition` on every query.
+    """The scripted teacher: :func:`judge_transition` on every query, optionally with noise.
 
-    Options (``feedback.options``): ``move``, ``near``, ``angle`` (see :class:`Thresholds`);
-    ``mistake`` (probability of flipping a non-neutral verdict, a simulated teacher's error
-    rate) and its ``seed``.
+    Options (``feedback.options``): ``move``, ``near``, ``angle`` (see :class:`Thresholds`) and
+    the simulated-teacher noise of :class:`~lafite_rule_oracle.noise.Noise` (``mistake``,
+    ``skip``, ``skip_below``, ``equal``, ``myopic``, ``stochastic``, ``delay``, ``seed``).
     """
 
     name = "rule_oracle"
 
-    def __init__(
-        self, task: TaskSpec, thresholds: Thresholds = Thresholds(), mistake: float = 0.0, seed: int = 0
-    ) -> None:
-        if not 0.0 <= mistake <= 1.0:
-            raise ValueError(f"feedback.options.mistake must be in [0, 1]; received {mistake!r}")
+    def __init__(self, task: TaskSpec, thresholds: Thresholds = Thresholds(), noise: Noise | None = None) -> None:
         self.task = task
         self.thresholds = thresholds
-        self.mistake = mistake
-        self.rng = random.Random(seed)
+        self.noise = noise or Noise()
 
     @classmethod
     def from_options(cls, task: TaskSpec, options: dict[str, Any], ctx: Any = None) -> RuleOracle:
-        check_options(
-            "feedback.options", options, {"move": float, "near": float, "angle": float, "mistake": float, "seed": int}
-        )
-        noise = {k: options[k] for k in ("mistake", "seed") if k in options}
+        check_options("feedback.options", options, {"move": float, "near": float, "angle": float, **NOISE_OPTIONS})
+        noise = {k: v for k, v in options.items() if k in NOISE_OPTIONS}
         th = {k: v for k, v in options.items() if k not in noise}
-        return cls(task, Thresholds(**th), **noise)
+        return cls(task, Thresholds(**th), Noise(**noise))
 
     def judge(self, queries: list[Query]) -> list[Verdict]:
         out = []
         for q in queries:
-            score, reason = judge_transition(self.task, q.transition, self.thresholds)
-            info: dict[str, Any] = {}
-            if self.mistake and score != 0 and self.rng.random() < self.mistake:
-                score, reason, info = -score, f"flipped by noise: {reason}", {"flipped": 1}
+            tr = q.transition
+            if self.noise.myopic and tr.previous is not None:
+                tr = Transition(tr.previous, tr.after, tr.actions[-1:], tr.previous)
+            score, reason, progress = assess(self.task, tr, self.thresholds)
+            score, reason, info = self.noise.apply(q, score, reason, progress)
             text = {1: "good move", -1: "bad move", 0: "neutral"}[score]
             out.append(Verdict(score, text=f"{text} ({reason})", source=self.name, info=info))
         return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.noise.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.noise.load_state_dict(state)

@@ -1,0 +1,113 @@
+"""Simulated-teacher noise: B-Pref's scripted teachers (Lee et al., 2021), adapted to per-step verdicts.
+
+Applied in this order to the oracle's judgement (score, progress) of a query:
+
+1. ``myopic``: judge only the latest step of the window (``previous -> after``), not the
+   whole motion since the reference state (done by the oracle before it judges).
+2. ``equal``: neutral when ``|progress|`` is under this threshold (metres; events always count).
+3. ``skip``: abstain with probability ``skip``, and always when ``|progress| < skip_below``.
+4. ``stochastic``: sample good with probability ``sigmoid(stochastic * progress)`` (``stochastic``
+   is B-Pref's rationality ``beta``, per metre; 0 = off); ties (progress 0) stay neutral.
+5. ``mistake``: flip a non-neutral verdict with probability ``mistake``.
+6. ``delay``: the verdict arrives ``delay`` steps late, like a person's: a query gets the verdict
+   of the latest earlier query of its env that is at least ``delay`` steps old (neutral while
+   none is); verdicts still pending when an episode ends are lost.
+
+All draws come from one ``random.Random(seed)``; what noise did is in ``Verdict.info``
+(``flipped``, ``skipped``, ``equal``, ``sampled``, ``delayed``, ``pending``: counts summed in
+the run's metrics) and in the verdict's text.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from lafite_core.values import Query
+
+NOISE_OPTIONS: dict[str, type | tuple[type, ...]] = {
+    "mistake": float,
+    "skip": float,
+    "skip_below": float,
+    "equal": float,
+    "myopic": bool,
+    "stochastic": float,
+    "delay": int,
+    "seed": int,
+}
+
+
+@dataclass
+class Noise:
+    """Combinable noise models; the defaults add none.
+
+    Example:
+        >>> n = Noise(mistake=1.0)
+        >>> n.apply(None, 1, "closer", 0.02)[:2]
+        (-1, 'flipped by noise: closer')
+    """
+
+    mistake: float = 0.0
+    skip: float = 0.0
+    skip_below: float = 0.0
+    equal: float = 0.0
+    myopic: bool = False
+    stochastic: float = 0.0
+    delay: int = 0
+    seed: int = 0
+    rng: random.Random = field(init=False, repr=False)
+    pending: dict[int, deque[tuple[int, int, str]]] = field(init=False, repr=False)
+    last_step: dict[int, int] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for key in ("mistake", "skip"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                raise ValueError(f"feedback.options.{key} must be in [0, 1]; received {getattr(self, key)!r}")
+        for key in ("skip_below", "equal", "stochastic", "delay"):
+            if getattr(self, key) < 0:
+                raise ValueError(f"feedback.options.{key} must be >= 0; received {getattr(self, key)!r}")
+        self.rng = random.Random(self.seed)
+        self.pending = {}
+        self.last_step = {}
+
+    def apply(self, q: Query | None, score: int, reason: str, progress: float) -> tuple[int, str, dict[str, Any]]:
+        """Noisy ``(score, reason, info)`` for the oracle's judgement of query ``q``."""
+        info: dict[str, Any] = {}
+        if self.equal and score != 0 and abs(progress) < self.equal:
+            score, reason, info["equal"] = 0, f"equal (|progress| {abs(progress):.4f} < {self.equal}): {reason}", 1
+        if self.skip or self.skip_below:
+            if abs(progress) < self.skip_below or (self.skip and self.rng.random() < self.skip):
+                return 0, f"skipped by noise: {reason}", {**info, "skipped": 1}
+        if self.stochastic and progress != 0 and "equal" not in info:
+            p_good = 1.0 / (1.0 + math.exp(-max(min(self.stochastic * progress, 50.0), -50.0)))
+            sampled = 1 if self.rng.random() < p_good else -1
+            reason = f"sampled {'good' if sampled > 0 else 'bad'} (p_good {p_good:.2f}): {reason}"
+            score, info["sampled"] = sampled, 1
+        if self.mistake and score != 0 and self.rng.random() < self.mistake:
+            score, reason, info["flipped"] = -score, f"flipped by noise: {reason}", 1
+        if self.delay and q is not None:
+            return self._delayed(q, score, reason, info)
+        return score, reason, info
+
+    def _delayed(self, q: Query, score: int, reason: str, info: dict[str, Any]) -> tuple[int, str, dict[str, Any]]:
+        env, step = q.env_index, q.transition.after.step
+        queue = self.pending.setdefault(env, deque())
+        if step <= self.last_step.get(env, -1):  # a new episode: what was pending is lost
+            queue.clear()
+        self.last_step[env] = step
+        queue.append((step, score, reason))
+        due = None
+        while queue and step - queue[0][0] >= self.delay:
+            due = queue.popleft()
+        if due is None:
+            return 0, f"pending (verdict arrives {self.delay} steps late)", {**info, "pending": 1}
+        return due[1], f"delayed from episode step {due[0]}: {due[2]}", {**info, "delayed": 1}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rng": self.rng.getstate()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.rng.setstate(state["rng"])
