@@ -58,6 +58,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from lafite_core.training import evaluate_run
 
+    if args.episodes is not None and args.episodes < 1:
+        raise ConfigError(f"--episodes: must be >= 1, received {args.episodes}")
     result = evaluate_run(args.run_dir, args.episodes)
     summary = {k: v for k, v in result.items() if k != "per_episode"}
     print(json.dumps(summary, indent=2))

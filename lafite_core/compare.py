@@ -24,6 +24,7 @@ import json
 import os
 import sys
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from datetime import datetime
 from pathlib import Path
@@ -263,8 +264,10 @@ def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path) -> Non
                     vals.append(last)
                 curves.append(vals)
             arr = np.array(curves, dtype=float)
-            ax.plot(steps, np.nanmean(arr, 0), color=color, label=arm)
-            ax.fill_between(steps, np.nanmin(arr, 0), np.nanmax(arr, 0), color=color, alpha=0.2)
+            with warnings.catch_warnings():  # iterations before any episode ended are all-NaN: a gap in the plot
+                warnings.simplefilter("ignore", RuntimeWarning)
+                ax.plot(steps, np.nanmean(arr, 0), color=color, label=arm)
+                ax.fill_between(steps, np.nanmin(arr, 0), np.nanmax(arr, 0), color=color, alpha=0.2)
             ax.set_title(title)
             ax.set_xlabel("env steps")
             ax.grid(alpha=0.3)

@@ -273,6 +273,7 @@ def test_bad_input_table_is_large():
         (["train", "--resume"], "lafite: error: --resume needs --out DIR: the run directory to continue"),
         (["train", "--resume", "--out", "{tmp}"], "not a run directory (the run stopped before its first"),
         (["eval", "{tmp}"], "not a run directory (no config.yaml)"),
+        (["eval", "{tmp}", "--episodes", "0"], "lafite: error: --episodes: must be >= 1, received 0"),
         (["compare", "{tmp}/none.yaml"], "compare config"),
     ],
 )
