@@ -78,17 +78,23 @@ def test_kill9_mid_run_then_resume_gives_every_iteration_once(tmp_path):
     assert state["iter"] == 11 and state["infos"]["lafite"]["vector_steps"] == 12 * 8
 
 
+def interrupt(out: Path, sig: int, iterations: int, after_rows: int) -> tuple[int, str]:
+    """Start a run of ``iterations``, send ``sig`` once it has ``after_rows`` rows; (exit code, stderr)."""
+    proc = start_train(out, 16 * iterations)
+    wait_rows(out, after_rows, proc)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert "Traceback" not in err, err
+    return proc.returncode, err
+
+
 def test_sigint_stops_cleanly_with_a_resumable_checkpoint(tmp_path):
     out = tmp_path / "run"
-    proc = start_train(out, 16 * 10)
-    wait_rows(out, 2, proc)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
+    code, err = interrupt(out, signal.SIGINT, 10, 2)
+    assert code == 130, err
     last = err.strip().splitlines()[-1]
     assert last.startswith("lafite: interrupted by SIGINT after iteration ")
     assert f"resume with: lafite train --out {out} --resume" in last
-    assert "Traceback" not in err
     stopped_at = len(metrics(out))
     assert stopped_at < 10 and (out / RESUME_FILE).is_file() and not (out / "eval.json").exists()
     # the resumed run may train longer than planned: only train.total_steps may change
@@ -97,12 +103,8 @@ def test_sigint_stops_cleanly_with_a_resumable_checkpoint(tmp_path):
 
 
 def test_sigterm_exits_143(tmp_path):
-    out = tmp_path / "run"
-    proc = start_train(out, 16 * 40)
-    wait_rows(out, 1, proc)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 143, err
+    code, err = interrupt(tmp_path / "run", signal.SIGTERM, 40, 1)
+    assert code == 143, err
     assert "interrupted by SIGTERM" in err and "--resume" in err
 
 
