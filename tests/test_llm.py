@@ -81,6 +81,22 @@ def test_cache_avoids_paying_twice(server):
     assert len(server.requests) == 3
 
 
+def test_cache_survives_resume_and_holds_no_key(server, monkeypatch):
+    import pickle
+
+    monkeypatch.setenv("LAFITE_TEST_KEY", "sk-test-secret")
+    t = teacher(server, tools="none", api_key_env="LAFITE_TEST_KEY")
+    t.judge([query()])
+    state = pickle.loads(pickle.dumps(t.state_dict()))  # what resume.pt stores
+    t.close()
+    assert "sk-test-secret" not in repr(state) and state["counters"]["requests"] == 1
+    resumed = teacher(server, tools="none", api_key_env="LAFITE_TEST_KEY")
+    resumed.load_state_dict(state)
+    v = resumed.judge([query()])[0]
+    resumed.close()
+    assert v.score == 1 and v.info["cache_hits"] == 1 and len(server.requests) == 1
+
+
 def test_text_tool_protocol(server):
     server.behaviours.extend([("reply", "distance(gripper, cube)"), ("reply", "good move")])
     t = teacher(server, tools="text")
