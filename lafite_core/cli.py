@@ -18,7 +18,8 @@ def _default_out(cfg_path: str | None, source: str) -> Path:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from lafite_core.training import resume_config, train
+    from lafite_core.resume import resume_config
+    from lafite_core.training import train
 
     if args.resume:
         if not args.out:

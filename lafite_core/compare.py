@@ -102,7 +102,8 @@ class CompareInterrupted(Exception):
 
 
 def _run_one(base: str | None, sets: list[str], seed: int, out: str, progress: bool) -> dict[str, Any]:
-    from lafite_core.training import RESUME_FILE, resume_config, train
+    from lafite_core.resume import RESUME_FILE, resume_config
+    from lafite_core.training import train
 
     cfg = load_config(base, [*sets, f"train.seed={seed}"])
     resume = (Path(out) / RESUME_FILE).is_file()
@@ -118,7 +119,7 @@ def _run_one(base: str | None, sets: list[str], seed: int, out: str, progress: b
 
 
 def run_compare(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> dict[str, Any]:
-    from lafite_core.training import RESUME_FILE, resume_config
+    from lafite_core.resume import RESUME_FILE, resume_config
 
     spec = load_compare(path)
     out = Path(out)

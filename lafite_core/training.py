@@ -1,8 +1,9 @@
 """``lafite train``: build task, envs, teacher, scheduler and rsl-rl PPO; train; evaluate; plot.
 
 A run directory holds ``config.yaml`` (resolved), ``metrics.csv`` (one row per PPO iteration),
-``feedback.jsonl`` (one line per query), rsl-rl checkpoints ``model_<it>.pt``, TensorBoard
-event files, ``eval.json`` and ``curves.png``.
+``feedback.jsonl`` (one line per query), ``resume.pt`` (after every iteration, for ``--resume``:
+:mod:`lafite_core.resume`), rsl-rl checkpoints ``model_<it>.pt``, TensorBoard event files,
+``eval.json`` and ``curves.png``.
 """
 
 from __future__ import annotations
@@ -30,11 +31,17 @@ import numpy as np
 from lafite_core.config import Config, ConfigError, dump_config, load_config, write_atomic
 from lafite_core.feedback import FeedbackLog, FeedbackLoop, WeightSchedule
 from lafite_core.plugins import Registry, collect_registry, make_plugin_manager
+from lafite_core.resume import (
+    RESUME_FILE,
+    load_state,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    state_of,
+    trim_to_checkpoint,
+)
 from lafite_core.sources import FeedbackSource, SourceContext, StopTraining
 from lafite_core.tasks import TaskSpec
-
-RESUME_FILE = "resume.pt"
-"""Written after every iteration: what ``--resume`` continues from."""
 
 METRICS_FIELDS = [
     "iteration",
@@ -210,119 +217,6 @@ def _stop_on_signals() -> Iterator[dict[str, str]]:
             signal.signal(sig, h)
 
 
-def _save_checkpoint(runner: Any, path: Path, infos: dict[str, Any]) -> None:
-    """rsl-rl's checkpoint format (loadable with ``OnPolicyRunner.load``), written atomically."""
-    import torch
-
-    saved = runner.alg.save()
-    saved["iter"] = runner.current_learning_iteration
-    saved["infos"] = infos
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        torch.save(saved, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def _rng_state() -> dict[str, Any]:
-    import torch
-
-    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
-
-
-def _set_rng_state(state: dict[str, Any]) -> None:
-    import torch
-
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
-    torch.set_rng_state(state["torch"])
-
-
-def _state_of(obj: Any) -> dict[str, Any]:
-    fn = getattr(obj, "state_dict", None)
-    return dict(fn()) if callable(fn) else {}
-
-
-def _load_state(obj: Any, state: dict[str, Any]) -> None:
-    fn = getattr(obj, "load_state_dict", None)
-    if state and callable(fn):
-        fn(state)
-
-
-def trim_to_checkpoint(run_dir: Path, last_iteration: int, vector_steps: int) -> dict[str, int]:
-    """Make ``metrics.csv`` and ``feedback.jsonl`` end where the checkpoint ends.
-
-    Rows of iterations after ``last_iteration`` and queries at or after ``vector_steps`` (work
-    done after the checkpoint, which a resumed run does again) and torn last lines are moved
-    to ``metrics.discarded.csv`` / ``feedback.discarded.jsonl``, never deleted.
-    """
-    moved = {"metrics": 0, "feedback": 0}
-    metrics = run_dir / "metrics.csv"
-    if metrics.is_file():
-        lines = metrics.read_text(encoding="utf-8").splitlines(keepends=True)
-        keep, drop = lines[:1], list[str]()
-        for line in lines[1:]:
-            head = line.split(",", 1)[0]
-            ok = line.endswith("\n") and head.isdigit() and int(head) <= last_iteration
-            (keep if ok else drop).append(line)
-        if drop:
-            with open(run_dir / "metrics.discarded.csv", "a", encoding="utf-8") as fh:
-                fh.writelines(lines[:1] + [d if d.endswith("\n") else d + "\n" for d in drop])
-            write_atomic(metrics, "".join(keep))
-        moved["metrics"] = len(drop)
-    feedback = run_dir / "feedback.jsonl"
-    if feedback.is_file():
-        lines = feedback.read_text(encoding="utf-8").splitlines(keepends=True)
-        keep, drop = [], []
-        for line in lines:
-            try:
-                ok = line.endswith("\n") and int(json.loads(line)["step"]) < vector_steps
-            except (ValueError, KeyError, TypeError):
-                ok = False
-            (keep if ok else drop).append(line)
-        if drop:
-            with open(run_dir / "feedback.discarded.jsonl", "a", encoding="utf-8") as fh:
-                fh.writelines(d if d.endswith("\n") else d + "\n" for d in drop)
-            write_atomic(feedback, "".join(keep))
-        moved["feedback"] = len(drop)
-    return moved
-
-
-def resume_config(run_dir: str | os.PathLike[str], cfg: Config | None) -> Config:
-    """The config of the run in ``run_dir``; ``cfg`` (if given) may differ only in ``train.total_steps``."""
-    run = Path(run_dir)
-    if not (run / RESUME_FILE).is_file():
-        what = "not a run directory" if not (run / "config.yaml").is_file() else f"no {RESUME_FILE} in it"
-        raise ConfigError(
-            f"--resume {run}: {what} (the run stopped before its first iteration ended); "
-            "start it again without --resume"
-        )
-    saved = load_config(run / "config.yaml")
-    if cfg is None:
-        return saved
-    a, b = _flat(saved.to_dict()), _flat(cfg.to_dict())
-    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k != "train.total_steps")
-    if diff:
-        k = diff[0]
-        raise ConfigError(
-            f"--resume {run}: the config differs from the run's in {diff}; e.g. {k} was {a.get(k)!r}, now "
-            f"{b.get(k)!r} (only train.total_steps may change; drop the config to use the run's own)"
-        )
-    return cfg
-
-
-def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict) and v:
-            out.update(_flat(v, key + "."))
-        else:
-            out[key] = v
-    return out
-
-
 def train(
     cfg: Config,
     out_dir: str | os.PathLike[str],
@@ -419,9 +313,9 @@ def train(
         loop.total_steps = iterations * rcfg["num_steps_per_env"]
         if state:
             runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
-            _set_rng_state(lafite_state["rng"])
-            _load_state(scheduler, lafite_state.get("scheduler", {}))
-            _load_state(source, lafite_state.get("source", {}))
+            set_rng_state(lafite_state["rng"])
+            load_state(scheduler, lafite_state.get("scheduler", {}))
+            load_state(source, lafite_state.get("source", {}))
             last_row = dict(lafite_state.get("last_row", {}))
         with contextlib.redirect_stdout(rsl_log):
             runner.logger.init_logging_writer()
@@ -493,17 +387,17 @@ def train(
                             "vector_steps": env.steps,
                             "wall_s": row["wall_s"],
                             "worker_restarts": row["worker_restarts"],
-                            "rng": _rng_state(),
-                            "scheduler": _state_of(scheduler),
-                            "source": _state_of(source),
+                            "rng": rng_state(),
+                            "scheduler": state_of(scheduler),
+                            "source": state_of(source),
                             "last_row": row,
                         }
                     }
                     # metrics row first, then the checkpoint: a crash in between leaves a row that
                     # --resume moves aside (the iteration is redone), never a missing one
-                    _save_checkpoint(runner, out / RESUME_FILE, infos)
+                    save_checkpoint(runner, out / RESUME_FILE, infos)
                     if (it + 1) % rcfg["save_interval"] == 0 or it == iterations - 1:
-                        _save_checkpoint(runner, out / f"model_{it}.pt", infos)
+                        save_checkpoint(runner, out / f"model_{it}.pt", infos)
                     if bar is not None:
                         bar.update(steps_per_iter)
                         sr = row["success_rate"]
@@ -515,7 +409,7 @@ def train(
             except StopTraining as exc:
                 # the rollout in progress is dropped; the policy is the one after the last full update
                 stopped = str(exc)
-                _save_checkpoint(runner, out / f"model_{int(last_row['iteration']) if last_row else 0}.pt", {})
+                save_checkpoint(runner, out / f"model_{int(last_row['iteration']) if last_row else 0}.pt", {})
             except (Interrupted, KeyboardInterrupt) as exc:
                 # resume.pt already holds the last full iteration; the rollout in progress is dropped
                 interrupted = str(exc) or "SIGINT"

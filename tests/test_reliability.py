@@ -17,7 +17,8 @@ from conftest import lafite, sets
 
 from lafite_core.config import ConfigError, load_config
 from lafite_core.feedback import read_jsonl
-from lafite_core.training import RESUME_FILE, check_run_config, trim_to_checkpoint
+from lafite_core.resume import RESUME_FILE, trim_to_checkpoint
+from lafite_core.training import check_run_config
 
 # 2 envs x 8 steps = 16 env steps per iteration
 SMALL = ["env.num_envs=2", "train.rsl_rl.num_steps_per_env=8", "eval.episodes=2", "env.horizon=40"]
@@ -173,7 +174,7 @@ def test_trim_moves_work_after_the_checkpoint_aside(tmp_path, caplog):
 
 def test_resume_refuses_a_changed_config_and_a_dir_without_checkpoint(tmp_path):
     from lafite_core.config import dump_config
-    from lafite_core.training import resume_config
+    from lafite_core.resume import resume_config
 
     with pytest.raises(ConfigError, match=r"--resume .*: not a run directory"):
         resume_config(tmp_path, None)

@@ -1,0 +1,135 @@
+"""Resuming a run: the checkpoint written after every iteration, and making the logs match it.
+
+``resume.pt`` is an rsl-rl checkpoint (loadable with ``OnPolicyRunner.load``) whose ``infos``
+hold Lafite's state: vector steps, wall time, worker restarts, RNG states, the scheduler's and
+the teacher's ``state_dict()`` and the last metrics row. docs/reliability.md says what
+survives which fault.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lafite_core.config import Config, ConfigError, load_config, write_atomic
+
+RESUME_FILE = "resume.pt"
+"""Written after every iteration: what ``--resume`` continues from."""
+
+
+def save_checkpoint(runner: Any, path: Path, infos: dict[str, Any]) -> None:
+    """rsl-rl's checkpoint format (loadable with ``OnPolicyRunner.load``), written atomically."""
+    import torch
+
+    saved = runner.alg.save()
+    saved["iter"] = runner.current_learning_iteration
+    saved["infos"] = infos
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        torch.save(saved, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def rng_state() -> dict[str, Any]:
+    import torch
+
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    import torch
+
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+
+
+def state_of(obj: Any) -> dict[str, Any]:
+    fn = getattr(obj, "state_dict", None)
+    return dict(fn()) if callable(fn) else {}
+
+
+def load_state(obj: Any, state: dict[str, Any]) -> None:
+    fn = getattr(obj, "load_state_dict", None)
+    if state and callable(fn):
+        fn(state)
+
+
+def trim_to_checkpoint(run_dir: Path, last_iteration: int, vector_steps: int) -> dict[str, int]:
+    """Make ``metrics.csv`` and ``feedback.jsonl`` end where the checkpoint ends.
+
+    Rows of iterations after ``last_iteration`` and queries at or after ``vector_steps`` (work
+    done after the checkpoint, which a resumed run does again) and torn last lines are moved
+    to ``metrics.discarded.csv`` / ``feedback.discarded.jsonl``, never deleted.
+    """
+    moved = {"metrics": 0, "feedback": 0}
+    metrics = run_dir / "metrics.csv"
+    if metrics.is_file():
+        lines = metrics.read_text(encoding="utf-8").splitlines(keepends=True)
+        keep, drop = lines[:1], list[str]()
+        for line in lines[1:]:
+            head = line.split(",", 1)[0]
+            ok = line.endswith("\n") and head.isdigit() and int(head) <= last_iteration
+            (keep if ok else drop).append(line)
+        if drop:
+            with open(run_dir / "metrics.discarded.csv", "a", encoding="utf-8") as fh:
+                fh.writelines(lines[:1] + [d if d.endswith("\n") else d + "\n" for d in drop])
+            write_atomic(metrics, "".join(keep))
+        moved["metrics"] = len(drop)
+    feedback = run_dir / "feedback.jsonl"
+    if feedback.is_file():
+        lines = feedback.read_text(encoding="utf-8").splitlines(keepends=True)
+        keep, drop = [], []
+        for line in lines:
+            try:
+                ok = line.endswith("\n") and int(json.loads(line)["step"]) < vector_steps
+            except (ValueError, KeyError, TypeError):
+                ok = False
+            (keep if ok else drop).append(line)
+        if drop:
+            with open(run_dir / "feedback.discarded.jsonl", "a", encoding="utf-8") as fh:
+                fh.writelines(d if d.endswith("\n") else d + "\n" for d in drop)
+            write_atomic(feedback, "".join(keep))
+        moved["feedback"] = len(drop)
+    return moved
+
+
+def resume_config(run_dir: str | os.PathLike[str], cfg: Config | None) -> Config:
+    """The config of the run in ``run_dir``; ``cfg`` (if given) may differ only in ``train.total_steps``."""
+    run = Path(run_dir)
+    if not (run / RESUME_FILE).is_file():
+        what = "not a run directory" if not (run / "config.yaml").is_file() else f"no {RESUME_FILE} in it"
+        raise ConfigError(
+            f"--resume {run}: {what} (the run stopped before its first iteration ended); "
+            "start it again without --resume"
+        )
+    saved = load_config(run / "config.yaml")
+    if cfg is None:
+        return saved
+    a, b = _flat(saved.to_dict()), _flat(cfg.to_dict())
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k != "train.total_steps")
+    if diff:
+        k = diff[0]
+        raise ConfigError(
+            f"--resume {run}: the config differs from the run's in {diff}; e.g. {k} was {a.get(k)!r}, now "
+            f"{b.get(k)!r} (only train.total_steps may change; drop the config to use the run's own)"
+        )
+    return cfg
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, key + "."))
+        else:
+            out[key] = v
+    return out
