@@ -259,6 +259,7 @@ class FeedbackLoop:
             if len(acts) > MAX_ACTIONS_KEPT:
                 del acts[0]
         scores = np.zeros(self.num_envs, dtype=np.float32)
+        idx: list[int] = []
         if self.source is not None and self.scheduler is not None:
             ctx = ScheduleContext(
                 step=step,
@@ -289,10 +290,8 @@ class FeedbackLoop:
             for i in np.flatnonzero(scores):
                 first = max(int(self.last_query_step[i]) + 1, step - int(self.episode_steps[i]) + 1)
                 self.credits.append((int(i), first, step, float(self.last_feedback[i])))
-        for i in np.flatnonzero(scores):
-            self.last_query_step[i] = step
-        for i, sc in enumerate(scenes):
-            self.previous[i] = sc
+        self.last_query_step[idx] = step  # a neutral verdict is a query too
+        self.previous = list(scenes)
         for i in np.flatnonzero(done):
             self.anchors[int(i)] = reset_scenes[int(i)]
             self.previous[int(i)] = reset_scenes[int(i)]

@@ -385,3 +385,32 @@ def test_training_with_new_schedule_noise_and_reward_options(tmp_path):
     assert len(records) == queries
     assert all(r["schedule_reason"].startswith("value_change") for r in records)
     assert any(r["info"].get("pending") for r in records)
+
+
+def test_spread_credit_starts_after_the_previous_query_even_a_neutral_one():
+    class ThenGood:
+        name = "then_good"
+
+        def __init__(self):
+            self.n = 0
+
+        def judge(self, queries):
+            self.n += 1
+            return [Verdict(0 if self.n == 1 else 1) for _ in queries]
+
+    loop = FeedbackLoop(
+        LIFT,
+        ThenGood(),
+        BUILTIN["every_k"](1, {"k": 4}),
+        1.0,
+        "since_last_verdict",
+        lambda t, tr: "",
+        None,
+        1,
+        credit="spread",
+    )
+    loop.start([scene(1.0)])
+    for t in range(8):
+        loop.process(t, np.zeros((1, 4)), np.zeros(1), [scene(1.0, t + 1)], np.zeros(1, bool), [None])
+    # neutral at step 3, good at step 7: the good one covers steps 4..7 only
+    assert loop.pop_credits() == [(0, 4, 7, 1.0)]
