@@ -16,6 +16,7 @@ Example:
 
 from __future__ import annotations
 
+import logging
 import sys
 import types
 from typing import Any
@@ -26,10 +27,18 @@ import numpy as np
 from lafite_core.tasks import BUILTIN_TASKS, TaskSpec
 from lafite_core.values import SceneState
 
+log = logging.getLogger("lafite.panda_env")
+
+PHYSICS = ("fast", "robosuite")
+"""Valid values of ``env.physics`` (see :mod:`lafite_core.fast_physics`)."""
+
 
 def import_robosuite() -> Any:
     """Import robosuite quietly (no warnings about private macros, no numba cache in site-packages)."""
     if "robosuite" not in sys.modules:
+        from lafite_core.fast_physics import set_numba_cache_dir
+
+        set_numba_cache_dir()
         macros = types.ModuleType("robosuite.macros_private")
         macros.CONSOLE_LOGGING_LEVEL = "ERROR"  # type: ignore[attr-defined]
         macros.ENABLE_NUMBA = False  # type: ignore[attr-defined]
@@ -62,6 +71,14 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         success_reward: reward on the step that solves the task.
         horizon: steps before truncation.
         control_freq: controller frequency in Hz.
+        physics: ``"fast"`` (default): Lafite's fast control loop, which computes robosuite 1.5.2's
+            control law exactly (:mod:`lafite_core.fast_physics`; a setup it cannot reproduce falls
+            back to stock stepping with a logged reason, see :attr:`physics_fallback`);
+            ``"robosuite"``: robosuite's own ``env.step``, the reference.
+
+    Seeding: ``reset(seed=s)`` fixes the whole world -- object sizes (robosuite draws them when it
+    builds the model, so a seeded reset rebuilds it), placements and robot noise -- so that equal
+    seeds give equal worlds in any process. Unseeded resets continue the seeded stream.
     """
 
     metadata = {"render_modes": []}
@@ -73,6 +90,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         horizon: int = 100,
         control_freq: int = 20,
         render_mode: str | None = None,
+        physics: str = "fast",
     ) -> None:
         if isinstance(task, str):
             if task not in BUILTIN_TASKS:
@@ -84,6 +102,12 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
             )
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1; received {horizon}")
+        if physics not in PHYSICS:
+            raise ValueError(f"physics must be one of {list(PHYSICS)}; received {physics!r}")
+        self.physics = physics
+        self.physics_fallback: str | None = None
+        """Why ``physics="fast"`` fell back to stock robosuite stepping (``None``: it did not)."""
+        self._stepper: Any = None
         self.task = task
         self.success_reward = float(success_reward)
         self.horizon = int(horizon)
@@ -107,10 +131,29 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         self._steps = 0
         self._gripper_cmd = -1.0
         raw = self._env.reset()
+        self._attach_stepper()
         dim = self._flatten(raw).shape[0]
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._last_raw = raw
+
+    def _attach_stepper(self) -> None:
+        """(Re)build the fast stepper: robosuite rebuilds its controllers at every reset."""
+        if self.physics != "fast":
+            return
+        from lafite_core import fast_physics
+
+        if self.physics_fallback is None:
+            reason = fast_physics.unsupported_reason(self._env)
+            if reason is not None:
+                self.physics_fallback = reason
+                log.warning("task %s: physics 'fast' falls back to stock robosuite stepping: %s", self.task.name, reason)
+        self._stepper = None if self.physics_fallback else fast_physics.FastStepper(self._env)
+
+    def _robosuite_step(self, action: np.ndarray) -> tuple[dict, float, bool, dict]:
+        if self._stepper is not None:
+            return self._stepper.step(action)
+        return self._env.step(action)
 
     @staticmethod
     def _flatten(raw: dict) -> np.ndarray:
@@ -119,11 +162,19 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         if seed is not None:
-            # robosuite's samplers hold a reference to env.rng: reseed it in place.
+            # robosuite's samplers hold a reference to env.rng: reseed it in place, then rebuild
+            # the model so that the object sizes it draws at build time come from this seed too.
             self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
-        raw = self._env.reset()
+            self._env.hard_reset = True
+            try:
+                raw = self._env.reset()
+            finally:
+                self._env.hard_reset = False
+        else:
+            raw = self._env.reset()
+        self._attach_stepper()
         for _ in range(self.task.settle_steps):
-            raw, _, _, _ = self._env.step(np.array([0.0, 0.0, 0.0, -1.0]))
+            raw, _, _, _ = self._robosuite_step(np.array([0.0, 0.0, 0.0, -1.0]))
         self._steps = 0
         self._gripper_cmd = -1.0
         self._last_raw = raw
@@ -133,7 +184,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(4), -1.0, 1.0)
         self._gripper_cmd = float(a[3])
-        raw, _, _, _ = self._env.step(a)
+        raw, _, _, _ = self._robosuite_step(a)
         self._last_raw = raw
         self._steps += 1
         scene = self.scene()
