@@ -1,84 +1,279 @@
-"""Env-steps/s of bare vectorised stepping, of PPO training without a teacher, and with the oracle.
+"""Throughput: stock robosuite vs Lafite's fast physics vs MuJoCo's floor, then vectorised and PPO training.
 
-    python benchmarks/throughput.py [--num-envs 32] [--workers 2] [--steps 16384]
+    python benchmarks/throughput.py                     # everything below (~10 min on 2 cores)
+    python benchmarks/throughput.py --parts step        # only the per-task step table
+    python benchmarks/throughput.py --full-run          # also time a 200k-step Lift oracle run (fast)
 
-Prints a table and writes benchmarks/out/throughput.json. Targets (issue 2): training without a
-teacher >= 90% of bare stepping; the oracle's overhead under 5%.
+Parts (all in one run, so the ratios compare like with like on the same machine state):
+
+- ``step``: per task, ms per control step of stock robosuite (``env.physics: robosuite``), of the
+  fast path, and of the physics floor (25 x ``mj_step`` from the same states); ratios.
+- ``vector``: bare vectorised stepping (16 envs, ``env.workers: auto``), stock vs fast, with and
+  without ``env.stagger``, against workers x one env alone. Where the rest goes is measured, not
+  guessed: envs-per-worker stepped round-robin in one process (cache effects), two independent
+  processes at once (what the machine gives two busy processes), and the main process's share.
+- ``train``: PPO training env-steps/s (16 envs x 32 steps), stock vs fast, without a teacher and
+  with the rule oracle, with the collection/update split from ``metrics.csv``.
+- ``--full-run``: wall time of ``lafite train configs/lift_oracle.yaml`` at 200k steps (fast), split
+  into collection (env stepping + feedback) and PPO update.
+
+Prints tables and writes ``benchmarks/out/throughput.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import multiprocessing as mp
+import os
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+TASKS = ["lift", "stack", "door", "pick_place_can", "nut_assembly_square"]
 
-def bare(num_envs: int, workers: int, steps: int) -> float:
+
+def _ms_per_step(task: str, physics: str, steps: int) -> tuple[float, float]:
+    """(ms per env step, ms per 25 x mj_step from the same states)."""
+    import mujoco
+
+    from lafite_core.panda_env import PandaTaskEnv
+
+    env = PandaTaskEnv(task, physics=physics)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    for _ in range(10):  # warm-up (numba kernel load, caches)
+        env.step(rng.uniform(-1, 1, 4))
+    t = 0.0
+    floor, snapshots = 0.0, 0
+    n_sub = int(env._env.control_timestep / env._env.model_timestep)
+    for i in range(steps):
+        a = rng.uniform(-1, 1, 4)
+        t0 = time.perf_counter()
+        _, _, term, trunc, _ = env.step(a)
+        t += time.perf_counter() - t0
+        if i % 20 == 0:  # the floor: MuJoCo alone, stepping a copy of this state with its controls
+            m = env._env.sim.model._model
+            d = mujoco.MjData(m)
+            mujoco.mj_copyData(d, m, env._env.sim.data._data)
+            t0 = time.perf_counter()
+            for _ in range(n_sub):
+                mujoco.mj_step(m, d)
+            floor += time.perf_counter() - t0
+            snapshots += 1
+        if term or trunc:
+            env.reset()
+    env.close()
+    return 1e3 * t / steps, 1e3 * floor / snapshots
+
+
+def part_step(steps: int) -> list[dict]:
+    rows = []
+    for task in TASKS:
+        stock, floor_a = _ms_per_step(task, "robosuite", steps)
+        fast, floor_b = _ms_per_step(task, "fast", steps)
+        floor = min(floor_a, floor_b)
+        rows.append(
+            {
+                "task": task,
+                "stock_ms": stock,
+                "fast_ms": fast,
+                "floor_ms": floor,
+                "speedup": stock / fast,
+                "fast_over_floor": fast / floor,
+            }
+        )
+    print(f"\n{'task':<22}{'stock ms':>10}{'fast ms':>10}{'floor ms':>10}{'fast/stock':>12}{'fast/floor':>12}")
+    for r in rows:
+        print(
+            f"{r['task']:<22}{r['stock_ms']:>10.2f}{r['fast_ms']:>10.2f}{r['floor_ms']:>10.2f}"
+            f"{r['speedup']:>11.1f}x{r['fast_over_floor']:>11.2f}x"
+        )
+    return rows
+
+
+def _round_robin(physics: str, n_envs: int, steps: int, queue: mp.Queue | None = None) -> float:
+    """Env-steps/s of ``n_envs`` envs stepped in turn in this process (no pipes)."""
+    from lafite_core.panda_env import PandaTaskEnv
+
+    envs = [PandaTaskEnv("lift", physics=physics) for _ in range(n_envs)]
+    rng = np.random.default_rng(0)
+    for i, e in enumerate(envs):
+        e.reset(seed=i)
+        for _ in range(5):
+            e.step(rng.uniform(-1, 1, 4))
+    rounds = max(1, steps // n_envs)
+    t0 = time.perf_counter()
+    for _ in range(rounds):
+        for e in envs:
+            _, _, term, trunc, _ = e.step(rng.uniform(-1, 1, 4))
+            if term or trunc:
+                e.reset()
+    rate = rounds * n_envs / (time.perf_counter() - t0)
+    for e in envs:
+        e.close()
+    if queue is not None:
+        queue.put(rate)
+    return rate
+
+
+def _concurrent(physics: str, n_envs: int, steps: int, procs: int) -> float:
+    """Total env-steps/s of ``procs`` independent processes, each stepping ``n_envs`` envs in turn."""
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    ps = [ctx.Process(target=_round_robin, args=(physics, n_envs, steps, q)) for _ in range(procs)]
+    for p in ps:
+        p.start()
+    rates = [q.get(timeout=1200) for _ in ps]
+    for p in ps:
+        p.join()
+    return float(sum(rates))
+
+
+def _vector(physics: str, num_envs: int, steps: int, stagger: bool) -> dict:
     from lafite_core.vector_env import PandaVectorEnv
 
-    venv = PandaVectorEnv({"task": "lift"}, num_envs, workers)
+    venv = PandaVectorEnv({"task": "lift", "physics": physics}, num_envs, "auto", stagger=stagger)
     rng = np.random.default_rng(0)
     try:
         venv.reset(seed=0)
         for _ in range(5):
             venv.step(rng.uniform(-1, 1, (num_envs, 4)))
-        n = steps // num_envs
+        n = max(1, steps // num_envs)
         t0 = time.perf_counter()
         for _ in range(n):
             venv.step(rng.uniform(-1, 1, (num_envs, 4)))
-        return n * num_envs / (time.perf_counter() - t0)
+        return {"steps_per_s": n * num_envs / (time.perf_counter() - t0), "workers": venv.workers}
     finally:
         venv.close()
 
 
-def training(source: str, num_envs: int, workers: int, steps: int) -> float:
-    import csv
+def part_vector(num_envs: int, steps: int) -> dict:
+    from lafite_core.vector_env import resolve_workers
 
-    from lafite_core.config import config_from_dict
+    workers = resolve_workers("auto", num_envs)
+    per_worker = num_envs // workers
+    out: dict = {"num_envs": num_envs, "workers": workers}
+    for physics in ("robosuite", "fast"):
+        s = steps if physics == "fast" else max(num_envs * 20, steps // 6)
+        one = _round_robin(physics, 1, s // 4)
+        rr = _round_robin(physics, per_worker, s // 2)
+        conc = _concurrent(physics, per_worker, s // 2, workers)
+        vec = _vector(physics, num_envs, s, stagger=False)["steps_per_s"]
+        vec_st = _vector(physics, num_envs, s, stagger=True)["steps_per_s"]
+        out[physics] = {
+            "one_env": one,
+            "round_robin_per_worker": rr,
+            "independent_processes": conc,
+            "vector": vec,
+            "vector_stagger": vec_st,
+            "vector_vs_workers_x_one": vec / (workers * one),
+            "round_robin_vs_one": rr / one,
+            "machine_scaling": conc / (workers * rr),
+            "pipes_and_main_process": vec / conc,
+        }
+    print(f"\nvectorised Lift, {num_envs} envs in {workers} workers (env-steps/s)")
+    print(f"{'':<44}{'stock':>10}{'fast':>10}")
+    labels = [
+        ("one env alone", "one_env", "{:.0f}"),
+        (f"{per_worker} envs in turn, one process", "round_robin_per_worker", "{:.0f}"),
+        (f"{workers} such processes at once (sum)", "independent_processes", "{:.0f}"),
+        ("vector env", "vector", "{:.0f}"),
+        ("vector env, stagger", "vector_stagger", "{:.0f}"),
+        ("vector / (workers x one env)", "vector_vs_workers_x_one", "{:.0%}"),
+        ("  of which: envs in turn / one env", "round_robin_vs_one", "{:.0%}"),
+        ("  of which: machine, 2 busy processes", "machine_scaling", "{:.0%}"),
+        ("  of which: pipes + main process", "pipes_and_main_process", "{:.0%}"),
+    ]
+    for label, key, fmt in labels:
+        print(f"{label:<44}{fmt.format(out['robosuite'][key]):>10}{fmt.format(out['fast'][key]):>10}")
+    return out
+
+
+def _train(physics: str, source: str, steps: int, stagger: bool = False, config: str | None = None) -> dict:
+    from lafite_core.config import config_from_dict, load_config
     from lafite_core.training import train
 
-    cfg = config_from_dict(
-        {
-            "env": {"num_envs": num_envs, "workers": workers},
-            "feedback": {"source": source},
-            "train": {"total_steps": steps},
-            "eval": {"episodes": 0},
-        }
-    )
+    if config:
+        cfg = load_config(config, [f"env.physics={physics}", f"train.total_steps={steps}"])
+    else:
+        cfg = config_from_dict(
+            {
+                "env": {"num_envs": 16, "physics": physics, "stagger": stagger},
+                "feedback": {"source": source},
+                "train": {"total_steps": steps},
+                "eval": {"episodes": 0},
+            }
+        )
     with tempfile.TemporaryDirectory() as d:
-        train(cfg, d, progress=False, evaluate_after=False)
+        t0 = time.perf_counter()
+        train(cfg, d, progress=False, evaluate_after=config is not None)
+        wall = time.perf_counter() - t0
         rows = list(csv.DictReader(open(Path(d) / "metrics.csv")))
-    # skip the first iteration (worker warm-up); rate = steps / (collect + update) time
-    rates = [float(r["steps_per_s"]) for r in rows[1:]] or [float(rows[0]["steps_per_s"])]
-    return len(rates) / sum(1 / r for r in rates)
+        ev = json.loads((Path(d) / "eval.json").read_text()) if (Path(d) / "eval.json").exists() else None
+    steps_done, per_iter = int(rows[-1]["env_steps"]), int(rows[0]["env_steps"])
+    rows = rows[1:] or rows  # the first iteration includes worker start-up
+    collect = sum(float(r["collect_s"]) for r in rows)
+    learn = sum(float(r["learn_s"]) for r in rows)
+    return {
+        "steps_per_s": len(rows) * per_iter / (collect + learn),
+        "collect_share": collect / (collect + learn),
+        "learn_share": learn / (collect + learn),
+        "wall_s": wall,
+        "env_steps": steps_done,
+        "eval_success": ev["success_rate"] if ev else None,
+    }
+
+
+def part_train(steps: int) -> dict:
+    out = {}
+    for physics in ("robosuite", "fast"):
+        s = steps if physics == "fast" else max(1024, steps // 4)
+        for source in ("none", "rule_oracle"):
+            out[f"{physics}/{source}"] = _train(physics, source, s)
+    out["fast/rule_oracle/stagger"] = _train("fast", "rule_oracle", steps, stagger=True)
+    print("\nPPO training, Lift, 16 envs x 32 steps per iteration")
+    print(f"{'run':<30}{'env-steps/s':>12}{'collect':>10}{'update':>10}")
+    for k, r in out.items():
+        print(f"{k:<30}{r['steps_per_s']:>12.0f}{r['collect_share']:>10.0%}{r['learn_share']:>10.0%}")
+    out["oracle_fast_vs_stock"] = out["fast/rule_oracle"]["steps_per_s"] / out["robosuite/rule_oracle"]["steps_per_s"]
+    out["none_fast_vs_stock"] = out["fast/none"]["steps_per_s"] / out["robosuite/none"]["steps_per_s"]
+    print(f"{'training with oracle, fast / stock':<30}{out['oracle_fast_vs_stock']:>11.1f}x")
+    print(f"{'training, no teacher, fast / stock':<30}{out['none_fast_vs_stock']:>11.1f}x")
+    return out
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--num-envs", type=int, default=32)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=16384)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--parts", nargs="+", default=["step", "vector", "train"], choices=["step", "vector", "train"])
+    ap.add_argument("--step-steps", type=int, default=300, help="control steps per task and physics")
+    ap.add_argument("--vector-steps", type=int, default=4800, help="env steps per vectorised measurement (fast)")
+    ap.add_argument("--train-steps", type=int, default=8192, help="env steps per training measurement (fast)")
+    ap.add_argument("--full-run", action="store_true", help="also time a 200k-step Lift oracle run (fast physics)")
     ap.add_argument("--out", default="benchmarks/out/throughput.json")
     a = ap.parse_args()
-    res = {
-        "bare_steps_per_s": bare(a.num_envs, a.workers, a.steps),
-        "train_none_steps_per_s": training("none", a.num_envs, a.workers, a.steps),
-        "train_oracle_steps_per_s": training("rule_oracle", a.num_envs, a.workers, a.steps),
-    }
-    res["train_none_vs_bare"] = res["train_none_steps_per_s"] / res["bare_steps_per_s"]
-    res["oracle_overhead"] = 1 - res["train_oracle_steps_per_s"] / res["train_none_steps_per_s"]
-    res["settings"] = vars(a)
-    print(f"{'measurement':<34}{'env-steps/s':>12}")
-    for k in ("bare_steps_per_s", "train_none_steps_per_s", "train_oracle_steps_per_s"):
-        print(f"{k:<34}{res[k]:>12.0f}")
-    print(f"{'training without teacher / bare':<34}{res['train_none_vs_bare']:>12.1%}")
-    print(f"{'oracle overhead':<34}{res['oracle_overhead']:>12.1%}")
+    res: dict = {"settings": vars(a), "cpus": os.cpu_count(), "python": sys.version.split()[0]}
+    if "step" in a.parts:
+        res["step"] = part_step(a.step_steps)
+    if "vector" in a.parts:
+        res["vector"] = part_vector(16, a.vector_steps)
+    if "train" in a.parts:
+        res["train"] = part_train(a.train_steps)
+    if a.full_run:
+        r = _train("fast", "rule_oracle", 200_000, config="configs/lift_oracle.yaml")
+        res["full_run"] = r
+        print(
+            f"\n200k-step Lift oracle run (configs/lift_oracle.yaml, fast): {r['wall_s'] / 60:.1f} min wall "
+            f"(collection {r['collect_share']:.0%}, PPO update {r['learn_share']:.0%}), "
+            f"eval success {r['eval_success']}"
+        )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2))
+    print(f"\nwrote {a.out}")
 
 
 if __name__ == "__main__":

@@ -67,8 +67,14 @@ def default_rsl_rl() -> dict[str, Any]:
 class EnvConfig:
     num_envs: int = 16
     """Parallel environments."""
-    workers: int = 2
-    """Worker processes that step them (one per core is best)."""
+    workers: int | str = "auto"
+    """Worker processes that step them: a number, or ``auto`` (one per available core, at most ``num_envs``)."""
+    physics: str = "fast"
+    """``fast``: Lafite's control loop, robosuite 1.5.2's control law exactly, ~6-8x faster;
+    ``robosuite``: robosuite's own stepping (the reference)."""
+    stagger: bool = False
+    """Start env ``i``'s first episode ``i * horizon / num_envs`` steps short, so that resets and
+    every-k queries do not all fall on the same vector step (rsl-rl's ``init_at_random_ep_len`` idea)."""
     success_reward: float = 100.0
     """Reward on the step that solves the task (the episode then terminates)."""
     horizon: int = 100
@@ -134,7 +140,6 @@ class Config:
 
 _RANGES: dict[str, tuple[float | None, float | None]] = {
     "env.num_envs": (1, None),
-    "env.workers": (1, None),
     "env.horizon": (1, None),
     "env.control_freq": (1, None),
     "env.max_worker_restarts": (0, None),
@@ -167,6 +172,8 @@ def _build(cls: type, data: Any, path: str) -> Any:
             if not isinstance(value, dict):
                 raise ConfigError(f"{key_path}: expected a mapping, received {value!r}")
             kwargs[key] = _deep_merge(default_rsl_rl(), value)
+        elif key_path == "env.workers":
+            kwargs[key] = value  # 'auto' or an integer: checked in config_from_dict
         elif key_path == "feedback.schedule" and isinstance(value, dict):
             default = FeedbackConfig().schedule
             same = value.get("name", default["name"]) == default["name"]
@@ -225,6 +232,14 @@ def config_from_dict(data: dict[str, Any]) -> Config:
             raise ConfigError(
                 f"feedback.prompts.{key}: expected observer/evaluator: <path to a text file>, received {value!r}"
             )
+
+    workers = cfg.env.workers
+    if isinstance(workers, bool) or not (workers == "auto" or (isinstance(workers, int) and workers >= 1)):
+        raise ConfigError(f"env.workers: expected 'auto' or an integer >= 1, received {workers!r}")
+    from lafite_core.panda_env import PHYSICS
+
+    if cfg.env.physics not in PHYSICS:
+        raise ConfigError(f"env.physics: expected one of {list(PHYSICS)}, received {cfg.env.physics!r}")
 
     from lafite_core.feedback import CREDITS, WeightSchedule
 

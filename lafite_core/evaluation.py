@@ -18,7 +18,7 @@ def evaluate(
     episodes: int,
     seed: int,
     num_envs: int = 16,
-    workers: int = 2,
+    workers: int | str = "auto",
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes (episode j seeded with ``seed + j``) with deterministic actions.
 

@@ -129,6 +129,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         )
         self._scene_fn = _SCENES[task.robosuite_env]
         self._steps = 0
+        self._episode_steps = self.horizon
         self._gripper_cmd = -1.0
         raw = self._env.reset()
         self._attach_stepper()
@@ -147,7 +148,9 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
             reason = fast_physics.unsupported_reason(self._env)
             if reason is not None:
                 self.physics_fallback = reason
-                log.warning("task %s: physics 'fast' falls back to stock robosuite stepping: %s", self.task.name, reason)
+                log.warning(
+                    "task %s: physics 'fast' falls back to stock robosuite stepping: %s", self.task.name, reason
+                )
         self._stepper = None if self.physics_fallback else fast_physics.FastStepper(self._env)
 
     def _robosuite_step(self, action: np.ndarray) -> tuple[dict, float, bool, dict]:
@@ -160,6 +163,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         return np.concatenate([raw["object-state"], raw["robot0_proprio-state"]]).astype(np.float32)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        """Start an episode; ``options={"episode_steps": n}`` truncates this one after ``n`` steps."""
         super().reset(seed=seed)
         if seed is not None:
             # robosuite's samplers hold a reference to env.rng: reseed it in place, then rebuild
@@ -176,6 +180,12 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         for _ in range(self.task.settle_steps):
             raw, _, _, _ = self._robosuite_step(np.array([0.0, 0.0, 0.0, -1.0]))
         self._steps = 0
+        self._episode_steps = self.horizon
+        if options and "episode_steps" in options:
+            n = options["episode_steps"]
+            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= self.horizon:
+                raise ValueError(f"options['episode_steps'] must be an integer in [1, {self.horizon}]; received {n!r}")
+            self._episode_steps = n
         self._gripper_cmd = -1.0
         self._last_raw = raw
         scene = self.scene()
@@ -189,7 +199,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         self._steps += 1
         scene = self.scene()
         terminated = scene.success
-        truncated = (not terminated) and self._steps >= self.horizon
+        truncated = (not terminated) and self._steps >= self._episode_steps
         reward = self.success_reward if terminated else 0.0
         return self._flatten(raw), reward, terminated, truncated, {"scene": scene, "success": terminated}
 

@@ -69,6 +69,8 @@ METRICS_FIELDS = [
     "action_std",
     "value_loss",
     "surrogate_loss",
+    "collect_s",
+    "learn_s",
 ]
 
 
@@ -144,12 +146,18 @@ def check_run_config(cfg: Config, pm: Any = None) -> None:
             source.close()
 
 
+def _csv_header(path: Path) -> list[str]:
+    with open(path, encoding="utf-8", newline="") as fh:
+        return next(csv.reader(fh), [])
+
+
 def env_kwargs(cfg: Config, task: TaskSpec) -> dict[str, Any]:
     return {
         "task": task,
         "success_reward": cfg.env.success_reward,
         "horizon": cfg.env.horizon,
         "control_freq": cfg.env.control_freq,
+        "physics": cfg.env.physics,
     }
 
 
@@ -283,12 +291,16 @@ def train(
         cfg.feedback.credit,
     )
     kwargs = env_kwargs(cfg, setup.task)
-    venv = PandaVectorEnv(kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts)
+    venv = PandaVectorEnv(
+        kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger
+    )
     rsl_log = open(out / "rsl_rl.log", "a", encoding="utf-8")
     metrics_path = out / "metrics.csv"
     new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
     metrics_fh = open(metrics_path, "a", encoding="utf-8", newline="")
-    writer = csv.DictWriter(metrics_fh, fieldnames=METRICS_FIELDS)
+    # a run started by an older Lafite keeps its own columns (new ones are left out, never misaligned)
+    fields = METRICS_FIELDS if new_file else _csv_header(metrics_path) or METRICS_FIELDS
+    writer = csv.DictWriter(metrics_fh, fieldnames=fields, extrasaction="ignore")
     if new_file:
         writer.writeheader()
     bar = None
@@ -373,6 +385,7 @@ def train(
                             rnd_weight=None,
                         )
                     row = _metrics_row(it, steps_per_iter, env, loop, alg, loss, collect + learn)
+                    row["collect_s"], row["learn_s"] = round(collect, 4), round(learn, 4)
                     row["wall_s"] = wall_before + time.perf_counter() - t_start
                     row["worker_restarts"] = restarts_before + venv.restarts
                     writer.writerow(row)

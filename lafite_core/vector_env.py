@@ -63,8 +63,9 @@ def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
             cmd, payload = conn.recv()
             if cmd == "reset":
                 obs, scenes = [], []
-                for env, seed in zip(envs, payload):
-                    o, info = env.reset(seed=seed)
+                seeds, lengths = payload
+                for env, seed, length in zip(envs, seeds, lengths):
+                    o, info = env.reset(seed=seed, options=None if length is None else {"episode_steps": length})
                     obs.append(o)
                     scenes.append(info["scene"])
                 conn.send(("ok", (np.stack(obs), scenes)))
@@ -92,6 +93,24 @@ def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
             pass
 
 
+def resolve_workers(workers: int | str, num_envs: int) -> int:
+    """``env.workers`` as a number: ``"auto"`` is one per core this process may use, at most ``num_envs``.
+
+    Example:
+        >>> resolve_workers(4, num_envs=2)
+        2
+    """
+    if workers == "auto":
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cores = os.cpu_count() or 1
+        return max(1, min(cores, num_envs))
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"env.workers must be 'auto' or an integer >= 1; received {workers!r}")
+    return min(workers, num_envs)
+
+
 class PandaVectorEnv:
     """``num_envs`` Lafite task envs split over ``workers`` processes.
 
@@ -102,12 +121,19 @@ class PandaVectorEnv:
         >>> venv.close()                                                   # doctest: +SKIP
     """
 
-    def __init__(self, env_kwargs: dict, num_envs: int, workers: int = 2, max_restarts: int = 10) -> None:
+    def __init__(
+        self,
+        env_kwargs: dict,
+        num_envs: int,
+        workers: int | str = "auto",
+        max_restarts: int = 10,
+        stagger: bool = False,
+    ) -> None:
         if num_envs < 1:
             raise ValueError(f"env.num_envs must be >= 1; received {num_envs}")
-        if workers < 1:
-            raise ValueError(f"env.workers must be >= 1; received {workers}")
-        workers = min(workers, num_envs)
+        workers = resolve_workers(workers, num_envs)
+        self.workers = workers
+        self.stagger = bool(stagger)
         self.num_envs = num_envs
         self.num_actions = 4
         self.max_restarts = max_restarts
@@ -152,10 +178,15 @@ class PandaVectorEnv:
         return payload
 
     def reset(self, seed: int) -> tuple[np.ndarray, list[SceneState]]:
-        """Reset every env; env ``i`` is seeded with ``seed + i``."""
+        """Reset every env; env ``i`` is seeded with ``seed + i``.
+
+        With ``stagger``, env ``i``'s first episode is ``i * horizon / num_envs`` steps short.
+        """
         self._seed = seed
+        horizon = int(self._env_kwargs.get("horizon", 100))
         for conn, idx in zip(self._conns, self._slices):
-            conn.send(("reset", [seed + i for i in idx]))
+            lengths = [horizon - (i * horizon) // self.num_envs if self.stagger else None for i in idx]
+            conn.send(("reset", ([seed + i for i in idx], lengths)))
         obs, scenes = [], []
         for conn in self._conns:
             o, s = self._recv(conn)
@@ -218,7 +249,7 @@ class PandaVectorEnv:
         conn, proc = self._spawn(idx)
         self._conns[w], self._procs[w] = conn, proc
         self._recv(conn)
-        conn.send(("reset", [self._seed + 7919 * self.restarts + i for i in idx]))
+        conn.send(("reset", ([self._seed + 7919 * self.restarts + i for i in idx], [None] * len(idx))))
         obs, scenes = self._recv(conn)
         rows = []
         for k, i in enumerate(idx):

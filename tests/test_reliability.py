@@ -206,7 +206,7 @@ BAD_INPUT = [
     (None, ["env.num_envs=four"], "env.num_envs: expected an integer, received 'four'"),
     (None, ["env.num_envs=0"], "env.num_envs: must be >= 1, received 0"),
     (None, ["env.num_envs=2.5"], "env.num_envs: expected an integer, received 2.5"),
-    (None, ["env.workers=true"], "env.workers: expected an integer, received True"),
+    (None, ["env.workers=true"], "env.workers: expected 'auto' or an integer >= 1, received True"),
     (None, ["env.horizon=0"], "env.horizon: must be >= 1, received 0"),
     (None, ["env.success_reward=-1"], "env.success_reward: must be >= 0, received -1.0"),
     (None, ["env.max_worker_restarts=-1"], "env.max_worker_restarts: must be >= 0, received -1"),
