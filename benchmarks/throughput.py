@@ -96,7 +96,7 @@ def part_step(steps: int) -> list[dict]:
     return rows
 
 
-def _round_robin(physics: str, n_envs: int, steps: int, queue: mp.Queue | None = None) -> float:
+def _round_robin(physics: str, n_envs: int, steps: int, queue: mp.Queue | None = None, barrier=None) -> float:
     """Env-steps/s of ``n_envs`` envs stepped in turn in this process (no pipes)."""
     from lafite_core.panda_env import PandaTaskEnv
 
@@ -107,6 +107,8 @@ def _round_robin(physics: str, n_envs: int, steps: int, queue: mp.Queue | None =
         for _ in range(5):
             e.step(rng.uniform(-1, 1, 4))
     rounds = max(1, steps // n_envs)
+    if barrier is not None:
+        barrier.wait()  # the processes step at the same time, not one after the other's start-up
     t0 = time.perf_counter()
     for _ in range(rounds):
         for e in envs:
@@ -125,7 +127,8 @@ def _concurrent(physics: str, n_envs: int, steps: int, procs: int) -> float:
     """Total env-steps/s of ``procs`` independent processes, each stepping ``n_envs`` envs in turn."""
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
-    ps = [ctx.Process(target=_round_robin, args=(physics, n_envs, steps, q)) for _ in range(procs)]
+    barrier = ctx.Barrier(procs)
+    ps = [ctx.Process(target=_round_robin, args=(physics, n_envs, steps, q, barrier)) for _ in range(procs)]
     for p in ps:
         p.start()
     rates = [q.get(timeout=1200) for _ in ps]
