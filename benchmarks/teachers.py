@@ -31,7 +31,7 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-STEPS_PER_S = 76.0  # measured: training without teacher, 16 envs / 2 workers on 2 cores (docs/results.md)
+STEPS_PER_S = 670.0  # measured: PPO training with the oracle, fast physics, 16 envs, 2 cores (docs/results.md)
 
 
 def arms(steps: int, horizon: int) -> dict[str, dict]:

@@ -3,7 +3,7 @@
 task: lift
 env:
   num_envs: 16
-  workers: 2
+  workers: auto
   success_reward: 100.0
   horizon: 100
 feedback:

@@ -261,6 +261,9 @@ class FastStepper:
         self.goal_world_pos = np.zeros(3)
         self.goal_world_ori = np.eye(3)
         self.observables = list(env._observables.values())
+        from robosuite.environments.base import MujocoEnv
+
+        self._base_post_action = MujocoEnv._post_action
         # the robot base frame: welded to the world (unsupported_reason checks), so constant
         import robosuite.utils.transform_utils as T
 
@@ -348,8 +351,13 @@ class FastStepper:
                 cache[obs.name] = np.array(obs._current_observed_value)
                 obs._current_delay = obs._delayer()
 
-    def step(self, action: np.ndarray) -> tuple[dict, float, bool, dict]:
-        """One control step, with robosuite's ``env.step(action)`` semantics and return value."""
+    def step(self, action: np.ndarray, reward: bool = True) -> tuple[dict, float, bool, dict]:
+        """One control step, with robosuite's ``env.step(action)`` semantics and return value.
+
+        ``reward=False`` skips robosuite's reward (its success check), for a caller that
+        computes its own (:class:`~lafite_core.panda_env.PandaTaskEnv` does); the reward is then 0.
+        Only base robosuite's ``_post_action`` (reward, then ``done``) is reproduced that way.
+        """
         import mujoco
 
         env = self.env
@@ -380,5 +388,9 @@ class FastStepper:
                     obs._time_since_last_sample, obs._sampled = clock[1], clock[2]
         self.arm.new_update = True
         env.cur_time += env.control_timestep
-        reward, done, info = env._post_action(action)
-        return env._get_observations(), reward, done, info
+        if reward or type(env)._post_action is not self._base_post_action:
+            r, done, info = env._post_action(action)
+        else:
+            env.done = (env.timestep >= env.horizon) and not env.ignore_done
+            r, done, info = 0.0, env.done, {}
+        return env._get_observations(), r, done, info

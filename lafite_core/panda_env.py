@@ -155,7 +155,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _robosuite_step(self, action: np.ndarray) -> tuple[dict, float, bool, dict]:
         if self._stepper is not None:
-            return self._stepper.step(action)
+            return self._stepper.step(action, reward=False)  # Lafite pays its own success reward
         return self._env.step(action)
 
     @staticmethod
