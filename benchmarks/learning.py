@@ -1,101 +1,104 @@
-"""Sparse-reward baseline vs the rule oracle on Lift, identical seeds and settings.
+"""Sparse-reward baseline vs the rule oracle, identical seeds and settings, on one or more tasks.
 
-    python benchmarks/learning.py [--steps 200000] [--seeds 0 1 2] [--eval-episodes 100]
+    python benchmarks/learning.py [--tasks lift] [--steps 200000] [--seeds 0 1 2] [--commit]
 
-Each (arm, seed) is an ordinary run directory under --out (finished runs are reused). Prints a
-markdown table and writes summary.json and results.md there: final evaluation success
-(mean +- std over seeds), steps until the training success rate (mean of 3 iterations) first
-reaches 50%, mean evaluation episode length.
+Built on ``lafite compare``: per task, the arms ``baseline`` (``feedback.source: none``) and
+``oracle`` (``rule_oracle``) over ``--seeds``, from ``configs/lift_oracle.yaml`` with the task
+swapped in. Every finished run's small files are archived in
+``benchmarks/results/learning_<task>/<arm>-s<seed>/`` (``--commit`` commits each one), so a rerun
+on any machine continues where the sweep stopped. Prints a markdown table and writes
+``benchmarks/results/learning.json`` (one task) or ``tasks.json`` (several): per-seed and
+mean +- std evaluation success, steps until the training success rate (mean of 3 iterations)
+first reaches 50%, mean evaluation episode length.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
+import sys
 from pathlib import Path
 
-import numpy as np
+import yaml
 
+ROOT = Path(__file__).resolve().parents[1]
 ARMS = {"baseline": "none", "oracle": "rule_oracle"}
 
 
-def steps_to(metrics_csv: Path) -> int | None:
-    from lafite_core.compare import steps_to_success
+def run_task(task: str, a: argparse.Namespace) -> dict:
+    from lafite_core.compare import run_compare
 
-    return steps_to_success(list(csv.DictReader(open(metrics_csv))))
+    spec = {
+        "base": str(ROOT / "configs" / "lift_oracle.yaml"),
+        "seeds": a.seeds,
+        "set": {"task": task, "train.total_steps": a.steps, "eval.episodes": a.eval_episodes},
+        "arms": [{"name": arm, "set": {"feedback.source": src}} for arm, src in ARMS.items() if arm in a.arms],
+    }
+    for kv in a.set:
+        key, value = kv.split("=", 1)
+        spec["set"][key] = yaml.safe_load(value)
+    out = Path(a.out) / task
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = out / "compare_learning.yaml"
+    cfg.write_text(yaml.safe_dump(spec, sort_keys=False))
+    summary = run_compare(cfg, out, results=Path(a.results) / f"learning_{task}", commit=a.commit)
+    return {
+        arm: {
+            "runs": [
+                {
+                    "seed": r["seed"],
+                    "eval_success": r["eval_success"],
+                    "eval_length": r["eval_length"],
+                    "steps_to_50pct_train_success": r["steps_to_50pct"],
+                }
+                for r in s["runs"]
+            ],
+            "eval_success_mean": s["eval_success_mean"],
+            "eval_success_std": s["eval_success_std"],
+            "eval_length_mean": s["eval_length_mean"],
+        }
+        for arm, s in summary["arms"].items()
+    }
 
 
-def run_arm(arm: str, seed: int, a: argparse.Namespace) -> dict:
-    from lafite_core.config import load_config
-    from lafite_core.training import train
-
-    out = Path(a.out) / f"{arm}-seed{seed}"
-    if (out / "eval.json").exists():
-        return json.loads((out / "eval.json").read_text())
-    if out.exists():
-        raise SystemExit(f"{out} holds an unfinished run; delete it to rerun")
-    overrides = [
-        f"task={a.task}",
-        f"feedback.source={ARMS[arm]}",
-        f"train.total_steps={a.steps}",
-        f"train.seed={seed}",
-        f"eval.episodes={a.eval_episodes}",
-        *a.set,
-    ]
-    cfg = load_config(a.config, overrides)
-    return train(cfg, out, progress=True)
-
-
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="configs/lift_oracle.yaml")
-    ap.add_argument("--task", default="lift")
+    ap.add_argument("--tasks", nargs="+", default=["lift"])
     ap.add_argument("--steps", type=int, default=200_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--out", default="benchmarks/out/learning")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override for every run")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "learning"))
+    ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
+    ap.add_argument("--commit", action="store_true", help="git-commit each finished run's archived files")
     a = ap.parse_args()
-    summary: dict = {"settings": vars(a), "arms": {}}
-    for arm in a.arms:
-        per_seed = []
-        for seed in a.seeds:
-            ev = run_arm(arm, seed, a)
-            run = Path(a.out) / f"{arm}-seed{seed}"
-            per_seed.append(
-                {
-                    "seed": seed,
-                    "eval_success": ev["success_rate"],
-                    "eval_length": ev["mean_episode_length"],
-                    "steps_to_50pct_train_success": steps_to(run / "metrics.csv"),
-                }
-            )
-        succ = [p["eval_success"] for p in per_seed]
-        summary["arms"][arm] = {
-            "runs": per_seed,
-            "eval_success_mean": float(np.mean(succ)),
-            "eval_success_std": float(np.std(succ)),
-            "eval_length_mean": float(np.mean([p["eval_length"] for p in per_seed])),
-        }
+    per_task = {task: run_task(task, a) for task in a.tasks}
     lines = [
-        f"Lift, {a.steps} env steps, seeds {a.seeds}, {a.eval_episodes} deterministic evaluation episodes",
+        f"{a.steps} env steps, seeds {a.seeds}, {a.eval_episodes} deterministic eval episodes (teacher off)",
         "",
-        "| arm | eval success (mean ± std) | eval episode length | steps to 50% training success (per seed) |",
-        "|---|---|---|---|",
+        "| task | arm | eval success (mean ± std) | per seed | eval episode length | steps to 50% training success |",
+        "|---|---|---|---|---|---|",
     ]
-    for arm, s in summary["arms"].items():
-        reach = ", ".join(str(p["steps_to_50pct_train_success"] or "never") for p in s["runs"])
-        success = f"{s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%}"
-        lines.append(f"| {arm} | {success} | {s['eval_length_mean']:.1f} | {reach} |")
-    table = "\n".join(lines)
-    print(table)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    (out / "results.md").write_text(table + "\n")
+    for task, arms in per_task.items():
+        for arm, s in arms.items():
+            seeds = ", ".join(f"{r['eval_success']:.0%}" for r in s["runs"])
+            reach = ", ".join(str(r["steps_to_50pct_train_success"] or "never") for r in s["runs"])
+            lines.append(
+                f"| {task} | {arm} | {s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%} | {seeds} "
+                f"| {s['eval_length_mean']:.1f} | {reach} |"
+            )
+    text = "\n".join(lines) + "\n"
+    print(text)
+    name = "learning" if a.tasks == ["lift"] else "tasks"
+    res = Path(a.results)
+    res.mkdir(parents=True, exist_ok=True)
+    settings = {k: v for k, v in vars(a).items() if k not in ("out", "results", "commit")}
+    (res / f"{name}.json").write_text(json.dumps({"settings": settings, "tasks": per_task}, indent=2))
+    (res / f"{name}.md").write_text(text)
+    print(f"wrote {res / (name + '.json')} and {res / (name + '.md')}", file=sys.stderr)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

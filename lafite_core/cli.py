@@ -112,7 +112,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else Path("runs") / f"compare-{Path(args.config).stem}"
     try:
-        run_compare(args.config, out)
+        run_compare(args.config, out, results=args.results, commit=args.commit)
     except CompareInterrupted as exc:
         print(f"lafite: {exc}; rerun `lafite compare {args.config} --out {out}` to resume", file=sys.stderr)
         return 130
@@ -161,6 +161,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="run several teachers (arms) on identical setups and seeds")
     p.add_argument("config", help="compare config (e.g. configs/compare_lift.yaml)")
     p.add_argument("--out", help="sweep directory (default runs/compare-<config>); rerun it to resume")
+    p.add_argument(
+        "--results",
+        help="archive each finished run's small files in RESULTS/<arm>-s<seed>/ and reuse archived runs "
+        "(a sweep that continues on another machine); overrides the config's `results:`",
+    )
+    p.add_argument("--commit", action="store_true", help="git-commit each archived run (with --results)")
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("judge-bench", help="score teachers against the oracle on a fixed set of transitions")
     p.add_argument("--task", default="lift")

@@ -13,6 +13,11 @@ A compare config names a base config, the seeds and the arms; each arm is a set 
 Each (arm, seed) is an ordinary run directory ``OUT/<arm>/seed<seed>``; a finished one
 (``eval.json`` present) is reused, an interrupted one (``resume.pt`` present, same config) is
 resumed, any other unfinished one is moved aside (never deleted) and rerun.
+
+Sweeps that outlive a machine: with ``results: DIR`` (or ``--results DIR``) every finished run's
+small files (``config.yaml``, ``metrics.csv``, ``eval.json``, ``wall.json``; no checkpoints) are
+copied to ``DIR/<arm>-s<seed>/`` (and committed to git with ``--commit``). A later sweep on any
+machine reuses an archived run whose ``config.yaml`` equals the one it would train.
 Writes ``summary.json``, ``summary.md`` (a table like the paper's Table 1) and ``compare.png``
 (success, return and episode length against env steps: mean and min-max band over seeds).
 """
@@ -35,7 +40,9 @@ import yaml
 
 from lafite_core.config import ConfigError, load_config, write_atomic
 
-_KEYS = {"base", "seeds", "set", "arms", "parallel"}
+_KEYS = {"base", "seeds", "set", "arms", "parallel", "results"}
+ARCHIVED = ("config.yaml", "metrics.csv", "eval.json", "wall.json")
+"""A finished run's files that a results archive keeps (no checkpoints, logs or TensorBoard)."""
 
 
 def _overrides(mapping: Any, where: str) -> list[str]:
@@ -94,7 +101,53 @@ def load_compare(path: str | os.PathLike[str]) -> dict[str, Any]:
     parallel = data.get("parallel", 1)
     if not isinstance(parallel, int) or parallel < 1:
         raise ConfigError(f"parallel: expected an integer >= 1, received {parallel!r}")
-    return {"base": base_path, "seeds": seeds, "arms": parsed, "parallel": parallel}
+    results = data.get("results")
+    if results is not None and not isinstance(results, str):
+        raise ConfigError(f"results: expected a directory path, received {results!r}")
+    return {"base": base_path, "seeds": seeds, "arms": parsed, "parallel": parallel, "results": results}
+
+
+def _archived(results: Path, arm: str, seed: int) -> Path:
+    return results / f"{arm}-s{seed}"
+
+
+def restore_archived(results: Path, arm: str, seed: int, expected_config: str, run_dir: Path) -> bool:
+    """Copy an archived finished run into ``run_dir`` when its config equals ``expected_config``."""
+    src = _archived(results, arm, seed)
+    if not (src / "eval.json").is_file() or not (src / "config.yaml").is_file():
+        return False
+    if yaml.safe_load((src / "config.yaml").read_text()) != yaml.safe_load(expected_config):
+        print(f"lafite compare: {src} was trained with another config; not reused", file=sys.stderr)
+        return False
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name in ARCHIVED:
+        if (src / name).is_file():
+            write_atomic(run_dir / name, (src / name).read_text(encoding="utf-8"))
+    return True
+
+
+def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool) -> Path:
+    """Copy a finished run's small files to ``results/<arm>-s<seed>/`` (and ``git commit`` them)."""
+    import subprocess
+
+    dst = _archived(results, arm, seed)
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in ARCHIVED:
+        if (run_dir / name).is_file():
+            write_atomic(dst / name, (run_dir / name).read_text(encoding="utf-8"))
+    ev = json.loads((run_dir / "eval.json").read_text())
+    line = {"arm": arm, "seed": seed, "eval_success": ev.get("success_rate"), "episodes": ev.get("episodes")}
+    write_atomic(dst / "summary.json", json.dumps(line) + "\n")
+    if commit:
+        msg = f"results: {results.name} {arm} seed {seed}: eval success {line['eval_success']}"
+        try:
+            subprocess.run(["git", "add", "--", str(dst)], check=True, capture_output=True, timeout=60)
+            subprocess.run(
+                ["git", "commit", "-q", "-m", msg, "--", str(dst)], check=True, capture_output=True, timeout=60
+            )
+        except (OSError, subprocess.SubprocessError) as exc:
+            print(f"lafite compare: could not commit {dst}: {exc}", file=sys.stderr)
+    return dst
 
 
 class CompareInterrupted(Exception):
@@ -118,16 +171,34 @@ def _run_one(base: str | None, sets: list[str], seed: int, out: str, progress: b
     return result
 
 
-def run_compare(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> dict[str, Any]:
+def run_compare(
+    path: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    results: str | os.PathLike[str] | None = None,
+    commit: bool = False,
+) -> dict[str, Any]:
+    from lafite_core.config import dump_config
     from lafite_core.resume import RESUME_FILE, resume_config
 
     spec = load_compare(path)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    archive = Path(results) if results is not None else (Path(spec["results"]) if spec["results"] else None)
     jobs = []
     for arm in spec["arms"]:
         for seed in spec["seeds"]:
             run_dir = out / arm["name"] / f"seed{seed}"
+            expected = dump_config(load_config(spec["base"], [*arm["set"], f"train.seed={seed}"]))
+            if (
+                archive is not None
+                and not (run_dir / "eval.json").is_file()
+                and not (run_dir / RESUME_FILE).is_file()
+                and restore_archived(archive, arm["name"], seed, expected, run_dir)
+            ):
+                print(
+                    f"lafite compare: {arm['name']} seed {seed}: finished earlier ({archive}), reused", file=sys.stderr
+                )
+                continue
             if (run_dir / "eval.json").is_file():
                 print(f"lafite compare: {arm['name']} seed {seed}: finished earlier, reused", file=sys.stderr)
                 continue
@@ -154,14 +225,18 @@ def run_compare(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> di
                 eta = f", ETA {per * (len(jobs) - k) / 60:.0f} min"
             print(f"lafite compare: [{k + 1}/{len(jobs)}] {arm['name']} seed {seed}{eta}", file=sys.stderr)
             _run_one(spec["base"], arm["set"], seed, str(run_dir), True)
+            if archive is not None:
+                archive_run(archive, arm["name"], seed, run_dir, commit)
     elif jobs:
         import multiprocessing as mp
 
         with ProcessPoolExecutor(spec["parallel"], mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(_run_one, spec["base"], a["set"], s, str(d), False): (a, s) for a, s, d in jobs}
+            futures = {pool.submit(_run_one, spec["base"], a["set"], s, str(d), False): (a, s, d) for a, s, d in jobs}
             for k, fut in enumerate(futures):
-                arm, seed = futures[fut]
+                arm, seed, run_dir = futures[fut]
                 fut.result()
+                if archive is not None:
+                    archive_run(archive, arm["name"], seed, run_dir, commit)
                 print(f"lafite compare: [{k + 1}/{len(jobs)}] {arm['name']} seed {seed} done", file=sys.stderr)
     summary = summarize(out, [a["name"] for a in spec["arms"]], spec["seeds"])
     return summary

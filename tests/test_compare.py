@@ -24,9 +24,9 @@ arms:
 """
 
 
-def compare(cfg, out):
+def compare(cfg, out, *extra):
     proc = subprocess.run(
-        [sys.executable, "-m", "lafite_core.cli", "compare", str(cfg), "--out", str(out)],
+        [sys.executable, "-m", "lafite_core.cli", "compare", str(cfg), "--out", str(out), *extra],
         capture_output=True,
         text=True,
         timeout=900,
@@ -63,6 +63,29 @@ def test_compare_two_arms_two_seeds_and_resume(tmp_path):
     proc = compare(cfg, out)
     assert proc.stderr.count("finished earlier, reused") == 4
     assert (out / "none" / "seed1" / "eval.json").stat().st_mtime == mtime
+
+
+def test_compare_results_archive_continues_a_sweep_elsewhere(tmp_path):
+    """Archived small files stand in for finished runs on a machine without the run directories."""
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml").replace("seeds: [0, 1]", "seeds: [0]"))
+    archive = tmp_path / "results" / "tiny"
+    compare(cfg, tmp_path / "first", "--results", str(archive))
+    for arm in ("none", "rule_oracle"):
+        kept = sorted(p.name for p in (archive / f"{arm}-s0").iterdir())
+        assert kept == ["config.yaml", "eval.json", "metrics.csv", "summary.json", "wall.json"]
+    first = json.loads((tmp_path / "first" / "summary.json").read_text())
+    # a new machine: no run directories, only the archive
+    proc = compare(cfg, tmp_path / "second", "--results", str(archive))
+    assert proc.stderr.count("reused") == 2 and "[1/" not in proc.stderr
+    second = json.loads((tmp_path / "second" / "summary.json").read_text())
+    assert second["arms"] == first["arms"]
+    assert not list((tmp_path / "second").glob("*/seed0/model_*.pt"))  # nothing was trained
+    # a changed config is not passed off as the archived run
+    cfg.write_text(cfg.read_text().replace("eval.episodes: 2", "eval.episodes: 3"))
+    proc = compare(cfg, tmp_path / "third", "--results", str(archive))
+    assert proc.stderr.count("trained with another config; not reused") == 2
+    assert json.loads((tmp_path / "third" / "none" / "seed0" / "eval.json").read_text())["episodes"] == 3
 
 
 @pytest.mark.parametrize(

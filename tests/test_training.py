@@ -105,14 +105,15 @@ def test_refuses_to_overwrite_a_run(oracle_run):
 TIMING = {"steps_per_s", "wall_s", "collect_s", "learn_s", "mean_latency_s"}
 
 
-def test_same_seed_same_run(oracle_run, tmp_path):
+def test_same_seed_same_run(tmp_path):
     """Same config and seed in fresh processes: the same metrics, feedback records and evaluation.
 
     Holds because a seeded reset fixes the whole robosuite world (object sizes included) in every
     worker, and torch, NumPy and the teacher are seeded from ``train.seed``.
     """
-    again = tmp_path / "again"
-    lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--out", str(again))
+    first_run, again = tmp_path / "first", tmp_path / "again"
+    for out in (first_run, again):
+        lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--out", str(out))
 
     def metrics(run):
         return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(open(run / "metrics.csv"))]
@@ -120,7 +121,7 @@ def test_same_seed_same_run(oracle_run, tmp_path):
     def feedback(run):
         return [{k: v for k, v in r.items() if k != "latency_s"} for r in read_jsonl(run / "feedback.jsonl")]
 
-    assert metrics(again) == metrics(oracle_run)
-    assert feedback(again) == feedback(oracle_run)
-    first, second = (json.loads((run / "eval.json").read_text()) for run in (oracle_run, again))
+    assert metrics(again) == metrics(first_run)
+    assert feedback(again) == feedback(first_run)
+    first, second = (json.loads((run / "eval.json").read_text()) for run in (first_run, again))
     assert second["per_episode"] == first["per_episode"]
