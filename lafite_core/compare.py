@@ -321,33 +321,50 @@ def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path) -> Non
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from lafite_core.plots import WINDOW, no_episode_note, rolling_success
+
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     keys = [
-        ("success_rate", "training success rate"),
+        ("success_rate", f"training success (last {WINDOW} episodes)"),
         ("mean_env_return", "env return"),
         ("mean_episode_length", "episode length"),
     ]
+    drawn = {key: False for key, _ in keys}
     for i, arm in enumerate(arms):
         color = f"C{i}"
         per_seed = [_metrics(out / arm / f"seed{s}") for s in seeds]
         steps = np.array([int(r["env_steps"]) for r in per_seed[0]])
-        for ax, (key, title) in zip(axes, keys):
+        for ax, (key, _title) in zip(axes, keys):
             curves = []
             for rows in per_seed:
+                points: list[float | None]
+                if key == "success_rate":
+                    at = dict(zip(*rolling_success(rows)[:2]))
+                    points = [at.get(int(r["env_steps"])) for r in rows]
+                else:
+                    points = [float(r[key]) if r[key] != "" else None for r in rows]
                 vals, last = [], np.nan
-                for r in rows[: len(steps)]:
-                    last = float(r[key]) if r[key] != "" else last  # carry the last value over iterations
+                for v in points[: len(steps)]:
+                    last = v if v is not None else last  # carry the last value over iterations
                     vals.append(last)
                 curves.append(vals)
             arr = np.array(curves, dtype=float)
+            if np.isnan(arr).all():
+                continue
+            drawn[key] = True
             with warnings.catch_warnings():  # iterations before any episode ended are all-NaN: a gap in the plot
                 warnings.simplefilter("ignore", RuntimeWarning)
                 ax.plot(steps, np.nanmean(arr, 0), color=color, label=arm)
                 ax.fill_between(steps, np.nanmin(arr, 0), np.nanmax(arr, 0), color=color, alpha=0.2)
-            ax.set_title(title)
-            ax.set_xlabel("env steps")
-            ax.grid(alpha=0.3)
-    axes[0].legend()
+    for ax, (key, title) in zip(axes, keys):
+        if not drawn[key]:
+            no_episode_note(ax)
+        ax.set_title(title)
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+    legend_ax = next((ax for ax, (key, _) in zip(axes, keys) if drawn[key]), None)
+    if legend_ax is not None:
+        legend_ax.legend()
     fig.tight_layout()
     tmp = png.with_name(f".{png.name}.tmp.png")
     fig.savefig(tmp, dpi=110)

@@ -6,41 +6,91 @@ import csv
 import os
 from pathlib import Path
 
+WINDOW = 100
+"""Episodes behind each point of a success-rate curve (a rolling mean; per-iteration rates are noise)."""
 
-def _read_metrics(path: str | os.PathLike[str]) -> dict[str, list[float]]:
-    cols: dict[str, list[float]] = {
-        "env_steps": [],
-        "success_rate": [],
-        "mean_env_return": [],
-        "mean_episode_length": [],
-    }
+
+def rolling_success(rows: list[dict[str, str]], window: int = WINDOW) -> tuple[list[int], list[float], list[int]]:
+    """Training success rate as a rolling mean over the last ``window`` finished episodes.
+
+    Returns env steps, rates and the number of episodes behind each point (fewer than
+    ``window`` early on); iterations before any episode finished have no point.
+
+    Example:
+        >>> rows = [{"env_steps": "512", "episodes": "0", "success_rate": ""},
+        ...         {"env_steps": "1024", "episodes": "4", "success_rate": "0.5"},
+        ...         {"env_steps": "1536", "episodes": "4", "success_rate": "1.0"}]
+        >>> rolling_success(rows, window=6)
+        ([1024, 1536], [0.5, 0.8333333333333334], [4, 6])
+    """
+    recent: list[tuple[int, float]] = []  # (episodes, successes) per iteration, newest last
+    steps, rates, counts = [], [], []
+    for row in rows:
+        n = int(row.get("episodes") or 0)
+        if n == 0 or row.get("success_rate", "") == "":
+            continue
+        recent.append((n, n * float(row["success_rate"])))
+        total, wins, used = 0, 0.0, []
+        for n_i, w_i in reversed(recent):
+            take = min(n_i, window - total)
+            total, wins = total + take, wins + w_i * take / n_i
+            used.append(n_i)
+            if total >= window:
+                break
+        recent = recent[-len(used) :]
+        steps.append(int(row["env_steps"]))
+        rates.append(wins / total)
+        counts.append(total)
+    return steps, rates, counts
+
+
+def _read_metrics(path: str | os.PathLike[str]) -> tuple[dict[str, list[float]], list[dict[str, str]]]:
+    cols: dict[str, list[float]] = {"env_steps": [], "mean_env_return": [], "mean_episode_length": []}
     with open(path, encoding="utf-8") as fh:
-        for row in csv.DictReader(fh):
-            if row.get("success_rate", "") == "":
-                continue
-            for key in cols:
-                cols[key].append(float(row[key]))
-    return cols
+        rows = list(csv.DictReader(fh))
+    for row in rows:
+        if row.get("success_rate", "") == "":
+            continue
+        for key in cols:
+            cols[key].append(float(row[key]))
+    return cols, rows
+
+
+def no_episode_note(ax, what: str = "no episode has finished yet") -> None:
+    """Say so on an axis that has nothing to show, instead of leaving it empty."""
+    ax.text(0.5, 0.5, what, ha="center", va="center", transform=ax.transAxes, color="0.4")
 
 
 def plot_run(metrics_csv: str | os.PathLike[str], out_png: str | os.PathLike[str], title: str = "") -> Path:
-    """Plot success rate, env return and episode length against env steps."""
+    """Plot success rate (rolling mean over the last :data:`WINDOW` episodes), env return and episode length."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cols = _read_metrics(metrics_csv)
+    cols, rows = _read_metrics(metrics_csv)
+    steps, rates, counts = rolling_success(rows)
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for ax, key, label in zip(
-        axes,
-        ("success_rate", "mean_env_return", "mean_episode_length"),
-        ("training success rate", "env return per episode", "episode length"),
-    ):
-        ax.plot(cols["env_steps"], cols[key], color="tab:blue")
+    series = [
+        (steps, rates),
+        (cols["env_steps"], cols["mean_env_return"]),
+        (cols["env_steps"], cols["mean_episode_length"]),
+    ]
+    labels = (
+        f"training success (last {WINDOW} episodes)",
+        "env return per episode",
+        "episode length",
+    )
+    for ax, (x, y), label in zip(axes, series, labels):
+        if x:
+            ax.plot(x, y, color="tab:blue")
+        else:
+            no_episode_note(ax)
         ax.set_xlabel("env steps")
         ax.set_title(label)
         ax.grid(alpha=0.3)
+    if counts and counts[-1] < WINDOW:
+        axes[0].annotate(f"{counts[-1]} episodes so far", (0.02, 0.92), xycoords="axes fraction", fontsize=8)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

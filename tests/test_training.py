@@ -125,3 +125,18 @@ def test_same_seed_same_run(tmp_path):
     assert feedback(again) == feedback(first_run)
     first, second = (json.loads((run / "eval.json").read_text()) for run in (first_run, again))
     assert second["per_episode"] == first["per_episode"]
+
+
+def test_curves_say_when_no_episode_has_finished(tmp_path, monkeypatch):
+    from lafite_core import plots
+    from lafite_core.training import METRICS_FIELDS
+
+    path = tmp_path / "metrics.csv"
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=METRICS_FIELDS)
+        w.writeheader()
+        w.writerow({k: "" for k in METRICS_FIELDS} | {"iteration": 0, "env_steps": 1024, "episodes": 0})
+    notes = []
+    monkeypatch.setattr(plots, "no_episode_note", lambda ax, *a: notes.append(ax.get_title() or ax))
+    out = plots.plot_run(path, tmp_path / "curves.png")
+    assert out.stat().st_size > 5_000 and len(notes) == 3
