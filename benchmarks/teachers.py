@@ -9,7 +9,8 @@ Arms (all PPO with the rule oracle unless named otherwise, identical seeds):
 * ``budget``, ``uncertainty``: as many queries as ``k16`` is expected to use
   (``steps / 16 + steps / horizon``: every 16th step and each episode's end), spent by the
   ``budget`` schedule (constant rate) or the ``uncertainty`` schedule (``rate`` = that / steps).
-* ``eps0.1``, ``eps0.3``: k = 4 with oracle ``mistake`` noise (``k4`` is eps = 0).
+* ``eps0.1`` ... ``eps0.4``: k = 4 with oracle ``mistake`` noise ε = 0.1, 0.2, 0.3, 0.4 (``k4`` is
+  ε = 0): the error-tolerance curve.
 * ``since_last_query``: k = 4 judged against the previous query (the paper) instead of the last
   verdict (DESIGN.md section 6).
 
@@ -17,7 +18,9 @@ Writes the compare config, every run, ``summary.json`` / ``summary.md`` / ``comp
 ``--out``, then prints a table (success, queries, queries as a fraction of ``k4``) and writes it
 to ``benchmarks/results/teachers.{md,json}``. ``--plan`` writes the compare config and prints
 the arms and an estimated run time without training. Reruns reuse finished runs and resume
-interrupted ones.
+interrupted ones; every finished run's small files are archived in
+``benchmarks/results/teachers/<arm>-s<seed>/`` (``--commit`` commits each), so the sweep
+continues on another machine.
 """
 
 from __future__ import annotations
@@ -42,8 +45,7 @@ def arms(steps: int, horizon: int) -> dict[str, dict]:
         **every,
         "budget": {"feedback.schedule": {"name": "budget", "budget": q16}},
         "uncertainty": {"feedback.schedule": {"name": "uncertainty", "rate": round(q16 / steps, 6)}},
-        "eps0.1": {"feedback.options": {"mistake": 0.1, "seed": 1}},
-        "eps0.3": {"feedback.options": {"mistake": 0.3, "seed": 1}},
+        **{f"eps{e}": {"feedback.options": {"mistake": e, "seed": 1}} for e in (0.1, 0.2, 0.3, 0.4)},
         "since_last_query": {"feedback.reference": "since_last_query"},
     }
 
@@ -58,6 +60,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "teachers"))
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--plan", action="store_true", help="write the compare config and print the plan only")
+    ap.add_argument("--commit", action="store_true", help="git-commit each finished run's archived files")
     a = ap.parse_args()
 
     table = arms(a.steps, a.horizon)
@@ -88,7 +91,7 @@ def main() -> int:
         print(f"compare config: {cfg_path}")
         return 0
 
-    summary = run_compare(cfg_path, out)
+    summary = run_compare(cfg_path, out, results=Path(a.results) / "teachers", commit=a.commit)
     ref = summary["arms"].get("k4", {}).get("queries_mean")
     rows = []
     for name, s in summary["arms"].items():
