@@ -14,19 +14,33 @@ _PHRASE = re.compile(
 _ANSWER_PREFIX = re.compile(r"(?:answer|verdict|final answer)\s*[:=\-]\s*", re.IGNORECASE)
 
 
+_SENTENCE = re.compile(r"[^.!?\n]+(?:[.!?]+|\n|$)")
+_INSTEAD = re.compile(r"\b(?:rather than|instead of|as opposed to)\s+(?:a\s+|an\s+)?$", re.IGNORECASE)
+_BUT = re.compile(r"\b(?:but|however|yet|although|though|overall|actually)\b", re.IGNORECASE)
+_YES = re.compile(r"^\W*(?:yes|yeah|yep|correct|indeed|it is|it was)\b", re.IGNORECASE)
+_NO = re.compile(r"^\W*(?:no|nope|not really|it is not|it isn't|it was not|it wasn't)\b", re.IGNORECASE)
+
+
 def parse_verdict(text: str) -> Verdict:
-    """Parse a teacher's reply into a :class:`Verdict`.
+    """Parse a teacher's reply into a :class:`Verdict`; it never guesses a sign.
 
     Recognises "good move" / "bad move" (also "motion", "action", "step"), any case and
-    punctuation; a negation flips it ("not a good move" is bad). When both appear, an explicit
-    ``Answer: ...`` wins, otherwise the last statement does; anything else is neutral.
+    punctuation; a negation flips it ("not a good move" is bad), as does a contrast ("a good
+    move rather than a bad one"). An explicit ``Answer: ...`` wins. Otherwise the last sentence
+    that states a verdict decides: within it, a later clause after "but" / "however" overrides an
+    earlier one, and two opposite verdicts with nothing to rank them give 0. A question states
+    nothing ("Is this a good move? No." is bad: the answer that follows decides).
 
     Example:
         >>> parse_verdict("Good move!").score
         1
         >>> parse_verdict("This is not a good move.").score
         -1
-        >>> parse_verdict("I cannot tell").score
+        >>> parse_verdict("A good move rather than a bad move.").score
+        1
+        >>> parse_verdict("Is it a good move? No.").score
+        -1
+        >>> parse_verdict("good move and bad move").score
         0
     """
     if not isinstance(text, str):
@@ -35,18 +49,47 @@ def parse_verdict(text: str) -> Verdict:
     if answer:
         tail = _scores(text[answer.end() :])
         if tail:
-            return Verdict(tail[0], text=text)
-    scores = _scores(text)
-    if not scores:
-        return Verdict(0, text=text)
-    return Verdict(scores[-1], text=text)
+            return Verdict(tail[0][0], text=text)  # the answer's own phrase, not a later aside
+    decided: int | None = None
+    question = 0
+    for m in _SENTENCE.finditer(text):
+        sentence = m.group(0)
+        found = _scores(sentence)
+        if sentence.rstrip().endswith("?"):
+            question = _sentence_score(sentence) if found else 0
+            continue
+        if found:
+            decided = _sentence_score(sentence)
+        elif question and _NO.search(sentence):
+            decided = -question
+        elif question and _YES.search(sentence):
+            decided = question
+        question = 0
+    return Verdict(decided or 0, text=text)
 
 
-def _scores(text: str) -> list[int]:
+def _sentence_score(sentence: str) -> int:
+    """One sentence's verdict: its phrases' common sign, the clause after a "but", or 0."""
+    found = _scores(sentence)
+    signs = {score for score, _, _ in found}
+    if len(signs) == 1:
+        return found[0][0]
+    if not found:
+        return 0
+    # opposite verdicts: a "but"-like word after the first one ranks the last clause higher
+    first_end = found[0][1]
+    last_start = found[-1][2]
+    return found[-1][0] if _BUT.search(sentence[first_end:last_start]) else 0
+
+
+def _scores(text: str) -> list[tuple[int, int, int]]:
+    """(score, end, start) of each verdict phrase, negations and contrasts applied."""
     out = []
     for m in _PHRASE.finditer(text):
         score = 1 if m.group("word").lower() == "good" else -1
         if m.group("neg"):
             score = -score
-        out.append(score)
+        if _INSTEAD.search(text[: m.start()]):
+            score = -score  # "rather than a bad move" speaks for a good one
+        out.append((score, m.end(), m.start()))
     return out

@@ -24,6 +24,22 @@ from lafite_core.plugins import make_plugin_manager
         ("good", 0),
         ("moves are good", 0),
         ("**Good move**", 1),
+        # both phrases named: the sign the reply means, or 0 -- never the opposite one
+        ("This is a good move rather than a bad move.", 1),
+        ("A bad move rather than a good move.", -1),
+        ("It is a good move instead of a bad move", 1),
+        ("Not a bad move but a good move.", 1),
+        ("not a good move, but a bad move", -1),
+        ("Is this a good move? No.", -1),
+        ("Is this a good move? Yes.", 1),
+        ("Is this a bad move? No, it is a good move.", 1),
+        ("Was that a good move? Not really.", -1),
+        ("good move and bad move", 0),
+        ("Good move. Bad move.", -1),
+        ("Is it a good move or a bad move?", 0),
+        ("Good move or bad move? I can't tell.", 0),
+        ("The gripper moved 0.5 cm closer. Good move.", 1),
+        ("Good move! The distance 0.25 -> 0.21 m decreased.", 1),
     ],
 )
 def test_parse_verdict(text, score):
