@@ -57,11 +57,27 @@ set_numba_cache_dir()
 
 import numba  # noqa: E402  (NUMBA_CACHE_DIR must be set before numba is imported)
 
+
+def _cache_writable() -> bool:
+    """Whether the numba cache folder can be written (else compile in memory, ~5 s per process)."""
+    import tempfile
+
+    try:
+        folder = Path(os.environ["NUMBA_CACHE_DIR"])
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
+_CACHE = _cache_writable()
+
 _KP_NULL = 10.0
 _KD_NULL = math.sqrt(_KP_NULL) * 2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=_CACHE)
 def _spd_inverse(a):
     """Inverse of a small symmetric positive-definite matrix (Cholesky, then triangular solves)."""
     n = a.shape[0]
@@ -93,7 +109,7 @@ def _spd_inverse(a):
     return inv
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=_CACHE)
 def _read_state(jac, qpos, qvel, full_m, site_xpos, site_xmat, sid, dof, qpos_idx, state_j, mass, vel, x, r, q, qd):
     """Copy the arm's state out of MuJoCo's arrays, as robosuite's ``Controller.update`` does."""
     n = dof.shape[0]
@@ -116,7 +132,7 @@ def _read_state(jac, qpos, qvel, full_m, site_xpos, site_xmat, sid, dof, qpos_id
             r[i, j] = site_xmat[sid, 3 * i + j]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=_CACHE)
 def osc_position_torques(x, r, vel, jac, mass, q, qd, q0, goal_world_pos, goal_world_ori, kp, kd, bias, lo, hi, out):
     """robosuite 1.5.2's OSC torques (uncoupled position/orientation, fixed impedance), clipped.
 
