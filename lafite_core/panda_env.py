@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import sys
 import types
+from collections.abc import Iterable
 from typing import Any
 
 import gymnasium as gym
@@ -66,8 +67,8 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
     """A Lafite task as a gymnasium environment (see the module docstring).
 
     Args:
-        task: a task name (``lift``, ``stack``, ``door``, ``pick_place_can``, ``nut_assembly_square``)
-            or a :class:`TaskSpec` whose ``robosuite_env`` is one of those.
+        task: a built-in task name (``lift``, ``stack``, ``door``, ``pick_place_can``,
+            ``nut_assembly_square``) or any :class:`TaskSpec` with a ``scene`` function (a plugin's).
         success_reward: reward on the step that solves the task.
         horizon: steps before truncation.
         control_freq: controller frequency in Hz.
@@ -96,9 +97,10 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
             if task not in BUILTIN_TASKS:
                 raise ValueError(f"unknown task {task!r}; valid tasks are {sorted(BUILTIN_TASKS)}")
             task = BUILTIN_TASKS[task]
-        if task.robosuite_env not in _SCENES:
+        if task.scene is None:
             raise ValueError(
-                f"task {task.name!r} uses robosuite env {task.robosuite_env!r}; PandaTaskEnv supports {sorted(_SCENES)}"
+                f"task {task.name!r} has no scene function: set TaskSpec.scene to a function of the robosuite env "
+                "returning (objects, grasped, measures) (see lafite_core/scenes.py)"
             )
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1; received {horizon}")
@@ -127,7 +129,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
             controller_configs=_controller_config(robosuite),
             **task.robosuite_kwargs,
         )
-        self._scene_fn = _SCENES[task.robosuite_env]
+        self._scene_fn = task.scene
         self._steps = 0
         self._episode_steps = self.horizon
         self._gripper_cmd = -1.0
@@ -223,66 +225,18 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         self._env.close()
 
 
-def _gripper(env: Any) -> Any:
-    return env.robots[0].gripper["right"]
+def register_gym_envs(tasks: Iterable[TaskSpec] | None = None) -> None:
+    """Register tasks with gymnasium under their ``env_id`` (default: the built-in ones).
 
-
-def _lift(env: Any) -> tuple[dict, bool, dict]:
-    cube = _pos(env.sim.data.body_xpos[env.cube_body_id])
-    table_z = float(env.model.mujoco_arena.table_offset[2])
-    goal = (cube[0], cube[1], table_z + 0.10)
-    return {"cube": cube, "goal": goal}, env._check_grasp(gripper=_gripper(env), object_geoms=env.cube), {}
-
-
-def _stack(env: Any) -> tuple[dict, bool, dict]:
-    a = _pos(env.sim.data.body_xpos[env.cubeA_body_id])
-    b = _pos(env.sim.data.body_xpos[env.cubeB_body_id])
-    goal = (b[0], b[1], b[2] + 0.045)
-    grasped = env._check_grasp(gripper=_gripper(env), object_geoms=env.cubeA)
-    return {"cubeA": a, "cubeB": b, "goal": goal}, grasped, {}
-
-
-def _door(env: Any) -> tuple[dict, bool, dict]:
-    handle = _pos(env.sim.data.site_xpos[env.door_handle_site_id])
-    door = _pos(env.sim.data.body_xpos[env.object_body_ids["door"]])
-    angle = float(env.sim.data.qpos[env.hinge_qpos_addr])
-    return {"handle": handle, "door": door}, False, {"door_angle": angle}
-
-
-def _pick_place_can(env: Any) -> tuple[dict, bool, dict]:
-    obj = env.objects[env.object_id]
-    can = _pos(env.sim.data.body_xpos[env.obj_body_id[obj.name]])
-    target = env.target_bin_placements[env.object_id]
-    goal = (float(target[0]), float(target[1]), float(env.bin2_pos[2]) + 0.10)
-    return {"can": can, "goal": goal}, env._check_grasp(gripper=_gripper(env), object_geoms=obj), {}
-
-
-def _nut_assembly_square(env: Any) -> tuple[dict, bool, dict]:
-    nut_obj = env.nuts[env.nut_id]
-    nut = _pos(env.sim.data.body_xpos[env.obj_body_id[nut_obj.name]])
-    handle = _pos(env.sim.data.site_xpos[env.sim.model.site_name2id(nut_obj.important_sites["handle"])])
-    peg = env.sim.data.body_xpos[env.peg1_body_id]
-    goal = (float(peg[0]), float(peg[1]), float(env.table_offset[2]) + 0.04)
-    grasped = env._check_grasp(gripper=_gripper(env), object_geoms=nut_obj)
-    return {"nut_handle": handle, "nut": nut, "goal": goal}, grasped, {}
-
-
-_SCENES = {
-    "Lift": _lift,
-    "Stack": _stack,
-    "Door": _door,
-    "PickPlaceCan": _pick_place_can,
-    "NutAssemblySquare": _nut_assembly_square,
-}
-
-
-def register_gym_envs() -> None:
-    """Register every built-in task with gymnasium (``lafite/Panda...-v0``)."""
-    for task in BUILTIN_TASKS.values():
+    Plugin tasks are registered when the plugins are collected (``collect_registry``), so
+    ``gymnasium.make(task.env_id)`` works for them too. ``max_episode_steps`` is the default horizon.
+    """
+    for task in BUILTIN_TASKS.values() if tasks is None else tasks:
         if task.env_id not in gym.registry:
             gym.register(
                 id=task.env_id,
                 entry_point="lafite_core.panda_env:PandaTaskEnv",
-                kwargs={"task": task.name},
+                kwargs={"task": task.name if task.name in BUILTIN_TASKS else task},
+                max_episode_steps=100,
                 disable_env_checker=True,
             )

@@ -150,4 +150,7 @@ def collect_registry(pm: pluggy.PluginManager) -> Registry:
         hook = getattr(pm.hook, hook_name)
         for impl in hook.get_hookimpls():  # registration order
             impl.function(register=collector(kind, pm.get_name(impl.plugin) or "?"))
+    from lafite_core.panda_env import register_gym_envs
+
+    register_gym_envs(reg.tasks.values())  # plugin tasks get gym ids too
     return reg

@@ -7,10 +7,12 @@ by :mod:`lafite_core.panda_env`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
+from lafite_core import scenes
 from lafite_core.values import SceneState
 
 
@@ -51,6 +53,8 @@ class TaskSpec:
     """Distance (m) under which the gripper counts as at the ``reach`` object."""
     settle_steps: int = 0
     """Still steps run inside ``reset`` so that objects robosuite drops into place have landed."""
+    scene: Callable[[Any], tuple[dict[str, Any], bool, dict[str, float]]] | None = field(default=None, compare=False)
+    """Reads the scene from the robosuite env: ``(objects, grasped, measures)`` (:mod:`lafite_core.scenes`)."""
 
     def phase(self, scene: SceneState) -> str:
         """The phase ``scene`` is in, from privileged state.
@@ -124,6 +128,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
     for t in [
         TaskSpec(
             name="lift",
+            scene=scenes.lift,
             env_id="lafite/PandaLift-v0",
             robosuite_env="Lift",
             description="Pick up the red cube from the table and lift it.",
@@ -135,6 +140,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             name="stack",
+            scene=scenes.stack,
             env_id="lafite/PandaStack-v0",
             robosuite_env="Stack",
             description="Pick up the red cube (cubeA) and place it on top of the green cube (cubeB).",
@@ -147,6 +153,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             name="door",
+            scene=scenes.door,
             env_id="lafite/PandaDoor-v0",
             robosuite_env="Door",
             description="Reach the door handle and pull the door open.",
@@ -160,6 +167,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             name="pick_place_can",
+            scene=scenes.pick_place_can,
             env_id="lafite/PandaPickPlaceCan-v0",
             robosuite_env="PickPlaceCan",
             description="Pick up the can and drop it into its compartment of the target bin.",
@@ -172,6 +180,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             name="nut_assembly_square",
+            scene=scenes.nut_assembly_square,
             env_id="lafite/PandaNutAssemblySquare-v0",
             robosuite_env="NutAssemblySquare",
             description="Grasp the square nut by its handle and fit it onto the square peg.",

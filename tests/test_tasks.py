@@ -78,3 +78,69 @@ def test_phases():
     near = SceneState(objects={"gripper": (0, 0, 0.84), "cube": (0, 0, 0.83), "goal": (0, 0, 0.9)})
     held = SceneState(objects=near.objects, grasped=True)
     assert [lift.phase(s) for s in (far, near, held)] == ["approach", "grasp", "lift"]
+
+
+def bread_scene(env):
+    """A plugin task's own scene function (here: built on the can task's, renamed)."""
+    from lafite_core import scenes
+
+    objects, grasped, measures = scenes.pick_place_can(env)
+    return {"bread": objects["can"], "goal": objects["goal"]}, grasped, measures
+
+
+def _bread():
+    from lafite_core.tasks import TaskSpec
+
+    return TaskSpec(
+        name="pick_place_bread",
+        env_id="lafitetest/PandaPickPlaceBread-v0",
+        robosuite_env="PickPlaceBread",
+        description="Pick up the bread and drop it into its compartment of the target bin.",
+        objects=("bread", "goal"),
+        reach="bread",
+        carry="bread",
+        goal="goal",
+        release=True,
+        phases=("approach", "grasp", "transport", "place"),
+        scene=bread_scene,
+    )
+
+
+def test_plugin_task_gets_a_gym_id_and_runs():
+    """A task from a plugin (a robosuite env Lafite does not ship) is a task like the built-in ones."""
+    from lafite_core import hookimpl
+    from lafite_core.plugins import collect_registry, make_plugin_manager, register_plugin
+
+    task = _bread()
+
+    class TaskPlugin:
+        @hookimpl
+        def register_tasks(self, register):
+            register(task)
+
+    pm = make_plugin_manager()
+    register_plugin(pm, TaskPlugin(), "bread")
+    try:
+        reg = collect_registry(pm)
+        assert reg.tasks["pick_place_bread"] is task and reg.owners[("tasks", "pick_place_bread")] == "bread"
+        env = gym.make(task.env_id)
+        assert env.spec.max_episode_steps == 100
+        obs, info = env.reset(seed=0)
+        assert set(info["scene"].objects) == {"gripper", "bread", "goal"}
+        assert env.unwrapped.physics == "fast" and env.unwrapped.physics_fallback is None
+        before = info["scene"].distance("gripper", "bread")
+        for _ in range(5):
+            _, _, _, _, info = env.step(np.array([0, 0, -1, -1], np.float32))
+        assert info["scene"].distance("gripper", "bread") != before and obs.shape == env.observation_space.shape
+        env.close()
+    finally:
+        pm.unregister(name="bread")
+
+
+def test_task_without_scene_function_names_the_fix():
+    from dataclasses import replace
+
+    from lafite_core.panda_env import PandaTaskEnv
+
+    with pytest.raises(ValueError, match=r"task 'pick_place_bread' has no scene function: set TaskSpec.scene"):
+        PandaTaskEnv(replace(_bread(), scene=None))

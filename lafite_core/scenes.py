@@ -1,0 +1,59 @@
+"""Scene extraction: what a teacher may see of each built-in task, read from its robosuite env.
+
+A task's ``scene`` function takes the robosuite env and returns ``(objects, grasped, measures)``:
+named object positions (besides the gripper, which :class:`~lafite_core.panda_env.PandaTaskEnv`
+adds), whether the gripper holds the object to carry, and task measures such as a door angle.
+Nothing here imports robosuite; a plugin task supplies its own function the same way.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def _pos(x: Any) -> tuple[float, float, float]:
+    return (float(x[0]), float(x[1]), float(x[2]))
+
+
+def _gripper(env: Any) -> Any:
+    return env.robots[0].gripper["right"]
+
+
+def lift(env: Any) -> tuple[dict, bool, dict]:
+    cube = _pos(env.sim.data.body_xpos[env.cube_body_id])
+    table_z = float(env.model.mujoco_arena.table_offset[2])
+    goal = (cube[0], cube[1], table_z + 0.10)
+    return {"cube": cube, "goal": goal}, env._check_grasp(gripper=_gripper(env), object_geoms=env.cube), {}
+
+
+def stack(env: Any) -> tuple[dict, bool, dict]:
+    a = _pos(env.sim.data.body_xpos[env.cubeA_body_id])
+    b = _pos(env.sim.data.body_xpos[env.cubeB_body_id])
+    goal = (b[0], b[1], b[2] + 0.045)
+    grasped = env._check_grasp(gripper=_gripper(env), object_geoms=env.cubeA)
+    return {"cubeA": a, "cubeB": b, "goal": goal}, grasped, {}
+
+
+def door(env: Any) -> tuple[dict, bool, dict]:
+    handle = _pos(env.sim.data.site_xpos[env.door_handle_site_id])
+    door = _pos(env.sim.data.body_xpos[env.object_body_ids["door"]])
+    angle = float(env.sim.data.qpos[env.hinge_qpos_addr])
+    return {"handle": handle, "door": door}, False, {"door_angle": angle}
+
+
+def pick_place_can(env: Any) -> tuple[dict, bool, dict]:
+    obj = env.objects[env.object_id]
+    can = _pos(env.sim.data.body_xpos[env.obj_body_id[obj.name]])
+    target = env.target_bin_placements[env.object_id]
+    goal = (float(target[0]), float(target[1]), float(env.bin2_pos[2]) + 0.10)
+    return {"can": can, "goal": goal}, env._check_grasp(gripper=_gripper(env), object_geoms=obj), {}
+
+
+def nut_assembly_square(env: Any) -> tuple[dict, bool, dict]:
+    nut_obj = env.nuts[env.nut_id]
+    nut = _pos(env.sim.data.body_xpos[env.obj_body_id[nut_obj.name]])
+    handle = _pos(env.sim.data.site_xpos[env.sim.model.site_name2id(nut_obj.important_sites["handle"])])
+    peg = env.sim.data.body_xpos[env.peg1_body_id]
+    goal = (float(peg[0]), float(peg[1]), float(env.table_offset[2]) + 0.04)
+    grasped = env._check_grasp(gripper=_gripper(env), object_geoms=nut_obj)
+    return {"nut_handle": handle, "nut": nut, "goal": goal}, grasped, {}
