@@ -18,6 +18,7 @@ import os
 import random
 import re
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -58,6 +59,8 @@ class LLMOptions:
     breaker_cooldown_s: float = 15.0
     cache: bool = True
     """Reuse responses to identical requests (only at temperature 0)."""
+    cache_size: int = 4096
+    """Most responses the cache keeps (the least recently used go first); it is saved in ``resume.pt``."""
     tools: str = "text"
     """``native`` (OpenAI tool calls), ``text`` (the model writes ``distance(a, b)``) or ``none``."""
     max_tool_rounds: int = 2
@@ -99,7 +102,7 @@ class LLMOptions:
         for key, allowed in choices.items():
             if getattr(opts, key) not in allowed:
                 raise ValueError(f"{where}.{key}: expected one of {list(allowed)}, received {getattr(opts, key)!r}")
-        for key in ("concurrency", "max_tokens"):
+        for key in ("concurrency", "max_tokens", "cache_size"):
             if getattr(opts, key) < 1:
                 raise ValueError(f"{where}.{key}: must be >= 1, received {getattr(opts, key)!r}")
         for key in ("timeout_s", "retries", "max_tool_rounds", "backoff_s", "breaker_failures"):
@@ -216,7 +219,7 @@ class LLMTeacher(FeedbackSource):
         if key:
             self._headers["Authorization"] = f"Bearer {key}"
         self.system_prompt = self._system_prompt()
-        self._cache: dict[str, dict] = {}
+        self._cache: OrderedDict[str, dict] = OrderedDict()
         self._breaker = _Breaker(options.breaker_failures, options.breaker_cooldown_s)
         self._loop = asyncio.new_event_loop()
         self._client: Any = None
@@ -272,11 +275,22 @@ class LLMTeacher(FeedbackSource):
 
     # -- the FeedbackSource API -------------------------------------------------------------
     def judge(self, queries: list[Query]) -> list[Verdict]:
-        return self._loop.run_until_complete(self._judge_all(queries))
+        return self._run(self._judge_all(queries))
+
+    def _run(self, coro: Any) -> Any:
+        """Run ``coro`` on this teacher's own event loop, also when called inside a running one (a notebook)."""
+        try:
+            asyncio.get_running_loop()
+        except RuntimeError:
+            return self._loop.run_until_complete(coro)
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(1, thread_name_prefix="lafite-llm") as pool:
+            return pool.submit(self._loop.run_until_complete, coro).result()
 
     def close(self) -> None:
         if self._client is not None:
-            self._loop.run_until_complete(self._client.aclose())
+            self._run(self._client.aclose())
             self._client = None
         if not self._loop.is_closed():
             self._loop.close()
@@ -287,7 +301,12 @@ class LLMTeacher(FeedbackSource):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._cache.update(state.get("cache", {}))
+        self._trim_cache()
         self.counters.update(state.get("counters", {}))
+
+    def _trim_cache(self) -> None:
+        while len(self._cache) > self.opts.cache_size:
+            self._cache.popitem(last=False)
 
     async def _judge_all(self, queries: list[Query]) -> list[Verdict]:
         if self._client is None:
@@ -409,6 +428,7 @@ class LLMTeacher(FeedbackSource):
             if key in self._cache:
                 info["cache_hits"] += 1
                 self.counters["cache_hits"] += 1
+                self._cache.move_to_end(key)
                 return self._cache[key]
         if not self._breaker.allow():
             raise TeacherError(f"{self.name}: circuit open after repeated failures; retrying later")
@@ -436,6 +456,7 @@ class LLMTeacher(FeedbackSource):
                     self._breaker.record(True)
                     if key is not None:
                         self._cache[key] = data
+                        self._trim_cache()
                     return data
                 last = f"HTTP {resp.status_code}: {resp.text[:120]!r}"
                 if resp.status_code != 429 and resp.status_code < 500:

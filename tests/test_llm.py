@@ -81,6 +81,37 @@ def test_cache_avoids_paying_twice(server):
     assert len(server.requests) == 3
 
 
+def test_cache_is_bounded_least_recently_used_first(server):
+    t = teacher(server, tools="none", cache_size=2)
+    for z in (0.95, 0.94, 0.95, 0.93):  # 0.95 is used again, so 0.94 is the one dropped
+        t.judge([query(z=z)])
+    assert len(t.state_dict()["cache"]) == 2 and len(server.requests) == 3
+    t.judge([query(z=0.95)])
+    assert len(server.requests) == 3  # still cached
+    t.judge([query(z=0.94)])
+    t.close()
+    assert len(server.requests) == 4
+    resumed = teacher(server, tools="none", cache_size=1)
+    resumed.load_state_dict(t.state_dict())
+    assert len(resumed.state_dict()["cache"]) == 1
+    resumed.close()
+
+
+def test_judge_inside_a_running_event_loop(server):
+    """As in a notebook: judge() is called synchronously while an asyncio loop runs."""
+    import asyncio
+
+    t = teacher(server, tools="none")
+
+    async def notebook_cell():
+        return t.judge([query(), query(1, z=1.05)])
+
+    verdicts = asyncio.run(notebook_cell())
+    assert [v.score for v in verdicts] == [1, 1] and not any(v.error for v in verdicts)
+    assert len(server.requests) == 2
+    t.close()
+
+
 def test_cache_survives_resume_and_holds_no_key(server, monkeypatch):
     import pickle
 
