@@ -8,7 +8,7 @@ swapped in. Every finished run's small files are archived in
 ``benchmarks/results/learning_<task>/<arm>-s<seed>/`` (``--commit`` commits each one), so a rerun
 on any machine continues where the sweep stopped. Prints a markdown table and writes
 ``benchmarks/results/learning.json`` (one task) or ``tasks.json`` (several): per-seed and
-mean +- std evaluation success, steps until the training success rate (mean of 3 iterations)
+mean +- std evaluation success, steps until the training success rate (over the last 100 episodes)
 first reaches 50%, mean evaluation episode length.
 """
 

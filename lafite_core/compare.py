@@ -247,13 +247,22 @@ def _metrics(run_dir: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def steps_to_success(rows: list[dict[str, str]], level: float = 0.5, window: int = 3) -> int | None:
-    """Env steps at which the training success rate (mean of ``window`` iterations) first reaches ``level``."""
-    done = [r for r in rows if r["success_rate"] != ""]
-    rates = [float(r["success_rate"]) for r in done]
-    for i in range(len(rates)):
-        if np.mean(rates[max(0, i - window + 1) : i + 1]) >= level:
-            return int(done[i]["env_steps"])
+def steps_to_success(rows: list[dict[str, str]], level: float = 0.5, window: int = 100) -> int | None:
+    """Env steps at which the training success rate over the last ``window`` episodes first reaches ``level``.
+
+    Only points with a full window count: a lucky handful of early episodes is not "50% success".
+
+    Example:
+        >>> rows = [{"env_steps": str(512 * i), "episodes": "50", "success_rate": str(r)}
+        ...         for i, r in enumerate([0.0, 0.6, 0.2, 0.9], start=1)]
+        >>> steps_to_success(rows)
+        2048
+    """
+    from lafite_core.plots import rolling_success
+
+    for step, rate, count in zip(*rolling_success(rows, window)):
+        if count >= window and rate >= level:
+            return step
     return None
 
 
