@@ -89,9 +89,11 @@ def bread_scene(env):
 
 
 def _bread():
-    from lafite_core.tasks import TaskSpec
+    """A plugin's task: the can task's rules on robosuite's PickPlaceBread, with its own scene function."""
+    from dataclasses import replace
 
-    return TaskSpec(
+    return replace(
+        BUILTIN_TASKS["pick_place_can"],
         name="pick_place_bread",
         env_id="lafitetest/PandaPickPlaceBread-v0",
         robosuite_env="PickPlaceBread",
@@ -99,9 +101,6 @@ def _bread():
         objects=("bread", "goal"),
         reach="bread",
         carry="bread",
-        goal="goal",
-        release=True,
-        phases=("approach", "grasp", "transport", "place"),
         scene=bread_scene,
     )
 
