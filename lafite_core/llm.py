@@ -66,6 +66,10 @@ class LLMOptions:
     max_tool_rounds: int = 2
     constrain: str = "none"
     """Force the final answer: ``none``, ``grammar`` (llama.cpp), ``structured_outputs`` (vLLM)."""
+    samples: int = 1
+    """Self-consistency: answers drawn per query (needs ``temperature`` > 0); the majority verdict wins."""
+    min_agreement: float = 0.5
+    """With ``samples`` > 1: abstain (0) unless this fraction of the samples agree on the winning sign."""
     price_prompt_per_1k: float = 0.0
     price_completion_per_1k: float = 0.0
     extra_body: dict[str, Any] = field(default_factory=dict)
@@ -102,12 +106,19 @@ class LLMOptions:
         for key, allowed in choices.items():
             if getattr(opts, key) not in allowed:
                 raise ValueError(f"{where}.{key}: expected one of {list(allowed)}, received {getattr(opts, key)!r}")
-        for key in ("concurrency", "max_tokens", "cache_size"):
+        for key in ("concurrency", "max_tokens", "cache_size", "samples"):
             if getattr(opts, key) < 1:
                 raise ValueError(f"{where}.{key}: must be >= 1, received {getattr(opts, key)!r}")
         for key in ("timeout_s", "retries", "max_tool_rounds", "backoff_s", "breaker_failures"):
             if getattr(opts, key) < 0:
                 raise ValueError(f"{where}.{key}: must be >= 0, received {getattr(opts, key)!r}")
+        if opts.samples > 1 and opts.temperature <= 0:
+            raise ValueError(
+                f"{where}.samples: {opts.samples} samples at temperature {opts.temperature} would all agree; "
+                "set temperature > 0 (e.g. 0.7) or samples: 1"
+            )
+        if not 0 <= opts.min_agreement <= 1:
+            raise ValueError(f"{where}.min_agreement: must be in [0, 1], received {opts.min_agreement!r}")
         return opts
 
 
@@ -325,6 +336,35 @@ class LLMTeacher(FeedbackSource):
         return list(await asyncio.gather(*(one(q) for q in queries)))
 
     async def _judge_one(self, q: Query) -> Verdict:
+        if self.opts.samples == 1:
+            return await self._sample_one(q)
+        t0 = time.perf_counter()
+        drawn = await asyncio.gather(*(self._sample_one(q) for _ in range(self.opts.samples)))
+        return self.vote(list(drawn), time.perf_counter() - t0)
+
+    def vote(self, drawn: list[Verdict], latency_s: float) -> Verdict:
+        """Self-consistency: the majority sign of ``drawn``; 0 on a tie or below ``min_agreement``."""
+        scores = [v.score for v in drawn]
+        good, bad = scores.count(1), scores.count(-1)
+        winner = 1 if good > bad else -1 if bad > good else 0
+        agreement = max(good, bad) / len(drawn)
+        score = winner if winner and agreement >= self.opts.min_agreement else 0
+        info: dict[str, Any] = {"samples": scores, "agreement": agreement}
+        for key in ("prompt_tokens", "completion_tokens", "tool_calls", "cache_hits", "llm_errors", "cost_usd"):
+            total = sum(v.info.get(key, 0) for v in drawn)
+            if total:
+                info[key] = total
+        errors = [v.error for v in drawn if v.error]
+        return Verdict(
+            score,
+            text=" | ".join(v.text for v in drawn),
+            source=self.name,
+            latency_s=latency_s,
+            error=errors[0] if len(errors) == len(drawn) else None,
+            info=info,
+        )
+
+    async def _sample_one(self, q: Query) -> Verdict:
         t0 = time.perf_counter()
         info: dict[str, Any] = {"prompt_tokens": 0, "completion_tokens": 0, "tool_calls": 0, "cache_hits": 0}
         messages = self.messages(q)

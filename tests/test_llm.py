@@ -275,3 +275,28 @@ def test_key_from_env_or_file_and_base_url_from_env(server, tmp_path, monkeypatc
     t.judge([query()])
     t.close()
     assert server.headers[-1]["Authorization"] == "Bearer sk-file-456"
+
+
+@pytest.mark.parametrize(
+    "replies,samples,min_agreement,score",
+    [
+        (["good move", "good move", "bad move"], 3, 0.5, 1),
+        (["bad move", "bad move", "good move"], 3, 0.5, -1),
+        (["good move", "bad move"], 2, 0.5, 0),  # a tie abstains
+        (["good move", "good move", "bad move"], 3, 0.8, 0),  # 2/3 agree: below min_agreement
+        (["good move", "I cannot tell", "I cannot tell"], 3, 0.3, 1),
+    ],
+)
+def test_self_consistency_majority_and_abstention(server, replies, samples, min_agreement, score):
+    server.behaviours.extend(("reply", r) for r in replies)
+    t = teacher(server, tools="none", temperature=0.7, samples=samples, min_agreement=min_agreement)
+    v = t.judge([query()])[0]
+    t.close()
+    assert len(server.requests) == samples and v.score == score
+    assert sorted(v.info["samples"]) == sorted(parse_verdict(r).score for r in replies)
+    assert v.info["prompt_tokens"] == 100 * samples and v.error is None
+
+
+def test_self_consistency_needs_temperature():
+    with pytest.raises(ValueError, match=r"feedback.options.samples: 3 samples at temperature 0.0 would all agree"):
+        LLMOptions.from_dict("feedback.options", {"samples": 3})
