@@ -12,7 +12,7 @@ Arms (all PPO with the rule oracle unless named otherwise, identical seeds):
 * ``eps0.1`` ... ``eps0.4``: k = 4 with oracle ``mistake`` noise ε = 0.1, 0.2, 0.3, 0.4 (``k4`` is
   ε = 0): the error-tolerance curve.
 * ``since_last_query``: k = 4 judged against the previous query (the paper) instead of the last
-  verdict (DESIGN.md section 6).
+  verdict (README, "How it works": the reference state).
 
 Writes the compare config, every run, ``summary.json`` / ``summary.md`` / ``compare.png`` to
 ``--out``, then prints a table (success, queries, queries as a fraction of ``k4``) and writes it

@@ -9,7 +9,7 @@ env:
 feedback:
   source: keyboard_human
   weight: 1.0
-  reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (DESIGN.md §6)
+  reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (README, "How it works")
   schedule: {name: every_k, k: 4}
   options: {timeout_s: 30.0, envs: [0], max_per_step: 1, keys: {good: g, bad: b, skip: " "}}
 train:

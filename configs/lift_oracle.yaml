@@ -9,7 +9,7 @@ env:
 feedback:
   source: rule_oracle
   weight: 1.0
-  reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (DESIGN.md §6)
+  reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (README, "How it works")
   schedule: {name: every_k, k: 4}
   options: {move: 0.005}
 train:

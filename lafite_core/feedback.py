@@ -10,7 +10,7 @@ The reference state is owned here, not by teachers:
   moves only when the teacher says +1 or -1, so a slow drift back is judged against the
   same anchor as the fast move that earned the +1, and the feedback over an episode sums to
   roughly net progress. Judging against the previous query instead can be farmed (fast in,
-  slow out): DESIGN.md section 6 measured 0/100 vs 96/100 on Lift.
+  slow out): on Lift, PPO taught that way reached 0/100 evaluation successes, anchored 96/100.
 * ``since_last_query``: the paper's s_t -> s_t+k.
 
 Beyond the paper's ``r_env + w * score``: ``feedback.weight_schedule`` anneals ``w`` (e.g. to 0

@@ -7,7 +7,7 @@ base: ../../configs/lift_oracle.yaml
 seeds: [1, 2, 0]   # seed 1 first: the default reached 0% on it
 set: {train.total_steps: 200000, eval.episodes: 100}
 arms:
-  # the one-seed probe of DESIGN section 6: adaptive schedule from 1e-3, 16 envs x 24 steps
+  # an earlier one-seed probe (96% on Lift, unseeded worlds): adaptive schedule from 1e-3, 16 envs x 24 steps
   - name: adaptive_lr1e-3_n24
     set:
       train.rsl_rl.num_steps_per_env: 24
