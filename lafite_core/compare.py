@@ -119,11 +119,15 @@ def restore_archived(results: Path, arm: str, seed: int, expected_config: str, r
     if yaml.safe_load((src / "config.yaml").read_text()) != yaml.safe_load(expected_config):
         print(f"lafite compare: {src} was trained with another config; not reused", file=sys.stderr)
         return False
-    run_dir.mkdir(parents=True, exist_ok=True)
+    _copy_archived(src, run_dir)
+    return True
+
+
+def _copy_archived(src: Path, dst: Path) -> None:
+    dst.mkdir(parents=True, exist_ok=True)
     for name in ARCHIVED:
         if (src / name).is_file():
-            write_atomic(run_dir / name, (src / name).read_text(encoding="utf-8"))
-    return True
+            write_atomic(dst / name, (src / name).read_text(encoding="utf-8"))
 
 
 def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool) -> Path:
@@ -131,10 +135,7 @@ def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool)
     import subprocess
 
     dst = _archived(results, arm, seed)
-    dst.mkdir(parents=True, exist_ok=True)
-    for name in ARCHIVED:
-        if (run_dir / name).is_file():
-            write_atomic(dst / name, (run_dir / name).read_text(encoding="utf-8"))
+    _copy_archived(run_dir, dst)
     ev = json.loads((run_dir / "eval.json").read_text())
     line = {"arm": arm, "seed": seed, "eval_success": ev.get("success_rate"), "episodes": ev.get("episodes")}
     write_atomic(dst / "summary.json", json.dumps(line) + "\n")
@@ -188,12 +189,17 @@ def run_compare(
     for arm in spec["arms"]:
         for seed in spec["seeds"]:
             run_dir = out / arm["name"] / f"seed{seed}"
-            expected = dump_config(load_config(spec["base"], [*arm["set"], f"train.seed={seed}"]))
             if (
                 archive is not None
                 and not (run_dir / "eval.json").is_file()
                 and not (run_dir / RESUME_FILE).is_file()
-                and restore_archived(archive, arm["name"], seed, expected, run_dir)
+                and restore_archived(
+                    archive,
+                    arm["name"],
+                    seed,
+                    dump_config(load_config(spec["base"], [*arm["set"], f"train.seed={seed}"])),
+                    run_dir,
+                )
             ):
                 print(
                     f"lafite compare: {arm['name']} seed {seed}: finished earlier ({archive}), reused", file=sys.stderr

@@ -233,9 +233,12 @@ def config_from_dict(data: dict[str, Any]) -> Config:
                 f"feedback.prompts.{key}: expected observer/evaluator: <path to a text file>, received {value!r}"
             )
 
-    workers = cfg.env.workers
-    if isinstance(workers, bool) or not (workers == "auto" or (isinstance(workers, int) and workers >= 1)):
-        raise ConfigError(f"env.workers: expected 'auto' or an integer >= 1, received {workers!r}")
+    from lafite_core.vector_env import resolve_workers
+
+    try:
+        resolve_workers(cfg.env.workers, cfg.env.num_envs)
+    except ValueError:
+        raise ConfigError(f"env.workers: expected 'auto' or an integer >= 1, received {cfg.env.workers!r}") from None
     from lafite_core.panda_env import PHYSICS
 
     if cfg.env.physics not in PHYSICS:

@@ -40,6 +40,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 ROBOSUITE_VERSION = "1.5.2"
@@ -290,8 +291,6 @@ class FastStepper:
         arm.origin_pos, arm.origin_ori = self.origin_pos, self.origin_ori
 
     def _update_state(self) -> None:
-        import mujoco
-
         if not self._fresh:
             self._fresh = True  # robosuite refreshes on every later sub-step
             return
@@ -374,8 +373,6 @@ class FastStepper:
         computes its own (:class:`~lafite_core.panda_env.PandaTaskEnv` does); the reward is then 0.
         Only base robosuite's ``_post_action`` (reward, then ``done``) is reproduced that way.
         """
-        import mujoco
-
         env = self.env
         if env.done:
             raise ValueError("executing action in terminated episode")

@@ -30,14 +30,13 @@ def rolling_success(rows: list[dict[str, str]], window: int = WINDOW) -> tuple[l
         if n == 0 or row.get("success_rate", "") == "":
             continue
         recent.append((n, n * float(row["success_rate"])))
-        total, wins, used = 0, 0.0, []
+        total, wins, kept = 0, 0.0, 0
         for n_i, w_i in reversed(recent):
             take = min(n_i, window - total)
-            total, wins = total + take, wins + w_i * take / n_i
-            used.append(n_i)
+            total, wins, kept = total + take, wins + w_i * take / n_i, kept + 1
             if total >= window:
                 break
-        recent = recent[-len(used) :]
+        recent = recent[-kept:]
         steps.append(int(row["env_steps"]))
         rates.append(wins / total)
         counts.append(total)
