@@ -10,6 +10,7 @@ from pathlib import Path
 
 from lafite_core.config import ConfigError, load_config
 from lafite_core.plugins import PluginError, collect_registry, make_plugin_manager
+from lafite_core.sources import TeacherUnavailable
 
 
 def _default_out(cfg_path: str | None, source: str) -> Path:
@@ -44,13 +45,16 @@ def cmd_train(args: argparse.Namespace) -> int:
         )
         print(f"lafite: interrupted by {result['interrupted']} after iteration {last}; {how}", file=sys.stderr)
         return 143 if result["interrupted"] == "SIGTERM" else 130
+    errors = result.get("teacher_errors") or 0
+    teacher = f"; teacher errors: {errors} (first: {result['first_teacher_error']})" if errors else ""
     if "stopped" in result:
-        msg = f"lafite: stopped ({result['stopped']}) after iteration {last}; checkpoint and logs in {out}"
-        print(msg, file=sys.stderr)
-    elif "success_rate" in result:
+        how = f"resume with: lafite train --out {out} --resume" if result.get("resumable") else f"logs in {out}"
+        print(f"lafite: stopped ({result['stopped']}) after iteration {last}; {how}", file=sys.stderr)
+        return 3 if result.get("resumable") else 0
+    if "success_rate" in result:
         print(
             f"lafite: eval success {result['success_rate']:.1%} over {result['episodes']} episodes, "
-            f"mean length {result['mean_episode_length']:.1f}; results in {out}",
+            f"mean length {result['mean_episode_length']:.1f}{teacher}; results in {out}",
             file=sys.stderr,
         )
     return 0
@@ -198,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ConfigError, PluginError) as exc:
+    except (ConfigError, PluginError, TeacherUnavailable) as exc:
         print(f"lafite: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

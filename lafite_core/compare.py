@@ -152,7 +152,7 @@ def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool)
 
 
 class CompareInterrupted(Exception):
-    """A run of the sweep was stopped by SIGINT / SIGTERM (it is resumable)."""
+    """A run of the sweep was stopped by SIGINT / SIGTERM or its teacher's error rate (it is resumable)."""
 
 
 def _run_one(base: str | None, sets: list[str], seed: int, out: str, progress: bool) -> dict[str, Any]:
@@ -167,6 +167,8 @@ def _run_one(base: str | None, sets: list[str], seed: int, out: str, progress: b
     result = train(cfg, out, progress=progress, resume=resume)
     if "interrupted" in result:
         raise CompareInterrupted(f"{out}: interrupted by {result['interrupted']}")
+    if result.get("resumable"):
+        raise CompareInterrupted(f"{out}: stopped ({result['stopped']}); fix the teacher and rerun to resume")
     result["wall_s"] = time.perf_counter() - t0
     write_atomic(Path(out) / "wall.json", json.dumps({"wall_s": result["wall_s"]}))
     return result
@@ -290,6 +292,7 @@ def summarize(out: Path, arms: list[str], seeds: list[int]) -> dict[str, Any]:
                     "steps_to_50pct": steps_to_success(rows),
                     "queries": sum(int(r["queries"]) for r in rows),
                     "teacher_errors": sum(int(r["teacher_errors"]) for r in rows),
+                    "first_teacher_error": ev.get("first_teacher_error"),
                     "tokens": sum(
                         int(r.get("prompt_tokens") or 0) + int(r.get("completion_tokens") or 0) for r in rows
                     ),
@@ -322,6 +325,10 @@ def summarize(out: Path, arms: list[str], seeds: list[int]) -> dict[str, Any]:
             f"| {reach} | {s['queries_mean']:.0f} | {s['teacher_errors']} | {s['tokens']} "
             f"| {s['wall_s'] / 60:.1f} min |"
         )
+    failed = [(arm, r) for arm, s in summary["arms"].items() for r in s["runs"] if r["first_teacher_error"]]
+    if failed:
+        lines.append("")
+        lines += [f"- {arm} seed {r['seed']}: first teacher error: {r['first_teacher_error']}" for arm, r in failed]
     table = "\n".join(lines) + "\n"
     write_atomic(out / "summary.json", json.dumps(summary, indent=2))
     write_atomic(out / "summary.md", table)

@@ -103,6 +103,12 @@ class FeedbackConfig:
     """Anneal ``weight``: ``{final: 0.0, start: 0.5, end: 1.0, shape: linear|cosine}`` (fractions of training)."""
     credit: str = "queried_step"
     """Where a verdict's reward goes: ``queried_step`` (the paper) or ``spread`` over the steps since the last query."""
+    check: bool = True
+    """Ask the teacher one made-up query before training and stop with one line if it cannot answer
+    (server down, model not served, an answer that does not parse)."""
+    max_error_rate: float = 1.0
+    """Stop the run (resumably) when more than this fraction of the queries of the last
+    ``ERROR_WINDOW`` iterations failed; 1.0 never stops. Above 10% a warning is logged once."""
 
 
 @dataclass
@@ -145,6 +151,7 @@ _RANGES: dict[str, tuple[float | None, float | None]] = {
     "env.max_worker_restarts": (0, None),
     "env.success_reward": (0, None),
     "feedback.weight": (0, None),
+    "feedback.max_error_rate": (0, 1),
     "train.total_steps": (1, None),
     "eval.episodes": (0, None),
 }

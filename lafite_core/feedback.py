@@ -56,6 +56,20 @@ def combine_rewards(env_rewards: np.ndarray, scores: np.ndarray, weight: float) 
     return env_rewards.astype(np.float32) + np.float32(weight) * scores.astype(np.float32)
 
 
+def probe_query(task: TaskSpec, describe: Callable[[TaskSpec, Transition], str]) -> Query:
+    """A made-up query for :meth:`FeedbackSource.check`: the gripper, open, moves 5 cm straight
+    down toward the task's ``reach`` object (a good move on every built-in task)."""
+    objects = {name: (0.1 * i, 0.1 * i, 0.83) for i, name in enumerate(task.objects)}
+    objects[task.reach] = (0.0, 0.0, 0.83)
+    measures = {task.goal_measure: 0.0} if task.goal_measure else {}
+    before = SceneState(objects={"gripper": (0.0, 0.0, 1.03), **objects}, gripper_opening=0.078, measures=measures)
+    after = SceneState(
+        objects={"gripper": (0.0, 0.0, 0.98), **objects}, gripper_opening=0.078, measures=measures, step=4
+    )
+    tr = Transition(before, after, tuple((0.0, 0.0, -1.0, -1.0) for _ in range(4)), before)
+    return Query(0, 3, task.name, tr, describe(task, tr), task.phase(before))
+
+
 class FeedbackLog:
     """Append-only JSON lines, one object per query, flushed after every batch.
 
@@ -218,6 +232,9 @@ class FeedbackLoop:
         self.log = log
         self.num_envs = num_envs
         self.anchors: list[SceneState | None] = [None] * num_envs
+        self.errors_total = 0
+        """Failed queries over the whole run (with :attr:`first_error`, in ``eval.json``)."""
+        self.first_error: str | None = None
         self.actions: list[list[tuple[float, ...]]] = [[] for _ in range(num_envs)]
         self.episode_steps = np.zeros(num_envs, dtype=np.int64)
         self.stats = FeedbackStats()
@@ -364,6 +381,9 @@ class FeedbackLoop:
         return out
 
     def _count(self, v: Verdict, latency: float) -> None:
+        if v.error is not None:
+            self.errors_total += 1
+            self.first_error = self.first_error or v.error
         s = self.stats
         s.queries += 1
         s.good += v.score == 1

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from lafite_core.sources import FeedbackSource, MissingExtra
+from lafite_core.sources import FeedbackSource, MissingExtra, TeacherUnavailable
 from lafite_core.tasks import TaskSpec
 from lafite_core.tools import ToolSpec
 from lafite_core.values import Query, SceneState, Verdict
@@ -319,7 +319,7 @@ class LLMTeacher(FeedbackSource):
         while len(self._cache) > self.opts.cache_size:
             self._cache.popitem(last=False)
 
-    async def _judge_all(self, queries: list[Query]) -> list[Verdict]:
+    def _ensure_client(self) -> None:
         if self._client is None:
             limits = self._httpx.Limits(
                 max_connections=self.opts.concurrency, max_keepalive_connections=self.opts.concurrency
@@ -327,6 +327,54 @@ class LLMTeacher(FeedbackSource):
             self._client = self._httpx.AsyncClient(
                 base_url=self.base_url, headers=self._headers, limits=limits, timeout=self.opts.timeout_s
             )
+
+    def check(self, probe: Query) -> None:
+        """Before training: the server answers, serves ``model`` (when it lists models), and its
+        answer to ``probe`` parses as good or bad move; else :class:`TeacherUnavailable`."""
+        self._run(self._check(probe))
+
+    async def _check(self, probe: Query) -> None:
+        self._ensure_client()
+        httpx = self._httpx
+        where = f"{self.name} at {self.base_url} (model {self.opts.model!r})"
+        fix = "or set feedback.check: false to train without this check"
+        try:
+            resp = await self._client.get("/models")
+        except httpx.TimeoutException:
+            raise TeacherUnavailable(
+                f"{where}: no answer within {self.opts.timeout_s} s; start the server, "
+                f"fix feedback.options.base_url {fix}"
+            ) from None
+        except httpx.TransportError as exc:
+            raise TeacherUnavailable(
+                f"{where}: no server answers ({type(exc).__name__}); start it, fix feedback.options.base_url {fix}"
+            ) from None
+        if resp.status_code in (401, 403):
+            raise TeacherUnavailable(
+                f"{where}: the server refused the API key (HTTP {resp.status_code}); set {self.opts.api_key_env} "
+                f"or feedback.options.key_file {fix}"
+            )
+        if resp.status_code == 200:
+            try:
+                served = [m.get("id") for m in resp.json().get("data", []) if isinstance(m, dict)]
+            except (ValueError, AttributeError):
+                served = []
+            if served and self.opts.model not in served:
+                raise TeacherUnavailable(
+                    f"{where}: the server does not serve this model; it serves {served[:8]}: "
+                    f"set feedback.options.model {fix}"
+                )
+        verdict = await self._sample_one(probe)
+        if verdict.error:
+            raise TeacherUnavailable(f"{where}: a test query failed: {verdict.error}; {fix}")
+        if verdict.score == 0:
+            raise TeacherUnavailable(
+                f"{where}: the answer to a test query is neither good nor bad move: {verdict.text[:80]!r}; "
+                f"raise feedback.options.max_tokens, set constrain, or check the prompts {fix}"
+            )
+
+    async def _judge_all(self, queries: list[Query]) -> list[Verdict]:
+        self._ensure_client()
         sem = asyncio.Semaphore(self.opts.concurrency)
 
         async def one(q: Query) -> Verdict:

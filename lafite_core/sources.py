@@ -41,6 +41,11 @@ class StopTraining(Exception):
     """Raised by a source to end training cleanly (checkpoint, flushed logs), e.g. a person pressing quit."""
 
 
+class TeacherUnavailable(RuntimeError):
+    """Raised by :meth:`FeedbackSource.check`: the teacher cannot answer. The message is one line
+    naming what was tried (URL, model) and how to fix it."""
+
+
 class FeedbackSource(ABC):
     """A teacher. Subclasses implement :meth:`judge`; ``name`` is recorded with every verdict.
 
@@ -54,6 +59,14 @@ class FeedbackSource(ABC):
 
     @abstractmethod
     def judge(self, queries: list[Query]) -> list[Verdict]: ...
+
+    def check(self, probe: Query) -> None:
+        """Called once before training (unless ``feedback.check: false``) with a made-up query.
+
+        Raise :class:`TeacherUnavailable` when the teacher cannot answer it (a server that is
+        not there, a model it does not serve, an answer that does not parse), so that a run
+        never silently trains without its teacher. The default accepts every teacher.
+        """
 
     def close(self) -> None:
         """Release servers, files or terminals. Called once at the end of training."""

@@ -69,6 +69,8 @@ class TaskSpec:
         if self.goal_measure is not None:
             if scene.distance("gripper", self.reach) > self.near:
                 return self.phases[0]
+            if self.grasp and len(self.phases) > 2 and not scene.gripper_closed:
+                return self.phases[1]
             return self.phases[-1]
         if not scene.grasped:
             if scene.distance("gripper", self.reach) > self.near:
@@ -108,8 +110,8 @@ class TaskSpec:
         else:
             goal_rule = ""
         grasp_rule = (
-            f"- grasp: at the {self.reach}, closing the gripper on it or grasping it is good; "
-            "opening it again or leaving is bad."
+            f"- grasp: at the {self.reach}, moving toward its centre, closing the gripper on it or "
+            "grasping it is good; opening it again or leaving is bad."
             if self.grasp
             else ""
         )
@@ -160,8 +162,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
             objects=("handle", "door"),
             reach="handle",
             goal_measure="door_angle",
-            grasp=False,
-            phases=("approach", "open"),
+            phases=("approach", "grasp", "open"),
             robosuite_kwargs={"use_latch": False},
             near=0.04,
         ),

@@ -13,6 +13,7 @@ import copy
 import csv
 import glob
 import json
+import logging
 import math
 import os
 import random
@@ -29,7 +30,7 @@ from typing import IO, Any
 import numpy as np
 
 from lafite_core.config import Config, ConfigError, dump_config, load_config, write_atomic
-from lafite_core.feedback import FeedbackLog, FeedbackLoop, WeightSchedule
+from lafite_core.feedback import FeedbackLog, FeedbackLoop, WeightSchedule, probe_query
 from lafite_core.plugins import Registry, collect_registry, make_plugin_manager
 from lafite_core.resume import (
     RESUME_FILE,
@@ -42,6 +43,15 @@ from lafite_core.resume import (
 )
 from lafite_core.sources import FeedbackSource, SourceContext, StopTraining
 from lafite_core.tasks import TaskSpec
+
+log = logging.getLogger("lafite.training")
+
+ERROR_WINDOW = 5
+"""Iterations over which ``feedback.max_error_rate`` and the error warning are measured."""
+MIN_ERROR_QUERIES = 20
+"""Fewest queries in that window before an error rate counts."""
+WARN_ERROR_RATE = 0.1
+"""Teacher error rate above which a run logs (once) a warning with the first error."""
 
 METRICS_FIELDS = [
     "iteration",
@@ -268,6 +278,13 @@ def train(
                 file=sys.stderr,
             )
     source = make_source(setup, str(out))
+    describe = setup.pm.hook.describe_scene
+    if source is not None and cfg.feedback.check:
+        try:
+            source.check(probe_query(setup.task, lambda task, tr: describe(task=task, transition=tr)))
+        except BaseException:
+            source.close()
+            raise
     scheduler = make_scheduler(setup) if source is not None else None
     if not resume:
         write_atomic(out / "config.yaml", dump_config(cfg))
@@ -276,7 +293,6 @@ def train(
         print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
     seed_everything(cfg.train.seed)
 
-    describe = setup.pm.hook.describe_scene
     fb_log = FeedbackLog(out / "feedback.jsonl")
     loop = FeedbackLoop(
         setup.task,
@@ -307,6 +323,9 @@ def train(
     last_row: dict[str, Any] = {}
     stopped: str | None = None
     interrupted: str | None = None
+    failing: str | None = None
+    error_window: list[tuple[int, int]] = []
+    warned = False
     start_it, wall_before, restarts_before = 0, 0.0, 0
     try:
         lafite_state = state["infos"]["lafite"] if state else {}
@@ -329,6 +348,8 @@ def train(
             load_state(scheduler, lafite_state.get("scheduler", {}))
             load_state(source, lafite_state.get("source", {}))
             last_row = dict(lafite_state.get("last_row", {}))
+            loop.errors_total = int(lafite_state.get("teacher_errors", 0))
+            loop.first_error = lafite_state.get("first_teacher_error")
         with contextlib.redirect_stdout(rsl_log):
             runner.logger.init_logging_writer()
         if progress:
@@ -404,6 +425,8 @@ def train(
                             "scheduler": state_of(scheduler),
                             "source": state_of(source),
                             "last_row": row,
+                            "teacher_errors": loop.errors_total,
+                            "first_teacher_error": loop.first_error,
                         }
                     }
                     # metrics row first, then the checkpoint: a crash in between leaves a row that
@@ -414,11 +437,29 @@ def train(
                     if bar is not None:
                         bar.update(steps_per_iter)
                         sr = row["success_rate"]
-                        bar.set_postfix(
-                            success=f"{sr:.0%}" if sr != "" else "-",
-                            sps=f"{row['steps_per_s']:.0f}",
-                            queries=row["queries"],
+                        post: dict[str, Any] = {"success": f"{sr:.0%}" if sr != "" else "-"}
+                        post.update(sps=f"{row['steps_per_s']:.0f}", queries=row["queries"])
+                        if loop.errors_total:
+                            post["teacher_errors"] = loop.errors_total
+                        bar.set_postfix(post)
+                    error_window = [*error_window, (int(row["queries"]), int(row["teacher_errors"]))][-ERROR_WINDOW:]
+                    asked, failed = sum(q for q, _ in error_window), sum(e for _, e in error_window)
+                    if asked >= MIN_ERROR_QUERIES and failed / asked > WARN_ERROR_RATE and not warned:
+                        warned = True
+                        msg = (
+                            f"teacher {cfg.feedback.source}: {failed} of the last {asked} queries failed "
+                            f"(first error of the run: {loop.first_error})"
                         )
+                        log.warning(msg)
+                        if progress:
+                            print(f"lafite: warning: {msg}", file=sys.stderr)
+                    if asked >= MIN_ERROR_QUERIES and failed / asked > cfg.feedback.max_error_rate:
+                        failing = (
+                            f"teacher error rate {failed / asked:.0%} over the last {len(error_window)} iterations "
+                            f"exceeds feedback.max_error_rate {cfg.feedback.max_error_rate}; "
+                            f"first error: {loop.first_error}"
+                        )
+                        break
             except StopTraining as exc:
                 # the rollout in progress is dropped; the policy is the one after the last full update
                 stopped = str(exc)
@@ -440,6 +481,9 @@ def train(
             source.close()
 
     result: dict[str, Any] = {"final_metrics": last_row}
+    teacher = {"teacher_errors": loop.errors_total, "first_teacher_error": loop.first_error}
+    if failing is not None:
+        return {**result, **teacher, "stopped": failing, "resumable": True}
     if interrupted is not None:
         result["interrupted"] = interrupted
         result["resumable"] = (out / RESUME_FILE).is_file()
@@ -451,6 +495,7 @@ def train(
         ev = evaluate(policy, kwargs, cfg.eval.episodes, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
         result = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
         result["train_env_steps"] = last_row.get("env_steps")
+        result.update(teacher)
         write_atomic(out / "eval.json", json.dumps(result, indent=2))
     from lafite_core.plots import plot_run
 

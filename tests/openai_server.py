@@ -22,8 +22,10 @@ from typing import Any
 
 
 class FakeOpenAI:
-    def __init__(self, default: tuple = ("reply", "good move"), port: int = 0) -> None:
+    def __init__(self, default: tuple = ("reply", "good move"), port: int = 0, models: list[str] | None = None) -> None:
         self.default = default
+        self.models = models
+        """``GET /models`` lists these ids; ``None``: the route does not exist (404), as on some servers."""
         self.behaviours: deque[tuple] = deque()
         self.requests: list[dict[str, Any]] = []
         self.headers: list[dict[str, str]] = []
@@ -33,6 +35,12 @@ class FakeOpenAI:
         class Handler(BaseHTTPRequestHandler):
             def log_message(self, *args: Any) -> None:
                 pass
+
+            def do_GET(self) -> None:
+                if outer.models is None or not self.path.endswith("/models"):
+                    return self._send(404, b'{"error": {"message": "not found"}}')
+                data = {"object": "list", "data": [{"id": m, "object": "model"} for m in outer.models]}
+                self._send(200, json.dumps(data).encode())
 
             def do_POST(self) -> None:
                 length = int(self.headers.get("content-length", 0))

@@ -4,11 +4,13 @@ By the phase of the reference state:
 
 * approach: +1 if the gripper got ``move`` metres closer to the object to reach, -1 if farther.
 * grasp (at the object, not holding it): +1 for grasping it or closing the gripper on it,
-  -1 for opening it again or moving away.
+  -1 for opening it again; moving ``move`` metres toward its centre is +1, away -1 (the
+  fingers close on a Lift cube only within ~2 cm of its centre, inside ``near``).
 * lift / transport / place (holding it): +1 if the carried object got ``move`` metres closer
   to its goal, -1 if farther; losing the grasp away from the goal is -1.
 * door (a measure instead of a goal): +1 if the door angle grew by ``angle`` radians, -1 if it
-  shrank; otherwise the approach rule on the handle.
+  shrank; otherwise the approach and grasp rules on the handle (the door opens only when the
+  fingers hold the handle: pushing the door's edge moves nothing).
 * solving the task is always +1.
 """
 
@@ -85,10 +87,8 @@ def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tup
         s = _sign(dm, th.angle)
         if s:
             return s, f"{task.goal_measure} {'grew' if s > 0 else 'shrank'} by {abs(dm):.3f}", dm
-        if da <= near and db <= near:
+        if da <= near and db <= near and not task.grasp:
             return 0, f"at {task.reach}, no change", dm
-        s = _sign(reach_progress, th.move)
-        return s, _approach_reason(s, reach_progress, task.reach), reach_progress
     if a.grasped and not b.grasped:
         if task.release and task.carry and task.goal and task.at_goal(a):
             return 1, f"released {task.carry} at the goal", EVENT
@@ -104,10 +104,14 @@ def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tup
     if da <= near:
         if db > near and reach_progress < -th.move:
             return -1, f"grasp: moved away from {task.reach}", reach_progress
-        if b.gripper_closed and not a.gripper_closed:
+        if task.grasp and b.gripper_closed and not a.gripper_closed:
             return 1, f"grasp: closed the gripper at {task.reach}", EVENT
-        if a.gripper_closed and not b.gripper_closed:
+        if task.grasp and a.gripper_closed and not b.gripper_closed:
             return -1, f"grasp: opened the gripper at {task.reach}", -EVENT
+        s = _sign(reach_progress, th.move)
+        if s:
+            word = "closer to" if s > 0 else "farther from"
+            return s, f"grasp: gripper {abs(reach_progress) * 100:.1f} cm {word} {task.reach}", reach_progress
         return 0, f"grasp: at {task.reach}, no change", 0.0
     s = _sign(reach_progress, th.move)
     return s, _approach_reason(s, reach_progress, task.reach), reach_progress
