@@ -24,15 +24,22 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from lafite_core.describe import describe_transition
+from lafite_core.examples import draw_examples, format_examples, load_examples
 from lafite_core.sources import FeedbackSource, MissingExtra, TeacherUnavailable
 from lafite_core.tasks import TaskSpec
 from lafite_core.tools import ToolSpec
 from lafite_core.values import Query, SceneState, Verdict
+from lafite_core.verdicts import answer_probabilities
 
 log = logging.getLogger("lafite.llm")
 
 ANSWERS = ("good move", "bad move")
 GRAMMAR = 'root ::= "good move" | "bad move"'
+NO_LOGPROBS = (
+    "the server returned no log-probabilities; verdict: logprobs needs a server that supports "
+    "logprobs/top_logprobs (OpenAI, vLLM, llama.cpp), else use verdict: text"
+)
 _TEXT_CALL = re.compile(r"\b([A-Za-z_]\w*)\(\s*([^()]*?)\s*\)")
 
 
@@ -70,6 +77,19 @@ class LLMOptions:
     """Self-consistency: answers drawn per query (needs ``temperature`` > 0); the majority verdict wins."""
     min_agreement: float = 0.5
     """With ``samples`` > 1: abstain (0) unless this fraction of the samples agree on the winning sign."""
+    verdict: str = "text"
+    """How the answer becomes a verdict: ``text`` (``parse_verdict`` on the reply) or ``logprobs``
+    (P(good move) vs P(bad move) at the answer's first distinguishing token)."""
+    min_margin: float = 0.2
+    """With ``verdict: logprobs``: abstain (0) unless P(good) and P(bad) differ by more than this."""
+    top_logprobs: int = 5
+    """With ``verdict: logprobs``: alternatives the server returns per token (1-20)."""
+    examples: int = 0
+    """Worked examples in the static prompt: scripted transitions judged by the rule oracle, drawn
+    once per run (:mod:`lafite_core.examples`); 0: none."""
+    examples_file: str | None = None
+    """Your own examples instead: a YAML list of ``{scene, answer, reason}`` (the first ``examples``
+    of them when ``examples`` > 0)."""
     price_prompt_per_1k: float = 0.0
     price_completion_per_1k: float = 0.0
     extra_body: dict[str, Any] = field(default_factory=dict)
@@ -91,25 +111,29 @@ class LLMOptions:
             if key not in valid:
                 raise ValueError(f"{where}: unknown option {key!r}; valid options are {sorted(valid)}")
             want = type(getattr(defaults, key))
-            if key in ("base_url", "key_file"):
+            if key in ("base_url", "key_file", "examples_file"):
                 want = str
             ok = isinstance(value, want) and not (isinstance(value, bool) and want is not bool)
             if want is float and isinstance(value, int) and not isinstance(value, bool):
                 value, ok = float(value), True
-            if value is None and key in ("base_url", "key_file"):
+            if value is None and key in ("base_url", "key_file", "examples_file"):
                 ok = True
             if not ok:
                 raise ValueError(f"{where}.{key}: expected {want.__name__}, received {value!r}")
             kwargs[key] = value
         opts = cls(**kwargs)
-        choices = {"tools": ("native", "text", "none"), "constrain": ("none", "grammar", "structured_outputs")}
+        choices = {
+            "tools": ("native", "text", "none"),
+            "constrain": ("none", "grammar", "structured_outputs"),
+            "verdict": ("text", "logprobs"),
+        }
         for key, allowed in choices.items():
             if getattr(opts, key) not in allowed:
                 raise ValueError(f"{where}.{key}: expected one of {list(allowed)}, received {getattr(opts, key)!r}")
         for key in ("concurrency", "max_tokens", "cache_size", "samples"):
             if getattr(opts, key) < 1:
                 raise ValueError(f"{where}.{key}: must be >= 1, received {getattr(opts, key)!r}")
-        for key in ("timeout_s", "retries", "max_tool_rounds", "backoff_s", "breaker_failures"):
+        for key in ("timeout_s", "retries", "max_tool_rounds", "backoff_s", "breaker_failures", "examples"):
             if getattr(opts, key) < 0:
                 raise ValueError(f"{where}.{key}: must be >= 0, received {getattr(opts, key)!r}")
         if opts.samples > 1 and opts.temperature <= 0:
@@ -117,8 +141,11 @@ class LLMOptions:
                 f"{where}.samples: {opts.samples} samples at temperature {opts.temperature} would all agree; "
                 "set temperature > 0 (e.g. 0.7) or samples: 1"
             )
-        if not 0 <= opts.min_agreement <= 1:
-            raise ValueError(f"{where}.min_agreement: must be in [0, 1], received {opts.min_agreement!r}")
+        for key in ("min_agreement", "min_margin"):
+            if not 0 <= getattr(opts, key) <= 1:
+                raise ValueError(f"{where}.{key}: must be in [0, 1], received {getattr(opts, key)!r}")
+        if not 1 <= opts.top_logprobs <= 20:
+            raise ValueError(f"{where}.top_logprobs: must be in [1, 20], received {opts.top_logprobs!r}")
         return opts
 
 
@@ -212,6 +239,7 @@ class LLMTeacher(FeedbackSource):
         name: str,
         default_base_url: str,
         prompts: dict[str, str] | None = None,
+        examples: list[dict[str, str]] | None = None,
     ) -> None:
         try:
             import httpx
@@ -224,6 +252,7 @@ class LLMTeacher(FeedbackSource):
         self.tools = tools if options.tools != "none" else {}
         self.parse = parse
         self.prompts = dict(prompts or {})
+        self.examples = list(examples or [])
         self.base_url = (options.base_url or os.environ.get("OPENAI_BASE_URL") or default_base_url).rstrip("/")
         key = read_api_key(options)
         self._headers = {"Content-Type": "application/json"}
@@ -262,6 +291,8 @@ class LLMTeacher(FeedbackSource):
                 parts.append(self.task.fill_prompt(text, tools_text))
             else:
                 parts.append(self.task.prompt(kind, tools_text))
+        if self.examples:
+            parts.append(format_examples(self.examples))
         return "\n\n".join(parts)
 
     def messages(self, query: Query) -> list[dict[str, Any]]:
@@ -432,6 +463,8 @@ class LLMTeacher(FeedbackSource):
                     body["tools"] = self.tool_schemas()
                 if final or not self.tools:
                     body.update(self.constrain_body())
+                if self.opts.verdict == "logprobs":
+                    body.update(logprobs=True, top_logprobs=self.opts.top_logprobs)
                 data = await self._post(body, info)
                 message = self._message(data)
                 calls = message.get("tool_calls") or []
@@ -456,7 +489,7 @@ class LLMTeacher(FeedbackSource):
             return Verdict(
                 0, text=text, source=self.name, latency_s=time.perf_counter() - t0, error=str(exc), info=info
             )
-        verdict = self.parse(text)
+        verdict = self.parse(text) if self.opts.verdict == "text" else self._from_logprobs(data, text, info)
         if self.opts.constrain != "none" and text.strip().lower() not in ANSWERS:
             info["unconstrained_replies"] = 1
         info["cost_usd"] = (
@@ -471,6 +504,20 @@ class LLMTeacher(FeedbackSource):
             error=verdict.error,
             info=info,
         )
+
+    def _from_logprobs(self, data: Any, text: str, info: dict[str, Any]) -> Verdict:
+        """``verdict: logprobs``: +-1 when P(good move) and P(bad move) differ by more than ``min_margin``."""
+        choice = data["choices"][0] if isinstance(data, dict) and data.get("choices") else {}
+        logprobs = choice.get("logprobs") if isinstance(choice, dict) else None
+        if not logprobs:
+            return Verdict(0, error=NO_LOGPROBS)
+        probs = answer_probabilities(logprobs)
+        if probs is None:
+            return Verdict(0, error=f"no token of the answer starts 'good' or 'bad': {text[:60]!r}")
+        good, bad, position = probs
+        margin = good - bad
+        info.update(p_good=round(good, 4), p_bad=round(bad, 4), margin=round(margin, 4), logprob_position=position)
+        return Verdict(1 if margin > self.opts.min_margin else -1 if margin < -self.opts.min_margin else 0)
 
     def _message(self, data: Any) -> dict[str, Any]:
         try:
@@ -583,4 +630,21 @@ def make_llm_teacher(
         name,
         default_base_url,
         getattr(ctx, "prompts", None),
+        worked_examples(task, opts, ctx),
     )
+
+
+def worked_examples(task: TaskSpec, opts: LLMOptions, ctx: Any) -> list[dict[str, str]]:
+    """The examples ``opts`` asks for: from ``examples_file``, else ``examples`` drawn by the rule oracle."""
+    if opts.examples_file:
+        return load_examples(opts.examples_file)[: opts.examples or None]
+    if not opts.examples:
+        return []
+    factory = (getattr(ctx, "sources", None) or {}).get("rule_oracle")
+    if factory is None:
+        raise ValueError(
+            "feedback.options.examples: drawing examples needs the rule_oracle source, which is not registered "
+            "(see lafite plugins); or give your own with examples_file"
+        )
+    describe = getattr(ctx, "describe", None) or describe_transition
+    return draw_examples(task, opts.examples, factory(task, {}, ctx).judge, describe, getattr(ctx, "seed", 0))

@@ -20,6 +20,8 @@ class SourceContext:
         prompts: ``feedback.prompts`` (``{observer: path, evaluator: path}``), possibly empty.
         run_dir: the run directory, when there is one.
         sources: every registered source factory by name (to build sources out of sources).
+        describe: the ``describe_scene`` hook as ``describe(task, transition) -> text``.
+        seed: the run's ``train.seed`` (for anything a source draws once per run).
     """
 
     tools: dict[str, Any] = field(default_factory=dict)
@@ -27,6 +29,8 @@ class SourceContext:
     prompts: dict[str, str] = field(default_factory=dict)
     run_dir: str | None = None
     sources: dict[str, Callable[..., Any]] = field(default_factory=dict)
+    describe: Callable[[Any, Any], str] | None = None
+    seed: int = 0
 
 
 class MissingExtra(ImportError):

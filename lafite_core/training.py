@@ -125,6 +125,8 @@ def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | No
         prompts=dict(fb.prompts),
         run_dir=run_dir,
         sources=dict(setup.registry.sources),
+        describe=lambda task, tr: setup.pm.hook.describe_scene(task=task, transition=tr),
+        seed=setup.cfg.train.seed,
     )
     try:
         return setup.registry.sources[fb.source](setup.task, dict(fb.options), ctx)

@@ -93,3 +93,61 @@ def _scores(text: str) -> list[tuple[int, int, int]]:
             score = -score  # "rather than a bad move" speaks for a good one
         out.append((score, m.end(), m.start()))
     return out
+
+
+_WORD = re.compile(r"[^a-z]")
+
+
+def _side(token: str) -> str | None:
+    """``"good"`` / ``"bad"`` when ``token`` begins (or is the start of) that word, e.g. " Good", "b"."""
+    t = _WORD.sub("", token.lower())
+    if not t:
+        return None
+    for word in ("good", "bad"):
+        if word.startswith(t) or t.startswith(word):
+            return word
+    return None
+
+
+def answer_probabilities(logprobs: object) -> tuple[float, float, int] | None:
+    """``(P(good), P(bad), position)`` at the answer's first token that starts "good" or "bad".
+
+    ``logprobs`` is a choice's ``logprobs`` object in either format servers use: the Chat
+    Completions one (``{"content": [{"token", "logprob", "top_logprobs": [...]}, ...]}``: OpenAI,
+    vLLM, llama.cpp's server) or the legacy completions one (``{"tokens", "token_logprobs",
+    "top_logprobs": [{token: logprob}, ...]}``: llama-cpp-python). At the first position where the
+    sampled token or one of its alternatives starts either word, the probabilities of the
+    alternatives on each side are summed. ``None`` when there are no log-probabilities, or no
+    position mentions either word.
+
+    Example:
+        >>> lp = {"content": [{"token": "good", "logprob": -0.1,
+        ...        "top_logprobs": [{"token": "good", "logprob": -0.1}, {"token": "bad", "logprob": -2.4}]}]}
+        >>> [round(x, 3) for x in answer_probabilities(lp)]
+        [0.905, 0.091, 0]
+    """
+    import math
+
+    positions: list[list[tuple[str, float]]] = []
+    if isinstance(logprobs, dict) and isinstance(logprobs.get("content"), list):
+        for entry in logprobs["content"]:
+            if not isinstance(entry, dict):
+                continue
+            tops = entry.get("top_logprobs") or []
+            alts = {str(a.get("token", "")): float(a.get("logprob", -math.inf)) for a in tops}
+            alts.setdefault(str(entry.get("token", "")), float(entry.get("logprob", -math.inf)))
+            positions.append(list(alts.items()))
+    elif isinstance(logprobs, dict) and isinstance(logprobs.get("tokens"), list):
+        chosen = zip(logprobs["tokens"], logprobs.get("token_logprobs") or [], strict=False)
+        for k, (tok, lp) in enumerate(chosen):
+            top = (logprobs.get("top_logprobs") or [])[k : k + 1]
+            alts = {str(t): float(v) for t, v in (top[0] or {}).items()} if top and top[0] else {}
+            alts.setdefault(str(tok), float(lp if lp is not None else -math.inf))
+            positions.append(list(alts.items()))
+    for k, options in enumerate(positions):
+        sides = [(_side(tok), lp) for tok, lp in options]
+        if any(side for side, _ in sides):
+            good = sum(math.exp(lp) for side, lp in sides if side == "good")
+            bad = sum(math.exp(lp) for side, lp in sides if side == "bad")
+            return good, bad, k
+    return None

@@ -9,6 +9,8 @@ requests (the ``default`` applies when it is empty):
 - ``("malformed",)``: HTTP 200 with a body that is not JSON
 - ``("empty",)``: HTTP 200 with ``"choices": []``
 - ``("tool", name, arguments_json)``: a native tool call
+- ``("logprobs", text, [(token, logprob, {alternative: logprob, ...}), ...])``: a completion whose
+  ``choices[0].logprobs`` is in the Chat Completions format
 """
 
 from __future__ import annotations
@@ -75,11 +77,23 @@ class FakeOpenAI:
                     }
                 else:
                     message = {"role": "assistant", "content": b[1]}
+                choice: dict[str, Any] = {"index": 0, "message": message, "finish_reason": "stop"}
+                if kind == "logprobs":
+                    choice["logprobs"] = {
+                        "content": [
+                            {
+                                "token": tok,
+                                "logprob": lp,
+                                "top_logprobs": [{"token": t, "logprob": v} for t, v in alts.items()],
+                            }
+                            for tok, lp, alts in b[2]
+                        ]
+                    }
                 data = {
                     "id": "x",
                     "object": "chat.completion",
                     "model": body.get("model"),
-                    "choices": [{"index": 0, "message": message, "finish_reason": "stop"}],
+                    "choices": [choice],
                     "usage": {"prompt_tokens": 100, "completion_tokens": 2, "total_tokens": 102},
                 }
                 self._send(200, json.dumps(data).encode())
