@@ -82,7 +82,7 @@ class LLMOptions:
     (P(good move) vs P(bad move) at the answer's first distinguishing token)."""
     min_margin: float = 0.2
     """With ``verdict: logprobs``: abstain (0) unless P(good) and P(bad) differ by more than this."""
-    top_logprobs: int = 5
+    top_logprobs: int = 20
     """With ``verdict: logprobs``: alternatives the server returns per token (1-20)."""
     examples: int = 0
     """Worked examples in the static prompt: scripted transitions judged by the rule oracle, drawn
@@ -515,8 +515,11 @@ class LLMTeacher(FeedbackSource):
         if probs is None:
             return Verdict(0, error=f"no token of the answer starts 'good' or 'bad': {text[:60]!r}")
         good, bad, position = probs
-        margin = good - bad
-        info.update(p_good=round(good, 4), p_bad=round(bad, 4), margin=round(margin, 4), logprob_position=position)
+        # the model's choice between the two answers: P(good | good or bad) against P(bad | ...)
+        p_good, p_bad = good / (good + bad), bad / (good + bad)
+        margin = p_good - p_bad
+        info.update(p_good=round(p_good, 4), p_bad=round(p_bad, 4), margin=round(margin, 4))
+        info.update(answer_mass=round(good + bad, 4), logprob_position=position)
         return Verdict(1 if margin > self.opts.min_margin else -1 if margin < -self.opts.min_margin else 0)
 
     def _message(self, data: Any) -> dict[str, Any]:

@@ -117,7 +117,8 @@ def answer_probabilities(logprobs: object) -> tuple[float, float, int] | None:
     vLLM, llama.cpp's server) or the legacy completions one (``{"tokens", "token_logprobs",
     "top_logprobs": [{token: logprob}, ...]}``: llama-cpp-python). At the first position where the
     sampled token or one of its alternatives starts either word, the probabilities of the
-    alternatives on each side are summed. ``None`` when there are no log-probabilities, or no
+    alternatives on each side are summed; a side with no listed alternative gets the smallest
+    listed probability (an upper bound). ``None`` when there are no log-probabilities, or no
     position mentions either word.
 
     Example:
@@ -149,5 +150,7 @@ def answer_probabilities(logprobs: object) -> tuple[float, float, int] | None:
         if any(side for side, _ in sides):
             good = sum(math.exp(lp) for side, lp in sides if side == "good")
             bad = sum(math.exp(lp) for side, lp in sides if side == "bad")
-            return good, bad, k
+            # a side missing from the top alternatives is at most as likely as the least likely listed one
+            floor = min(math.exp(lp) for _, lp in sides)
+            return good or floor, bad or floor, k
     return None

@@ -57,7 +57,13 @@ def test_chat_and_legacy_formats():
 
 @pytest.mark.parametrize(
     "good,bad,chosen,score",
-    [(-0.1, -2.4, "good", 1), (-2.4, -0.1, "bad", -1), (-0.6, -0.8, "good", 0), (-0.8, -0.6, "bad", 0)],
+    [
+        (-0.1, -2.4, "good", 1),
+        (-2.4, -0.1, "bad", -1),
+        (-0.6, -0.8, "good", 0),
+        (-0.8, -0.6, "bad", 0),
+        (-1.0, -1.4, "good", 0),
+    ],
 )
 def test_margin_decides_and_abstains(server, good, bad, chosen, score):
     server.behaviours.append(("logprobs", f"{chosen} move", first_token(good, bad, chosen)))
@@ -65,11 +71,22 @@ def test_margin_decides_and_abstains(server, good, bad, chosen, score):
     (v,) = t.judge([query()])
     t.close()
     assert v.score == score and v.error is None
-    assert v.info["p_good"] == pytest.approx(math.exp(good), abs=1e-4)
-    assert v.info["p_bad"] == pytest.approx(math.exp(bad), abs=1e-4)
-    assert v.info["margin"] == pytest.approx(math.exp(good) - math.exp(bad), abs=1e-4)
+    g, b = math.exp(good), math.exp(bad)
+    assert v.info["p_good"] == pytest.approx(g / (g + b), abs=1e-4)
+    assert v.info["p_bad"] == pytest.approx(b / (g + b), abs=1e-4)
+    assert v.info["margin"] == pytest.approx((g - b) / (g + b), abs=1e-4)
+    assert v.info["answer_mass"] == pytest.approx(g + b, abs=1e-4)
     body = server.requests[0]
-    assert body["logprobs"] is True and body["top_logprobs"] == 5
+    assert body["logprobs"] is True and body["top_logprobs"] == 20
+
+
+def test_an_answer_missing_from_the_alternatives_is_bounded_by_the_least_likely_listed():
+    # llama.cpp's pre-grammar alternatives for a constrained "good move": no "bad" among them
+    alts = [{"token": t, "logprob": lp} for t, lp in [("A", -2.19), ("The", -2.5), ("Good", -3.49), ("good", -7.46)]]
+    good, bad, pos = answer_probabilities({"content": [{"token": "good", "logprob": -7.46, "top_logprobs": alts}]})
+    assert (
+        pos == 0 and good == pytest.approx(math.exp(-3.49) + math.exp(-7.46)) and bad == pytest.approx(math.exp(-7.46))
+    )
 
 
 def test_text_verdict_ignores_probabilities_and_asks_for_none(server):

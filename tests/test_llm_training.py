@@ -5,6 +5,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 from openai_server import FakeOpenAI
 
 from lafite_core.config import config_from_dict
@@ -104,3 +105,26 @@ def test_short_training_with_a_real_llm(llama_server, tmp_path):
     assert all(r["info"]["prompt_tokens"] > 100 for r in log)
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert int(rows[0]["queries"]) == 16 and int(rows[0]["prompt_tokens"]) > 0
+
+
+def test_logprob_verdicts_with_a_real_llm(llama_server, tmp_path):
+    """verdict: logprobs end to end: llama.cpp returns token log-probabilities, every verdict follows its margin."""
+    options = {
+        "base_url": llama_server,
+        "tools": "none",
+        "constrain": "grammar",
+        "verdict": "logprobs",
+        "min_margin": 0.3,
+        "timeout_s": 60.0,
+        "concurrency": 4,
+    }
+    out = tmp_path / "llm"
+    train(tiny("llm_openai", options, steps=64), out, progress=False)
+    log = read_jsonl(out / "feedback.jsonl")
+    assert len(log) == 16 and not any(r["error"] for r in log)
+    for r in log:
+        info = r["info"]
+        assert info["p_good"] + info["p_bad"] == pytest.approx(1.0, abs=1e-3)
+        assert 0 < info["answer_mass"] <= 1 and info["logprob_position"] == 0
+        expected = 1 if info["margin"] > 0.3 else -1 if info["margin"] < -0.3 else 0
+        assert r["score"] == expected, r
