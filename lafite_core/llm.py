@@ -264,6 +264,8 @@ class LLMTeacher(FeedbackSource):
         self._loop = asyncio.new_event_loop()
         self._client: Any = None
         self.counters = {"requests": 0, "retries": 0, "cache_hits": 0}
+        self._n_supported: bool | None = None
+        """Whether the server honours the API's ``n`` (self-consistency in one request); None: not tried yet."""
 
     # -- prompts ---------------------------------------------------------------------------
     def _system_prompt(self) -> str:
@@ -418,8 +420,13 @@ class LLMTeacher(FeedbackSource):
         if self.opts.samples == 1:
             return await self._sample_one(q)
         t0 = time.perf_counter()
-        drawn = await asyncio.gather(*(self._sample_one(q) for _ in range(self.opts.samples)))
-        return self.vote(list(drawn), time.perf_counter() - t0)
+        drawn: list[Verdict] = []
+        if not self.tools and self._n_supported is not False:
+            drawn = await self._sample_choices(q, self.opts.samples)
+            self._n_supported = self._n_supported is not False and len(drawn) == self.opts.samples
+        rest = self.opts.samples - len(drawn)
+        drawn += await asyncio.gather(*(self._sample_one(q) for _ in range(rest)))
+        return self.vote(drawn, time.perf_counter() - t0)
 
     def vote(self, drawn: list[Verdict], latency_s: float) -> Verdict:
         """Self-consistency: the majority sign of ``drawn``; 0 on a tie or below ``min_agreement``."""
@@ -489,7 +496,11 @@ class LLMTeacher(FeedbackSource):
             return Verdict(
                 0, text=text, source=self.name, latency_s=time.perf_counter() - t0, error=str(exc), info=info
             )
-        verdict = self.parse(text) if self.opts.verdict == "text" else self._from_logprobs(data, text, info)
+        return self._finish(text, data["choices"][0], info, t0)
+
+    def _finish(self, text: str, choice: Any, info: dict[str, Any], t0: float) -> Verdict:
+        """The verdict of one answer (``choice`` of the response): parsed text or log-probabilities, priced."""
+        verdict = self.parse(text) if self.opts.verdict == "text" else self._from_logprobs(choice, text, info)
         if self.opts.constrain != "none" and text.strip().lower() not in ANSWERS:
             info["unconstrained_replies"] = 1
         info["cost_usd"] = (
@@ -505,9 +516,39 @@ class LLMTeacher(FeedbackSource):
             info=info,
         )
 
-    def _from_logprobs(self, data: Any, text: str, info: dict[str, Any]) -> Verdict:
+    async def _sample_choices(self, q: Query, n: int) -> list[Verdict]:
+        """``n`` answers from one request with the API's ``n``; fewer (or none) when the server
+        ignores or refuses it, which is then remembered and the caller draws the rest one by one."""
+        t0 = time.perf_counter()
+        info: dict[str, Any] = {"prompt_tokens": 0, "completion_tokens": 0, "tool_calls": 0, "cache_hits": 0}
+        body: dict[str, Any] = {
+            "model": self.opts.model,
+            "messages": self.messages(q),
+            "temperature": self.opts.temperature,
+            "max_tokens": self.opts.max_tokens,
+            "n": n,
+            **self.opts.extra_body,
+            **self.constrain_body(),
+        }
+        if self.opts.verdict == "logprobs":
+            body.update(logprobs=True, top_logprobs=self.opts.top_logprobs)
+        try:
+            data = await self._post(body, info)
+            choices = [c for c in data["choices"] if isinstance(c, dict) and isinstance(c.get("message"), dict)]
+        except (TeacherError, KeyError, TypeError):
+            self._n_supported = False
+            return []
+        if len(choices) < n:
+            self._n_supported = False
+        out = []
+        for k, choice in enumerate(choices[:n]):
+            # the request's tokens are booked on its first answer
+            own = info if k == 0 else {"prompt_tokens": 0, "completion_tokens": 0, "tool_calls": 0, "cache_hits": 0}
+            out.append(self._finish(choice["message"].get("content") or "", choice, own, t0))
+        return out
+
+    def _from_logprobs(self, choice: Any, text: str, info: dict[str, Any]) -> Verdict:
         """``verdict: logprobs``: +-1 when P(good move) and P(bad move) differ by more than ``min_margin``."""
-        choice = data["choices"][0] if isinstance(data, dict) and data.get("choices") else {}
         logprobs = choice.get("logprobs") if isinstance(choice, dict) else None
         if not logprobs:
             return Verdict(0, error=NO_LOGPROBS)

@@ -24,8 +24,16 @@ from typing import Any
 
 
 class FakeOpenAI:
-    def __init__(self, default: tuple = ("reply", "good move"), port: int = 0, models: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        default: tuple = ("reply", "good move"),
+        port: int = 0,
+        models: list[str] | None = None,
+        supports_n: bool = False,
+    ) -> None:
         self.default = default
+        self.supports_n = supports_n
+        """Answer ``n`` > 1 with ``n`` choices (the next ``n`` behaviours); else ``n`` is ignored (some servers)."""
         self.models = models
         """``GET /models`` lists these ids; ``None``: the route does not exist (404), as on some servers."""
         self.behaviours: deque[tuple] = deque()
@@ -51,6 +59,17 @@ class FakeOpenAI:
                     outer.requests.append(body)
                     outer.headers.append(dict(self.headers))
                     b = outer.behaviours.popleft() if outer.behaviours else outer.default
+                    if outer.supports_n and int(body.get("n") or 1) > 1 and b[0] == "reply":
+                        texts = [b[1]] + [
+                            (outer.behaviours.popleft() if outer.behaviours else outer.default)[1]
+                            for _ in range(int(body["n"]) - 1)
+                        ]
+                        choices = [
+                            {"index": i, "message": {"role": "assistant", "content": t}, "finish_reason": "stop"}
+                            for i, t in enumerate(texts)
+                        ]
+                        usage = {"prompt_tokens": 100, "completion_tokens": 2 * len(texts)}
+                        return self._send(200, json.dumps({"choices": choices, "usage": usage}).encode())
                 kind = b[0]
                 if kind == "hang":
                     time.sleep(b[1])

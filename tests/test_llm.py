@@ -297,6 +297,38 @@ def test_self_consistency_majority_and_abstention(server, replies, samples, min_
     assert v.info["prompt_tokens"] == 100 * samples and v.error is None
 
 
+def test_self_consistency_uses_the_apis_n_where_the_server_supports_it():
+    server = FakeOpenAI(supports_n=True)
+    try:
+        server.behaviours.extend(("reply", r) for r in ["good move", "bad move", "good move"] * 2)
+        t = teacher(server, tools="none", temperature=0.7, samples=3)
+        v1, v2 = t.judge([query(0)]) + t.judge([query(1, z=0.96)])
+        t.close()
+        assert len(server.requests) == 2 and all(r["n"] == 3 for r in server.requests)
+        assert v1.score == v2.score == 1 and sorted(v1.info["samples"]) == [-1, 1, 1]
+        assert v1.info["prompt_tokens"] == 100 and v1.info["completion_tokens"] == 6
+    finally:
+        server.close()
+
+
+def test_self_consistency_falls_back_to_separate_requests(server):
+    # the server ignores n (one choice back) the first time; later queries go one request per sample
+    t = teacher(server, tools="none", temperature=0.7, samples=3)
+    t.judge([query(0)])
+    t.judge([query(1, z=0.96)])
+    t.close()
+    assert [r.get("n") for r in server.requests] == [3, None, None, None, None, None]
+    refused = FakeOpenAI(default=("status", 400))
+    try:
+        t = teacher(refused, tools="none", temperature=0.7, samples=3, retries=0)
+        v = t.judge([query()])[0]
+        t.close()
+        assert [r.get("n") for r in refused.requests] == [3, None, None, None] and v.score == 0
+        assert v.error and "HTTP 400" in v.error
+    finally:
+        refused.close()
+
+
 def test_self_consistency_needs_temperature():
     with pytest.raises(ValueError, match=r"feedback.options.samples: 3 samples at temperature 0.0 would all agree"):
         LLMOptions.from_dict("feedback.options", {"samples": 3})
