@@ -128,7 +128,7 @@ def cmd_judge_bench(args: argparse.Namespace) -> int:
     from lafite_core.judge_bench import run_judge_bench
 
     out = Path(args.out) if args.out else Path("runs") / f"judge-bench-{args.task}"
-    run_judge_bench(args.task, args.source, out, args.episodes, args.seed, args.transitions, args.limit)
+    run_judge_bench(args.task, args.source, out, args.episodes, args.seed, args.transitions, args.limit, args.tolerance)
     print(f"lafite: judge_bench.md, judge_bench.json, judge_bench.png and transitions.jsonl in {out}", file=sys.stderr)
     return 0
 
@@ -185,6 +185,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--transitions", help="score on a saved transitions.jsonl instead of collecting")
     p.add_argument("--limit", type=int, help="use only the first N transitions")
+    p.add_argument(
+        "--tolerance",
+        help="teachers.json of benchmarks/teachers.py: also report the eval success each accuracy implies "
+        "on its error-tolerance curve (arms k4, eps0.1, ...)",
+    )
     p.add_argument("--out", help="output directory (default runs/judge-bench-<task>)")
     p.set_defaults(func=cmd_judge_bench)
     p = sub.add_parser("new-plugin", help="write a ready-to-install plugin package")

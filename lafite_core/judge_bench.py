@@ -3,9 +3,11 @@
 A fixed, seeded set of transitions is collected on a task from scripted good behaviour,
 perturbed behaviour and random behaviour (windows of ``k`` steps, so every phase appears),
 labelled by the rule oracle, and saved (``transitions.jsonl``) so that any source can be scored
-later on exactly the same questions. Each source is scored against the oracle: agreement,
-confusion matrix (good / bad / neutral), abstain rate, per-phase agreement, latency p50/p95,
-tokens and cost per query. Writes ``judge_bench.json``, ``judge_bench.md`` and ``judge_bench.png``.
+later on exactly the same questions. Each source is scored against the oracle's decisive labels:
+accuracy on the queries it answered (errors and abstentions never count as agreement), coverage
+(the fraction it answered), errors, per phase; a coverage-accuracy curve over ``min_margin`` for
+confidence-scored sources (``verdict: logprobs``); the confusion matrix, latency, tokens and cost.
+Writes ``judge_bench.json``, ``judge_bench.md`` and ``judge_bench.png``.
 """
 
 from __future__ import annotations
@@ -139,27 +141,98 @@ def score_source(source: Any, rows: list[dict[str, Any]], batch: int = 16) -> di
         ]
         verdicts.extend(source.judge(queries))
     confusion = {o: {v: 0 for v in LABELS} for o in LABELS}
-    per_phase: dict[str, list[int]] = {}
     for r, v in zip(rows, verdicts):
-        score = v.score if v is not None else 0
-        confusion[_label(r["oracle"])][_label(score)] += 1
-        per_phase.setdefault(r["phase"], []).append(int(score == r["oracle"]))
+        confusion[_label(r["oracle"])][_label(v.score if v is not None else 0)] += 1
     lat = [v.latency_s for v in verdicts if v is not None]
     n = len(rows)
-    agree = sum(confusion[o][o] for o in LABELS)
     tokens = sum((v.info.get("prompt_tokens", 0) + v.info.get("completion_tokens", 0)) for v in verdicts if v)
+    decisive = [(r, v) for r, v in zip(rows, verdicts) if r["oracle"] != 0]
+    phases = sorted({r["phase"] for r in rows})
+    own = _point([(r, v.score if _answered(v) else 0) for r, v in decisive], phases)
     return {
         "queries": n,
-        "agreement": agree / n if n else None,
-        "abstain_rate": sum(confusion[o]["neutral"] for o in LABELS) / n if n else None,
+        # agreement on what the teacher answered: an error or an abstention never counts as agreeing
+        "accuracy": own["accuracy"],
+        "coverage": own["coverage"],
         "errors": sum(1 for v in verdicts if v is not None and v.error),
+        "abstain_rate": sum(1 for v in verdicts if not _answered(v)) / n if n else None,
+        "signed_on_neutral": _rate([_answered(v) for r, v in zip(rows, verdicts) if r["oracle"] == 0]),
         "confusion": confusion,
-        "per_phase_agreement": {p: float(np.mean(x)) for p, x in sorted(per_phase.items())},
+        "per_phase": own["per_phase"],
+        "curve": coverage_accuracy(decisive, phases),
         "latency_p50_s": float(np.percentile(lat, 50)) if lat else None,
         "latency_p95_s": float(np.percentile(lat, 95)) if lat else None,
         "tokens_per_query": tokens / n if n else 0.0,
         "cost_per_query_usd": sum(v.info.get("cost_usd", 0.0) for v in verdicts if v) / n if n else 0.0,
     }
+
+
+def _answered(v: Any) -> bool:
+    return v is not None and v.error is None and v.score != 0
+
+
+def _rate(xs: list[bool]) -> float | None:
+    return sum(xs) / len(xs) if xs else None
+
+
+def _point(signed: list[tuple[dict[str, Any], int]], phases: list[str]) -> dict[str, Any]:
+    """Coverage (nonzero signs / all) and accuracy (signs equal to the oracle's / nonzero), overall and per phase."""
+
+    def stats(sel: list[tuple[dict[str, Any], int]]) -> dict[str, float | None]:
+        answered = [(r, s) for r, s in sel if s != 0]
+        return {
+            "coverage": len(answered) / len(sel) if sel else None,
+            "accuracy": _rate([s == r["oracle"] for r, s in answered]),
+        }
+
+    return {**stats(signed), "per_phase": {p: stats([(r, s) for r, s in signed if r["phase"] == p]) for p in phases}}
+
+
+MARGINS = tuple(round(m, 2) for m in np.arange(0.0, 1.0, 0.05))
+
+
+def coverage_accuracy(decisive: list[tuple[dict[str, Any], Any]], phases: list[str]) -> list[dict[str, Any]]:
+    """Coverage and accuracy on the oracle's decisive labels as the abstention threshold rises.
+
+    For verdicts with a confidence (``info["margin"]``, from ``verdict: logprobs``), each
+    ``min_margin`` in :data:`MARGINS` keeps the answers whose ``|margin|`` exceeds it and takes
+    their sign; other sources give one point, at the coverage they chose themselves.
+    """
+    scored = [v is not None and v.error is None and "margin" in v.info for _, v in decisive]
+    if not decisive or sum(scored) < len(decisive) / 2:
+        return [{"min_margin": None, **_point([(r, v.score if _answered(v) else 0) for r, v in decisive], phases)}]
+    curve = []
+    for m in MARGINS:
+        signed = []
+        for (r, v), ok in zip(decisive, scored):
+            margin = v.info["margin"] if ok else 0.0
+            signed.append((r, (1 if margin > 0 else -1) if abs(margin) > m else 0))
+        curve.append({"min_margin": m, **_point(signed, phases)})
+    return curve
+
+
+def expected_success(accuracy: float, tolerance: list[tuple[float, float]]) -> float | None:
+    """Evaluation success read off an error-tolerance curve ``[(mistake rate, success), ...]`` at
+    the mistake rate ``1 - accuracy`` (linear between measured points, clamped at the ends)."""
+    if not tolerance:
+        return None
+    pts = sorted(tolerance)
+    eps = 1.0 - accuracy
+    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+    return float(np.interp(eps, xs, ys))
+
+
+def tolerance_curve(path: str | os.PathLike[str]) -> list[tuple[float, float]]:
+    """``(mistake rate, mean eval success)`` from ``benchmarks/teachers.py``'s ``teachers.json``:
+    the ``k4`` arm is 0, the ``eps<rate>`` arms their rate."""
+    data = json.loads(Path(path).read_text())
+    arms = data.get("arms", data)
+    out = []
+    for name, arm in arms.items():
+        rate = 0.0 if name == "k4" else float(name[3:]) if name.startswith("eps") else None
+        if rate is not None and arm.get("eval_success_mean") is not None:
+            out.append((rate, float(arm["eval_success_mean"])))
+    return sorted(out)
 
 
 def parse_source_spec(spec: str) -> tuple[str, str, dict[str, Any]]:
@@ -183,7 +256,11 @@ def run_judge_bench(
     seed: int = 0,
     transitions: str | None = None,
     limit: int | None = None,
+    tolerance: str | None = None,
 ) -> dict[str, Any]:
+    """Score every ``--source`` spec on the saved (or freshly collected) transitions; with
+    ``tolerance`` (a ``teachers.json``), also the evaluation success each teacher's accuracy
+    implies on that error-tolerance curve."""
     from lafite_core.config import config_from_dict
     from lafite_core.training import make_source, resolve
 
@@ -215,22 +292,12 @@ def run_judge_bench(
         finally:
             if source is not None:
                 source.close()
-    lines = [
-        f"{task_name}: {len(rows)} transitions (oracle labels {results['oracle_labels']})",
-        "",
-        "| source | agreement | abstain | errors | "
-        + " | ".join(f"{p}" for p in results["phases"])
-        + " | latency p50 / p95 | tokens / query | cost / query |",
-        "|---|---|---|---|" + "---|" * len(results["phases"]) + "---|---|---|",
-    ]
-    for label, r in results["sources"].items():
-        phases = " | ".join(f"{r['per_phase_agreement'].get(p, float('nan')):.0%}" for p in results["phases"])
-        lat = f"{r['latency_p50_s']:.3f} / {r['latency_p95_s']:.3f} s" if r["latency_p50_s"] is not None else "-"
-        lines.append(
-            f"| {label} | {r['agreement']:.1%} | {r['abstain_rate']:.1%} | {r['errors']} | {phases} | {lat} "
-            f"| {r['tokens_per_query']:.0f} | ${r['cost_per_query_usd']:.5f} |"
-        )
-    table = "\n".join(lines) + "\n"
+    curve = tolerance_curve(tolerance) if tolerance else []
+    if curve:
+        results["tolerance_curve"] = curve
+        for r in results["sources"].values():
+            r["expected_success"] = expected_success(r["accuracy"], curve) if r["accuracy"] is not None else None
+    table = report(results)
     write_atomic(out / "judge_bench.json", json.dumps(results, indent=2))
     write_atomic(out / "judge_bench.md", table)
     _plot(results, out / "judge_bench.png")
@@ -238,18 +305,73 @@ def run_judge_bench(
     return results
 
 
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0%}"
+
+
+def report(results: dict[str, Any]) -> str:
+    """The markdown table: accuracy on answered decisive queries, coverage, errors, per phase, and
+    for confidence-scored sources one row per ``min_margin`` in 0.0 / 0.3 / 0.6."""
+    phases = results["phases"]
+    lines = [
+        f"{results['task']}: {results['transitions']} transitions (oracle labels {results['oracle_labels']}); "
+        "accuracy = agreement with the oracle on the decisive queries the teacher answered (chance: 50%), "
+        "coverage = the fraction of those it answered; errors and abstentions never count as agreement",
+        "",
+        "| source | accuracy | coverage | errors | signs the oracle's neutrals | "
+        + " | ".join(f"{p} acc / cov" for p in phases)
+        + " | latency p50 | tokens / query |"
+        + (" expected eval success |" if "tolerance_curve" in results else ""),
+        "|---|---|---|---|---|" + "---|" * len(phases) + "---|---|" + ("---|" if "tolerance_curve" in results else ""),
+    ]
+    for label, r in results["sources"].items():
+        rows = [(label, r["accuracy"], r["coverage"], r["per_phase"])]
+        if r["curve"][0]["min_margin"] is not None:
+            rows = [
+                (f"{label} (min_margin {p['min_margin']})", p["accuracy"], p["coverage"], p["per_phase"])
+                for p in r["curve"]
+                if p["min_margin"] in (0.0, 0.3, 0.6)
+            ]
+        for name, acc, cov, per in rows:
+            cells = " | ".join(f"{_pct(per[p]['accuracy'])} / {_pct(per[p]['coverage'])}" for p in phases)
+            lat = f"{r['latency_p50_s']:.3f} s" if r["latency_p50_s"] is not None else "-"
+            extra = ""
+            if "tolerance_curve" in results:
+                exp = expected_success(acc, results["tolerance_curve"]) if acc is not None else None
+                extra = f" {_pct(exp)} |"
+            lines.append(
+                f"| {name} | {_pct(acc)} | {_pct(cov)} | {r['errors']} | {_pct(r['signed_on_neutral'])} | {cells} "
+                f"| {lat} | {r['tokens_per_query']:.0f} |{extra}"
+            )
+    return "\n".join(lines) + "\n"
+
+
 def _plot(results: dict[str, Any], png: Path) -> None:
+    """Coverage-accuracy: one panel overall and one per phase; a line per confidence-scored source
+    (its ``min_margin`` sweep), a point per other source."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    labels = list(results["sources"])
-    fig, ax = plt.subplots(figsize=(max(4, 1.4 * len(labels)), 3.2))
-    ax.bar(labels, [results["sources"][s]["agreement"] for s in labels], color=[f"C{i}" for i in range(len(labels))])
-    ax.set_ylim(0, 1)
-    ax.set_ylabel("agreement with the oracle")
-    ax.set_title(f"judge-bench: {results['task']}, {results['transitions']} transitions")
+    panels = ["all", *results["phases"]]
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels), 3.2), sharey=True, squeeze=False)
+    for ax, panel in zip(axes[0], panels):
+        for i, (label, r) in enumerate(results["sources"].items()):
+            pts = [p if panel == "all" else p["per_phase"][panel] for p in r["curve"]]
+            xy = [(p["coverage"], p["accuracy"]) for p in pts if p["coverage"] and p["accuracy"] is not None]
+            if not xy:
+                continue
+            xs, ys = zip(*xy)
+            ax.plot(xs, ys, "-o" if len(xy) == 1 else "-", ms=5, color=f"C{i}", label=label)
+        ax.axhline(0.5, color="grey", lw=0.8, ls=":")
+        ax.set_xlim(0, 1.02)
+        ax.set_ylim(0, 1.02)
+        ax.set_xlabel("coverage (answered / decisive)")
+        ax.set_title(panel)
+    axes[0][0].set_ylabel("accuracy on answered")
+    axes[0][-1].legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"judge-bench: {results['task']}, {results['transitions']} transitions", fontsize=9)
     fig.tight_layout()
     tmp = png.with_name(f".{png.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
