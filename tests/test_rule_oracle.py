@@ -9,12 +9,13 @@ from lafite_core.values import SceneState, Transition
 from lafite_rule_oracle import RuleOracle, Thresholds, judge_transition
 
 TASKS = sorted(BUILTIN_TASKS)
+FINE = Thresholds(move=0.005)  # the rules at a threshold that the scripted half-speed motions cross every query
 
 
 @pytest.mark.parametrize("name", TASKS)
 def test_approach_good_retreat_bad(envs, name):
     env, task = envs[name], BUILTIN_TASKS[name]
-    oracle = RuleOracle(task)
+    oracle = RuleOracle(task, FINE)
     _, _, scores = run_policy(env, lambda s: approach(task, s, 0.5), 16, oracle)
     assert scores and all(s == 1 for s in scores), scores
     _, _, scores = run_policy(env, lambda s: retreat(task, s, 0.5), 16, oracle)
@@ -24,7 +25,7 @@ def test_approach_good_retreat_bad(envs, name):
 @pytest.mark.parametrize("name", TASKS)
 def test_farming_pays_nothing_under_default_reference(envs, name):
     env, task = envs[name], BUILTIN_TASKS[name]
-    oracle = RuleOracle(task)
+    oracle = RuleOracle(task, FINE)
     farmed, _, _ = run_policy(env, Farmer(task), 96, oracle)
     honest, _, _ = run_policy(env, lambda s: approach(task, s, 0.5), 24, oracle)
     assert farmed <= 0, f"anchored reference paid {farmed} for farming"
@@ -58,6 +59,27 @@ def test_rules_by_phase():
     score, reason = judge_transition(lift, Transition(higher, dropped))
     assert score == -1 and "lost the grasp" in reason
     assert judge_transition(lift, Transition(at, _scene((0, 0, 0.832), (0, 0, 0.83))))[0] == 0
+
+
+def test_grasp_phase_rewards_centring_and_door_needs_the_handle_held():
+    lift, door = BUILTIN_TASKS["lift"], BUILTIN_TASKS["door"]
+    above = _scene((0, 0, 0.855), (0, 0, 0.83))  # 2.5 cm above the centre: inside near, too high to grasp
+    centred = _scene((0, 0, 0.832), (0, 0, 0.83))
+    score, reason = judge_transition(lift, Transition(above, centred))
+    assert score == 1 and reason == "grasp: gripper 2.3 cm closer to cube"
+    assert judge_transition(lift, Transition(centred, above))[0] == -1
+
+    def at_handle(closed, angle=0.0):
+        objects = {"gripper": (0.0, 0.0, 1.0), "handle": (0.0, 0.0, 1.01), "door": (0.0, -0.1, 1.0)}
+        return SceneState(objects=objects, gripper_closed=closed, measures={"door_angle": angle})
+
+    assert door.phase(at_handle(False)) == "grasp" and door.phase(at_handle(True)) == "open"
+    assert judge_transition(door, Transition(at_handle(False), at_handle(True))) == (
+        1,
+        "grasp: closed the gripper at handle",
+    )
+    assert judge_transition(door, Transition(at_handle(True), at_handle(True, 0.05)))[0] == 1
+    assert judge_transition(door, Transition(at_handle(True, 0.05), at_handle(True)))[0] == -1
 
 
 def test_thresholds_are_configurable_and_validated():

@@ -30,12 +30,17 @@ class Thresholds:
     """Oracle thresholds.
 
     Attributes:
-        move: metres of progress that count as a move (default 5 mm).
+        move: metres of progress that count as a move (default 2 cm). Under the anchored
+            reference every +1 needs ``move`` of fresh progress, so an episode's approach pays
+            about distance / ``move`` verdicts however it is paced, but at most one per query:
+            the policy that collects them all creeps at ``move`` per query. With 5 mm that creep
+            (1.25 mm a step at k = 4) spent the whole 100-step episode reaching the cube and
+            PPO never found the grasp on 2 of 3 seeds; 2 cm lets it arrive in ~40 steps.
         near: metres under which the gripper is at the object (default: the task's ``near``).
         angle: radians of door opening that count as progress.
     """
 
-    move: float = 0.005
+    move: float = 0.02
     near: float | None = None
     angle: float = 0.02
 
