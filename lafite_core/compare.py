@@ -116,11 +116,24 @@ def restore_archived(results: Path, arm: str, seed: int, expected_config: str, r
     src = _archived(results, arm, seed)
     if not (src / "eval.json").is_file() or not (src / "config.yaml").is_file():
         return False
-    if yaml.safe_load((src / "config.yaml").read_text()) != yaml.safe_load(expected_config):
+    if not _same_config((src / "config.yaml").read_text(), expected_config):
         print(f"lafite compare: {src} was trained with another config; not reused", file=sys.stderr)
         return False
     _copy_archived(src, run_dir)
     return True
+
+
+def _same_config(archived: str, expected: str) -> bool:
+    """Whether two config.yaml texts are the same run: compared after parsing, so that a key added
+    later with its default (which changes nothing) does not make a finished run look different."""
+    from lafite_core.config import config_from_dict, dump_config
+
+    try:
+        return dump_config(config_from_dict(yaml.safe_load(archived))) == dump_config(
+            config_from_dict(yaml.safe_load(expected))
+        )
+    except (ConfigError, TypeError, AttributeError):
+        return False
 
 
 def _copy_archived(src: Path, dst: Path) -> None:

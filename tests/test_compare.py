@@ -3,6 +3,7 @@ import subprocess
 import sys
 
 import pytest
+import yaml
 from conftest import REPO
 
 from lafite_core.compare import load_compare
@@ -110,3 +111,17 @@ def test_shipped_compare_configs_validate():
     for name in ("compare_lift", "compare_lift_llm"):
         spec = load_compare(REPO / "configs" / f"{name}.yaml")
         assert spec["seeds"] == [0, 1, 2] and spec["arms"][0]["name"] == "none"
+
+
+def test_an_archived_config_without_a_later_default_key_is_the_same_run():
+    from lafite_core.compare import _same_config
+    from lafite_core.config import config_from_dict, dump_config
+
+    current = dump_config(config_from_dict({"task": "lift"}))
+    older = yaml.safe_load(current)
+    del older["feedback"]["check"], older["feedback"]["max_error_rate"]  # written before these keys existed
+    assert _same_config(yaml.safe_dump(older), current)
+    older["feedback"]["weight"] = 0.5
+    assert not _same_config(yaml.safe_dump(older), current)
+    older["feedback"]["retired_key"] = 1  # a key this version does not know: never passed off as the same
+    assert not _same_config(yaml.safe_dump(older), current)

@@ -16,7 +16,7 @@ feedback:
     name: every_k
     k: 4
   options:
-    move: 0.005
+    move: 0.02
   prompts: {}
   weight_schedule: {}
   credit: queried_step
