@@ -204,17 +204,22 @@ def run_compare(
     for arm in spec["arms"]:
         for seed in spec["seeds"]:
             run_dir = out / arm["name"] / f"seed{seed}"
+            expected = dump_config(load_config(spec["base"], [*arm["set"], f"train.seed={seed}"]))
+            if (run_dir / "eval.json").is_file() and not _same_config(
+                (run_dir / "config.yaml").read_text() if (run_dir / "config.yaml").is_file() else "", expected
+            ):
+                aside = run_dir.with_name(f"{run_dir.name}.other-config-{datetime.now():%Y%m%d-%H%M%S}")
+                run_dir.rename(aside)
+                print(
+                    f"lafite compare: {arm['name']} seed {seed}: finished earlier with another config, "
+                    f"moved to {aside}",
+                    file=sys.stderr,
+                )
             if (
                 archive is not None
                 and not (run_dir / "eval.json").is_file()
                 and not (run_dir / RESUME_FILE).is_file()
-                and restore_archived(
-                    archive,
-                    arm["name"],
-                    seed,
-                    dump_config(load_config(spec["base"], [*arm["set"], f"train.seed={seed}"])),
-                    run_dir,
-                )
+                and restore_archived(archive, arm["name"], seed, expected, run_dir)
             ):
                 print(
                     f"lafite compare: {arm['name']} seed {seed}: finished earlier ({archive}), reused", file=sys.stderr

@@ -87,6 +87,11 @@ def test_compare_results_archive_continues_a_sweep_elsewhere(tmp_path):
     proc = compare(cfg, tmp_path / "third", "--results", str(archive))
     assert proc.stderr.count("trained with another config; not reused") == 2
     assert json.loads((tmp_path / "third" / "none" / "seed0" / "eval.json").read_text())["episodes"] == 3
+    # nor is a finished run directory of the old config: it is moved aside, the archive's new run used
+    proc = compare(cfg, tmp_path / "first", "--results", str(archive))
+    assert proc.stderr.count("finished earlier with another config, moved to") == 2
+    assert json.loads((tmp_path / "first" / "none" / "seed0" / "eval.json").read_text())["episodes"] == 3
+    assert len(list((tmp_path / "first" / "none").glob("seed0.other-config-*/eval.json"))) == 1
 
 
 @pytest.mark.parametrize(
