@@ -115,11 +115,34 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from lafite_core.compare import CompareInterrupted, run_compare
 
     out = Path(args.out) if args.out else Path("runs") / f"compare-{Path(args.config).stem}"
+    if args.executor != "ray" and (args.address or args.cpus_per_run or args.storage != "auto"):
+        raise ConfigError("--address, --cpus-per-run and --storage need --executor ray")
+    ray_options = {
+        "address": args.address,
+        "cpus_per_run": args.cpus_per_run,
+        "max_retries": args.max_retries,
+        "storage": args.storage,
+        "checkpoints": args.checkpoints,
+    }
     try:
-        run_compare(args.config, out, results=args.results, commit=args.commit)
+        run_compare(
+            args.config,
+            out,
+            results=args.results,
+            commit=args.commit,
+            overrides=args.set or [],
+            seeds=args.seeds,
+            executor=args.executor,
+            ray_options=ray_options,
+        )
     except CompareInterrupted as exc:
         print(f"lafite: {exc}; rerun `lafite compare {args.config} --out {out}` to resume", file=sys.stderr)
         return 130
+    except RuntimeError as exc:
+        if type(exc).__name__ != "SweepFailed":
+            raise
+        print(f"lafite: {exc}; rerun the same command to retry them (finished runs are reused)", file=sys.stderr)
+        return 1
     print(f"lafite: summary.md, summary.json and compare.png in {out}", file=sys.stderr)
     return 0
 
@@ -171,6 +194,19 @@ def build_parser() -> argparse.ArgumentParser:
         "(a sweep that continues on another machine); overrides the config's `results:`",
     )
     p.add_argument("--commit", action="store_true", help="git-commit each archived run (with --results)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key in every arm (repeatable)")
+    p.add_argument("--seeds", type=int, nargs="+", help="seeds to run instead of the config's")
+    p.add_argument("--executor", default="local", choices=["local", "ray"], help="where the runs execute")
+    p.add_argument("--address", help="Ray cluster: auto, ray://HOST:10001 or HOST:6379 (default: a local Ray)")
+    p.add_argument("--cpus-per-run", type=int, help="CPUs a run asks Ray for (default: env workers + 1)")
+    p.add_argument("--max-retries", type=int, default=2, help="Ray retries of a run whose node died (default 2)")
+    p.add_argument(
+        "--storage",
+        default="auto",
+        choices=["auto", "shared", "driver"],
+        help="shared: every node sees --out (runs resume there); driver: files come back when a run ends",
+    )
+    p.add_argument("--checkpoints", action="store_true", help="with --storage driver: bring checkpoints back too")
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("judge-bench", help="score teachers against the oracle on a fixed set of transitions")
     p.add_argument("--task", default="lift")

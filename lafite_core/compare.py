@@ -30,7 +30,9 @@ import os
 import sys
 import time
 import warnings
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -56,8 +58,13 @@ def _overrides(mapping: Any, where: str) -> list[str]:
     ]
 
 
-def load_compare(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read and validate a compare config; every (arm, seed) config is validated up front."""
+def load_compare(
+    path: str | os.PathLike[str], overrides: list[str] | None = None, seeds: list[int] | None = None
+) -> dict[str, Any]:
+    """Read and validate a compare config; every (arm, seed) config is validated up front.
+
+    ``overrides`` (``KEY=VALUE``, as ``lafite train --set``) apply to every arm after its own
+    overrides; ``seeds`` replace the config's seeds."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"compare config {str(p)!r} not found")
@@ -68,7 +75,7 @@ def load_compare(path: str | os.PathLike[str]) -> dict[str, Any]:
     unknown = set(data) - _KEYS
     if unknown:
         raise ConfigError(f"{sorted(unknown)[0]}: unknown key; valid keys are {sorted(_KEYS)}")
-    seeds = data.get("seeds", [0])
+    seeds = list(seeds) if seeds else data.get("seeds", [0])
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) for s in seeds):
         raise ConfigError(f"seeds: expected a list of integers, received {seeds!r}")
     arms = data.get("arms")
@@ -94,7 +101,7 @@ def load_compare(path: str | os.PathLike[str]) -> dict[str, Any]:
         if arm["name"] in names or "/" in arm["name"]:
             raise ConfigError(f"arms[{i}].name: {arm['name']!r} is repeated or contains '/'")
         names.add(arm["name"])
-        sets = common + _overrides(arm.get("set"), f"arms[{i}].set")
+        sets = common + _overrides(arm.get("set"), f"arms[{i}].set") + list(overrides or [])
         for seed in seeds:
             resolve(load_config(base_path, [*sets, f"train.seed={seed}"]), pm)  # fail now, not an hour in
         parsed.append({"name": arm["name"], "set": sets})
@@ -168,11 +175,13 @@ class CompareInterrupted(Exception):
     """A run of the sweep was stopped by SIGINT / SIGTERM or its teacher's error rate (it is resumable)."""
 
 
-def _run_one(base: str | None, sets: list[str], seed: int, out: str, progress: bool) -> dict[str, Any]:
+def train_job(config_text: str, out: str, progress: bool) -> dict[str, Any]:
+    """Train (or resume) the run ``config_text`` (a resolved config.yaml) in ``out``; writes ``wall.json``."""
+    from lafite_core.config import config_from_dict
     from lafite_core.resume import RESUME_FILE, resume_config
     from lafite_core.training import train
 
-    cfg = load_config(base, [*sets, f"train.seed={seed}"])
+    cfg = config_from_dict(yaml.safe_load(config_text))
     resume = (Path(out) / RESUME_FILE).is_file()
     if resume:
         cfg = resume_config(out, cfg)
@@ -192,11 +201,24 @@ def run_compare(
     out: str | os.PathLike[str],
     results: str | os.PathLike[str] | None = None,
     commit: bool = False,
+    overrides: list[str] | None = None,
+    seeds: list[int] | None = None,
+    executor: str = "local",
+    ray_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
+    """Run every (arm, seed) of the compare config ``path`` into ``out`` and summarise them.
+
+    ``overrides`` (``--set``) apply to every arm, after the config's own; ``seeds`` replace its
+    seeds. ``executor`` is ``local`` (this machine: in turn, or ``parallel`` processes) or ``ray``
+    (:func:`lafite_core.executors.run_ray` with ``ray_options``: address, cpus_per_run,
+    max_retries, storage, checkpoints).
+    """
     from lafite_core.config import dump_config
     from lafite_core.resume import RESUME_FILE, resume_config
 
-    spec = load_compare(path)
+    if executor not in EXECUTORS:
+        raise ConfigError(f"--executor: expected one of {list(EXECUTORS)}, received {executor!r}")
+    spec = load_compare(path, overrides or [], seeds)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     archive = Path(results) if results is not None else (Path(spec["results"]) if spec["results"] else None)
@@ -235,37 +257,63 @@ def run_compare(
                     print(f"lafite compare: {arm['name']} seed {seed}: not resumable ({exc})", file=sys.stderr)
                 else:
                     print(f"lafite compare: {arm['name']} seed {seed}: interrupted earlier, resuming", file=sys.stderr)
-                    jobs.append((arm, seed, run_dir))
+                    jobs.append(Job(arm["name"], seed, run_dir, expected))
                     continue
             if run_dir.exists():
                 aside = run_dir.with_name(f"{run_dir.name}.incomplete-{datetime.now():%Y%m%d-%H%M%S}")
                 run_dir.rename(aside)
                 print(f"lafite compare: {arm['name']} seed {seed}: unfinished run moved to {aside}", file=sys.stderr)
-            jobs.append((arm, seed, run_dir))
+            jobs.append(Job(arm["name"], seed, run_dir, expected))
+
+    def finished(job: Job) -> None:
+        if archive is not None:
+            archive_run(archive, job.arm, job.seed, job.run_dir, commit)
+
+    if executor == "ray":
+        from lafite_core.executors import run_ray
+
+        run_ray(jobs, out, finished, **(ray_options or {}))
+    else:
+        run_local(jobs, spec["parallel"], finished)
+    summary = summarize(out, [a["name"] for a in spec["arms"]], spec["seeds"])
+    return summary
+
+
+EXECUTORS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One (arm, seed) run of a sweep: where it goes and its resolved ``config.yaml`` text."""
+
+    arm: str
+    seed: int
+    run_dir: Path
+    config_text: str
+
+
+def run_local(jobs: list[Job], parallel: int, finished: Callable[[Job], None]) -> None:
+    """The embedded executor: the runs in turn (with an ETA), or in ``parallel`` spawned processes."""
     t_start = time.perf_counter()
-    if spec["parallel"] == 1:
-        for k, (arm, seed, run_dir) in enumerate(jobs):
+    if parallel == 1:
+        for k, job in enumerate(jobs):
             eta = ""
             if k:
                 per = (time.perf_counter() - t_start) / k
                 eta = f", ETA {per * (len(jobs) - k) / 60:.0f} min"
-            print(f"lafite compare: [{k + 1}/{len(jobs)}] {arm['name']} seed {seed}{eta}", file=sys.stderr)
-            _run_one(spec["base"], arm["set"], seed, str(run_dir), True)
-            if archive is not None:
-                archive_run(archive, arm["name"], seed, run_dir, commit)
+            print(f"lafite compare: [{k + 1}/{len(jobs)}] {job.arm} seed {job.seed}{eta}", file=sys.stderr)
+            train_job(job.config_text, str(job.run_dir), True)
+            finished(job)
     elif jobs:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(spec["parallel"], mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(_run_one, spec["base"], a["set"], s, str(d), False): (a, s, d) for a, s, d in jobs}
+        with ProcessPoolExecutor(parallel, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(train_job, j.config_text, str(j.run_dir), False): j for j in jobs}
             for k, fut in enumerate(futures):
-                arm, seed, run_dir = futures[fut]
+                job = futures[fut]
                 fut.result()
-                if archive is not None:
-                    archive_run(archive, arm["name"], seed, run_dir, commit)
-                print(f"lafite compare: [{k + 1}/{len(jobs)}] {arm['name']} seed {seed} done", file=sys.stderr)
-    summary = summarize(out, [a["name"] for a in spec["arms"]], spec["seeds"])
-    return summary
+                finished(job)
+                print(f"lafite compare: [{k + 1}/{len(jobs)}] {job.arm} seed {job.seed} done", file=sys.stderr)
 
 
 def _metrics(run_dir: Path) -> list[dict[str, str]]:
@@ -302,6 +350,7 @@ def summarize(out: Path, arms: list[str], seeds: list[int]) -> dict[str, Any]:
             ev = json.loads((d / "eval.json").read_text())
             rows = _metrics(d)
             wall = json.loads((d / "wall.json").read_text())["wall_s"] if (d / "wall.json").exists() else None
+            placed = json.loads((d / "ray.json").read_text()) if (d / "ray.json").exists() else {}
             runs.append(
                 {
                     "seed": seed,
@@ -316,6 +365,8 @@ def summarize(out: Path, arms: list[str], seeds: list[int]) -> dict[str, Any]:
                     ),
                     "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
                     "wall_s": wall,
+                    "attempts": placed.get("attempts", 1),
+                    "node": placed.get("node"),
                 }
             )
         succ = [r["eval_success"] for r in runs]
@@ -343,6 +394,14 @@ def summarize(out: Path, arms: list[str], seeds: list[int]) -> dict[str, Any]:
             f"| {reach} | {s['queries_mean']:.0f} | {s['teacher_errors']} | {s['tokens']} "
             f"| {s['wall_s'] / 60:.1f} min |"
         )
+    summary["retried"] = [
+        f"{arm} seed {r['seed']} ({r['attempts']} attempts)"
+        for arm, s in summary["arms"].items()
+        for r in s["runs"]
+        if r["attempts"] > 1
+    ]
+    if summary["retried"]:
+        lines += ["", f"Retried after a lost node: {', '.join(summary['retried'])}."]
     failed = [(arm, r) for arm, s in summary["arms"].items() for r in s["runs"] if r["first_teacher_error"]]
     if failed:
         lines.append("")

@@ -93,6 +93,10 @@ def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
             pass
 
 
+AUTO_WORKERS_ENV = "LAFITE_AUTO_WORKERS"
+"""Caps ``env.workers: auto`` (set by ``lafite compare --executor ray`` to a run's CPUs minus the learner)."""
+
+
 def resolve_workers(workers: int | str, num_envs: int) -> int:
     """``env.workers`` as a number: ``"auto"`` is one per core this process may use, at most ``num_envs``.
 
@@ -105,6 +109,10 @@ def resolve_workers(workers: int | str, num_envs: int) -> int:
             cores = len(os.sched_getaffinity(0))
         except AttributeError:  # not on Linux
             cores = os.cpu_count() or 1
+        # a run that an executor gave a share of a machine (a Ray task's CPUs) uses that share
+        granted = os.environ.get(AUTO_WORKERS_ENV, "")
+        if granted.isdigit() and int(granted) >= 1:
+            cores = min(cores, int(granted))
         return max(1, min(cores, num_envs))
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"env.workers must be 'auto' or an integer >= 1; received {workers!r}")
