@@ -153,6 +153,7 @@ def score_source(source: Any, rows: list[dict[str, Any]], batch: int = 16) -> di
         "queries": n,
         # agreement on what the teacher answered: an error or an abstention never counts as agreeing
         "accuracy": own["accuracy"],
+        "balanced_accuracy": own["balanced_accuracy"],
         "coverage": own["coverage"],
         "errors": sum(1 for v in verdicts if v is not None and v.error),
         "abstain_rate": sum(1 for v in verdicts if not _answered(v)) / n if n else None,
@@ -180,9 +181,12 @@ def _point(signed: list[tuple[dict[str, Any], int]], phases: list[str]) -> dict[
 
     def stats(sel: list[tuple[dict[str, Any], int]]) -> dict[str, float | None]:
         answered = [(r, s) for r, s in sel if s != 0]
+        per_label = [_rate([s == r["oracle"] for r, s in answered if r["oracle"] == lab]) for lab in (1, -1)]
         return {
             "coverage": len(answered) / len(sel) if sel else None,
             "accuracy": _rate([s == r["oracle"] for r, s in answered]),
+            # mean of the accuracies on good and on bad moves: 50% for a teacher that always says one thing
+            "balanced_accuracy": None if None in per_label else sum(per_label) / 2,  # type: ignore[operator]
         }
 
     return {**stats(signed), "per_phase": {p: stats([(r, s) for r, s in signed if r["phase"] == p]) for p in phases}}
@@ -315,24 +319,34 @@ def report(results: dict[str, Any]) -> str:
     phases = results["phases"]
     lines = [
         f"{results['task']}: {results['transitions']} transitions (oracle labels {results['oracle_labels']}); "
-        "accuracy = agreement with the oracle on the decisive queries the teacher answered (chance: 50%), "
+        "accuracy = agreement with the oracle on the decisive queries the teacher answered, balanced = the mean "
+        "of its accuracies on good and on bad moves (50% for a teacher that always gives one answer), "
         "coverage = the fraction of those it answered; errors and abstentions never count as agreement",
         "",
-        "| source | accuracy | coverage | errors | signs the oracle's neutrals | "
+        "| source | accuracy | balanced | coverage | errors | signs the oracle's neutrals | "
         + " | ".join(f"{p} acc / cov" for p in phases)
         + " | latency p50 | tokens / query |"
         + (" expected eval success |" if "tolerance_curve" in results else ""),
-        "|---|---|---|---|---|" + "---|" * len(phases) + "---|---|" + ("---|" if "tolerance_curve" in results else ""),
+        "|---|---|---|---|---|---|"
+        + "---|" * len(phases)
+        + "---|---|"
+        + ("---|" if "tolerance_curve" in results else ""),
     ]
     for label, r in results["sources"].items():
-        rows = [(label, r["accuracy"], r["coverage"], r["per_phase"])]
+        rows = [(label, r["accuracy"], r["balanced_accuracy"], r["coverage"], r["per_phase"])]
         if r["curve"][0]["min_margin"] is not None:
             rows = [
-                (f"{label} (min_margin {p['min_margin']})", p["accuracy"], p["coverage"], p["per_phase"])
+                (
+                    f"{label} (min_margin {p['min_margin']})",
+                    p["accuracy"],
+                    p["balanced_accuracy"],
+                    p["coverage"],
+                    p["per_phase"],
+                )
                 for p in r["curve"]
                 if p["min_margin"] in (0.0, 0.3, 0.6)
             ]
-        for name, acc, cov, per in rows:
+        for name, acc, bal, cov, per in rows:
             cells = " | ".join(f"{_pct(per[p]['accuracy'])} / {_pct(per[p]['coverage'])}" for p in phases)
             lat = f"{r['latency_p50_s']:.3f} s" if r["latency_p50_s"] is not None else "-"
             extra = ""
@@ -340,7 +354,8 @@ def report(results: dict[str, Any]) -> str:
                 exp = expected_success(acc, results["tolerance_curve"]) if acc is not None else None
                 extra = f" {_pct(exp)} |"
             lines.append(
-                f"| {name} | {_pct(acc)} | {_pct(cov)} | {r['errors']} | {_pct(r['signed_on_neutral'])} | {cells} "
+                f"| {name} | {_pct(acc)} | {_pct(bal)} | {_pct(cov)} | {r['errors']} "
+                f"| {_pct(r['signed_on_neutral'])} | {cells} "
                 f"| {lat} | {r['tokens_per_query']:.0f} |{extra}"
             )
     return "\n".join(lines) + "\n"

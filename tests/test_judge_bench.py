@@ -39,12 +39,13 @@ def test_oracle_agrees_with_itself_noisy_oracle_by_its_error_rate(tmp_path):
     assert set(res["phases"]) == {"approach", "grasp", "lift"}  # every phase of the task is covered
     assert {r["behaviour"] for r in rows} == {"scripted", "perturbed", "random"}
     oracle, noisy, dead = res["sources"]["rule_oracle"], res["sources"]["noisy"], res["sources"]["dead"]
-    assert oracle["accuracy"] == oracle["coverage"] == 1.0 and oracle["signed_on_neutral"] == 0.0
+    assert oracle["accuracy"] == oracle["coverage"] == oracle["balanced_accuracy"] == 1.0
+    assert oracle["signed_on_neutral"] == 0.0
     assert all(p == {"accuracy": 1.0, "coverage": 1.0} for p in oracle["per_phase"].values())
     assert abs(noisy["accuracy"] - 0.7) < 0.12 and noisy["coverage"] == 1.0, noisy["accuracy"]
     # a teacher whose every query failed agrees with nothing (its neutrals are not agreement)
     assert dead["errors"] == len(rows) and dead["coverage"] == 0.0 and dead["accuracy"] is None
-    assert dead["abstain_rate"] == 1.0 and "| dead | - | 0% |" in (out / "judge_bench.md").read_text()
+    assert dead["abstain_rate"] == 1.0 and "| dead | - | - | 0% |" in (out / "judge_bench.md").read_text()
     c = noisy["confusion"]
     assert sum(sum(row.values()) for row in c.values()) == len(rows)
     assert c["good"]["bad"] + c["bad"]["good"] > 0 and c["neutral"]["good"] == c["neutral"]["bad"] == 0
@@ -77,9 +78,10 @@ def test_coverage_accuracy_curve_and_expected_success(tmp_path):
     ]
     curve = {p["min_margin"]: p for p in coverage_accuracy(pairs, ["approach", "grasp"])}
     assert (curve[0.0]["coverage"], curve[0.0]["accuracy"]) == (1.0, 0.75)
+    assert curve[0.0]["balanced_accuracy"] == (1 / 2 + 2 / 2) / 2  # good moves: 1 of 2 right; bad: 2 of 2
     assert (curve[0.15]["coverage"], curve[0.15]["accuracy"]) == (0.75, 2 / 3)
     assert (curve[0.25]["coverage"], curve[0.25]["accuracy"]) == (0.5, 1.0)
-    assert curve[0.25]["per_phase"]["grasp"] == {"coverage": 0.0, "accuracy": None}
+    assert curve[0.25]["per_phase"]["grasp"] == {"coverage": 0.0, "accuracy": None, "balanced_accuracy": None}
     assert curve[0.95]["coverage"] == 0.0 and curve[0.95]["accuracy"] is None
     # a source without confidences is one point
     plain = [(_row(1), Verdict(1)), (_row(-1), Verdict(0)), (_row(-1), Verdict(0, error="timeout"))]
