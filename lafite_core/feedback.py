@@ -179,6 +179,8 @@ class FeedbackStats:
     errors: int = 0
     latency_sum: float = 0.0
     extra: dict[str, float] = field(default_factory=dict)
+    servers: dict[str, list[int]] = field(default_factory=dict)
+    """Per server (a verdict's ``info["server"]``): ``[answered, failed]`` queries."""
 
 
 class FeedbackLoop:
@@ -391,6 +393,9 @@ class FeedbackLoop:
         s.neutral += v.score == 0
         s.errors += v.error is not None
         s.latency_sum += v.latency_s or latency
+        server = v.info.get("server")
+        if isinstance(server, str):
+            s.servers.setdefault(server, [0, 0])[0 if v.error is None else 1] += 1
         for key, value in v.info.items():
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 s.extra[key] = s.extra.get(key, 0.0) + float(value)

@@ -181,12 +181,12 @@ def _point(signed: list[tuple[dict[str, Any], int]], phases: list[str]) -> dict[
 
     def stats(sel: list[tuple[dict[str, Any], int]]) -> dict[str, float | None]:
         answered = [(r, s) for r, s in sel if s != 0]
-        per_label = [_rate([s == r["oracle"] for r, s in answered if r["oracle"] == lab]) for lab in (1, -1)]
+        good, bad = (_rate([s == r["oracle"] for r, s in answered if r["oracle"] == lab]) for lab in (1, -1))
         return {
             "coverage": len(answered) / len(sel) if sel else None,
             "accuracy": _rate([s == r["oracle"] for r, s in answered]),
             # mean of the accuracies on good and on bad moves: 50% for a teacher that always says one thing
-            "balanced_accuracy": None if None in per_label else sum(per_label) / 2,  # type: ignore[operator]
+            "balanced_accuracy": None if good is None or bad is None else (good + bad) / 2,
         }
 
     return {**stats(signed), "per_phase": {p: stats([(r, s) for r, s in signed if r["phase"] == p]) for p in phases}}

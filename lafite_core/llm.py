@@ -48,8 +48,10 @@ class LLMOptions:
     """``feedback.options`` of an LLM source (validated; unknown keys are errors)."""
 
     model: str = "judge"
-    base_url: str | None = None
-    """Server URL up to ``/v1``; default from ``OPENAI_BASE_URL``, else the backend's default."""
+    base_url: str | list[str] | None = None
+    """Server URL up to ``/v1``; default from ``OPENAI_BASE_URL``, else the backend's default. A list
+    spreads the queries over several servers (least outstanding requests first; a failing one is
+    left out for ``breaker_cooldown_s``)."""
     api_key_env: str = "OPENAI_API_KEY"
     """Environment variable that holds the API key (keys never go into configs)."""
     key_file: str | None = None
@@ -108,6 +110,13 @@ class LLMOptions:
         defaults = cls()
         kwargs: dict[str, Any] = {}
         for key, value in options.items():
+            if key == "base_url" and isinstance(value, list):
+                if not value or not all(isinstance(u, str) and u for u in value):
+                    raise ValueError(
+                        f"{where}.base_url: expected a URL or a non-empty list of URLs, received {value!r}"
+                    )
+                kwargs[key] = list(value)
+                continue
             if key not in valid:
                 raise ValueError(f"{where}: unknown option {key!r}; valid options are {sorted(valid)}")
             want = type(getattr(defaults, key))
@@ -253,14 +262,17 @@ class LLMTeacher(FeedbackSource):
         self.parse = parse
         self.prompts = dict(prompts or {})
         self.examples = list(examples or [])
-        self.base_url = (options.base_url or os.environ.get("OPENAI_BASE_URL") or default_base_url).rstrip("/")
+        urls = options.base_url if isinstance(options.base_url, list) else [options.base_url or ""]
+        self.base_urls = [(u or os.environ.get("OPENAI_BASE_URL") or default_base_url).rstrip("/") for u in urls]
+        self.base_url = self.base_urls[0]
         key = read_api_key(options)
         self._headers = {"Content-Type": "application/json"}
         if key:
             self._headers["Authorization"] = f"Bearer {key}"
         self.system_prompt = self._system_prompt()
         self._cache: OrderedDict[str, dict] = OrderedDict()
-        self._breaker = _Breaker(options.breaker_failures, options.breaker_cooldown_s)
+        self._breakers = {u: _Breaker(options.breaker_failures, options.breaker_cooldown_s) for u in self.base_urls}
+        self._outstanding = dict.fromkeys(self.base_urls, 0)
         self._loop = asyncio.new_event_loop()
         self._client: Any = None
         self.counters = {"requests": 0, "retries": 0, "cache_hits": 0}
@@ -357,9 +369,7 @@ class LLMTeacher(FeedbackSource):
             limits = self._httpx.Limits(
                 max_connections=self.opts.concurrency, max_keepalive_connections=self.opts.concurrency
             )
-            self._client = self._httpx.AsyncClient(
-                base_url=self.base_url, headers=self._headers, limits=limits, timeout=self.opts.timeout_s
-            )
+            self._client = self._httpx.AsyncClient(headers=self._headers, limits=limits, timeout=self.opts.timeout_s)
 
     def check(self, probe: Query) -> None:
         """Before training: the server answers, serves ``model`` (when it lists models), and its
@@ -368,11 +378,25 @@ class LLMTeacher(FeedbackSource):
 
     async def _check(self, probe: Query) -> None:
         self._ensure_client()
-        httpx = self._httpx
+        for url in self.base_urls:
+            await self._check_server(url)
+        verdict = await self._sample_one(probe)
         where = f"{self.name} at {self.base_url} (model {self.opts.model!r})"
         fix = "or set feedback.check: false to train without this check"
+        if verdict.error:
+            raise TeacherUnavailable(f"{where}: a test query failed: {verdict.error}; {fix}")
+        if verdict.score == 0:
+            raise TeacherUnavailable(
+                f"{where}: the answer to a test query is neither good nor bad move: {verdict.text[:80]!r}; "
+                f"raise feedback.options.max_tokens, set constrain, or check the prompts {fix}"
+            )
+
+    async def _check_server(self, url: str) -> None:
+        httpx = self._httpx
+        where = f"{self.name} at {url} (model {self.opts.model!r})"
+        fix = "or set feedback.check: false to train without this check"
         try:
-            resp = await self._client.get("/models")
+            resp = await self._client.get(f"{url}/models")
         except httpx.TimeoutException:
             raise TeacherUnavailable(
                 f"{where}: no answer within {self.opts.timeout_s} s; start the server, "
@@ -397,14 +421,6 @@ class LLMTeacher(FeedbackSource):
                     f"{where}: the server does not serve this model; it serves {served[:8]}: "
                     f"set feedback.options.model {fix}"
                 )
-        verdict = await self._sample_one(probe)
-        if verdict.error:
-            raise TeacherUnavailable(f"{where}: a test query failed: {verdict.error}; {fix}")
-        if verdict.score == 0:
-            raise TeacherUnavailable(
-                f"{where}: the answer to a test query is neither good nor bad move: {verdict.text[:80]!r}; "
-                f"raise feedback.options.max_tokens, set constrain, or check the prompts {fix}"
-            )
 
     async def _judge_all(self, queries: list[Query]) -> list[Verdict]:
         self._ensure_client()
@@ -609,15 +625,21 @@ class LLMTeacher(FeedbackSource):
                 self.counters["cache_hits"] += 1
                 self._cache.move_to_end(key)
                 return self._cache[key]
-        if not self._breaker.allow():
+        if not any(b.allow() for b in self._breakers.values()):
             raise TeacherError(f"{self.name}: circuit open after repeated failures; retrying later")
         httpx = self._httpx
         last = ""
+        failed: set[str] = set()
         for attempt in range(self.opts.retries + 1):
             wait = min(self.opts.max_backoff_s, self.opts.backoff_s * 2**attempt) * (0.5 + random.random() / 2)
+            url = self._pick(failed)
+            if url is None:
+                break
+            info["server"] = url
+            self._outstanding[url] += 1
             try:
                 self.counters["requests"] += 1
-                resp = await self._client.post("/chat/completions", json=body)
+                resp = await self._client.post(f"{url}/chat/completions", json=body)
             except httpx.TimeoutException:
                 last = f"timed out after {self.opts.timeout_s} s"
             except httpx.TransportError as exc:
@@ -627,18 +649,19 @@ class LLMTeacher(FeedbackSource):
                     try:
                         data = resp.json()
                     except ValueError:
-                        self._breaker.record(False)
+                        self._breakers[url].record(False)
                         raise TeacherError(f"{self.name}: malformed JSON from server: {resp.text[:120]!r}") from None
                     usage = data.get("usage") or {} if isinstance(data, dict) else {}
                     info["prompt_tokens"] += int(usage.get("prompt_tokens") or 0)
                     info["completion_tokens"] += int(usage.get("completion_tokens") or 0)
-                    self._breaker.record(True)
+                    self._breakers[url].record(True)
                     if key is not None:
                         self._cache[key] = data
                         self._trim_cache()
                     return data
                 last = f"HTTP {resp.status_code}: {resp.text[:120]!r}"
                 if resp.status_code != 429 and resp.status_code < 500:
+                    failed.add(url)
                     break
                 retry_after = resp.headers.get("retry-after")
                 if retry_after:
@@ -646,11 +669,24 @@ class LLMTeacher(FeedbackSource):
                         wait = min(self.opts.max_backoff_s, float(retry_after))
                     except ValueError:
                         pass
+            finally:
+                self._outstanding[url] -= 1
+            failed.add(url)
             if attempt < self.opts.retries:
                 self.counters["retries"] += 1
-                await asyncio.sleep(wait)
-        self._breaker.record(False)
+                if self._pick(failed, fresh_only=True) is None:  # no other server to try at once: back off
+                    await asyncio.sleep(wait)
+        for url in failed:  # one failed query per server it failed on (single server: as before)
+            self._breakers[url].record(False)
         raise TeacherError(f"{self.name}: {last}")
+
+    def _pick(self, failed: set[str], fresh_only: bool = False) -> str | None:
+        """The server for the next attempt: one whose breaker is closed and that has not failed this
+        query (else, unless ``fresh_only``, one that has), with the fewest requests outstanding."""
+        open_ = [u for u in self.base_urls if self._breakers[u].allow()]
+        fresh = [u for u in open_ if u not in failed]
+        pool = fresh or ([] if fresh_only else open_)
+        return min(pool, key=lambda u: self._outstanding[u]) if pool else None
 
 
 def make_llm_teacher(

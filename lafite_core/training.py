@@ -81,6 +81,7 @@ METRICS_FIELDS = [
     "surrogate_loss",
     "collect_s",
     "learn_s",
+    "server_counts",
 ]
 
 
@@ -538,6 +539,7 @@ def _metrics_row(it: int, steps_per_iter: int, env: Any, loop: FeedbackLoop, alg
         "tool_calls": int(fb.extra.get("tool_calls", 0)),
         "cost_usd": round(fb.extra.get("cost_usd", 0.0), 6),
         "mean_latency_s": fb.latency_sum / fb.queries if fb.queries else "",
+        "server_counts": " ".join(f"{url}={ok}/{bad}" for url, (ok, bad) in sorted(fb.servers.items())),
         "steps_per_s": steps_per_iter / secs,
         "learning_rate": alg.learning_rate,
         "action_std": float(alg.get_policy().output_std.detach().mean()),

@@ -128,3 +128,52 @@ def test_logprob_verdicts_with_a_real_llm(llama_server, tmp_path):
         assert 0 < info["answer_mass"] <= 1 and info["logprob_position"] == 0
         expected = 1 if info["margin"] > 0.3 else -1 if info["margin"] < -0.3 else 0
         assert r["score"] == expected, r
+
+
+def test_queries_spread_over_two_servers_and_one_dies(tmp_path):
+    """base_url as a list: both servers share the queries; after one dies the other answers them all."""
+    good, bad = FakeOpenAI(default=("reply", "good move")), FakeOpenAI(default=("reply", "bad move"))
+    urls = {good.base_url: 1, bad.base_url: -1}
+
+    def kill_good():
+        while len(good.requests) < 12:
+            time.sleep(0.02)
+        good.close()
+
+    killer = threading.Thread(target=kill_good, daemon=True)
+    killer.start()
+    options = {
+        "base_url": list(urls),
+        "tools": "none",
+        "timeout_s": 2.0,
+        "retries": 1,
+        "backoff_s": 0.05,
+        "breaker_failures": 2,
+        "breaker_cooldown_s": 60.0,
+        "cache": False,
+        "concurrency": 4,
+    }
+    out = tmp_path / "run"
+    train(tiny("llm_openai", options, steps=256), out, progress=False)
+    killer.join(timeout=10)
+    bad.close()
+    log = read_jsonl(out / "feedback.jsonl")
+    assert len(log) == 64
+    served = [r["info"]["server"] for r in log if not r["error"]]
+    # every answer came from the server it names (one says good, the other bad)
+    assert all(r["score"] == urls[r["info"]["server"]] for r in log if not r["error"])
+    assert served.count(good.base_url) >= 6 and served.count(bad.base_url) >= 6  # both took a share
+    assert all(s == bad.base_url for s in served[-16:])  # the survivor took over
+    assert sum(1 for r in log if r["error"]) <= 4  # a failed attempt is retried on the other server
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    counts: dict[str, list[int]] = {}
+    for row in rows:
+        for part in row["server_counts"].split():
+            url, _, okbad = part.rpartition("=")
+            ok, failed = (int(x) for x in okbad.split("/"))
+            counts.setdefault(url, [0, 0])
+            counts[url][0] += ok
+            counts[url][1] += failed
+    assert sum(ok + failed for ok, failed in counts.values()) == 64 == sum(int(r["queries"]) for r in rows)
+    assert counts[good.base_url][0] == served.count(good.base_url)
+    assert counts[bad.base_url][0] == served.count(bad.base_url)
