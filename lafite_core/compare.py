@@ -132,13 +132,18 @@ def restore_archived(results: Path, arm: str, seed: int, expected_config: str, r
 
 def _same_config(archived: str, expected: str) -> bool:
     """Whether two config.yaml texts are the same run: compared after parsing, so that a key added
-    later with its default (which changes nothing) does not make a finished run look different."""
+    later with its default (which changes nothing) does not make a finished run look different;
+    without a teacher (``feedback.source: none``) the teacher's options do not count either."""
     from lafite_core.config import config_from_dict, dump_config
 
+    def norm(text: str) -> Any:
+        cfg = config_from_dict(yaml.safe_load(text))
+        if cfg.feedback.source == "none":  # no teacher: its options are never read
+            cfg.feedback.options, cfg.feedback.prompts = {}, {}
+        return dump_config(cfg)
+
     try:
-        return dump_config(config_from_dict(yaml.safe_load(archived))) == dump_config(
-            config_from_dict(yaml.safe_load(expected))
-        )
+        return bool(norm(archived) == norm(expected))
     except (ConfigError, TypeError, AttributeError):
         return False
 

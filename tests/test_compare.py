@@ -130,3 +130,9 @@ def test_an_archived_config_without_a_later_default_key_is_the_same_run():
     assert not _same_config(yaml.safe_dump(older), current)
     older["feedback"]["retired_key"] = 1  # a key this version does not know: never passed off as the same
     assert not _same_config(yaml.safe_dump(older), current)
+    # a baseline never reads the teacher's options
+    base = yaml.safe_load(dump_config(config_from_dict({"feedback": {"source": "none", "options": {"move": 0.005}}})))
+    now = dump_config(config_from_dict({"feedback": {"source": "none", "options": {"move": 0.02}}}))
+    assert _same_config(yaml.safe_dump(base), now)
+    oracle = dump_config(config_from_dict({"feedback": {"options": {"move": 0.02}}}))
+    assert not _same_config(dump_config(config_from_dict({"feedback": {"options": {"move": 0.005}}})), oracle)
