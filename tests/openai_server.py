@@ -11,6 +11,7 @@ requests (the ``default`` applies when it is empty):
 - ``("tool", name, arguments_json)``: a native tool call
 - ``("logprobs", text, [(token, logprob, {alternative: logprob, ...}), ...])``: a completion whose
   ``choices[0].logprobs`` is in the Chat Completions format
+- ``("raw_logprobs", text, obj)``: a completion whose ``choices[0].logprobs`` is ``obj`` as given
 """
 
 from __future__ import annotations
@@ -97,6 +98,8 @@ class FakeOpenAI:
                 else:
                     message = {"role": "assistant", "content": b[1]}
                 choice: dict[str, Any] = {"index": 0, "message": message, "finish_reason": "stop"}
+                if kind == "raw_logprobs":  # whatever object the test gives, as a server might send it
+                    choice["logprobs"] = b[2]
                 if kind == "logprobs":
                     choice["logprobs"] = {
                         "content": [

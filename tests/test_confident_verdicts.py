@@ -183,3 +183,19 @@ def test_your_own_examples_file(server, tmp_path):
         load_examples(path)
     with pytest.raises(ValueError, match=r"examples_file: file '.*nope.yaml' not found"):
         load_examples(tmp_path / "nope.yaml")
+
+
+@pytest.mark.parametrize(
+    "logprobs",
+    [
+        {"content": [{"token": "maybe", "logprob": -0.1, "top_logprobs": [{"token": "perhaps", "logprob": -1}]}]},
+        {"content": "garbage"},
+        {"tokens": None},
+    ],
+)
+def test_malformed_logprobs_are_a_counted_error_not_a_guess(server, logprobs):
+    server.behaviours.append(("raw_logprobs", "good move", logprobs))
+    t = teacher(server)
+    (v,) = t.judge([query()])
+    t.close()
+    assert v.score == 0 and v.error.startswith("no token of the answer starts 'good' or 'bad'")
