@@ -16,10 +16,12 @@ feedback:
     name: every_k
     k: 4
   options:
-    move: 0.005
+    move: 0.02
   prompts: {}
   weight_schedule: {}
   credit: queried_step
+  check: true
+  max_error_rate: 1.0
 train:
   total_steps: 200000
   seed: 2
