@@ -136,3 +136,23 @@ def test_an_archived_config_without_a_later_default_key_is_the_same_run():
     assert _same_config(yaml.safe_dump(base), now)
     oracle = dump_config(config_from_dict({"feedback": {"options": {"move": 0.02}}}))
     assert not _same_config(dump_config(config_from_dict({"feedback": {"options": {"move": 0.005}}})), oracle)
+
+
+def test_set_and_seeds_apply_to_every_arm(tmp_path):
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml"))
+    out = tmp_path / "sweep"
+    compare(cfg, out, "--seeds", "3", "--set", "eval.episodes=1", "--set", "feedback.weight=0.5")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seeds"] == [3]
+    for arm in ("none", "rule_oracle"):
+        run = yaml.safe_load((out / arm / "seed3" / "config.yaml").read_text())
+        assert run["train"]["seed"] == 3 and run["eval"]["episodes"] == 1 and run["feedback"]["weight"] == 0.5
+        assert json.loads((out / arm / "seed3" / "eval.json").read_text())["episodes"] == 1
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", "compare", str(cfg), "--set", "eval.episodes=lots"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2 and "eval.episodes: expected an integer, received 'lots'" in proc.stderr
