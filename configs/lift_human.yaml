@@ -11,7 +11,8 @@ feedback:
   weight: 1.0
   reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (README, "How it works")
   schedule: {name: every_k, k: 4}
-  options: {timeout_s: 30.0, envs: [0], max_per_step: 1, keys: {good: g, bad: b, skip: " "}}
+  sources:
+    keyboard_human: {timeout_s: 30.0, envs: [0], max_per_step: 1, keys: {good: g, bad: b, skip: " "}}
 train:
   total_steps: 20000
   seed: 0

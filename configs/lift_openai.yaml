@@ -9,15 +9,16 @@ feedback:
   weight: 1.0
   reference: since_last_verdict
   schedule: {name: every_k, k: 4}
-  options:
-    model: gpt-4o-mini            # or the alias your server gives its model
-    tools: native                 # native tool calls; use "text" for servers without them
-    max_tool_rounds: 2
-    concurrency: 16
-    timeout_s: 30.0
-    retries: 3
-    price_prompt_per_1k: 0.00015
-    price_completion_per_1k: 0.0006
+  sources:
+    llm_openai:
+      model: gpt-4o-mini            # or the alias your server gives its model
+      tools: native                 # native tool calls; use "text" for servers without them
+      max_tool_rounds: 2
+      concurrency: 16
+      timeout_s: 30.0
+      retries: 3
+      price_prompt_per_1k: 0.00015
+      price_completion_per_1k: 0.0006
   # prompts: {observer: my_observer.txt, evaluator: my_evaluator.txt}
 train: {total_steps: 200000, seed: 0}
 eval: {episodes: 100}

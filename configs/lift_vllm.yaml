@@ -8,12 +8,13 @@ feedback:
   weight: 1.0
   reference: since_last_verdict
   schedule: {name: every_k, k: 4}
-  options:
-    base_url: http://127.0.0.1:8000/v1
-    model: lmsys/vicuna-13b-v1.5   # the paper's model; any chat model vLLM serves
-    tools: text                    # "native" needs --enable-auto-tool-choice --tool-call-parser hermes
-    max_tool_rounds: 1
-    concurrency: 16
-    # serve: {model: lmsys/vicuna-13b-v1.5, args: [--max-model-len, "4096"], startup_timeout_s: 600}
+  sources:
+    llm_vllm:
+      base_url: http://127.0.0.1:8000/v1
+      model: lmsys/vicuna-13b-v1.5   # the paper's model; any chat model vLLM serves
+      tools: text                    # "native" needs --enable-auto-tool-choice --tool-call-parser hermes
+      max_tool_rounds: 1
+      concurrency: 16
+      # serve: {model: lmsys/vicuna-13b-v1.5, args: [--max-model-len, "4096"], startup_timeout_s: 600}
 train: {total_steps: 200000, seed: 0}
 eval: {episodes: 100}

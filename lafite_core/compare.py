@@ -138,7 +138,9 @@ def _same_config(archived: str, expected: str) -> bool:
 
     def norm(text: str) -> Any:
         cfg = config_from_dict(yaml.safe_load(text))
-        if cfg.feedback.source == "none":  # no teacher: its options are never read
+        # only the options the named source gets count (and, without a teacher, none)
+        cfg.feedback.options, cfg.feedback.sources = cfg.feedback.source_options(), {}
+        if cfg.feedback.source == "none":
             cfg.feedback.options, cfg.feedback.prompts = {}, {}
         return dump_config(cfg)
 

@@ -96,7 +96,15 @@ class FeedbackConfig:
     schedule: dict[str, Any] = field(default_factory=lambda: {"name": "every_k", "k": 4})
     """A registered scheduler (``name``) and its options."""
     options: dict[str, Any] = field(default_factory=dict)
-    """Options of the feedback source (see its docs)."""
+    """Options of the feedback source (see its docs); they override its entry in ``sources``."""
+    sources: dict[str, Any] = field(default_factory=dict)
+    """Options per source, by name (``{rule_oracle: {move: 0.02}, llm_openai: {base_url: ...}}``):
+    the named ``source`` gets its entry, so ``--set feedback.source=X`` switches teachers cleanly."""
+
+    def source_options(self) -> dict[str, Any]:
+        """The options the named source gets: its ``sources`` entry, then ``options`` over it."""
+        return {**(self.sources.get(self.source) or {}), **self.options}
+
     prompts: dict[str, str] = field(default_factory=dict)
     """LLM prompt files overriding the task's own: ``{observer: path, evaluator: path}``."""
     weight_schedule: dict[str, Any] = field(default_factory=dict)
@@ -238,6 +246,12 @@ def config_from_dict(data: dict[str, Any]) -> Config:
         if key not in ("observer", "evaluator") or not isinstance(value, str):
             raise ConfigError(
                 f"feedback.prompts.{key}: expected observer/evaluator: <path to a text file>, received {value!r}"
+            )
+
+    for name, opts in cfg.feedback.sources.items():
+        if not isinstance(opts, dict):
+            raise ConfigError(
+                f"feedback.sources.{name}: expected a mapping of that source's options, received {opts!r}"
             )
 
     from lafite_core.vector_env import resolve_workers

@@ -130,7 +130,7 @@ def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | No
         seed=setup.cfg.train.seed,
     )
     try:
-        return setup.registry.sources[fb.source](setup.task, dict(fb.options), ctx)
+        return setup.registry.sources[fb.source](setup.task, fb.source_options(), ctx)
     except (TypeError, ValueError) as exc:
         raise ConfigError(str(exc).splitlines()[0]) from None
 
@@ -150,6 +150,11 @@ def check_run_config(cfg: Config, pm: Any = None) -> None:
     teacher that starts a server (``llm_vllm`` with ``serve``) starts it here.
     """
     setup = resolve(cfg, pm)
+    unknown = sorted(set(cfg.feedback.sources) - set(setup.registry.sources))
+    if unknown:
+        raise ConfigError(
+            f"feedback.sources.{unknown[0]}: unknown source; valid sources are {sorted(setup.registry.sources)}"
+        )
     source = make_source(setup)
     try:
         if source is not None:

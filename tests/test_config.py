@@ -2,6 +2,7 @@ import subprocess
 import sys
 
 import pytest
+from conftest import REPO
 
 from lafite_core.config import ConfigError, config_from_dict, load_config
 
@@ -105,3 +106,43 @@ def test_shipped_configs_validate(name):
     setup = resolve(cfg)
     assert setup.task.name == "lift" and cfg.feedback.schedule == {"name": "every_k", "k": 4}
     assert cfg.env.horizon == 100 and cfg.env.success_reward == 100.0 and cfg.train.total_steps == 200_000
+
+
+def test_every_shipped_config_switches_to_every_source(tmp_path, monkeypatch):
+    """``--set feedback.source=X`` on any shipped config works for every registered source, given only
+    what that source requires (each source's options live under ``feedback.sources.<name>``)."""
+    import os
+    import pty
+
+    from lafite_core.plugins import collect_registry, make_plugin_manager
+
+    _, terminal = pty.openpty()  # the keyboard teacher needs a terminal on stdin
+    monkeypatch.setattr(sys, "stdin", os.fdopen(terminal, "r"))
+    from lafite_core.training import check_run_config
+
+    log = tmp_path / "feedback.jsonl"
+    log.write_text("")
+    required = {"replay": {"path": str(log)}}
+    pm = make_plugin_manager()
+    sources = sorted(collect_registry(pm).sources)
+    assert {"rule_oracle", "llm_openai", "llm_vllm", "keyboard_human"} <= set(sources)
+    configs = sorted((REPO / "configs").glob("lift_*.yaml"))
+    assert len(configs) >= 5
+    for path in configs:
+        for src in sources:
+            sets = [f"feedback.source={src}"]
+            sets += [f"feedback.sources.{src}.{k}={v}" for k, v in required.get(src, {}).items()]
+            check_run_config(load_config(path, sets), pm)  # raises ConfigError on any leftover option
+
+
+def test_options_override_the_sources_entry_and_unknown_sources_are_named():
+    cfg = config_from_dict(
+        {"feedback": {"sources": {"rule_oracle": {"move": 0.02, "near": 0.04}}, "options": {"move": 0.01}}}
+    )
+    assert cfg.feedback.source_options() == {"move": 0.01, "near": 0.04}
+    from lafite_core.training import check_run_config
+
+    with pytest.raises(ConfigError, match=r"feedback.sources.rule_orcale: unknown source; valid sources are \["):
+        check_run_config(config_from_dict({"feedback": {"sources": {"rule_orcale": {}}}}))
+    with pytest.raises(ConfigError, match=r"feedback.sources.rule_oracle: expected a mapping of that source's options"):
+        config_from_dict({"feedback": {"sources": {"rule_oracle": 3}}})
