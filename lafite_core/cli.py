@@ -10,6 +10,7 @@ from pathlib import Path
 
 from lafite_core.config import ConfigError, load_config
 from lafite_core.plugins import PluginError, collect_registry, make_plugin_manager
+from lafite_core.render import RenderError
 from lafite_core.sources import TeacherUnavailable
 
 
@@ -61,10 +62,18 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from lafite_core.training import evaluate_run
+    from lafite_core.training import evaluate_run, video_run
 
     if args.episodes is not None and args.episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, received {args.episodes}")
+    if args.video is not None:
+        res = video_run(args.run_dir, args.video or None, args.episodes or 3)
+        wins = sum(r["success"] for r in res["episodes"])
+        print(
+            f"lafite: {res['path']}: {len(res['episodes'])} episodes ({wins} successful), {res['frames']} frames",
+            file=sys.stderr,
+        )
+        return 0
     result = evaluate_run(args.run_dir, args.episodes)
     summary = {k: v for k, v in result.items() if k != "per_episode"}
     print(json.dumps(summary, indent=2))
@@ -183,7 +192,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
     p = sub.add_parser("eval", help="re-evaluate a saved run")
     p.add_argument("run_dir")
-    p.add_argument("--episodes", type=int, help="episodes (default: the run's eval.episodes)")
+    p.add_argument("--episodes", type=int, help="episodes (default: the run's eval.episodes; 3 with --video)")
+    p.add_argument(
+        "--video",
+        nargs="?",
+        const="",
+        metavar="PATH",
+        help="write the evaluation episodes as a video instead (.mp4 or .gif; default RUN_DIR/eval.mp4)",
+    )
     p.set_defaults(func=cmd_eval)
     p = sub.add_parser("compare", help="run several teachers (arms) on identical setups and seeds")
     p.add_argument("config", help="compare config (e.g. configs/compare_lift.yaml)")
@@ -243,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ConfigError, PluginError, TeacherUnavailable) as exc:
+    except (ConfigError, PluginError, TeacherUnavailable, RenderError) as exc:
         print(f"lafite: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -137,6 +137,16 @@ class EvalConfig:
     """Deterministic evaluation episodes after training (teacher off)."""
     seed: int = 1_000_000
     """Seed of the first evaluation episode (fresh: far from training seeds)."""
+    video: bool = False
+    """Also write ``eval.mp4`` after training: the first ``video_episodes`` evaluation episodes."""
+    video_episodes: int = 3
+    camera: str = "frontview"
+    """robosuite camera of the video (frontview, agentview, sideview, birdview, ...)."""
+    video_size: int = 256
+    """Frame width and height in pixels."""
+
+    def video_options(self) -> dict[str, Any]:
+        return {"camera": self.camera, "size": self.video_size}
 
 
 @dataclass
@@ -162,6 +172,8 @@ _RANGES: dict[str, tuple[float | None, float | None]] = {
     "feedback.max_error_rate": (0, 1),
     "train.total_steps": (1, None),
     "eval.episodes": (0, None),
+    "eval.video_episodes": (1, None),
+    "eval.video_size": (16, 2048),
 }
 
 

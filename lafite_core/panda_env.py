@@ -82,7 +82,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
     seeds give equal worlds in any process. Unseeded resets continue the seeded stream.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(
         self,
@@ -92,6 +92,9 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         control_freq: int = 20,
         render_mode: str | None = None,
         physics: str = "fast",
+        camera: str = "frontview",
+        width: int = 256,
+        height: int = 256,
     ) -> None:
         if isinstance(task, str):
             if task not in BUILTIN_TASKS:
@@ -113,7 +116,15 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         self.task = task
         self.success_reward = float(success_reward)
         self.horizon = int(horizon)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array'; received {render_mode!r}")
         self.render_mode = render_mode
+        self._frames: Any = None
+        if render_mode == "rgb_array":
+            from lafite_core.render import FrameRenderer, choose_gl
+
+            choose_gl()  # before robosuite imports mujoco in this process
+            self._frames = FrameRenderer(camera, width, height)
         robosuite = import_robosuite()
         self._env = robosuite.make(
             task.robosuite_env,
@@ -221,7 +232,15 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
             step=self._steps,
         )
 
+    def render(self) -> np.ndarray | None:
+        """The current frame (``height x width x 3`` uint8) from ``camera``, with ``render_mode="rgb_array"``."""
+        if self._frames is None:
+            return None
+        return self._frames(self._env.sim)
+
     def close(self) -> None:
+        if self._frames is not None:
+            self._frames.close()
         self._env.close()
 
 

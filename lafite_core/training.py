@@ -505,6 +505,11 @@ def train(
         result["train_env_steps"] = last_row.get("env_steps")
         result.update(teacher)
         write_atomic(out / "eval.json", json.dumps(result, indent=2))
+        if cfg.eval.video:
+            from lafite_core.render import record_video
+
+            kw = cfg.eval.video_options()
+            record_video(policy, kwargs, cfg.eval.video_episodes, cfg.eval.seed, out / "eval.mp4", **kw)
     from lafite_core.plots import plot_run
 
     plot_run(out / "metrics.csv", out / "curves.png", title=f"{cfg.task} / {cfg.feedback.source}")
@@ -553,12 +558,11 @@ def _metrics_row(it: int, steps_per_iter: int, env: Any, loop: FeedbackLoop, alg
     }
 
 
-def evaluate_run(run_dir: str | os.PathLike[str], episodes: int | None = None, pm: Any = None) -> dict[str, Any]:
-    """Load a run's config and latest checkpoint; evaluate; write ``eval.json``."""
+def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config, Setup, Any, Path]:
+    """A run's config, its setup and the inference policy of its latest checkpoint."""
     _quiet_imports()
     import torch
 
-    from lafite_core.evaluation import evaluate
     from lafite_core.vector_env import PandaVectorEnv
 
     torch.set_num_threads(1)
@@ -586,9 +590,35 @@ def evaluate_run(run_dir: str | os.PathLike[str], episodes: int | None = None, p
         policy = runner.get_inference_policy(device=cfg.train.device)
     finally:
         venv.close()
+    return cfg, setup, policy, ckpt
+
+
+def evaluate_run(run_dir: str | os.PathLike[str], episodes: int | None = None, pm: Any = None) -> dict[str, Any]:
+    """Load a run's config and latest checkpoint; evaluate; write ``eval.json``."""
+    from lafite_core.evaluation import evaluate
+
+    cfg, setup, policy, ckpt = load_policy(run_dir, pm)
+    kwargs = env_kwargs(cfg, setup.task)
     n_eps = cfg.eval.episodes if episodes is None else episodes
-    ev = evaluate(policy, kwargs, n_eps, cfg.eval.seed, n, cfg.env.workers)
+    ev = evaluate(policy, kwargs, n_eps, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
     result = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
     result["checkpoint"] = ckpt.name
-    write_atomic(run / "eval.json", json.dumps(result, indent=2))
+    write_atomic(Path(run_dir) / "eval.json", json.dumps(result, indent=2))
     return result
+
+
+def video_run(
+    run_dir: str | os.PathLike[str], path: str | os.PathLike[str] | None = None, episodes: int = 3, pm: Any = None
+) -> dict[str, Any]:
+    """Record ``episodes`` evaluation episodes of a run's latest checkpoint (the first ones
+    ``evaluate`` runs, same seeds) to ``path`` (default ``RUN/eval.mp4``)."""
+    from lafite_core.render import record_video
+
+    if episodes < 1:
+        raise ConfigError(f"--episodes: must be >= 1, received {episodes}")
+    out = Path(path) if path else Path(run_dir) / "eval.mp4"
+    if out.suffix.lower() not in (".mp4", ".gif"):
+        raise ConfigError(f"--video {out}: expected a .mp4 or .gif file name")
+    cfg, setup, policy, ckpt = load_policy(run_dir, pm)
+    result = record_video(policy, env_kwargs(cfg, setup.task), episodes, cfg.eval.seed, out, **cfg.eval.video_options())
+    return {**result, "checkpoint": ckpt.name}
