@@ -363,7 +363,8 @@ def report(results: dict[str, Any]) -> str:
 
 def _plot(results: dict[str, Any], png: Path) -> None:
     """Coverage-accuracy: one panel overall and one per phase; a line per confidence-scored source
-    (its ``min_margin`` sweep), a point per other source."""
+    (its ``min_margin`` sweep), a point per other source. Dashed: the accuracy of always giving the
+    commoner answer (overall labels); dotted: 50%."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -379,6 +380,10 @@ def _plot(results: dict[str, Any], png: Path) -> None:
                 continue
             xs, ys = zip(*xy)
             ax.plot(xs, ys, "-o" if len(xy) == 1 else "-", ms=5, color=f"C{i}", label=label)
+        labels = results["oracle_labels"]
+        decisive = labels["good"] + labels["bad"]
+        if decisive:  # what answering one word to everything scores on these labels
+            ax.axhline(max(labels["good"], labels["bad"]) / decisive, color="grey", lw=0.8, ls="--")
         ax.axhline(0.5, color="grey", lw=0.8, ls=":")
         ax.set_xlim(0, 1.02)
         ax.set_ylim(0, 1.02)
