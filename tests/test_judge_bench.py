@@ -41,7 +41,7 @@ def test_oracle_agrees_with_itself_noisy_oracle_by_its_error_rate(tmp_path):
     oracle, noisy, dead = res["sources"]["rule_oracle"], res["sources"]["noisy"], res["sources"]["dead"]
     assert oracle["accuracy"] == oracle["coverage"] == oracle["balanced_accuracy"] == 1.0
     assert oracle["signed_on_neutral"] == 0.0
-    assert all(p == {"accuracy": 1.0, "coverage": 1.0} for p in oracle["per_phase"].values())
+    assert all((p["accuracy"], p["coverage"]) == (1.0, 1.0) for p in oracle["per_phase"].values())
     assert abs(noisy["accuracy"] - 0.7) < 0.12 and noisy["coverage"] == 1.0, noisy["accuracy"]
     # a teacher whose every query failed agrees with nothing (its neutrals are not agreement)
     assert dead["errors"] == len(rows) and dead["coverage"] == 0.0 and dead["accuracy"] is None
