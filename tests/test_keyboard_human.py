@@ -77,6 +77,10 @@ def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_pat
     assert all(r["source"] == "keyboard_human" and r["env"] == 0 for r in rows)
     assert rows[0]["info"]["reaction_s"] > 0
     assert rows[0]["scene_text"] in text.replace("\r", "")  # the person saw exactly the logged scene text
+    # the header counts steps as the scene text does ("Step 4 of the episode" is episode step 4)
+    first = rows[0]["episode_step"]
+    assert f"episode step {first} (run step {rows[0]['step'] + 1})" in text
+    assert f"Step {first} of the episode" in rows[0]["scene_text"]
     metrics = list(csv.DictReader(open(out / "metrics.csv")))
     assert [int(m["iteration"]) for m in metrics] == [0, 1]
     assert sum(int(m["queries"]) for m in metrics) == 4

@@ -103,7 +103,8 @@ class KeyboardTeacher(FeedbackSource):
         label = {k["good"]: "good", k["bad"]: "bad", k["skip"]: "skip"}
         t = self.tally
         self._say(
-            f"\n--- {self.task.name} | step {q.step} | env {q.env_index} | "
+            f"\n--- {self.task.name} | env {q.env_index} | episode step {q.transition.after.step} "
+            f"(run step {q.step + 1}) | "
             f"so far: {t['good']} good, {t['bad']} bad, {t['skip']} skipped, {t['timeout']} timed out ---\n"
             f"{q.scene_text}\n"
             f"[{k['good']}] good move  [{k['bad']}] bad move  [{_show(k['skip'])}] skip  "
