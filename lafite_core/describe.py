@@ -53,10 +53,13 @@ def describe_transition(task: TaskSpec, transition: Transition) -> str:
     for key in sorted(b.measures):
         before = a.measures.get(key, b.measures[key])
         lines.append(f"{key}: {before:.3f} -> {b.measures[key]:.3f} ({_trend(before, b.measures[key], False, 0.005)}).")
-    state = "closed" if b.gripper_closed else "open"
-    was = "closed" if a.gripper_closed else "open"
+    # the command and the fingers differ while the fingers move (a full close takes ~5 steps)
+    state = "close" if b.gripper_closed else "open"
+    was = "close" if a.gripper_closed else "open"
     change = f"was {was}" if state != was else "unchanged"
-    lines.append(f"Gripper: {state} ({change}); finger opening {b.gripper_opening * 100:.1f} cm.")
+    wa, wb = a.gripper_opening * 100, b.gripper_opening * 100
+    fingers = "closing" if wb < wa - 0.2 else ("opening" if wb > wa + 0.2 else "still")
+    lines.append(f"Gripper command: {state} ({change}); fingers {wb:.1f} cm apart ({fingers}, were {wa:.1f} cm).")
     if task.grasp:
         now = "grasped" if b.grasped else "not grasped"
         if a.grasped and not b.grasped:

@@ -113,3 +113,19 @@ def test_episode_end_resets_anchor_to_next_episode():
     loop.process(0, np.zeros((1, 4)), np.zeros(1), [scene(0.9, 1)], np.array([True]), [scene(0.5)])
     loop.process(1, np.zeros((1, 4)), np.zeros(1), [scene(0.4, 1)], np.array([False]), [None])
     assert src.seen[1].transition.before.position("gripper")[2] == 0.5
+
+
+def test_scene_text_tells_the_gripper_command_from_the_fingers():
+    """A person reading "closed" with the fingers 4.6 cm apart and "open" at 3.7 cm was confused: the
+    command flips at once, the fingers take ~5 steps; the text says both."""
+    from lafite_core.describe import describe_transition
+    from lafite_core.tasks import BUILTIN_TASKS
+    from lafite_core.values import SceneState, Transition
+
+    objects = {"gripper": (0, 0, 0.85), "cube": (0, 0, 0.83), "goal": (0, 0, 0.93)}
+    a = SceneState(objects=objects, gripper_opening=0.078)
+    b = SceneState(objects=objects, gripper_opening=0.058, gripper_closed=True, step=4)
+    text = describe_transition(BUILTIN_TASKS["lift"], Transition(a, b))
+    assert "Gripper command: close (was open); fingers 5.8 cm apart (closing, were 7.8 cm)." in text
+    text = describe_transition(BUILTIN_TASKS["lift"], Transition(b, b))
+    assert "Gripper command: close (unchanged); fingers 5.8 cm apart (still, were 5.8 cm)." in text
