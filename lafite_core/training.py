@@ -358,6 +358,14 @@ def train(
             last_row = dict(lafite_state.get("last_row", {}))
             loop.errors_total = int(lafite_state.get("teacher_errors", 0))
             loop.first_error = lafite_state.get("first_teacher_error")
+        else:
+            # a checkpoint "after iteration -1": a run stopped (quit, Ctrl-C, kill) during its first
+            # iteration can be resumed too, and the resumed run replays the fresh one
+            runner.current_learning_iteration = -1
+            start = {"vector_steps": 0, "wall_s": 0.0, "worker_restarts": 0, "rng": rng_state(), "last_row": {}}
+            start.update(scheduler=state_of(scheduler), source=state_of(source), teacher_errors=0)
+            save_checkpoint(runner, out / RESUME_FILE, {"lafite": start})
+            runner.current_learning_iteration = 0
         with contextlib.redirect_stdout(rsl_log):
             runner.logger.init_logging_writer()
         if progress:

@@ -79,6 +79,27 @@ def test_kill9_mid_run_then_resume_gives_every_iteration_once(tmp_path):
     assert state["iter"] == 11 and state["infos"]["lafite"]["vector_steps"] == 12 * 8
 
 
+def test_a_run_killed_in_its_first_iteration_resumes_too(tmp_path):
+    import torch
+
+    out = tmp_path / "run"
+    proc = start_train(out, 16 * 6)
+    deadline = time.monotonic() + 300
+    while not (out / RESUME_FILE).is_file():  # written before the first rollout
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-2000:]
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    state = torch.load(out / RESUME_FILE, weights_only=False)
+    finished = len(metrics(out)) if (out / "metrics.csv").is_file() else 0
+    # -1: the checkpoint of the untrained policy (a kill between a metrics row and its checkpoint
+    # leaves the row ahead of resume.pt, which --resume moves aside)
+    assert state["iter"] in (finished - 1, finished - 2) and (finished > 0 or state["iter"] == -1)
+    proc = lafite("train", "--out", str(out), "--resume", "--no-progress")
+    assert "eval success" in proc.stderr
+    assert_complete(out, 6)
+
+
 def interrupt(out: Path, sig: int, iterations: int, after_rows: int) -> tuple[int, str]:
     """Start a run of ``iterations``, send ``sig`` once it has ``after_rows`` rows; (exit code, stderr)."""
     proc = start_train(out, 16 * iterations)
