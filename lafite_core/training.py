@@ -350,6 +350,13 @@ def train(
         steps_per_iter = cfg.env.num_envs * rcfg["num_steps_per_env"]
         iterations = max(1, math.ceil(cfg.train.total_steps / steps_per_iter))
         loop.total_steps = iterations * rcfg["num_steps_per_env"]
+        if progress and not state and iterations * steps_per_iter != cfg.train.total_steps:
+            print(
+                f"lafite: train.total_steps {cfg.train.total_steps} rounds up to {iterations} PPO iterations of "
+                f"{steps_per_iter} env steps ({cfg.env.num_envs} envs x {rcfg['num_steps_per_env']}) = "
+                f"{iterations * steps_per_iter} env steps",
+                file=sys.stderr,
+            )
         if state:
             runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
             set_rng_state(lafite_state["rng"])
