@@ -11,7 +11,7 @@ from lafite_core.schedulers import BUILTIN, ScheduleContext
 from lafite_core.tasks import BUILTIN_TASKS
 from lafite_core.values import Query, SceneState, Transition, Verdict
 from lafite_rule_oracle.noise import Noise
-from lafite_rule_oracle.oracle import RuleOracle, assess
+from lafite_rule_oracle.oracle import RuleOracle, Thresholds, assess
 
 LIFT = BUILTIN_TASKS["lift"]
 
@@ -250,10 +250,11 @@ def test_noise_is_seeded_and_resumable():
 
 
 def test_myopic_judges_only_the_latest_step():
-    # since the reference the gripper came 5 cm closer, but its latest step went 1 cm back
+    # since the reference the gripper came 4 cm closer, but its latest step went 1 cm back (5 mm counts)
     q = query(scene(1.0), scene(0.96, 8), previous=scene(0.95, 7))
-    full = RuleOracle(LIFT).judge([q])[0]
-    myopic = RuleOracle(LIFT, noise=Noise(myopic=True)).judge([q])[0]
+    fine = Thresholds(move=0.005)
+    full = RuleOracle(LIFT, fine).judge([q])[0]
+    myopic = RuleOracle(LIFT, fine, noise=Noise(myopic=True)).judge([q])[0]
     assert full.score == 1 and myopic.score == -1
 
 
