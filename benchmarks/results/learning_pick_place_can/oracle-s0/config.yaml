@@ -15,11 +15,15 @@ feedback:
   schedule:
     name: every_k
     k: 4
-  options:
-    move: 0.005
+  options: {}
+  sources:
+    rule_oracle:
+      move: 0.02
   prompts: {}
   weight_schedule: {}
   credit: queried_step
+  check: true
+  max_error_rate: 1.0
 train:
   total_steps: 200000
   seed: 0
@@ -67,3 +71,7 @@ train:
 eval:
   episodes: 100
   seed: 1000000
+  video: false
+  video_episodes: 3
+  camera: frontview
+  video_size: 256
