@@ -23,14 +23,14 @@ def sets(overrides):
     return sum((["--set", s] for s in overrides), [])
 
 
-def lafite(*args, timeout=600):
-    """Run the ``lafite`` CLI in a subprocess; fail the test with its stderr unless it exits 0."""
+def lafite(*args, timeout=600, expect=0):
+    """Run the ``lafite`` CLI in a subprocess; fail the test with its stderr unless it exits ``expect``."""
     import subprocess
 
     proc = subprocess.run(
         [sys.executable, "-m", "lafite_core.cli", *args], capture_output=True, text=True, timeout=timeout
     )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.returncode == expect, proc.stderr[-3000:]
     return proc
 
 

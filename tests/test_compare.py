@@ -4,7 +4,7 @@ import sys
 
 import pytest
 import yaml
-from conftest import REPO
+from conftest import REPO, lafite
 
 from lafite_core.compare import load_compare
 from lafite_core.config import ConfigError
@@ -149,10 +149,5 @@ def test_set_and_seeds_apply_to_every_arm(tmp_path):
         run = yaml.safe_load((out / arm / "seed3" / "config.yaml").read_text())
         assert run["train"]["seed"] == 3 and run["eval"]["episodes"] == 1 and run["feedback"]["weight"] == 0.5
         assert json.loads((out / arm / "seed3" / "eval.json").read_text())["episodes"] == 1
-    proc = subprocess.run(
-        [sys.executable, "-m", "lafite_core.cli", "compare", str(cfg), "--set", "eval.episodes=lots"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 2 and "eval.episodes: expected an integer, received 'lots'" in proc.stderr
+    proc = lafite("compare", str(cfg), "--set", "eval.episodes=lots", timeout=120, expect=2)
+    assert "eval.episodes: expected an integer, received 'lots'" in proc.stderr

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import lafite
 
 from lafite_core.compare import run_compare
 
@@ -77,30 +78,16 @@ def test_ray_sweep_equals_the_local_one(cluster, tmp_path):
 
 
 def test_the_cli_connects_to_a_cluster_by_address(cluster, tmp_path):
-    import subprocess
-    import sys
-
     c, _ = cluster
     cfg = sweep(tmp_path, seeds="[0]", arms="  - {name: rule_oracle, set: {feedback.source: rule_oracle}}")
     args = ["compare", str(cfg), "--out", str(tmp_path / "cli"), "--executor", "ray", "--address", c.address]
-    proc = subprocess.run(
-        [sys.executable, "-m", "lafite_core.cli", *args, "--seeds", "4", "--set", "eval.episodes=1"],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = lafite(*args, "--seeds", "4", "--set", "eval.episodes=1")
     assert "lafite compare [ray]: 1 finished, 0 to go, 0 retried, 0 failed" in proc.stderr
     run = tmp_path / "cli" / "rule_oracle" / "seed4"
     assert json.loads((run / "eval.json").read_text())["episodes"] == 1
     assert json.loads((run / "ray.json").read_text())["node"] in {n.node_id for n in cluster[1]}
-    bad = subprocess.run(
-        [sys.executable, "-m", "lafite_core.cli", "compare", str(cfg), "--cpus-per-run", "2"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert bad.returncode == 2 and "--address, --cpus-per-run and --storage need --executor ray" in bad.stderr
+    bad = lafite("compare", str(cfg), "--cpus-per-run", "2", timeout=120, expect=2)
+    assert "--address, --cpus-per-run and --storage need --executor ray" in bad.stderr
 
 
 def test_driver_only_storage_brings_every_file_back(cluster, tmp_path):

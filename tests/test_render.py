@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import lafite
 
 from lafite_core import render
 from lafite_core.config import config_from_dict
@@ -66,15 +67,11 @@ def test_eval_video_decodes_to_one_frame_per_step(tmp_path):
     )
     train(cfg, run, progress=False)
 
-    def video(path, *extra):
-        args = ["eval", str(run), "--video", str(path), *extra]
-        return subprocess.run(
-            [sys.executable, "-m", "lafite_core.cli", *args], capture_output=True, text=True, timeout=600
-        )
+    def video(path, *extra, expect=0):
+        return lafite("eval", str(run), "--video", str(path), *extra, expect=expect)
 
     clip = tmp_path / "clip.mp4"
     proc = video(clip, "--episodes", "2")
-    assert proc.returncode == 0, proc.stderr[-2000:]
     frames = imageio.imread(clip, plugin="FFMPEG", index=None)
     # two episodes of at most 12 steps (horizon): the first frame of each, then one per step
     line = [ln for ln in proc.stderr.splitlines() if ln.startswith("lafite:")][-1]
@@ -82,7 +79,7 @@ def test_eval_video_decodes_to_one_frame_per_step(tmp_path):
     assert frames.shape[1:] == (256, 256, 3) and 2 * 2 <= frames.shape[0] <= 2 * 13
     assert not (run / "eval.mp4").exists() and json.loads((run / "eval.json").read_text())["episodes"] == 1
     gif = tmp_path / "clip.gif"
-    proc = video(gif, "--episodes", "1")
-    assert proc.returncode == 0 and imageio.imread(gif, index=None).shape[0] >= 2
-    bad = video(tmp_path / "clip.avi")
-    assert bad.returncode == 2 and "expected a .mp4 or .gif file name" in bad.stderr
+    video(gif, "--episodes", "1")
+    assert imageio.imread(gif, index=None).shape[0] >= 2
+    bad = video(tmp_path / "clip.avi", expect=2)
+    assert "expected a .mp4 or .gif file name" in bad.stderr
