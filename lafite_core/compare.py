@@ -169,10 +169,9 @@ def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool)
     if commit:
         msg = f"results: {results.name} {arm} seed {seed}: eval success {line['eval_success']}"
         try:
-            subprocess.run(["git", "add", "--", str(dst)], check=True, capture_output=True, timeout=60)
-            subprocess.run(
-                ["git", "commit", "-q", "-m", msg, "--", str(dst)], check=True, capture_output=True, timeout=60
-            )
+            # cwd=dst: commit in the repository that holds the results, wherever the sweep runs from
+            for cmd in (["git", "add", "--", "."], ["git", "commit", "-q", "-m", msg, "--", "."]):
+                subprocess.run(cmd, check=True, capture_output=True, timeout=60, cwd=dst)
         except (OSError, subprocess.SubprocessError) as exc:
             print(f"lafite compare: could not commit {dst}: {exc}", file=sys.stderr)
     return dst
