@@ -60,6 +60,11 @@ class FeedbackSource(ABC):
     """
 
     name: str = "source"
+    wants_frames: bool = False
+    """Set to ``True`` by a teacher that looks at the robot (a person in a browser, a
+    vision-language model): training then renders every env's camera (``env.render``, default
+    ``frontview`` at 128 x 128) and each query's :attr:`Transition.frames` holds the clip of the
+    motion. Rendering costs time, so text-only teachers leave it ``False``."""
 
     @abstractmethod
     def judge(self, queries: list[Query]) -> list[Verdict]: ...
