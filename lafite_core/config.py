@@ -83,6 +83,20 @@ class EnvConfig:
     """Controller frequency in Hz."""
     max_worker_restarts: int = 10
     """Crashed env workers replaced in one run before it stops with an error."""
+    render: dict[str, Any] = field(default_factory=dict)
+    """Camera frames while training, for teachers that look at the robot (a person in a browser,
+    a vision-language model): ``{camera: frontview, width: 128, height: 128}``. Empty (the
+    default): no rendering, so training speed is untouched, unless the source sets
+    ``wants_frames`` (then it renders with these defaults). Costs ~10-50 ms per env and step."""
+
+    def render_options(self, wanted: bool = False) -> dict[str, Any] | None:
+        """The camera settings to render with, or ``None`` when nothing renders."""
+        if not self.render and not wanted:
+            return None
+        return {**RENDER_DEFAULTS, **self.render}
+
+
+RENDER_DEFAULTS: dict[str, Any] = {"camera": "frontview", "width": 128, "height": 128}
 
 
 @dataclass
@@ -272,6 +286,13 @@ def config_from_dict(data: dict[str, Any]) -> Config:
         resolve_workers(cfg.env.workers, cfg.env.num_envs)
     except ValueError:
         raise ConfigError(f"env.workers: expected 'auto' or an integer >= 1, received {cfg.env.workers!r}") from None
+    for key, value in cfg.env.render.items():
+        if key not in RENDER_DEFAULTS:
+            raise ConfigError(f"env.render.{key}: unknown key; valid keys are {sorted(RENDER_DEFAULTS)}")
+        if key == "camera" and not isinstance(value, str):
+            raise ConfigError(f"env.render.camera: expected a camera name such as frontview, received {value!r}")
+        if key != "camera" and (isinstance(value, bool) or not isinstance(value, int) or not 16 <= value <= 2048):
+            raise ConfigError(f"env.render.{key}: expected an integer number of pixels in 16..2048, received {value!r}")
     from lafite_core.panda_env import PHYSICS
 
     if cfg.env.physics not in PHYSICS:

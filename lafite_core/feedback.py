@@ -44,6 +44,8 @@ log = logging.getLogger("lafite.feedback")
 REFERENCES = ("since_last_verdict", "since_last_query")
 CREDITS = ("queried_step", "spread")
 MAX_ACTIONS_KEPT = 32
+MAX_FRAMES_KEPT = 32
+"""Frames kept per env for :attr:`Transition.frames`: the reference state's and the latest ones."""
 
 
 def combine_rewards(env_rewards: np.ndarray, scores: np.ndarray, weight: float) -> np.ndarray:
@@ -240,9 +242,12 @@ class FeedbackLoop:
         self.actions: list[list[tuple[float, ...]]] = [[] for _ in range(num_envs)]
         self.episode_steps = np.zeros(num_envs, dtype=np.int64)
         self.stats = FeedbackStats()
+        self.frames: list[list[Any]] = [[] for _ in range(num_envs)]
+        """Per env, the camera frames since its reference state (when the envs render)."""
 
-    def start(self, scenes: list[SceneState]) -> None:
-        """Set every env's reference state to its first scene."""
+    def start(self, scenes: list[SceneState], frames: Sequence[Any] | None = None) -> None:
+        """Set every env's reference state to its first scene (and its first frame, when rendering)."""
+        self.frames = [[] if frames is None or frames[i] is None else [frames[i]] for i in range(self.num_envs)]
         self.anchors = list(scenes)
         self.previous = list(scenes)
         self.actions = [[] for _ in range(self.num_envs)]
@@ -265,11 +270,16 @@ class FeedbackLoop:
         reset_scenes: list[SceneState | None],
         crashed: np.ndarray | None = None,
         policy: dict[str, np.ndarray] | None = None,
+        *,
+        frames: Sequence[Any] | None = None,
+        reset_frames: Sequence[Any] | None = None,
     ) -> np.ndarray:
         """Run one step of the loop and return the rewards the agent trains on.
 
         Envs in ``crashed`` (their worker died this step) are not asked about: their final
-        scene is the last one seen before the crash.
+        scene is the last one seen before the crash. ``frames`` / ``reset_frames`` (when the
+        envs render) are each env's frame after the step and, for an env that ended, the first
+        frame of its next episode.
         """
         self.episode_steps += 1
         for i in range(self.num_envs):
@@ -277,6 +287,11 @@ class FeedbackLoop:
             acts.append(tuple(round(float(a), 3) for a in actions[i]))
             if len(acts) > MAX_ACTIONS_KEPT:
                 del acts[0]
+            if frames is not None and frames[i] is not None:
+                clip = self.frames[i]
+                clip.append(frames[i])
+                if len(clip) > MAX_FRAMES_KEPT:
+                    del clip[1]  # keep the reference state's frame
         scores = np.zeros(self.num_envs, dtype=np.float32)
         idx: list[int] = []
         if self.source is not None and self.scheduler is not None:
@@ -315,6 +330,8 @@ class FeedbackLoop:
             self.anchors[int(i)] = reset_scenes[int(i)]
             self.previous[int(i)] = reset_scenes[int(i)]
             self.actions[int(i)] = []
+            frame0 = reset_frames[int(i)] if reset_frames is not None else None
+            self.frames[int(i)] = [] if frame0 is None else [frame0]
             self.episode_steps[int(i)] = 0
             self.last_query_step[int(i)] = step
         return combine_rewards(env_rewards, shaped, weight)
@@ -333,7 +350,9 @@ class FeedbackLoop:
         queries = []
         for i in idx:
             before = self.anchors[i] or scenes[i]
-            tr = Transition(before, scenes[i], tuple(self.actions[i]), self.previous[i] or before)
+            tr = Transition(
+                before, scenes[i], tuple(self.actions[i]), self.previous[i] or before, frames=tuple(self.frames[i])
+            )
             phase = self.task.phase(before)
             queries.append(Query(i, step, self.task.name, tr, self.describe(self.task, tr), phase))
         t0 = time.perf_counter()
@@ -358,6 +377,7 @@ class FeedbackLoop:
             if v.score != 0 or self.reference == "since_last_query":
                 self.anchors[q.env_index] = q.transition.after
                 self.actions[q.env_index] = []
+                self.frames[q.env_index] = self.frames[q.env_index][-1:]
             out.append(v.score)
             records.append(
                 {

@@ -40,7 +40,7 @@ class LafiteRslEnv(VecEnv):
         self.cfg: dict = {"horizon": horizon}
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=device)
         obs, scenes = venv.reset(seed=seed)
-        loop.start(scenes)
+        loop.start(scenes, venv.frames)
         self._obs = torch.as_tensor(obs, device=device)
         self.steps = 0
         self._env_return = np.zeros(self.num_envs)
@@ -57,7 +57,16 @@ class LafiteRslEnv(VecEnv):
         res = self.venv.step(act)
         done = res.terminated | res.truncated
         rewards = self.loop.process(
-            self.steps, act, res.rewards, res.scenes, done, res.reset_scenes, res.crashed, self.policy_stats
+            self.steps,
+            act,
+            res.rewards,
+            res.scenes,
+            done,
+            res.reset_scenes,
+            res.crashed,
+            self.policy_stats,
+            frames=res.frames,
+            reset_frames=res.reset_frames,
         )
         self.steps += 1
         self._env_return += res.rewards

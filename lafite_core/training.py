@@ -169,14 +169,19 @@ def _csv_header(path: Path) -> list[str]:
         return next(csv.reader(fh), [])
 
 
-def env_kwargs(cfg: Config, task: TaskSpec) -> dict[str, Any]:
-    return {
+def env_kwargs(cfg: Config, task: TaskSpec, source: FeedbackSource | None = None) -> dict[str, Any]:
+    """``PandaTaskEnv`` arguments; they render a camera when ``env.render`` is set or ``source`` wants frames."""
+    kwargs = {
         "task": task,
         "success_reward": cfg.env.success_reward,
         "horizon": cfg.env.horizon,
         "control_freq": cfg.env.control_freq,
         "physics": cfg.env.physics,
     }
+    render = cfg.env.render_options(bool(getattr(source, "wants_frames", False)))
+    if render is not None:
+        kwargs.update(render_mode="rgb_array", **render)
+    return kwargs
 
 
 def seed_everything(seed: int) -> None:
@@ -314,7 +319,7 @@ def train(
         WeightSchedule.from_dict(cfg.feedback.weight_schedule),
         cfg.feedback.credit,
     )
-    kwargs = env_kwargs(cfg, setup.task)
+    kwargs = env_kwargs(cfg, setup.task, source)
     venv = PandaVectorEnv(
         kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger
     )

@@ -48,6 +48,11 @@ class StepResult:
     crashed: np.ndarray | None = None
     """Per env, whether its worker crashed at this step (the episode is then reported truncated,
     with reward 0 and its last known scene as the final scene)."""
+    frames: list[np.ndarray | None] | None = None
+    """With rendering on (``env_kwargs`` ``render_mode="rgb_array"``): each env's camera frame
+    after the step (an ending episode's final frame; ``None`` for a crashed env). Else ``None``."""
+    reset_frames: list[np.ndarray | None] | None = None
+    """With rendering on: for an env that just ended, the first frame of its next episode."""
 
 
 def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
@@ -59,6 +64,7 @@ def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
     try:
         envs = [PandaTaskEnv(**env_kwargs) for _ in indices]
         conn.send(("ready", int(np.prod(envs[0].observation_space.shape or (0,)))))
+        render = envs[0].render_mode == "rgb_array"
         while True:
             cmd, payload = conn.recv()
             if cmd == "reset":
@@ -68,16 +74,19 @@ def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
                     o, info = env.reset(seed=seed, options=None if length is None else {"episode_steps": length})
                     obs.append(o)
                     scenes.append(info["scene"])
-                conn.send(("ok", (np.stack(obs), scenes)))
+                frames = [env.render() for env in envs] if render else None
+                conn.send(("ok", (np.stack(obs), scenes, frames)))
             elif cmd == "step":
                 out = []
                 for env, action in zip(envs, payload):
                     o, r, term, trunc, info = env.step(action)
-                    reset_scene = None
+                    frame = env.render() if render else None  # the final frame of an ending episode
+                    reset_scene = reset_frame = None
                     if term or trunc:
                         o, reset_info = env.reset()
                         reset_scene = reset_info["scene"]
-                    out.append((o, r, term, trunc, info["scene"], reset_scene))
+                        reset_frame = env.render() if render else None
+                    out.append((o, r, term, trunc, info["scene"], reset_scene, frame, reset_frame))
                 conn.send(("ok", out))
             elif cmd == "close":
                 for env in envs:
@@ -163,6 +172,9 @@ class PandaVectorEnv:
         self.obs_dim = int(dims[0])
         self._seed = 0
         self._last_scenes: list[SceneState | None] = [None] * num_envs
+        self.renders = env_kwargs.get("render_mode") == "rgb_array"
+        self.frames: list[np.ndarray | None] | None = None
+        """With rendering on, each env's frame after the last :meth:`reset` (else ``None``)."""
         self._closed = False
 
     def _spawn(self, idx: list[int]) -> tuple[Any, Any]:
@@ -195,12 +207,14 @@ class PandaVectorEnv:
         for conn, idx in zip(self._conns, self._slices):
             lengths = [horizon - (i * horizon) // self.num_envs if self.stagger else None for i in idx]
             conn.send(("reset", ([seed + i for i in idx], lengths)))
-        obs, scenes = [], []
+        obs, scenes, frames = [], [], []  # type: list[np.ndarray], list[SceneState], list[np.ndarray | None]
         for conn in self._conns:
-            o, s = self._recv(conn)
+            o, s, f = self._recv(conn)
             obs.append(o)
             scenes.extend(s)
+            frames.extend(f or [None] * len(s))
         self._last_scenes = list(scenes)
+        self.frames = frames if self.renders else None
         return np.concatenate(obs), scenes
 
     def step(self, actions: np.ndarray) -> StepResult:
@@ -234,6 +248,8 @@ class PandaVectorEnv:
             scenes=[r[4] for r in rows],
             reset_scenes=[r[5] for r in rows],
             crashed=crashed,
+            frames=[r[6] for r in rows] if self.renders else None,
+            reset_frames=[r[7] for r in rows] if self.renders else None,
         )
         for i, (scene, reset_scene) in enumerate(zip(res.scenes, res.reset_scenes)):
             self._last_scenes[i] = reset_scene if reset_scene is not None else scene
@@ -258,11 +274,11 @@ class PandaVectorEnv:
         self._conns[w], self._procs[w] = conn, proc
         self._recv(conn)
         conn.send(("reset", ([self._seed + 7919 * self.restarts + i for i in idx], [None] * len(idx))))
-        obs, scenes = self._recv(conn)
+        obs, scenes, frames = self._recv(conn)
         rows = []
         for k, i in enumerate(idx):
             last = self._last_scenes[i] or scenes[k]
-            rows.append((obs[k], 0.0, False, True, last, scenes[k]))
+            rows.append((obs[k], 0.0, False, True, last, scenes[k], None, frames[k] if frames else None))
         return rows
 
     def close(self) -> None:

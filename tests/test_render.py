@@ -9,9 +9,15 @@ import pytest
 from conftest import lafite
 
 from lafite_core import render
-from lafite_core.config import config_from_dict
+from lafite_core.config import ConfigError, config_from_dict
+from lafite_core.describe import describe_transition
+from lafite_core.feedback import FeedbackLoop
+from lafite_core.schedulers import EveryK
+from lafite_core.sources import FeedbackSource
 from lafite_core.tasks import BUILTIN_TASKS
-from lafite_core.training import train
+from lafite_core.training import env_kwargs, train
+from lafite_core.values import Verdict
+from lafite_core.vector_env import PandaVectorEnv
 
 imageio = pytest.importorskip("imageio.v3", reason='videos are an extra: pip install "lafite[video]"')
 
@@ -83,3 +89,69 @@ def test_eval_video_decodes_to_one_frame_per_step(tmp_path):
     assert imageio.imread(gif, index=None).shape[0] >= 2
     bad = video(tmp_path / "clip.avi", expect=2)
     assert "expected a .mp4 or .gif file name" in bad.stderr
+
+
+class _Recorder(FeedbackSource):
+    """Answers good, then neutral, then good ... and keeps every query it was asked."""
+
+    name = "recorder"
+    wants_frames = True
+
+    def __init__(self):
+        self.queries, self.answers = [], [1, 0]
+
+    def judge(self, queries):
+        self.queries.extend(queries)
+        return [Verdict(self.answers[(len(self.queries) - 1) % 2]) for _ in queries]
+
+
+def test_queries_carry_the_clip_since_the_reference_state():
+    task = BUILTIN_TASKS["lift"]
+    source = _Recorder()
+    cfg = config_from_dict({"env": {"num_envs": 1, "horizon": 10}})
+    kwargs = env_kwargs(cfg, task, source)
+    assert kwargs["render_mode"] == "rgb_array" and (kwargs["width"], kwargs["camera"]) == (128, "frontview")
+    kwargs.update(width=48, height=48)
+    venv = PandaVectorEnv(kwargs, num_envs=1, workers=1)
+    try:
+        loop = FeedbackLoop(task, source, EveryK(1, 4), 1.0, "since_last_verdict", describe_transition, None, 1)
+        _, scenes = venv.reset(seed=0)
+        first = venv.frames[0]
+        loop.start(scenes, venv.frames)
+        resets = []
+        for step in range(14):
+            res = venv.step(np.array([[0.6, 0.0, 0.4, -1.0]], np.float32))
+            done = res.terminated | res.truncated
+            if done[0]:
+                resets.append(res.reset_frames[0])
+            loop.process(step, np.zeros((1, 4)), res.rewards, res.scenes, done, res.reset_scenes,
+                         frames=res.frames, reset_frames=res.reset_frames)  # fmt: skip
+    finally:
+        venv.close()
+    clips = [q.transition.frames for q in source.queries]
+    # every 4th step and the episode's end (step 10): good at 4, neutral at 8, good at 10, neutral at 14
+    assert [q.transition.after.step for q in source.queries] == [4, 8, 10, 4]
+    assert [len(c) for c in clips] == [5, 5, 7, 5]
+    assert all(f.shape == (48, 48, 3) and f.dtype == np.uint8 for c in clips for f in c)
+    assert np.array_equal(clips[0][0], first)  # the clip starts at the reference state ...
+    assert all(not np.array_equal(a, b) for a, b in zip(clips[0], clips[0][1:]))  # ... and the arm moves
+    assert np.array_equal(clips[1][0], clips[0][-1])  # after a good verdict, the reference moves on
+    assert np.array_equal(clips[2][:5], clips[1])  # after a neutral one, the clip goes on growing
+    assert len(resets) == 1 and np.array_equal(clips[3][0], resets[0])  # a new episode, a new clip
+
+
+def test_without_rendering_queries_have_no_frames_and_render_options_are_checked():
+    cfg = config_from_dict({})
+    assert "render_mode" not in env_kwargs(cfg, BUILTIN_TASKS["lift"])
+    assert (
+        env_kwargs(config_from_dict({"env": {"render": {"camera": "agentview"}}}), BUILTIN_TASKS["lift"])["camera"]
+        == "agentview"
+    )
+    for bad, msg in [
+        ({"size": 64}, "env.render.size: unknown key; valid keys are ['camera', 'height', 'width']"),
+        ({"width": 8}, "env.render.width: expected an integer number of pixels in 16..2048, received 8"),
+        ({"camera": 3}, "env.render.camera: expected a camera name such as frontview, received 3"),
+    ]:
+        with pytest.raises(ConfigError) as exc:
+            config_from_dict({"env": {"render": bad}})
+        assert str(exc.value) == msg
