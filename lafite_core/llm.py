@@ -40,6 +40,7 @@ NO_LOGPROBS = (
     "the server returned no log-probabilities; verdict: logprobs needs a server that supports "
     "logprobs/top_logprobs (OpenAI, vLLM, llama.cpp), else use verdict: text"
 )
+IMAGE_MODES = ("none", "first_last", "all")
 _TEXT_CALL = re.compile(r"\b([A-Za-z_]\w*)\(\s*([^()]*?)\s*\)")
 
 
@@ -92,6 +93,12 @@ class LLMOptions:
     examples_file: str | None = None
     """Your own examples instead: a YAML list of ``{scene, answer, reason}`` (the first ``examples``
     of them when ``examples`` > 0)."""
+    images: str = "none"
+    """Camera frames in the question, for vision-language servers: ``none`` (text only),
+    ``first_last`` (the reference state's frame and the latest) or ``all`` (the clip, at most
+    ``max_images`` frames evenly spaced). Sent as base64 PNG ``image_url`` parts; turns on rendering."""
+    max_images: int = 8
+    """With ``images: all``: most frames per question (the first and the latest always among them)."""
     price_prompt_per_1k: float = 0.0
     price_completion_per_1k: float = 0.0
     extra_body: dict[str, Any] = field(default_factory=dict)
@@ -135,11 +142,12 @@ class LLMOptions:
             "tools": ("native", "text", "none"),
             "constrain": ("none", "grammar", "structured_outputs"),
             "verdict": ("text", "logprobs"),
+            "images": IMAGE_MODES,
         }
         for key, allowed in choices.items():
             if getattr(opts, key) not in allowed:
                 raise ValueError(f"{where}.{key}: expected one of {list(allowed)}, received {getattr(opts, key)!r}")
-        for key in ("concurrency", "max_tokens", "cache_size", "samples"):
+        for key in ("concurrency", "max_tokens", "cache_size", "samples", "max_images"):
             if getattr(opts, key) < 1:
                 raise ValueError(f"{where}.{key}: must be >= 1, received {getattr(opts, key)!r}")
         for key in ("timeout_s", "retries", "max_tool_rounds", "backoff_s", "breaker_failures", "examples"):
@@ -156,6 +164,39 @@ class LLMOptions:
         if not 1 <= opts.top_logprobs <= 20:
             raise ValueError(f"{where}.top_logprobs: must be in [1, 20], received {opts.top_logprobs!r}")
         return opts
+
+
+def pick_frames(frames: tuple[Any, ...] | list[Any], mode: str, most: int = 8) -> list[Any]:
+    """The frames a question shows: none, the first and the last, or at most ``most`` evenly spaced.
+
+    Example:
+        >>> pick_frames(list(range(10)), "first_last"), pick_frames(list(range(10)), "all", 4)
+        ([0, 9], [0, 3, 6, 9])
+    """
+    if mode == "none" or not frames:
+        return []
+    if len(frames) == 1:
+        return [frames[0]]
+    if mode == "first_last":
+        return [frames[0], frames[-1]]
+    n = min(len(frames), max(2, most))
+    return [frames[round(k * (len(frames) - 1) / (n - 1))] for k in range(n)]
+
+
+def image_part(frame: Any) -> dict[str, Any]:
+    """One frame as a Chat Completions image part (``image_url`` with a base64 PNG data URL)."""
+    import base64
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(frame, dtype=np.uint8)).save(buf, format="PNG")
+    return {
+        "type": "image_url",
+        "image_url": {"url": "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()},
+    }
 
 
 def read_api_key(opts: LLMOptions) -> str | None:
@@ -276,6 +317,7 @@ class LLMTeacher(FeedbackSource):
         self._loop = asyncio.new_event_loop()
         self._client: Any = None
         self.counters = {"requests": 0, "retries": 0, "cache_hits": 0}
+        self.wants_frames = options.images != "none"
         self._n_supported: bool | None = None
         """Whether the server honours the API's ``n`` (self-consistency in one request); None: not tried yet."""
 
@@ -310,9 +352,20 @@ class LLMTeacher(FeedbackSource):
         return "\n\n".join(parts)
 
     def messages(self, query: Query) -> list[dict[str, Any]]:
+        ask = "Was the latest motion a good move or a bad move?"
+        frames = pick_frames(query.transition.frames, self.opts.images, self.opts.max_images)
+        if not frames:
+            return [
+                {"role": "system", "content": self.system_prompt},
+                {"role": "user", "content": f"{query.scene_text}\n{ask}"},
+            ]
+        shown = "the camera image now"
+        if len(frames) > 1:
+            shown = f"{len(frames)} camera images of the motion, oldest first (the first at the reference state)"
+        text = {"type": "text", "text": f"{query.scene_text}\nBelow: {shown}.\n{ask}"}
         return [
             {"role": "system", "content": self.system_prompt},
-            {"role": "user", "content": f"{query.scene_text}\nWas the latest motion a good move or a bad move?"},
+            {"role": "user", "content": [text, *(image_part(f) for f in frames)]},
         ]
 
     # -- transport hooks a backend may override ---------------------------------------------
@@ -380,9 +433,16 @@ class LLMTeacher(FeedbackSource):
         self._ensure_client()
         for url in self.base_urls:
             await self._check_server(url)
+        if self.opts.images != "none" and not probe.transition.frames:
+            probe = _with_test_frames(probe)
         verdict = await self._sample_one(probe)
         where = f"{self.name} at {self.base_url} (model {self.opts.model!r})"
         fix = "or set feedback.check: false to train without this check"
+        if verdict.error and self.opts.images != "none" and "HTTP 4" in verdict.error:
+            raise TeacherUnavailable(
+                f"{where}: the server rejected a question with images ({verdict.error}); serve a vision-language "
+                f'model (docs/llm.md, "Images") or set feedback.options.images: none {fix}'
+            )
         if verdict.error:
             raise TeacherUnavailable(f"{where}: a test query failed: {verdict.error}; {fix}")
         if verdict.score == 0:
@@ -687,6 +747,17 @@ class LLMTeacher(FeedbackSource):
         fresh = [u for u in open_ if u not in failed]
         pool = fresh or ([] if fresh_only else open_)
         return min(pool, key=lambda u: self._outstanding[u]) if pool else None
+
+
+def _with_test_frames(probe: Query) -> Query:
+    """``probe`` with two made-up 64 x 64 frames (the start-up check asks with images too)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    ramp = np.linspace(0, 255, 64, dtype=np.uint8)
+    a = np.stack([np.tile(ramp, (64, 1)), np.tile(ramp[:, None], (1, 64)), np.full((64, 64), 96, np.uint8)], -1)
+    return replace(probe, transition=replace(probe.transition, frames=(a, a[::-1].copy())))
 
 
 def make_llm_teacher(

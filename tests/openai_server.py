@@ -12,6 +12,9 @@ requests (the ``default`` applies when it is empty):
 - ``("logprobs", text, [(token, logprob, {alternative: logprob, ...}), ...])``: a completion whose
   ``choices[0].logprobs`` is in the Chat Completions format
 - ``("raw_logprobs", text, obj)``: a completion whose ``choices[0].logprobs`` is ``obj`` as given
+
+With ``text_only=True`` a request with image parts gets HTTP 400, as vLLM answers for a model
+that is not multimodal.
 """
 
 from __future__ import annotations
@@ -31,8 +34,10 @@ class FakeOpenAI:
         port: int = 0,
         models: list[str] | None = None,
         supports_n: bool = False,
+        text_only: bool = False,
     ) -> None:
         self.default = default
+        self.text_only = text_only
         self.supports_n = supports_n
         """Answer ``n`` > 1 with ``n`` choices (the next ``n`` behaviours); else ``n`` is ignored (some servers)."""
         self.models = models
@@ -59,6 +64,13 @@ class FakeOpenAI:
                 with outer.lock:
                     outer.requests.append(body)
                     outer.headers.append(dict(self.headers))
+                    images = any(
+                        isinstance(m.get("content"), list) and any(p.get("type") == "image_url" for p in m["content"])
+                        for m in body.get("messages", [])
+                    )
+                    if outer.text_only and images:
+                        msg = {"error": {"message": f"{body.get('model')} is not a multimodal model", "code": 400}}
+                        return self._send(400, json.dumps(msg).encode())
                     b = outer.behaviours.popleft() if outer.behaviours else outer.default
                     if outer.supports_n and int(body.get("n") or 1) > 1 and b[0] == "reply":
                         texts = [b[1]] + [
