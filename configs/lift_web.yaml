@@ -1,0 +1,26 @@
+# PPO on Panda Lift with you in a browser as teacher: the page shows each question's clip (the camera's view of the
+# motion since the reference state), the same scene text an LLM gets, and your tally. Open the URL printed at start
+# (http://127.0.0.1:8765/, this machine only). Keys: g good, b bad, space skip, p pause, q quit (checkpoint, then stop).
+# A budget schedule asks 200 questions over the run, more of them early (about 15 minutes of your time), not one every
+# 4 steps; the rest of the setup is the keyboard and oracle configs' (compare them on the same seed).
+task: lift
+env:
+  num_envs: 4
+  workers: auto
+  success_reward: 100.0
+  horizon: 100
+feedback:
+  source: web_human
+  weight: 1.0
+  reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (README, "How it works")
+  schedule: {name: budget, budget: 200, profile: decreasing}
+  sources:
+    web_human: {port: 8765, timeout_s: 30.0, envs: [0, 1, 2, 3], max_per_step: 1, keys: {good: g, bad: b, skip: " "}}
+train:
+  total_steps: 20000
+  seed: 0
+  rsl_rl:
+    num_steps_per_env: 32
+    save_interval: 50
+eval:
+  episodes: 100

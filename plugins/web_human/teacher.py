@@ -1,0 +1,138 @@
+"""The browser teacher: a local page shows each question's clip and scene text; good / bad / skip."""
+
+from __future__ import annotations
+
+import sys
+from typing import IO, Any
+
+from lafite_core.sources import FeedbackSource, StopTraining, check_options
+from lafite_core.tasks import TaskSpec
+from lafite_core.values import Query, Verdict
+from lafite_web_human.common import (
+    answer_verdict,
+    asked_indices,
+    check_keys,
+    check_limits,
+    timeout_verdict,
+)
+from lafite_web_human.server import PageSession, encode_png
+
+DEFAULT_PORT = 8765
+
+
+class WebTeacher(FeedbackSource):
+    """Asks a person in a browser about ``max_per_step`` of the scheduled queries of each step.
+
+    The page at :attr:`url` (127.0.0.1 only) shows the clip of the motion since the reference
+    state, the scene text an LLM would get and the running tally; the person answers with the
+    buttons or the keys. Training waits for the answer, as with ``keyboard_human``. Queries
+    about other envs are not asked (the feedback loop treats them as not queried).
+
+    Args:
+        task: the task being trained.
+        keys: key map for ``good``, ``bad``, ``skip``, ``pause``, ``quit`` (one character each).
+        timeout_s: seconds to wait for an answer, paused time not counted; then the query is
+            neutral (0 waits forever). A closed page leaves the question open until then.
+        envs: which env indices may be asked about (default: only env 0).
+        max_per_step: at most this many questions per step.
+        port: TCP port on 127.0.0.1 (0: a free one; the URL is printed and in :attr:`url`).
+        fps: frames per second of the clip's animation on the page.
+        out: where the URL and timeouts are printed (default stderr).
+    """
+
+    name = "web_human"
+    wants_frames = True
+
+    def __init__(
+        self,
+        task: TaskSpec,
+        keys: dict[str, str] | None = None,
+        timeout_s: float = 30.0,
+        envs: list[int] | None = None,
+        max_per_step: int = 1,
+        port: int = DEFAULT_PORT,
+        fps: float = 10.0,
+        out: IO[str] | None = None,
+    ) -> None:
+        self.task = task
+        self.keys = check_keys(keys)
+        check_limits(timeout_s, max_per_step, envs)
+        if not 0 <= port <= 65535:
+            raise ValueError(f"feedback.options.port: expected 0 to 65535 (0 picks a free port), received {port!r}")
+        if not 0 < fps <= 60:
+            raise ValueError(f"feedback.options.fps: expected more than 0 and at most 60, received {fps!r}")
+        self.timeout_s = float(timeout_s)
+        self.envs = set(envs if envs is not None else [0])
+        self.max_per_step = int(max_per_step)
+        self.out = out or sys.stderr
+        self.session = PageSession(
+            port, self.keys, self.timeout_s, fps, {"name": task.name, "description": task.description}
+        )
+        self.url = self.session.url
+        """The page's address, ``http://127.0.0.1:PORT/``."""
+        self.port = self.session.port
+        self._warned_no_page = False
+        self._say(
+            f"web_human: teach at {self.url} (open it in a browser on this machine; it listens on 127.0.0.1 only)"
+        )
+
+    @property
+    def tally(self) -> dict[str, int]:
+        """Answers so far: ``good``, ``bad``, ``skip``, ``timeout``."""
+        return self.session.snapshot()["tally"]
+
+    def _say(self, text: str) -> None:
+        self.out.write(text + "\n")
+        self.out.flush()
+
+    def judge(self, queries: list[Query]) -> list[Verdict | None]:  # type: ignore[override]
+        if self.session.quit:  # quit pressed between questions
+            raise StopTraining("web_human: the teacher pressed quit")
+        out: list[Verdict | None] = [None] * len(queries)
+        asked = asked_indices(queries, self.envs, self.max_per_step)
+        for n, i in enumerate(asked):
+            out[i] = self._ask(queries[i], n, len(asked))
+        return out
+
+    def _ask(self, q: Query, n: int, of: int) -> Verdict:
+        frames = [encode_png(f) for f in q.transition.frames]
+        h, w = (q.transition.frames[0].shape[:2]) if q.transition.frames else (0, 0)
+        question = {
+            "env": q.env_index,
+            "step": q.step,
+            "run_step": q.step + 1,
+            "episode_step": q.transition.after.step,
+            "phase": q.phase,
+            "scene_text": q.scene_text,
+            "width": int(w),
+            "height": int(h),
+            "index": n + 1,
+            "of": of,
+        }
+        if self.session.page_open():
+            self._warned_no_page = False
+        elif not self._warned_no_page:
+            self._warned_no_page = True
+            wait = f"neutral after {self.timeout_s:g} s" if self.timeout_s else "it waits until you answer"
+            self._say(f"web_human: a question is waiting and no page is open: open {self.url} ({wait})")
+        try:
+            answer = self.session.ask(question, frames)
+        except StopTraining:
+            self._say("web_human: quit: saving a checkpoint and stopping")
+            raise
+        if answer is None:
+            self._say(f"web_human: env {q.env_index} run step {q.step + 1}: no answer in {self.timeout_s:g} s: neutral")
+            return timeout_verdict(self.name, self.timeout_s)
+        return answer_verdict(self.name, answer.action, answer.reaction_s, self.keys[answer.action], via=answer.via)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def make_source(task: TaskSpec, options: dict[str, Any], ctx: Any = None) -> WebTeacher:
+    check_options(
+        "feedback.options",
+        options,
+        {"keys": dict, "timeout_s": float, "envs": list, "max_per_step": int, "port": int, "fps": float},
+    )
+    return WebTeacher(task, **options)
