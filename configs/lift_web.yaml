@@ -9,6 +9,7 @@ env:
   workers: auto
   success_reward: 100.0
   horizon: 100
+  render: {camera: frontview, width: 128, height: 128}   # the clip the page plays (web_human turns rendering on)
 feedback:
   source: web_human
   weight: 1.0

@@ -9,8 +9,11 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import shutil
 import socket
+import subprocess
+import sys
 import threading
 import time
 import urllib.error
@@ -19,8 +22,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import sets
 
 from lafite_core.describe import describe_transition
+from lafite_core.feedback import read_jsonl
 from lafite_core.sources import StopTraining
 from lafite_core.tasks import BUILTIN_TASKS
 from lafite_core.values import Query, Transition, Verdict
@@ -453,3 +458,143 @@ def test_the_page_in_a_real_browser(teacher, clip, browser):
         judging.wait()
     t.close()
     until(lambda: "training ended" in browser.find_element(By.ID, "status").text, 10, "the end")
+
+
+# ---- a real `lafite train` run, taught in the browser ----
+
+RUN = [
+    "feedback.options={port: 0, timeout_s: 4.0, envs: [0], max_per_step: 1}",
+    "feedback.schedule={name: every_k, k: 4}",
+    "env.num_envs=2",
+    "env.workers=1",
+    "env.horizon=20",
+    "train.total_steps=100000",  # never reached: the test quits from the page
+    "train.rsl_rl.num_steps_per_env=8",
+    "eval.episodes=1",
+]
+
+
+class Training:
+    """``lafite train`` in a subprocess, its stderr collected line by line."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "lafite_core.cli", "train", *args],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.lines: list[str] = []
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.lines.append(line)
+
+    @property
+    def stderr(self) -> str:
+        return "".join(self.lines)
+
+    def wait_for(self, pattern: str, timeout: float = 120.0) -> str:
+        def found():
+            assert self.proc.poll() is None or self.reader.is_alive(), f"lafite exited:\n{self.stderr[-3000:]}"
+            m = re.search(pattern, self.stderr)
+            return m and m.group(1)
+
+        return until(found, timeout, f"{pattern!r} in lafite's stderr")
+
+    def finish(self, timeout: float = 120.0) -> int:
+        rc = self.proc.wait(timeout)
+        self.reader.join(10)
+        return rc
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def test_a_training_run_taught_in_the_browser(browser, tmp_path):
+    """Four answers (click and keys), then the page closes: training waits and the question times out to
+    neutral; a new page quits. feedback.jsonl holds exactly those verdicts, with the scene text shown."""
+    from selenium.webdriver.common.by import By
+
+    out = tmp_path / "web"
+    run = Training("configs/lift_web.yaml", *sets(RUN), "--no-progress", "--out", str(out))
+    home = browser.current_window_handle
+    try:
+        url = run.wait_for(r"web_human: teach at (http://127\.0\.0\.1:\d+/)")
+        browser.switch_to.new_window("tab")
+        browser.get(url)
+        answers = [("click", "good"), ("key", "bad"), ("click", "bad"), ("key", "good")]
+        shown = []
+        for qid, (via, action) in enumerate(answers, start=1):
+            until(lambda qid=qid: page_shows_question(browser, qid), 120, f"question {qid} of the run")
+            q = browser.execute_script("return state.query")
+            src = browser.find_element(By.ID, "clip").get_attribute("src")
+            with urllib.request.urlopen(src, timeout=10) as r:  # what the page shows: a real camera frame
+                frame = decode_png(r.read())
+            assert frame.shape == (128, 128, 3) and frame.std() > 10
+            assert q["frames"] >= 2  # the reference state's frame and one per step since
+            shown.append(browser.execute_script("return document.getElementById('scene').textContent"))
+            if via == "click":
+                browser.find_element(By.ID, action).click()
+            else:
+                press(browser, {"good": "g", "bad": "b"}[action])
+            until(lambda qid=qid: browser.execute_script("return !state.query || state.query.id !== arguments[0]", qid))
+        browser.close()  # the page goes away mid-run: training waits, then the question is neutral
+        browser.switch_to.window(home)
+        run.wait_for(r"web_human: env 0 run step (\d+): no answer in 4 s: neutral", 60)
+        assert run.proc.poll() is None  # still training
+        browser.switch_to.new_window("tab")
+        browser.get(url)
+        until(lambda: browser.execute_script("return !!state && !!state.query && !state.query.answered"), 60)
+        browser.find_element(By.ID, "quit").click()
+        rc = run.finish()
+        assert rc == 0, run.stderr[-3000:]
+    finally:
+        run.kill()
+        if browser.current_window_handle != home:
+            browser.close()
+            browser.switch_to.window(home)
+
+    assert "stopped (web_human: the teacher pressed quit)" in run.stderr
+    rows = read_jsonl(out / "feedback.jsonl")
+    assert [r["score"] for r in rows[:4]] == [1, -1, -1, 1]
+    assert [(r["info"]["via"], r["info"]["key"]) for r in rows[:4]] == [
+        ("click", "g"),
+        ("key", "b"),
+        ("click", "b"),
+        ("key", "g"),
+    ]
+    assert [r["scene_text"] for r in rows[:4]] == shown  # the person saw exactly the logged scene text
+    assert all(0 < r["info"]["reaction_s"] < 60 for r in rows[:4])
+    timed_out = rows[4:]
+    assert timed_out and all(r["score"] == 0 and r["info"] == {"timeout": 1} for r in timed_out)
+    assert all(r["latency_s"] == 4.0 for r in timed_out)
+    assert all(r["source"] == "web_human" and r["env"] == 0 for r in rows)
+    assert any(out.glob("model_*.pt"))  # quit saved a checkpoint
+
+
+def test_lafite_train_refuses_a_taken_port_in_one_line(tmp_path):
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    port = taken.getsockname()[1]
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "lafite_core.cli", "train", "configs/lift_web.yaml"]
+            + ["--set", f"feedback.options.port={port}", "--out", str(tmp_path / "never")],
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        taken.close()
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    (line,) = [x for x in proc.stderr.splitlines() if "feedback.options.port" in x]
+    assert f"127.0.0.1:{port} is already in use" in line and f"--set feedback.options.port={port + 1}" in line
