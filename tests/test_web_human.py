@@ -199,6 +199,7 @@ def test_bad_requests_get_one_line_errors(teacher, clip):
     assert request(t, "/api/answer", b"[1]")[0] == 400
     status, _, raw = request(t, "/api/state", host="evil.example:80")  # DNS rebinding: refused
     assert status == 403 and b"evil.example" in raw
+    assert request(t, "/api/state?since=-1", host="localhost:9000")[0] == 200  # an SSH tunnel's local port
     assert request(t, "/api/state?since=x")[0] == 400
     assert request(t, "/nothing")[0] == 404 and request(t, "/api/nothing", {})[0] == 404
     assert state(t)["query"]["id"] == qid  # none of that answered the question
@@ -213,7 +214,7 @@ def test_no_answer_in_timeout_s_is_neutral_and_counted(teacher, clip):
     (v,) = t.judge([make_query(clip)])  # no page is open: training waits, then goes on
     assert time.monotonic() - t0 >= 0.6
     assert v is not None and (v.score, v.text, v.error, v.latency_s) == (0, "", None, 0.6)
-    assert v.info == {"timeout": 1}  # as keyboard_human: summed into metrics as `timeout`
+    assert v.info == {"timeout": 1}  # the flag keyboard_human sets
     assert t.tally == {"good": 0, "bad": 0, "skip": 0, "timeout": 1}
     printed = t.out.getvalue()
     assert f"a question is waiting and no page is open: open {t.url} (neutral after 0.6 s)" in printed

@@ -128,7 +128,6 @@ class PageSession:
             ) from None
         self.port = int(self.httpd.server_address[1])
         self.url = f"http://{HOST}:{self.port}/"
-        self.hosts = {f"{HOST}:{self.port}", f"localhost:{self.port}"}
         self.thread = threading.Thread(target=self.httpd.serve_forever, name="web_human", daemon=True)
         self.thread.start()
 
@@ -308,6 +307,17 @@ def _outcome(action: str) -> str:
     return {"good": "good move", "bad": "bad move", "skip": "skipped"}[action]
 
 
+def _loopback_host(host: str) -> bool:
+    """Whether a request's ``Host`` names this machine's loopback (any port: an SSH tunnel may change it).
+
+    Example:
+        >>> [_loopback_host(h) for h in ("127.0.0.1:8765", "localhost:9000", "[::1]:80", "evil.example:8765", "")]
+        [True, True, True, False, False]
+    """
+    name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
+    return name.lower() in ("127.0.0.1", "localhost", "[::1]")
+
+
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
 
@@ -338,7 +348,7 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _host_ok(self) -> bool:
         host = self.headers.get("Host", "")
-        if host in self.session.hosts:
+        if _loopback_host(host):
             return True
         self._json(403, {"error": f"Host {host!r} refused: this server answers only at {self.session.url}"})
         return False
