@@ -501,9 +501,11 @@ class Training:
 
     def wait_for(self, pattern: str, timeout: float = 120.0) -> str:
         def found():
-            assert self.proc.poll() is None or self.reader.is_alive(), f"lafite exited:\n{self.stderr[-3000:]}"
             m = re.search(pattern, self.stderr)
-            return m and m.group(1)
+            if m:
+                return m.group(1)
+            assert self.proc.poll() is None or self.reader.is_alive(), f"lafite exited:\n{self.stderr[-3000:]}"
+            return None
 
         return until(found, timeout, f"{pattern!r} in lafite's stderr")
 
