@@ -74,9 +74,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 0
-    result = evaluate_run(args.run_dir, args.episodes)
-    summary = {k: v for k, v in result.items() if k != "per_episode"}
+    result = evaluate_run(args.run_dir, args.episodes, output=args.output)
+    summary = {k: v for k, v in result.items() if k not in ("per_episode", "path")}
     print(json.dumps(summary, indent=2))
+    print(f"lafite: wrote {result['path']}", file=sys.stderr)
     return 0
 
 
@@ -143,6 +144,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
             seeds=args.seeds,
             executor=args.executor,
             ray_options=ray_options,
+            clips=args.clips,
         )
     except CompareInterrupted as exc:
         print(f"lafite: {exc}; rerun `lafite compare {args.config} --out {out}` to resume", file=sys.stderr)
@@ -200,6 +202,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PATH",
         help="write the evaluation episodes as a video instead (.mp4 or .gif; default RUN_DIR/eval.mp4)",
     )
+    p.add_argument(
+        "--output",
+        metavar="PATH",
+        help="where the results go (default RUN_DIR/eval-<checkpoint>-<N>ep.json; the training's eval.json is kept)",
+    )
     p.set_defaults(func=cmd_eval)
     p = sub.add_parser("compare", help="run several teachers (arms) on identical setups and seeds")
     p.add_argument("config", help="compare config (e.g. configs/compare_lift.yaml)")
@@ -213,6 +220,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key in every arm (repeatable)")
     p.add_argument("--seeds", type=int, nargs="+", help="seeds to run instead of the config's")
     p.add_argument("--executor", default="local", choices=["local", "ray"], help="where the runs execute")
+    p.add_argument(
+        "--clips", action="store_true", help="record one evaluation episode per arm (clips/<arm>.gif) into summary.md"
+    )
     p.add_argument("--address", help="Ray cluster: auto, ray://HOST:10001 or HOST:6379 (default: a local Ray)")
     p.add_argument("--cpus-per-run", type=int, help="CPUs a run asks Ray for (default: env workers + 1)")
     p.add_argument("--max-retries", type=int, default=2, help="Ray retries of a run whose node died (default 2)")

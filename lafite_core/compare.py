@@ -211,8 +211,12 @@ def run_compare(
     seeds: list[int] | None = None,
     executor: str = "local",
     ray_options: dict[str, Any] | None = None,
+    clips: bool = False,
 ) -> dict[str, Any]:
     """Run every (arm, seed) of the compare config ``path`` into ``out`` and summarise them.
+
+    With ``clips``, one evaluation episode of each arm (its first seed with a checkpoint here) is
+    recorded to ``clips/<arm>.gif`` and shown next to the table in ``summary.md``.
 
     ``overrides`` (``--set``) apply to every arm, after the config's own; ``seeds`` replace its
     seeds. ``executor`` is ``local`` (this machine: in turn, or ``parallel`` processes) or ``ray``
@@ -281,8 +285,33 @@ def run_compare(
         run_ray(jobs, out, finished, **(ray_options or {}))
     else:
         run_local(jobs, spec["parallel"], finished)
-    summary = summarize(out, [a["name"] for a in spec["arms"]], spec["seeds"])
-    return summary
+    arms = [a["name"] for a in spec["arms"]]
+    made = record_clips(out, arms, spec["seeds"]) if clips else None
+    return summarize(out, arms, spec["seeds"], made)
+
+
+CLIP_SIZE = 160
+"""Pixels (square) of the per-arm clips: a 100-step GIF stays around a megabyte."""
+
+
+def record_clips(out: Path, arms: list[str], seeds: list[int]) -> dict[str, str]:
+    """One evaluation episode per arm as ``clips/<arm>.gif``; per arm the path (relative to
+    ``out``) or why there is none (a run restored from an archive has no checkpoint)."""
+    from lafite_core.training import latest_checkpoint, video_run
+
+    made: dict[str, str] = {}
+    for arm in arms:
+        run = next((out / arm / f"seed{s}" for s in seeds if latest_checkpoint(out / arm / f"seed{s}")), None)
+        if run is None:
+            made[arm] = "no checkpoint here (runs restored from an archive keep none)"
+            continue
+        gif = out / "clips" / f"{arm}.gif"
+        gif.parent.mkdir(exist_ok=True)
+        res = video_run(run, gif, episodes=1, size=CLIP_SIZE)
+        ok = "solved" if res["episodes"][0]["success"] else "not solved"
+        made[arm] = f"clips/{arm}.gif"
+        print(f"lafite compare: {arm}: clip of {run.name} ({ok}, {res['frames']} frames) in {gif}", file=sys.stderr)
+    return made
 
 
 EXECUTORS = ("local", "ray")
@@ -346,9 +375,12 @@ def steps_to_success(rows: list[dict[str, str]], level: float = 0.5, window: int
     return None
 
 
-def summarize(out: Path, arms: list[str], seeds: list[int]) -> dict[str, Any]:
-    """Aggregate the runs' own ``eval.json`` and ``metrics.csv`` into summary.json/.md and compare.png."""
+def summarize(out: Path, arms: list[str], seeds: list[int], clips: dict[str, str] | None = None) -> dict[str, Any]:
+    """Aggregate the runs' own ``eval.json`` and ``metrics.csv`` into summary.json/.md and compare.png
+    (and the per-arm ``clips`` of :func:`record_clips`, when given)."""
     summary: dict[str, Any] = {"arms": {}, "seeds": seeds}
+    if clips is not None:
+        summary["clips"] = clips
     for arm in arms:
         runs = []
         for seed in seeds:
@@ -412,6 +444,10 @@ def summarize(out: Path, arms: list[str], seeds: list[int]) -> dict[str, Any]:
     if failed:
         lines.append("")
         lines += [f"- {arm} seed {r['seed']}: first teacher error: {r['first_teacher_error']}" for arm, r in failed]
+    if clips:
+        lines += ["", "One evaluation episode per arm (first seed; deterministic policy, teacher off):", ""]
+        lines += ["| " + " | ".join(clips) + " |", "|" + "---|" * len(clips)]
+        lines.append("| " + " | ".join(f"![{a}]({c})" if c.endswith(".gif") else c for a, c in clips.items()) + " |")
     table = "\n".join(lines) + "\n"
     write_atomic(out / "summary.json", json.dumps(summary, indent=2))
     write_atomic(out / "summary.md", table)

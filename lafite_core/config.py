@@ -46,7 +46,8 @@ def default_rsl_rl() -> dict[str, Any]:
         },
         "critic": {"class_name": "MLPModel", "hidden_dims": [256, 256], "activation": "elu", "obs_normalization": True},
         "algorithm": {
-            "class_name": "PPO",
+            # rsl-rl's PPO plus Lafite's two hooks (lafite_core/ppo.py); "PPO" is read as this
+            "class_name": "lafite_core.ppo:LafitePPO",
             "num_learning_epochs": 5,
             "num_mini_batches": 4,
             "clip_param": 0.2,
@@ -212,7 +213,7 @@ def _build(cls: type, data: Any, path: str) -> Any:
         elif key_path == "train.rsl_rl":
             if not isinstance(value, dict):
                 raise ConfigError(f"{key_path}: expected a mapping, received {value!r}")
-            kwargs[key] = _deep_merge(default_rsl_rl(), value)
+            kwargs[key] = _deep_merge(default_rsl_rl(), _lafite_ppo(value))
         elif key_path == "env.workers":
             kwargs[key] = value  # 'auto' or an integer: checked in config_from_dict
         elif key_path == "feedback.schedule" and isinstance(value, dict):
@@ -242,6 +243,16 @@ def _check_scalar(key_path: str, value: Any, t: Any) -> Any:
     if hi is not None and value > hi:
         raise ConfigError(f"{key_path}: must be <= {hi}, received {value!r}")
     return value
+
+
+def _lafite_ppo(rsl_rl: dict[str, Any]) -> dict[str, Any]:
+    """``algorithm.class_name: PPO`` (rsl-rl's own, as older configs say) read as Lafite's PPO subclass."""
+    from lafite_core.ppo import LAFITE_PPO, PLAIN_PPO_NAMES
+
+    alg = rsl_rl.get("algorithm")
+    if isinstance(alg, dict) and alg.get("class_name") in PLAIN_PPO_NAMES:
+        return {**rsl_rl, "algorithm": {**alg, "class_name": LAFITE_PPO}}
+    return rsl_rl
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

@@ -1,8 +1,11 @@
 """The ``replay`` source: re-serve the verdicts recorded in a ``feedback.jsonl``.
 
 A rerun with the same seed asks the same (env, step) questions, so a human or an expensive LLM
-session can be replayed for free, for ablations. A query with no recorded verdict (the rerun
-diverged) is neutral, counted as ``replay_misses`` and reported when the run ends.
+session can be replayed for free, for ablations. The replay asks only what the recording asked:
+a query about an env the recorded teacher never answered (a person is shown env 0 only), or about
+an env at a step where the recorded teacher answered about another one (``max_per_step``), is
+not asked. A query the recording should have answered but did not (the rerun diverged) is
+neutral, counted as ``replay_misses`` and reported when the run ends.
 
 Options: ``path`` (a ``feedback.jsonl`` or the run directory holding it).
 """
@@ -35,14 +38,20 @@ class ReplaySource(FeedbackSource):
         self.recorded: dict[tuple[int, int], dict[str, Any]] = {}
         for row in read_jsonl(p):
             self.recorded[(int(row["env"]), int(row["step"]))] = row
+        self.envs = {env for env, _ in self.recorded}
+        """The envs the recorded teacher answered about."""
+        self.steps = {step for _, step in self.recorded}
         self.asked = 0
         self.misses = 0
 
-    def judge(self, queries: list[Query]) -> list[Verdict]:
-        out = []
+    def judge(self, queries: list[Query]) -> list[Verdict | None]:
+        out: list[Verdict | None] = []
         for q in queries:
-            self.asked += 1
             row = self.recorded.get((q.env_index, q.step))
+            if row is None and (q.env_index not in self.envs or q.step in self.steps):
+                out.append(None)  # the recorded teacher was not asked this (another env, or another env this step)
+                continue
+            self.asked += 1
             if row is None:
                 self.misses += 1
                 out.append(Verdict(0, source=self.name, error="no recorded verdict", info={"replay_misses": 1}))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -54,9 +54,10 @@ class FeedbackSource(ABC):
     """A teacher. Subclasses implement :meth:`judge`; ``name`` is recorded with every verdict.
 
     ``judge`` receives all queries of one step at once (so that an LLM backend can send them
-    concurrently) and returns one :class:`Verdict` per query, in order. It should not raise
-    for a failed answer: return ``Verdict(0, error=...)`` instead. The feedback loop also
-    catches exceptions and turns them into neutral, counted errors.
+    concurrently) and returns one :class:`Verdict` per query, in order, or ``None`` for a query it
+    chose not to ask (a person shown one env per step): that one is neither counted nor logged and
+    scores 0. It should not raise for a failed answer: return ``Verdict(0, error=...)`` instead.
+    The feedback loop also catches exceptions and turns them into neutral, counted errors.
     """
 
     name: str = "source"
@@ -67,7 +68,7 @@ class FeedbackSource(ABC):
     motion. Rendering costs time, so text-only teachers leave it ``False``."""
 
     @abstractmethod
-    def judge(self, queries: list[Query]) -> list[Verdict]: ...
+    def judge(self, queries: list[Query]) -> Sequence[Verdict | None]: ...
 
     def check(self, probe: Query) -> None:
         """Called once before training (unless ``feedback.check: false``) with a made-up query.

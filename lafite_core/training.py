@@ -9,7 +9,6 @@ A run directory holds ``config.yaml`` (resolved), ``metrics.csv`` (one row per P
 from __future__ import annotations
 
 import contextlib
-import copy
 import csv
 import glob
 import json
@@ -21,11 +20,10 @@ import re
 import signal
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 
@@ -41,48 +39,11 @@ from lafite_core.resume import (
     state_of,
     trim_to_checkpoint,
 )
-from lafite_core.sources import FeedbackSource, SourceContext, StopTraining
+from lafite_core.runner import METRICS_FIELDS, check_rsl_rl, make_runner
+from lafite_core.sources import FeedbackSource, SourceContext
 from lafite_core.tasks import TaskSpec
 
 log = logging.getLogger("lafite.training")
-
-ERROR_WINDOW = 5
-"""Iterations over which ``feedback.max_error_rate`` and the error warning are measured."""
-MIN_ERROR_QUERIES = 20
-"""Fewest queries in that window before an error rate counts."""
-WARN_ERROR_RATE = 0.1
-"""Teacher error rate above which a run logs (once) a warning with the first error."""
-
-METRICS_FIELDS = [
-    "iteration",
-    "env_steps",
-    "episodes",
-    "success_rate",
-    "mean_env_return",
-    "mean_episode_length",
-    "mean_feedback",
-    "queries",
-    "good",
-    "bad",
-    "neutral",
-    "teacher_errors",
-    "llm_errors",
-    "prompt_tokens",
-    "completion_tokens",
-    "tool_calls",
-    "cost_usd",
-    "mean_latency_s",
-    "steps_per_s",
-    "wall_s",
-    "worker_restarts",
-    "learning_rate",
-    "action_std",
-    "value_loss",
-    "surrogate_loss",
-    "collect_s",
-    "learn_s",
-    "server_counts",
-]
 
 
 @dataclass
@@ -197,17 +158,6 @@ def _quiet_imports() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def make_runner(env: Any, cfg: Config, log_dir: str | None, log_file: IO[str] | None) -> Any:
-    from rsl_rl.runners import OnPolicyRunner
-
-    train_cfg = copy.deepcopy(cfg.train.rsl_rl)  # OnPolicyRunner mutates it
-    with contextlib.redirect_stdout(log_file or open(os.devnull, "w")):
-        try:
-            return OnPolicyRunner(env, train_cfg, log_dir=log_dir, device=cfg.train.device)
-        except (KeyError, TypeError, ValueError, AttributeError, ImportError) as exc:
-            raise ConfigError(f"train.rsl_rl: rsl-rl rejected the settings: {type(exc).__name__}: {exc}") from None
-
-
 def latest_checkpoint(run_dir: str | os.PathLike[str]) -> Path | None:
     found = []
     for p in glob.glob(os.path.join(run_dir, "model_*.pt")):
@@ -215,14 +165,6 @@ def latest_checkpoint(run_dir: str | os.PathLike[str]) -> Path | None:
         if m:
             found.append((int(m.group(1)), Path(p)))
     return max(found)[1] if found else None
-
-
-def _mean(xs: list[float]) -> float | str:
-    return float(np.mean(xs)) if xs else ""
-
-
-class Interrupted(Exception):
-    """SIGINT / SIGTERM arrived: stop after the current step."""
 
 
 @contextlib.contextmanager
@@ -258,6 +200,9 @@ def train(
 ) -> dict[str, Any]:
     """Train one run into ``out_dir`` and return its ``eval.json`` content (or the last metrics row).
 
+    The phases: build (teacher, its start-up check, scheduler, feedback loop, envs, runner), learn
+    (:class:`~lafite_core.runner.LafiteRunner`), finish (evaluation, ``eval.json``, plots).
+
     With ``resume=True`` the run in ``out_dir`` continues from its ``resume.pt`` (written after
     every iteration): PPO state, iteration, RNG, scheduler and teacher state. SIGINT / SIGTERM
     stop after the current step; the result then holds ``interrupted`` (the signal's name).
@@ -270,13 +215,24 @@ def train(
     _quiet_imports()
     import torch
 
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small networks, cores busy with env workers; the caller's setting comes back
+    try:
+        return _train(cfg, Path(out_dir), pm, progress, evaluate_after, resume)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(cfg: Config, out: Path, pm: Any, progress: bool, evaluate_after: bool, resume: bool) -> dict[str, Any]:
+    import torch
+
     from lafite_core.evaluation import evaluate
     from lafite_core.rsl_env import LafiteRslEnv
     from lafite_core.vector_env import PandaVectorEnv
 
-    torch.set_num_threads(1)
     setup = resolve(cfg, pm)
-    out = Path(out_dir)
+    check_rsl_rl(cfg)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     state: dict[str, Any] | None = None
     if resume:
@@ -290,62 +246,58 @@ def train(
                 f"{moved['feedback']} feedback record(s) written after it to *.discarded.*",
                 file=sys.stderr,
             )
-    source = make_source(setup, str(out))
-    describe = setup.pm.hook.describe_scene
-    if source is not None and cfg.feedback.check:
+    lafite_state = state["infos"]["lafite"] if state else {}
+    with contextlib.ExitStack() as files:
+        # -- build ---------------------------------------------------------------------------------
         try:
-            source.check(probe_query(setup.task, lambda task, tr: describe(task=task, transition=tr)))
-        except BaseException:
-            source.close()
+            source = make_source(setup, str(out))
+            scheduler = make_scheduler(setup) if source is not None else None
+        except ConfigError:
+            if created:  # a config mistake leaves no run directory behind
+                with contextlib.suppress(OSError):
+                    out.rmdir()
             raise
-    scheduler = make_scheduler(setup) if source is not None else None
-    if not resume:
-        write_atomic(out / "config.yaml", dump_config(cfg))
-    if progress:
-        verb = "resuming" if resume else "training"
-        print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
-    seed_everything(cfg.train.seed)
+        if source is not None:
+            files.callback(source.close)
+        describe = setup.pm.hook.describe_scene
+        if source is not None and cfg.feedback.check:
+            source.check(probe_query(setup.task, lambda task, tr: describe(task=task, transition=tr)))
+        if not resume:
+            write_atomic(out / "config.yaml", dump_config(cfg))
+        if progress:
+            verb = "resuming" if resume else "training"
+            print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
+        seed_everything(cfg.train.seed)
 
-    fb_log = FeedbackLog(out / "feedback.jsonl")
-    loop = FeedbackLoop(
-        setup.task,
-        source,
-        scheduler,
-        cfg.feedback.weight,
-        cfg.feedback.reference,
-        lambda task, tr: describe(task=task, transition=tr),
-        fb_log,
-        cfg.env.num_envs,
-        WeightSchedule.from_dict(cfg.feedback.weight_schedule),
-        cfg.feedback.credit,
-    )
-    kwargs = env_kwargs(cfg, setup.task, source)
-    venv = PandaVectorEnv(
-        kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger
-    )
-    rsl_log = open(out / "rsl_rl.log", "a", encoding="utf-8")
-    metrics_path = out / "metrics.csv"
-    new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
-    metrics_fh = open(metrics_path, "a", encoding="utf-8", newline="")
-    # a run started by an older Lafite keeps its own columns (new ones are left out, never misaligned)
-    fields = METRICS_FIELDS if new_file else _csv_header(metrics_path) or METRICS_FIELDS
-    writer = csv.DictWriter(metrics_fh, fieldnames=fields, extrasaction="ignore")
-    if new_file:
-        writer.writeheader()
-    bar = None
-    last_row: dict[str, Any] = {}
-    stopped: str | None = None
-    interrupted: str | None = None
-    failing: str | None = None
-    error_window: list[tuple[int, int]] = []
-    warned = False
-    start_it, wall_before, restarts_before = 0, 0.0, 0
-    try:
-        lafite_state = state["infos"]["lafite"] if state else {}
-        if state:
-            start_it = int(state["iter"]) + 1
-            wall_before = float(lafite_state["wall_s"])
-            restarts_before = int(lafite_state.get("worker_restarts", 0))
+        fb_log = FeedbackLog(out / "feedback.jsonl")
+        files.callback(fb_log.close)
+        loop = FeedbackLoop(
+            setup.task,
+            source,
+            scheduler,
+            cfg.feedback.weight,
+            cfg.feedback.reference,
+            lambda task, tr: describe(task=task, transition=tr),
+            fb_log,
+            cfg.env.num_envs,
+            WeightSchedule.from_dict(cfg.feedback.weight_schedule),
+            cfg.feedback.credit,
+        )
+        kwargs = env_kwargs(cfg, setup.task, source)
+        venv = PandaVectorEnv(
+            kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger
+        )
+        files.callback(venv.close)
+        rsl_log = files.enter_context(open(out / "rsl_rl.log", "a", encoding="utf-8"))
+        metrics_path = out / "metrics.csv"
+        new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
+        metrics_fh = files.enter_context(open(metrics_path, "a", encoding="utf-8", newline=""))
+        # a run started by an older Lafite keeps its own columns (new ones are left out, never misaligned)
+        fields = METRICS_FIELDS if new_file else _csv_header(metrics_path) or METRICS_FIELDS
+        writer = csv.DictWriter(metrics_fh, fieldnames=fields, extrasaction="ignore")
+        if new_file:
+            writer.writeheader()
+        start_it = int(state["iter"]) + 1 if state else 0
         # a resumed run starts fresh episodes (the interrupted ones are gone) with new seeds
         env_seed = cfg.train.seed + 104_729 * start_it
         env = LafiteRslEnv(venv, loop, cfg.env.horizon, env_seed, cfg.train.device)
@@ -367,7 +319,6 @@ def train(
             set_rng_state(lafite_state["rng"])
             load_state(scheduler, lafite_state.get("scheduler", {}))
             load_state(source, lafite_state.get("source", {}))
-            last_row = dict(lafite_state.get("last_row", {}))
             loop.errors_total = int(lafite_state.get("teacher_errors", 0))
             loop.first_error = lafite_state.get("first_teacher_error")
         else:
@@ -377,9 +328,7 @@ def train(
             start = {"vector_steps": 0, "wall_s": 0.0, "worker_restarts": 0, "rng": rng_state(), "last_row": {}}
             start.update(scheduler=state_of(scheduler), source=state_of(source), teacher_errors=0)
             save_checkpoint(runner, out / RESUME_FILE, {"lafite": start})
-            runner.current_learning_iteration = 0
-        with contextlib.redirect_stdout(rsl_log):
-            runner.logger.init_logging_writer()
+        bar = None
         if progress:
             from tqdm import tqdm
 
@@ -391,133 +340,27 @@ def train(
                 dynamic_ncols=True,
                 file=sys.stderr,
             )
-        alg = runner.alg
-        obs = env.get_observations().to(runner.device)
-        alg.train_mode()
-        t_start = time.perf_counter()
-
+            files.callback(bar.close)
+        # -- learn ---------------------------------------------------------------------------------
         with _stop_on_signals() as flag:
-            try:
-                for it in range(start_it, iterations):
-                    t0 = time.perf_counter()
-                    with torch.inference_mode():
-                        for _ in range(rcfg["num_steps_per_env"]):
-                            actions = alg.act(obs)
-                            env.policy_stats = {
-                                "value": alg.transition.values.view(-1).cpu().numpy(),
-                                "log_prob": alg.transition.actions_log_prob.view(-1).cpu().numpy(),
-                            }
-                            obs, rewards, dones, extras = env.step(actions.to(env.device))
-                            obs, rewards = obs.to(runner.device), rewards.to(runner.device)
-                            dones = dones.to(runner.device)
-                            alg.process_env_step(obs, rewards, dones, extras)
-                            runner.logger.process_env_step(rewards, dones, extras, None)
-                            if flag:
-                                raise Interrupted(flag["signal"])
-                        _apply_credits(alg.storage.rewards, loop.pop_credits(), env.steps - rcfg["num_steps_per_env"])
-                        collect = time.perf_counter() - t0
-                        t1 = time.perf_counter()
-                        alg.compute_returns(obs)
-                    loss = alg.update()
-                    learn = time.perf_counter() - t1
-                    runner.current_learning_iteration = it
-                    with contextlib.redirect_stdout(rsl_log):
-                        runner.logger.log(
-                            it=it,
-                            start_it=start_it,
-                            total_it=iterations,
-                            collect_time=collect,
-                            learn_time=learn,
-                            loss_dict=loss,
-                            learning_rate=alg.learning_rate,
-                            action_std=alg.get_policy().output_std,
-                            rnd_weight=None,
-                        )
-                    row = _metrics_row(it, steps_per_iter, env, loop, alg, loss, collect + learn)
-                    row["collect_s"], row["learn_s"] = round(collect, 4), round(learn, 4)
-                    row["wall_s"] = wall_before + time.perf_counter() - t_start
-                    row["worker_restarts"] = restarts_before + venv.restarts
-                    writer.writerow(row)
-                    metrics_fh.flush()
-                    if runner.logger.writer is not None:
-                        for key in ("success_rate", "mean_env_return", "mean_feedback", "queries", "teacher_errors"):
-                            if row[key] != "":
-                                runner.logger.writer.add_scalar(f"Lafite/{key}", row[key], it)
-                    last_row = row
-                    infos = {
-                        "lafite": {
-                            "vector_steps": env.steps,
-                            "wall_s": row["wall_s"],
-                            "worker_restarts": row["worker_restarts"],
-                            "rng": rng_state(),
-                            "scheduler": state_of(scheduler),
-                            "source": state_of(source),
-                            "last_row": row,
-                            "teacher_errors": loop.errors_total,
-                            "first_teacher_error": loop.first_error,
-                        }
-                    }
-                    # metrics row first, then the checkpoint: a crash in between leaves a row that
-                    # --resume moves aside (the iteration is redone), never a missing one
-                    save_checkpoint(runner, out / RESUME_FILE, infos)
-                    if (it + 1) % rcfg["save_interval"] == 0 or it == iterations - 1:
-                        save_checkpoint(runner, out / f"model_{it}.pt", infos)
-                    if bar is not None:
-                        bar.update(steps_per_iter)
-                        sr = row["success_rate"]
-                        post: dict[str, Any] = {"success": f"{sr:.0%}" if sr != "" else "-"}
-                        post.update(sps=f"{row['steps_per_s']:.0f}", queries=row["queries"])
-                        if loop.errors_total:
-                            post["teacher_errors"] = loop.errors_total
-                        bar.set_postfix(post)
-                    error_window = [*error_window, (int(row["queries"]), int(row["teacher_errors"]))][-ERROR_WINDOW:]
-                    asked, failed = sum(q for q, _ in error_window), sum(e for _, e in error_window)
-                    if asked >= MIN_ERROR_QUERIES and failed / asked > WARN_ERROR_RATE and not warned:
-                        warned = True
-                        msg = (
-                            f"teacher {cfg.feedback.source}: {failed} of the last {asked} queries failed "
-                            f"(first error of the run: {loop.first_error})"
-                        )
-                        log.warning(msg)
-                        if progress:
-                            print(f"lafite: warning: {msg}", file=sys.stderr)
-                    if asked >= MIN_ERROR_QUERIES and failed / asked > cfg.feedback.max_error_rate:
-                        failing = (
-                            f"teacher error rate {failed / asked:.0%} over the last {len(error_window)} iterations "
-                            f"exceeds feedback.max_error_rate {cfg.feedback.max_error_rate}; "
-                            f"first error: {loop.first_error}"
-                        )
-                        break
-            except StopTraining as exc:
-                # the rollout in progress is dropped; the policy is the one after the last full update
-                stopped = str(exc)
-                save_checkpoint(runner, out / f"model_{int(last_row['iteration']) if last_row else 0}.pt", {})
-            except (Interrupted, KeyboardInterrupt) as exc:
-                # resume.pt already holds the last full iteration; the rollout in progress is dropped
-                interrupted = str(exc) or "SIGINT"
-        if runner.logger.writer is not None:
-            runner.logger.writer.flush()
-            runner.logger.stop_logging_writer()
-    finally:
-        if bar is not None:
-            bar.close()
-        metrics_fh.close()
-        fb_log.close()
-        venv.close()
-        rsl_log.close()
-        if source is not None:
-            source.close()
+            parts = {"scheduler": scheduler, "source": source, "venv": venv}
+            runner.attach(cfg, out, loop, writer, metrics_fh, rsl_log, parts, lafite_state, bar, flag)
+            runner.current_learning_iteration = start_it
+            runner.learn(max(0, iterations - start_it))
+        files.pop_all().close()  # the envs and the teacher are done before the evaluation starts
 
+    # -- finish ------------------------------------------------------------------------------------
+    last_row, outcome = runner.last_row, runner.outcome
     result: dict[str, Any] = {"final_metrics": last_row}
     teacher = {"teacher_errors": loop.errors_total, "first_teacher_error": loop.first_error}
-    if failing is not None:
-        return {**result, **teacher, "stopped": failing, "resumable": True}
-    if interrupted is not None:
-        result["interrupted"] = interrupted
+    if "failing" in outcome:
+        return {**result, **teacher, "stopped": outcome["failing"], "resumable": True}
+    if "interrupted" in outcome:
+        result["interrupted"] = outcome["interrupted"]
         result["resumable"] = (out / RESUME_FILE).is_file()
         return result
-    if stopped is not None:
-        result["stopped"] = stopped
+    if "stopped" in outcome:
+        result["stopped"] = outcome["stopped"]
     elif evaluate_after:
         policy = runner.get_inference_policy(device=cfg.train.device)
         ev = evaluate(policy, kwargs, cfg.eval.episodes, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
@@ -534,48 +377,6 @@ def train(
 
     plot_run(out / "metrics.csv", out / "curves.png", title=f"{cfg.task} / {cfg.feedback.source}")
     return result
-
-
-def _apply_credits(rewards: Any, credits: list[tuple[int, int, int, float]], rollout_start: int) -> None:
-    """Add spread verdicts to the rollout's rewards (``[steps, envs, 1]``), evenly over their steps.
-
-    Shares of steps before this rollout (already trained on) go to its first step.
-    """
-    for env, first, last, total in credits:
-        share = total / (last - first + 1)
-        for step in range(first, last + 1):
-            rewards[max(step - rollout_start, 0), env, 0] += share
-
-
-def _metrics_row(it: int, steps_per_iter: int, env: Any, loop: FeedbackLoop, alg: Any, loss: dict, secs: float) -> dict:
-    eps = env.pop_episodes()
-    fb = loop.pop_stats()
-    return {
-        "iteration": it,
-        "env_steps": (it + 1) * steps_per_iter,
-        "episodes": len(eps.success),
-        "success_rate": _mean([float(s) for s in eps.success]),
-        "mean_env_return": _mean(eps.env_return),
-        "mean_episode_length": _mean([float(x) for x in eps.length]),
-        "mean_feedback": _mean(eps.feedback),
-        "queries": fb.queries,
-        "good": fb.good,
-        "bad": fb.bad,
-        "neutral": fb.neutral,
-        "teacher_errors": fb.errors,
-        "llm_errors": int(fb.extra.get("llm_errors", 0)),
-        "prompt_tokens": int(fb.extra.get("prompt_tokens", 0)),
-        "completion_tokens": int(fb.extra.get("completion_tokens", 0)),
-        "tool_calls": int(fb.extra.get("tool_calls", 0)),
-        "cost_usd": round(fb.extra.get("cost_usd", 0.0), 6),
-        "mean_latency_s": fb.latency_sum / fb.queries if fb.queries else "",
-        "server_counts": " ".join(f"{url}={ok}/{bad}" for url, (ok, bad) in sorted(fb.servers.items())),
-        "steps_per_s": steps_per_iter / secs,
-        "learning_rate": alg.learning_rate,
-        "action_std": float(alg.get_policy().output_std.detach().mean()),
-        "value_loss": loss.get("value", loss.get("value_function", "")),
-        "surrogate_loss": loss.get("surrogate", ""),
-    }
 
 
 def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config, Setup, Any, Path]:
@@ -613,25 +414,39 @@ def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config
     return cfg, setup, policy, ckpt
 
 
-def evaluate_run(run_dir: str | os.PathLike[str], episodes: int | None = None, pm: Any = None) -> dict[str, Any]:
-    """Load a run's config and latest checkpoint; evaluate; write ``eval.json``."""
+def evaluate_run(
+    run_dir: str | os.PathLike[str],
+    episodes: int | None = None,
+    pm: Any = None,
+    output: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
+    """Evaluate a run's latest checkpoint; write ``eval-<checkpoint>-<episodes>ep.json`` in the run
+    (or ``output``). The training's own ``eval.json`` is never overwritten."""
     from lafite_core.evaluation import evaluate
 
     cfg, setup, policy, ckpt = load_policy(run_dir, pm)
     kwargs = env_kwargs(cfg, setup.task)
     n_eps = cfg.eval.episodes if episodes is None else episodes
+    path = Path(output) if output else Path(run_dir) / f"eval-{ckpt.stem}-{n_eps}ep.json"
+    if path.resolve() == (Path(run_dir) / "eval.json").resolve():
+        raise ConfigError(f"--output {path}: that is the training's own eval.json; choose another file name")
     ev = evaluate(policy, kwargs, n_eps, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
     result = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
     result["checkpoint"] = ckpt.name
-    write_atomic(Path(run_dir) / "eval.json", json.dumps(result, indent=2))
-    return result
+    write_atomic(path, json.dumps(result, indent=2))
+    return {**result, "path": str(path)}
 
 
 def video_run(
-    run_dir: str | os.PathLike[str], path: str | os.PathLike[str] | None = None, episodes: int = 3, pm: Any = None
+    run_dir: str | os.PathLike[str],
+    path: str | os.PathLike[str] | None = None,
+    episodes: int = 3,
+    pm: Any = None,
+    size: int | None = None,
 ) -> dict[str, Any]:
     """Record ``episodes`` evaluation episodes of a run's latest checkpoint (the first ones
-    ``evaluate`` runs, same seeds) to ``path`` (default ``RUN/eval.mp4``)."""
+    ``evaluate`` runs, same seeds) to ``path`` (default ``RUN/eval.mp4``), ``size`` pixels square
+    (default the run's ``eval.video_size``)."""
     from lafite_core.render import record_video
 
     if episodes < 1:
@@ -640,5 +455,6 @@ def video_run(
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise ConfigError(f"--video {out}: expected a .mp4 or .gif file name")
     cfg, setup, policy, ckpt = load_policy(run_dir, pm)
-    result = record_video(policy, env_kwargs(cfg, setup.task), episodes, cfg.eval.seed, out, **cfg.eval.video_options())
+    options = {**cfg.eval.video_options(), **({"size": size} if size else {})}
+    result = record_video(policy, env_kwargs(cfg, setup.task), episodes, cfg.eval.seed, out, **options)
     return {**result, "checkpoint": ckpt.name}

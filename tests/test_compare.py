@@ -66,6 +66,23 @@ def test_compare_two_arms_two_seeds_and_resume(tmp_path):
     assert (out / "none" / "seed1" / "eval.json").stat().st_mtime == mtime
 
 
+def test_compare_clips_put_one_episode_per_arm_next_to_the_table(tmp_path):
+    import imageio.v3 as iio
+
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml").replace("seeds: [0, 1]", "seeds: [0]"))
+    out = tmp_path / "sweep"
+    compare(cfg, out, "--clips")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["clips"] == {"none": "clips/none.gif", "rule_oracle": "clips/rule_oracle.gif"}
+    for arm in ("none", "rule_oracle"):
+        frames = iio.imread(out / "clips" / f"{arm}.gif", index=None)
+        length = json.loads((out / arm / "seed0" / "eval.json").read_text())["per_episode"][0]["length"]
+        assert frames.shape == (length + 1, 160, 160, 3)  # the first frame, then one per step
+    table = (out / "summary.md").read_text()
+    assert "| none | rule_oracle |" in table and "![rule_oracle](clips/rule_oracle.gif)" in table
+
+
 def test_compare_results_archive_continues_a_sweep_elsewhere(tmp_path):
     """Archived small files stand in for finished runs on a machine without the run directories."""
     cfg = tmp_path / "compare.yaml"

@@ -42,7 +42,10 @@ def test_rsl_rl_block_merges_over_defaults_and_passes_through():
     cfg = config_from_dict({"train": {"rsl_rl": {"num_steps_per_env": 8, "algorithm": {"learning_rate": 1e-3}}}})
     assert cfg.train.rsl_rl["num_steps_per_env"] == 8
     assert cfg.train.rsl_rl["algorithm"]["learning_rate"] == 1e-3
-    assert cfg.train.rsl_rl["algorithm"]["class_name"] == "PPO"
+    assert cfg.train.rsl_rl["algorithm"]["class_name"] == "lafite_core.ppo:LafitePPO"
+    # rsl-rl's own name (older configs, archived runs) is Lafite's PPO subclass, merged over the defaults
+    old = config_from_dict({"train": {"rsl_rl": {"algorithm": {"class_name": "PPO", "learning_rate": 1e-3}}}})
+    assert old.train.rsl_rl["algorithm"] == cfg.train.rsl_rl["algorithm"]
 
 
 def test_overrides_and_yaml_errors(tmp_path):

@@ -161,3 +161,24 @@ def test_replay_reproduces_verdicts_and_metrics(tmp_path):
     )
     assert "queries had no recorded verdict" in proc.stderr
     assert "replay: 16 of 48 queries had no recorded verdict" in proc.stderr
+
+
+def test_replay_asks_only_what_the_recorded_person_was_asked(tmp_path):
+    """A person is shown env 0 (or one env per step): the other envs' queries are not asked again."""
+    from dataclasses import replace
+
+    from lafite_core.describe import describe_transition
+    from lafite_core.feedback import probe_query
+    from lafite_core.replay import ReplaySource
+    from lafite_core.tasks import BUILTIN_TASKS
+
+    rows = [{"env": 0, "step": 3, "score": 1, "source": "keyboard_human"}, {"env": 1, "step": 7, "score": -1}]
+    (tmp_path / "feedback.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    replay = ReplaySource(str(tmp_path))
+    q = probe_query(BUILTIN_TASKS["lift"], describe_transition)
+    asked = [(0, 3), (1, 3), (2, 3), (1, 7), (0, 7), (3, 11), (0, 11)]
+    got = replay.judge([replace(q, env_index=e, step=s) for e, s in asked])
+    scores = [None if v is None else (v.score, v.error) for v in got]
+    # (1, 3) and (0, 7): the person answered about another env at that step; env 2 and 3: never shown
+    assert scores == [(1, None), None, None, (-1, None), None, None, (0, "no recorded verdict")]
+    assert (replay.asked, replay.misses) == (3, 1)

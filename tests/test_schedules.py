@@ -332,7 +332,7 @@ def test_weight_schedule_anneals_the_teacher_weight():
 
 
 def test_spread_credit_divides_a_verdict_over_the_steps_since_the_last_query():
-    from lafite_core.training import _apply_credits
+    from lafite_core.ppo import apply_credits
 
     loop = FeedbackLoop(
         LIFT,
@@ -356,7 +356,7 @@ def test_spread_credit_divides_a_verdict_over_the_steps_since_the_last_query():
     # env 0: queries at steps 3 and 7; env 1: step 3, episode end at 5, then nothing yet
     assert credits == [(0, 0, 3, 1.0), (1, 0, 3, 1.0), (1, 4, 5, 1.0), (0, 4, 7, 1.0)]
     rewards = np.zeros((8, 2, 1))
-    _apply_credits(rewards, credits, rollout_start=0)
+    apply_credits(rewards, credits, rollout_start=0)
     assert rewards[:, 0, 0].tolist() == [0.25] * 8
     assert rewards[:, 1, 0].tolist() == [0.25] * 4 + [0.5, 0.5, 0, 0]
     assert rewards.sum() == pytest.approx(sum(c[3] for c in credits))

@@ -72,9 +72,14 @@ def test_lafite_eval_loads_checkpoint(oracle_run):
     proc = lafite("eval", str(oracle_run), "--episodes", "2")
     summary = json.loads(proc.stdout)
     assert summary["episodes"] == 2 and summary["checkpoint"] == "model_3.pt"
-    after = json.loads((oracle_run / "eval.json").read_text())
+    written = oracle_run / "eval-model_3-2ep.json"
+    assert f"lafite: wrote {written}" in proc.stderr
+    after = json.loads(written.read_text())
     # deterministic policy, same seeds: the reloaded checkpoint replays the run's own first two episodes
     assert after["per_episode"] == before["per_episode"][:2]
+    assert json.loads((oracle_run / "eval.json").read_text()) == before  # the training's own result is kept
+    refused = lafite("eval", str(oracle_run), "--output", str(oracle_run / "eval.json"), expect=2)
+    assert "that is the training's own eval.json" in refused.stderr
 
 
 def test_baseline_has_no_queries(tmp_path):
@@ -129,7 +134,7 @@ def test_same_seed_same_run(tmp_path):
 
 def test_curves_say_when_no_episode_has_finished(tmp_path, monkeypatch):
     from lafite_core import plots
-    from lafite_core.training import METRICS_FIELDS
+    from lafite_core.runner import METRICS_FIELDS
 
     path = tmp_path / "metrics.csv"
     with open(path, "w", newline="") as fh:
@@ -140,3 +145,19 @@ def test_curves_say_when_no_episode_has_finished(tmp_path, monkeypatch):
     monkeypatch.setattr(plots, "no_episode_note", lambda ax, *a: notes.append(ax.get_title() or ax))
     out = plots.plot_run(path, tmp_path / "curves.png")
     assert out.stat().st_size > 5_000 and len(notes) == 3
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("train.rsl_rl.algorithm.class_name=NoSuchPPO", "train.rsl_rl: rsl-rl rejected the settings"),
+        ("train.rsl_rl.algorithm.learning_rat=0.001", "train.rsl_rl: rsl-rl rejected the settings: TypeError"),
+        ("feedback.options.move=far", "feedback.options.move: expected float, received 'far'"),
+        ("feedback.schedule.k=0", "feedback.schedule"),
+    ],
+)
+def test_a_config_error_leaves_no_run_directory(tmp_path, override, message):
+    out = tmp_path / "run"
+    proc = lafite("train", "configs/lift_oracle.yaml", "--set", override, "--out", str(out), expect=2)
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
