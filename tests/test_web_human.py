@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import sets
+from conftest import lafite, sets
 
 from lafite_core.describe import describe_transition
 from lafite_core.feedback import read_jsonl
@@ -522,7 +522,8 @@ class Training:
 
 def test_a_training_run_taught_in_the_browser(browser, tmp_path):
     """Four answers (click and keys), then the page closes: training waits and the question times out to
-    neutral; a new page quits. feedback.jsonl holds exactly those verdicts, with the scene text shown."""
+    neutral; a new page quits. feedback.jsonl holds exactly those verdicts, with the scene text shown, and
+    `feedback.source: replay` replays them."""
     from selenium.webdriver.common.by import By
 
     out = tmp_path / "web"
@@ -580,6 +581,22 @@ def test_a_training_run_taught_in_the_browser(browser, tmp_path):
     assert all(r["latency_s"] == 4.0 for r in timed_out)
     assert all(r["source"] == "web_human" and r["env"] == 0 for r in rows)
     assert any(out.glob("model_*.pt"))  # quit saved a checkpoint
+
+    # the session replays: a rerun with the same seed asks the same (env, step) questions, answered as recorded
+    replayed = tmp_path / "replayed"
+    total = 16 * (max(r["step"] for r in rows) // 8 + 1)  # the PPO iterations (8 steps x 2 envs) that hold them all
+    same = [s for s in RUN if not s.startswith(("feedback.options", "train.total_steps"))]
+    lafite(
+        "train",
+        "configs/lift_web.yaml",
+        *sets([*same, f"train.total_steps={total}", "feedback.source=replay", f"feedback.options={{path: {out}}}"]),
+        "--no-progress",
+        "--out",
+        str(replayed),
+    )
+    again = [r for r in read_jsonl(replayed / "feedback.jsonl") if r["env"] == 0][: len(rows)]
+    assert [(r["step"], r["score"]) for r in again] == [(r["step"], r["score"]) for r in rows]
+    assert {r["source"] for r in again} == {"replay:web_human"}
 
 
 def test_lafite_train_refuses_a_taken_port_in_one_line(tmp_path):
