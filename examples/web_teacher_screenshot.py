@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import threading
 import time
 import urllib.request
@@ -65,11 +66,15 @@ def main() -> None:
 
     q = approach_clip()
     teacher = WebTeacher(BUILTIN_TASKS["lift"], port=0, timeout_s=30)
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    driver_path = shutil.which("chromedriver")
+    if chromium is None or driver_path is None:
+        raise SystemExit("needs chromium and chromedriver on PATH (Debian: apt-get install chromium chromium-driver)")
     opts = webdriver.ChromeOptions()
-    opts.binary_location = "/usr/bin/chromium"
+    opts.binary_location = chromium
     for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1180,760"):
         opts.add_argument(a)
-    driver = webdriver.Chrome(options=opts, service=Service(executable_path="/usr/bin/chromedriver"))
+    driver = webdriver.Chrome(options=opts, service=Service(executable_path=driver_path))
     try:
         for action in ("good", "good", "bad", "skip", None):  # a tally that is not all zeros, then the shot
             done = threading.Thread(target=judge_quietly, args=(teacher, q), daemon=True)
