@@ -20,9 +20,10 @@ Built in (``feedback.schedule.name``):
 from __future__ import annotations
 
 import logging
+from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -56,10 +57,25 @@ class ScheduleContext:
     policy: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-class Scheduler(Protocol):
+class Scheduler(ABC):
+    """When to ask. Subclasses implement :meth:`select`; a factory ``make(num_envs, options)``
+    registered with ``register_schedulers`` builds one per run (see :func:`every_k`)."""
+
+    @abstractmethod
     def select(self, ctx: ScheduleContext) -> Any:
         """Boolean array, one entry per env (ask the teacher about it now), or ``(array, reasons)``."""
-        ...
+
+    def expected_queries(self, num_envs: int, steps: int, horizon: int) -> int | None:
+        """About how many queries a run of ``steps`` vector steps asks (all envs together), said
+        before training starts; ``None`` when it depends on the run (e.g. on the policy)."""
+        return None
+
+    def state_dict(self) -> dict[str, Any]:
+        """State to carry across ``lafite train --resume`` (budgets used, running windows)."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned."""
 
 
 def _int(where: str, value: Any, lo: int) -> int:
@@ -87,7 +103,7 @@ class _Gaps:
         self.since[mask | done] = 0
 
 
-class EveryK:
+class EveryK(Scheduler):
     """Ask about each env every ``k`` steps of its episode (and at its last step).
 
     Example:
@@ -101,13 +117,18 @@ class EveryK:
         self.k = _int("k", k, 1)
         self.at_episode_end = bool(at_episode_end)
 
+    def expected_queries(self, num_envs: int, steps: int, horizon: int) -> int | None:
+        episodes = steps // horizon
+        ends = episodes if self.at_episode_end and horizon % self.k else 0  # last steps that are not k-th
+        return num_envs * (steps // self.k + ends)
+
     def select(self, ctx: ScheduleContext) -> tuple[np.ndarray, list[str]]:
         periodic = (ctx.episode_steps % self.k) == 0
         ask = periodic | ctx.done if self.at_episode_end else periodic
         return ask, ["every_k" if p else "episode_end" for p in periodic]
 
 
-class Budget:
+class Budget(Scheduler):
     """``budget`` queries over the run; cumulative target ``budget * F(progress)``.
 
     ``F`` is ``f`` (constant rate), ``1 - (1 - f)^2`` (decreasing: twice the mean rate at the
@@ -124,6 +145,9 @@ class Budget:
         self.min_gap = _int("min_gap", min_gap, 1)
         self.used = 0
         self.gaps = _Gaps(num_envs)
+
+    def expected_queries(self, num_envs: int, steps: int, horizon: int) -> int | None:
+        return self.budget
 
     def target(self, f: float) -> float:
         f = min(max(f, 0.0), 1.0)
@@ -151,7 +175,7 @@ class Budget:
         self.used = int(state["used"])
 
 
-class PhaseChange:
+class PhaseChange(Scheduler):
     """Ask when an env's phase changes (at most every ``min_gap`` steps), and every ``k`` steps if set."""
 
     def __init__(self, num_envs: int, k: int | None = None, min_gap: int = 1) -> None:
@@ -180,7 +204,7 @@ class PhaseChange:
         return ask, reasons
 
 
-class Uncertainty:
+class Uncertainty(Scheduler):
     """Ask about the env-steps where the policy is least sure, at most ``rate`` of them on average.
 
     A score per env and step (``signal``) is compared with the ``1 - rate`` quantile of the last
@@ -206,6 +230,9 @@ class Uncertainty:
         self.tokens = 0.0
         self.prev_value: np.ndarray | None = None
         self.gaps = _Gaps(num_envs)
+
+    def expected_queries(self, num_envs: int, steps: int, horizon: int) -> int | None:
+        return int(self.rate * num_envs * steps)  # at most; the quantile may ask fewer
 
     def score(self, ctx: ScheduleContext) -> np.ndarray:
         if self.signal == "surprise":
@@ -252,6 +279,9 @@ class WarmupThenStop(EveryK):
         self.stop_after = _int("stop_after", stop_after, 0)
         self.num_envs = num_envs
         self.stopped = False
+
+    def expected_queries(self, num_envs: int, steps: int, horizon: int) -> int | None:
+        return super().expected_queries(num_envs, min(steps, -(-self.stop_after // num_envs)), horizon)
 
     def select(self, ctx: ScheduleContext) -> tuple[np.ndarray, list[str]]:
         if ctx.step * self.num_envs >= self.stop_after:

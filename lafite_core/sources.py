@@ -78,6 +78,12 @@ class FeedbackSource(ABC):
         never silently trains without its teacher. The default accepts every teacher.
         """
 
+    def questions(self, scheduled: int, num_envs: int, steps: int) -> int:
+        """How many of the ``scheduled`` queries of a run (``steps`` vector steps of ``num_envs``
+        envs) this teacher answers; said before training starts. A person shown one env per step
+        answers fewer; the default answers all."""
+        return scheduled
+
     def close(self) -> None:
         """Release servers, files or terminals. Called once at the end of training."""
 

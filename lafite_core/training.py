@@ -314,6 +314,8 @@ def _train(cfg: Config, out: Path, pm: Any, progress: bool, evaluate_after: bool
                 f"{iterations * steps_per_iter} env steps",
                 file=sys.stderr,
             )
+        if progress and not state and source is not None:
+            _say_questions(cfg, source, scheduler, iterations * rcfg["num_steps_per_env"])
         if state:
             runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
             set_rng_state(lafite_state["rng"])
@@ -377,6 +379,19 @@ def _train(cfg: Config, out: Path, pm: Any, progress: bool, evaluate_after: bool
 
     plot_run(out / "metrics.csv", out / "curves.png", title=f"{cfg.task} / {cfg.feedback.source}")
     return result
+
+
+def _say_questions(cfg: Config, source: FeedbackSource, scheduler: Any, steps: int) -> None:
+    """Before training: about how many questions the teacher will be asked (a person's time)."""
+    expected = getattr(scheduler, "expected_queries", lambda *a: None)(cfg.env.num_envs, steps, cfg.env.horizon)
+    if expected is None:
+        return
+    asked = source.questions(expected, cfg.env.num_envs, steps)
+    sched = ", ".join(f"{k}={v}" for k, v in cfg.feedback.schedule.items() if k != "name")
+    line = f"lafite: {cfg.feedback.source} will be asked about {asked:,} questions ({cfg.feedback.schedule['name']}"
+    line += f"{' ' + sched if sched else ''} over {steps:,} steps of {cfg.env.num_envs} envs"
+    line += f"; it answers about {asked:,} of {expected:,} scheduled)" if asked != expected else ")"
+    print(line, file=sys.stderr)
 
 
 def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config, Setup, Any, Path]:

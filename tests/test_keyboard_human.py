@@ -16,6 +16,7 @@ from lafite_core.feedback import read_jsonl
 HUMAN = [
     "feedback.source=keyboard_human",
     "feedback.options={timeout_s: 1.5, envs: [0], max_per_step: 1}",
+    "feedback.schedule={name: every_k, k: 4}",
     "env.num_envs=2",
     "env.workers=1",
     "env.horizon=20",

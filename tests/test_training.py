@@ -161,3 +161,26 @@ def test_a_config_error_leaves_no_run_directory(tmp_path, override, message):
     proc = lafite("train", "configs/lift_oracle.yaml", "--set", override, "--out", str(out), expect=2)
     assert message in proc.stderr and "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+def test_the_run_says_how_many_questions_it_will_ask(tmp_path):
+    proc = lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--out", str(tmp_path / "run"))
+    # 4 envs x 64 steps, every 4th step of each 20-step episode (its last step is a 4th one too)
+    assert "lafite: rule_oracle will be asked about 64 questions (every_k k=4 over 64 steps of 4 envs)" in proc.stderr
+    asked = len(read_jsonl(tmp_path / "run" / "feedback.jsonl"))
+    assert asked == 64
+
+
+def test_a_person_is_told_the_share_they_answer(capsys):
+    from lafite_core.config import config_from_dict
+    from lafite_core.schedulers import EveryK
+    from lafite_core.training import _say_questions
+    from lafite_keyboard_human.teacher import KeyboardTeacher
+
+    cfg = config_from_dict({"feedback": {"source": "keyboard_human"}, "train": {"total_steps": 20_000}})
+    person = KeyboardTeacher.__new__(KeyboardTeacher)  # no terminal in a test: only the counting is used
+    person.envs, person.max_per_step = {0}, 1
+    _say_questions(cfg, person, EveryK(16, 4), steps=1250)
+    err = capsys.readouterr().err
+    assert "keyboard_human will be asked about 312 questions (every_k k=4 over 1,250 steps of 16 envs;" in err
+    assert "it answers about 312 of 4,992 scheduled)" in err

@@ -73,6 +73,9 @@ class KeyboardTeacher(FeedbackSource):
         self.fd = fd
         self.tally = {"good": 0, "bad": 0, "skip": 0, "timeout": 0}
 
+    def questions(self, scheduled: int, num_envs: int, steps: int) -> int:
+        return human_questions(self.envs, self.max_per_step, scheduled, num_envs, steps)
+
     def _say(self, text: str) -> None:
         self.out.write(text + "\n")
         self.out.flush()
@@ -91,7 +94,7 @@ class KeyboardTeacher(FeedbackSource):
         finally:
             termios.tcsetattr(self.fd, termios.TCSADRAIN, old)
 
-    def judge(self, queries: list[Query]) -> list[Verdict | None]:  # type: ignore[override]
+    def judge(self, queries: list[Query]) -> list[Verdict | None]:
         out: list[Verdict | None] = [None] * len(queries)
         asked = [i for i, q in enumerate(queries) if q.env_index in self.envs][: self.max_per_step]
         for i in asked:
@@ -154,6 +157,18 @@ class KeyboardTeacher(FeedbackSource):
         self.tally["timeout"] += 1
         self._say(f"-> no answer in {self.timeout_s:g} s: neutral")
         return Verdict(0, text="", source=self.name, latency_s=self.timeout_s, info={"timeout": 1})
+
+
+def human_questions(envs: set[int], max_per_step: int, scheduled: int, num_envs: int, steps: int) -> int:
+    """The share of ``scheduled`` queries about the envs a person is shown, at most ``max_per_step``
+    a step (assuming the schedule spreads its queries evenly over the envs).
+
+    Example:
+        >>> human_questions({0}, 1, scheduled=4992, num_envs=16, steps=1250)
+        312
+    """
+    shown = len([e for e in envs if 0 <= e < num_envs])
+    return min(scheduled * shown // max(num_envs, 1), max_per_step * steps)
 
 
 def _show(key: str) -> str:

@@ -8,6 +8,7 @@ from typing import IO, Any
 from lafite_core.sources import FeedbackSource, StopTraining, check_options
 from lafite_core.tasks import TaskSpec
 from lafite_core.values import Query, Verdict
+from lafite_keyboard_human.teacher import human_questions
 from lafite_web_human.common import (
     answer_verdict,
     asked_indices,
@@ -85,7 +86,10 @@ class WebTeacher(FeedbackSource):
         self.out.write(text + "\n")
         self.out.flush()
 
-    def judge(self, queries: list[Query]) -> list[Verdict | None]:  # type: ignore[override]
+    def questions(self, scheduled: int, num_envs: int, steps: int) -> int:
+        return human_questions(self.envs, self.max_per_step, scheduled, num_envs, steps)
+
+    def judge(self, queries: list[Query]) -> list[Verdict | None]:
         if self.session.quit:  # quit pressed between questions
             raise StopTraining("web_human: the teacher pressed quit")
         out: list[Verdict | None] = [None] * len(queries)
