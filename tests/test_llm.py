@@ -91,8 +91,13 @@ def test_cache_is_bounded_least_recently_used_first(server):
     t.judge([query(z=0.94)])
     t.close()
     assert len(server.requests) == 4
+    # resume.pt pickles the cache: loaded into a smaller one, the bound holds and the most
+    # recently used responses are the ones kept
     resumed = teacher(server, tools="none", cache_size=1)
     resumed.load_state_dict(t.state_dict())
+    assert len(resumed.state_dict()["cache"]) == 1
+    assert resumed.judge([query(z=0.94)])[0].info["cache_hits"] == 1 and len(server.requests) == 4
+    resumed.load_state_dict(t.state_dict())  # a second resume into a full cache
     assert len(resumed.state_dict()["cache"]) == 1
     resumed.close()
 
