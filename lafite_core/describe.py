@@ -20,6 +20,21 @@ def _trend(before: float, after: float, unit_cm: bool = True, eps: float = 0.002
     return f"{word} by {abs(delta) * 100:.1f} cm" if unit_cm else f"{word} by {abs(delta):.3f}"
 
 
+SETTLE_CM = 1.5
+"""robosuite places objects about 1 cm above the table; they drop onto it in the first steps."""
+
+
+def _settling(task: TaskSpec, transition: Transition) -> bool:
+    """The carried object dropped onto the table after the episode's reset, with the gripper away
+    from it: settling, not a move anyone made."""
+    a, b = transition.before, transition.after
+    if a.step != 0 or a.grasped or b.grasped or task.carry is None:
+        return False
+    drop = a.position(task.carry)[2] - b.position(task.carry)[2]
+    away = min(a.distance("gripper", task.carry), b.distance("gripper", task.carry)) > 0.05
+    return 0 < drop <= SETTLE_CM / 100 and away
+
+
 def describe_transition(task: TaskSpec, transition: Transition) -> str:
     """Describe ``transition`` for a teacher: where things are and how they changed.
 
@@ -46,6 +61,8 @@ def describe_transition(task: TaskSpec, transition: Transition) -> str:
         lines.append(f"Distance {task.carry} -> {task.goal}: {ca:.3f} m -> {cb:.3f} m ({_trend(ca, cb)}).")
         za, zb = a.position(task.carry)[2], b.position(task.carry)[2]
         height = "rose" if zb - za > 0.002 else ("fell" if za - zb > 0.002 else "kept its height")
+        if height == "fell" and _settling(task, transition):
+            height = "settled onto the table after the reset, nothing touching it"
         lines.append(f"{task.carry} height: {za:.3f} m -> {zb:.3f} m ({height}, {abs(zb - za) * 100:.1f} cm).")
     for name in task.objects:
         if name not in (task.reach, task.carry, task.goal):

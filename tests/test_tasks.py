@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -143,3 +145,26 @@ def test_task_without_scene_function_names_the_fix():
 
     with pytest.raises(ValueError, match=r"task 'pick_place_bread' has no scene function: set TaskSpec.scene"):
         PandaTaskEnv(replace(_bread(), scene=None))
+
+
+@pytest.mark.parametrize("name", ["lift", "stack"])  # PickPlaceCan's can starts on its bin's floor
+def test_objects_settling_after_the_reset_are_not_reported_as_a_fall(envs, name):
+    """robosuite drops objects onto the table in the first steps: the scene text says so."""
+    from lafite_core.describe import describe_transition
+    from lafite_core.values import Transition
+
+    env = envs[name]
+    _, info = env.reset(seed=3)
+    first = info["scene"]
+    for _ in range(4):
+        _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.3, -1.0], np.float32))  # up, away from the table
+    text = describe_transition(env.task, Transition(first, info["scene"]))
+    carry = env.task.carry
+    line = next(ln for ln in text.splitlines() if ln.startswith(f"{carry} height"))
+    drop = first.position(carry)[2] - info["scene"].position(carry)[2]
+    assert 0.005 < drop < 0.015  # placed ~1 cm above the table
+    assert "settled onto the table after the reset, nothing touching it" in line and "fell" not in line
+    # the same drop later in an episode is a fall
+    later = Transition(replace(first, step=8), replace(info["scene"], step=12))
+    line = next(ln for ln in describe_transition(env.task, later).splitlines() if ln.startswith(f"{carry} height"))
+    assert "(fell, 1.0 cm)" in line
