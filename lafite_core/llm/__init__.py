@@ -7,7 +7,9 @@
 - :mod:`~lafite_core.llm.client`: :class:`ChatClient`, ``POST /chat/completions`` with response
   cache, circuit breakers, retries, server choice and token accounting; ``GET /models``;
 - :mod:`~lafite_core.llm.teacher`: :class:`LLMTeacher`, the ``FeedbackSource`` made of these pieces
-  (judge, start-up check, self-consistency votes, log-probability verdicts).
+  (judge, start-up check, self-consistency votes, log-probability verdicts);
+- :mod:`~lafite_core.llm.serve`: :class:`ServerProcess`, a local server started as a child process
+  and polled until it is ready (``llm_openai``'s llama.cpp server, ``llm_vllm``'s vLLM server).
 
 Everything plugins, tests and benchmarks import is here, e.g.
 ``from lafite_core.llm import LLMOptions, LLMTeacher, make_llm_teacher``.
@@ -24,6 +26,7 @@ from lafite_core.llm.prompts import (
     worked_examples,
 )
 from lafite_core.llm.protocol import ANSWERS, GRAMMAR, TEXT_CALL, ToolProtocol, constrain_body
+from lafite_core.llm.serve import ServerProcess, free_port
 from lafite_core.llm.teacher import NO_LOGPROBS, LLMTeacher, make_llm_teacher
 
 __all__ = [
@@ -37,10 +40,12 @@ __all__ = [
     "LLMOptions",
     "LLMTeacher",
     "ResponseCache",
+    "ServerProcess",
     "TeacherError",
     "ToolProtocol",
     "check_prompt",
     "constrain_body",
+    "free_port",
     "image_part",
     "make_llm_teacher",
     "pick_frames",

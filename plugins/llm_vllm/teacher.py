@@ -3,31 +3,21 @@
 from __future__ import annotations
 
 import os
-import socket
-import subprocess
 import sys
-import time
 from typing import Any
 
-import httpx
-
-from lafite_core.llm import LLMTeacher, make_llm_teacher
+from lafite_core.llm import LLMTeacher, ServerProcess, free_port, make_llm_teacher
 from lafite_core.sources import check_options
 
 DEFAULT_BASE_URL = "http://127.0.0.1:8000/v1"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class VLLMServer:
-    """``python -m vllm.entrypoints.openai.api_server`` as a child process, stopped by :meth:`stop`."""
+class VLLMServer(ServerProcess):
+    """``python -m vllm.entrypoints.openai.api_server`` as a child process, ready once ``/health``
+    answers; stopped by :meth:`stop`."""
 
     def __init__(self, model: str, args: list[str], startup_timeout_s: float, log_path: str | None) -> None:
-        self.port = _free_port()
+        port = free_port()
         cmd = [
             sys.executable,
             "-m",
@@ -37,37 +27,20 @@ class VLLMServer:
             "--host",
             "127.0.0.1",
             "--port",
-            str(self.port),
+            str(port),
             "--enable-prefix-caching",
             *args,
         ]
-        self.log = open(log_path, "ab") if log_path else subprocess.DEVNULL
-        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT)
-        self.base_url = f"http://127.0.0.1:{self.port}/v1"
-        deadline = time.monotonic() + startup_timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(
-                    f"vllm server exited with code {self.proc.returncode}; see {log_path or 'its output'}"
-                )
-            try:
-                if httpx.get(f"http://127.0.0.1:{self.port}/health", timeout=2).status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            time.sleep(1)
-        self.stop()
-        raise RuntimeError(f"vllm server not healthy after {startup_timeout_s} s; see {log_path or 'its output'}")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-        if self.log is not subprocess.DEVNULL:
-            self.log.close()  # type: ignore[union-attr]
+        super().__init__(
+            cmd,
+            port,
+            name="vllm server",
+            ready_path="/health",
+            startup_timeout_s=startup_timeout_s,
+            poll_s=1.0,
+            log_path=log_path,
+            stop_timeout_s=30.0,
+        )
 
 
 class VLLMTeacher(LLMTeacher):
