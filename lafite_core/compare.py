@@ -457,14 +457,12 @@ def summarize(out: Path, arms: list[str], seeds: list[int], clips: dict[str, str
 
 
 def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: a notebook's backend and figures are left alone
 
     from lafite_core.plots import WINDOW, no_episode_note, rolling_success
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig = Figure(figsize=(13, 3.6))
+    axes = fig.subplots(1, 3)
     keys = [
         ("success_rate", f"training success (last {WINDOW} episodes)"),
         ("mean_env_return", "env return"),
@@ -509,5 +507,4 @@ def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path) -> Non
     fig.tight_layout()
     tmp = png.with_name(f".{png.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
-    plt.close(fig)
     os.replace(tmp, png)

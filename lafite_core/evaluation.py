@@ -28,7 +28,7 @@ def evaluate(
         return {
             "episodes": 0,
             "success_rate": None,
-            "mean_return": None,
+            "mean_env_return": None,
             "mean_episode_length": None,
             "per_episode": [],
         }
@@ -48,12 +48,11 @@ def evaluate(
                 with torch.inference_mode():
                     td = TensorDict({"policy": torch.as_tensor(obs)}, batch_size=[n])
                     act = policy(td).clamp(-1, 1).cpu().numpy()
-                res = venv.step(act)
-                ret[active] += res.rewards[active]
+                obs, rewards, terminated, truncated, _ = venv.step(act)
+                ret[active] += rewards[active]
                 length[active] += 1
-                success[active] |= res.terminated[active]
-                active &= ~(res.terminated | res.truncated)
-                obs = res.obs
+                success[active] |= terminated[active]
+                active &= ~(terminated | truncated)
             for i in range(n):
                 if len(rows) < episodes:
                     rows.append(
@@ -71,7 +70,7 @@ def evaluate(
         "episodes": len(rows),
         "seed": seed,
         "success_rate": float(np.mean([r["success"] for r in rows])),
-        "mean_return": float(np.mean([r["return"] for r in rows])),
+        "mean_env_return": float(np.mean([r["return"] for r in rows])),
         "mean_episode_length": float(np.mean([r["length"] for r in rows])),
         "per_episode": rows,
     }

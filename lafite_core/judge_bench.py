@@ -365,13 +365,11 @@ def _plot(results: dict[str, Any], png: Path) -> None:
     """Coverage-accuracy: one panel overall and one per phase; a line per confidence-scored source
     (its ``min_margin`` sweep), a point per other source. Dashed: the accuracy of always giving the
     commoner answer (overall labels); dotted: 50%."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: a notebook's backend and figures are left alone
 
     panels = ["all", *results["phases"]]
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels), 3.2), sharey=True, squeeze=False)
+    fig = Figure(figsize=(3.3 * len(panels), 3.2))
+    axes = fig.subplots(1, len(panels), sharey=True, squeeze=False)
     for ax, panel in zip(axes[0], panels):
         for i, (label, r) in enumerate(results["sources"].items()):
             pts = [p if panel == "all" else p["per_phase"][panel] for p in r["curve"]]
@@ -395,5 +393,4 @@ def _plot(results: dict[str, Any], png: Path) -> None:
     fig.tight_layout()
     tmp = png.with_name(f".{png.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
-    plt.close(fig)
     os.replace(tmp, png)

@@ -62,14 +62,12 @@ def no_episode_note(ax, what: str = "no episode has finished yet") -> None:
 
 def plot_run(metrics_csv: str | os.PathLike[str], out_png: str | os.PathLike[str], title: str = "") -> Path:
     """Plot success rate (rolling mean over the last :data:`WINDOW` episodes), env return and episode length."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: a notebook's backend and figures are left alone
 
     cols, rows = _read_metrics(metrics_csv)
     steps, rates, counts = rolling_success(rows)
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig = Figure(figsize=(13, 3.6))
+    axes = fig.subplots(1, 3)
     series = [
         (steps, rates),
         (cols["env_steps"], cols["mean_env_return"]),
@@ -96,6 +94,5 @@ def plot_run(metrics_csv: str | os.PathLike[str], out_png: str | os.PathLike[str
     out = Path(out_png)
     tmp = out.with_name(f".{out.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
-    plt.close(fig)
     os.replace(tmp, out)
     return out

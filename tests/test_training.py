@@ -147,6 +147,26 @@ def test_curves_say_when_no_episode_has_finished(tmp_path, monkeypatch):
     assert out.stat().st_size > 5_000 and len(notes) == 3
 
 
+def test_plotting_leaves_a_notebooks_matplotlib_alone(tmp_path):
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    from lafite_core import plots
+    from lafite_core.runner import METRICS_FIELDS
+
+    path = tmp_path / "metrics.csv"
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=METRICS_FIELDS)
+        w.writeheader()
+        w.writerow({k: "" for k in METRICS_FIELDS} | {"iteration": 0, "env_steps": 64, "episodes": 2} | {
+            "success_rate": 0.5, "mean_env_return": 50.0, "mean_episode_length": 20.0})  # fmt: skip
+    before = matplotlib.get_backend()
+    mine = plt.figure()  # a figure the user has open
+    plots.plot_run(path, tmp_path / "curves.png")
+    assert matplotlib.get_backend() == before and plt.get_fignums() == [mine.number]
+    plt.close(mine)
+
+
 @pytest.mark.parametrize(
     "override, message",
     [
