@@ -10,7 +10,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from lafite_core.feedback import FeedbackLoop
-from lafite_core.vector_env import PandaVectorEnv
+from lafite_core.vector_env import PandaVectorEnv, StepResult
 
 
 @dataclass
@@ -39,8 +39,8 @@ class LafiteRslEnv(VecEnv):
         self.device = device
         self.cfg: dict = {"horizon": horizon}
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=device)
-        obs, scenes = venv.reset(seed=seed)
-        loop.start(scenes, venv.frames)
+        obs, infos = venv.reset(seed=seed)
+        loop.start(list(infos["scene"]), venv.frames)
         self._obs = torch.as_tensor(obs, device=device)
         self.steps = 0
         self._env_return = np.zeros(self.num_envs)
@@ -54,7 +54,7 @@ class LafiteRslEnv(VecEnv):
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         act = actions.detach().clamp(-1.0, 1.0).cpu().numpy()
-        res = self.venv.step(act)
+        res = StepResult.from_infos(*self.venv.step(act))
         done = res.terminated | res.truncated
         rewards = self.loop.process(
             self.steps,

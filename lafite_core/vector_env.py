@@ -1,15 +1,45 @@
-"""Vectorised Lafite envs in worker processes, auto-reset in the same step.
+"""Vectorised Lafite envs in worker processes: a :class:`gymnasium.vector.VectorEnv` with same-step autoreset.
 
 Each worker process owns ``num_envs / workers`` environments and steps them in turn; the
-main process sends one batch of actions per step and gets back observations, rewards,
-terminations, truncations and the :class:`SceneState` of every env. When an episode ends the
-worker resets that env at once and returns the first observation of the next episode along
-with the final scene of the one that ended (``final_scenes``).
+main process sends one batch of actions per step. :class:`PandaVectorEnv` speaks Gymnasium's
+vector API (``metadata["autoreset_mode"]`` is :attr:`AutoresetMode.SAME_STEP
+<gymnasium.vector.AutoresetMode>`), so Gymnasium's vector wrappers apply to it:
+
+- ``reset(seed=s, options=None) -> (obs, infos)``: env ``i`` is seeded ``s + i``; ``options``
+  go to every env's ``reset`` (``{"episode_steps": n}`` cuts the first episodes short).
+- ``step(actions) -> (obs, rewards, terminated, truncated, infos)``: an env whose episode
+  ended is reset in the same step; ``obs[i]`` is then the first observation of its next
+  episode and the ended episode's last observation and info are in ``infos["final_obs"]`` and
+  ``infos["final_info"]``.
+
+``infos`` follows Gymnasium's dict-of-arrays convention: each key holds an array over the envs
+and ``"_key"`` a boolean mask of the envs that have it.
+
+====================  ========================================================================
+key                   per env
+====================  ========================================================================
+``scene``             the :class:`SceneState` that matches ``obs[i]`` (an ended env: the first
+                      scene of its next episode); object array, at ``reset`` and every ``step``
+``success``           whether the task is solved in that scene (bool)
+``crashed``           (``step`` only, every env) whether its worker died this step and was
+                      replaced: the episode is reported truncated with reward 0 (bool)
+``frame``             with rendering on (``render_mode="rgb_array"``): the camera frame that
+                      matches ``obs[i]``, ``(num_envs, H, W, 3)`` uint8
+``final_obs``         masked by ``_final_obs`` = the envs whose episode ended this step: its
+                      last observation (object array; a crashed env: the last one seen)
+``final_info``        the ended episodes' last infos, itself a dict of arrays with masks:
+                      ``scene`` (a crashed env: the last scene seen), ``success`` and, with
+                      rendering on, ``frame`` (not for a crashed env)
+====================  ========================================================================
+
+:meth:`StepResult.from_infos` turns one step's return into per-env lists (the scene after the
+step, an ended episode's final one; the next episode's first scene), as the feedback loop reads
+them.
 
 A worker that dies (segfault, ``kill -9``, an exception inside MuJoCo or robosuite) is
 replaced: a new process re-creates its envs, their episodes are reported as truncated
-(``crashed`` marks them) and stepping goes on. More than ``max_restarts`` crashes in one run
-raise :class:`WorkerCrashed`.
+(``infos["crashed"]`` marks them) and stepping goes on. More than ``max_restarts`` crashes in
+one run raise :class:`WorkerCrashed`.
 """
 
 from __future__ import annotations
@@ -19,10 +49,13 @@ import multiprocessing as mp
 import os
 import signal
 import traceback
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
 
 from lafite_core.values import SceneState
 
@@ -33,9 +66,46 @@ class WorkerCrashed(RuntimeError):
     """Env workers crashed more often than allowed (``env.max_worker_restarts``)."""
 
 
+def batch_infos(items: Sequence[dict[str, Any] | None]) -> dict[str, Any]:
+    """Per-env info dicts as Gymnasium's vector ``infos``: one array per key and a ``_key`` mask.
+
+    Numbers and bools become arrays of their type, arrays are stacked, anything else is an
+    object array, and a dict value is batched the same way (as ``gymnasium.vector.VectorEnv._add_info``
+    does, in one pass per key).
+
+    Example:
+        >>> infos = batch_infos([{"a": 1}, None, {"a": 3, "b": "x"}])
+        >>> infos["a"].tolist(), infos["_a"].tolist(), infos["b"].tolist()
+        ([1, 0, 3], [True, False, True], [None, None, 'x'])
+    """
+    n = len(items)
+    out: dict[str, Any] = {}
+    for key in dict.fromkeys(k for d in items if d for k in d):
+        idx = [i for i, d in enumerate(items) if d is not None and key in d]
+        first = items[idx[0]][key]  # type: ignore[index]
+        array: Any
+        if isinstance(first, dict):
+            array = batch_infos([d.get(key) if d is not None else None for d in items])
+        elif type(first) in (int, float, bool) or isinstance(first, np.number):
+            array = np.zeros(n, dtype=type(first))
+            array[idx] = [items[i][key] for i in idx]  # type: ignore[index]
+        elif isinstance(first, np.ndarray):
+            array = np.zeros((n, *first.shape), dtype=first.dtype)
+            for i in idx:
+                array[i] = items[i][key]  # type: ignore[index]
+        else:
+            array = np.full(n, None, dtype=object)
+            for i in idx:
+                array[i] = items[i][key]  # type: ignore[index]
+        mask = np.zeros(n, dtype=bool)
+        mask[idx] = True
+        out[key], out[f"_{key}"] = array, mask
+    return out
+
+
 @dataclass
 class StepResult:
-    """What one vector step returns (arrays have leading dimension ``num_envs``)."""
+    """One vector step as per-env lists, the way the feedback loop reads it (see :meth:`from_infos`)."""
 
     obs: np.ndarray
     rewards: np.ndarray
@@ -54,6 +124,36 @@ class StepResult:
     reset_frames: list[np.ndarray | None] | None = None
     """With rendering on: for an env that just ended, the first frame of its next episode."""
 
+    @classmethod
+    def from_infos(
+        cls,
+        obs: np.ndarray,
+        rewards: np.ndarray,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+        infos: dict[str, Any],
+    ) -> StepResult:
+        """What :meth:`PandaVectorEnv.step` returned, with the scenes (and frames) of ``infos`` as lists.
+
+        Example:
+            >>> res = StepResult.from_infos(*venv.step(actions))  # doctest: +SKIP
+        """
+        done = np.asarray(terminated, dtype=bool) | np.asarray(truncated, dtype=bool)
+        final = infos.get("final_info", {})
+        now = infos["scene"]
+        scenes = [final["scene"][i] if done[i] else now[i] for i in range(len(done))]
+        reset_scenes = [now[i] if done[i] else None for i in range(len(done))]
+        crashed = np.asarray(infos["crashed"], dtype=bool) if "crashed" in infos else None
+        frames = reset_frames = None
+        if "frame" in infos:  # copies: a clip keeps single frames, not the whole batch
+            shown, ended, has_final = infos["frame"], final.get("frame"), final.get("_frame")
+            frames = [
+                (ended[i].copy() if has_final is not None and has_final[i] else None) if done[i] else shown[i].copy()
+                for i in range(len(done))
+            ]
+            reset_frames = [shown[i].copy() if done[i] else None for i in range(len(done))]
+        return cls(obs, rewards, terminated, truncated, scenes, reset_scenes, crashed, frames, reset_frames)
+
 
 def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -63,30 +163,30 @@ def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
 
     try:
         envs = [PandaTaskEnv(**env_kwargs) for _ in indices]
-        conn.send(("ready", int(np.prod(envs[0].observation_space.shape or (0,)))))
+        conn.send(("ready", (envs[0].observation_space, envs[0].action_space)))
         render = envs[0].render_mode == "rgb_array"
         while True:
             cmd, payload = conn.recv()
             if cmd == "reset":
-                obs, scenes = [], []
-                seeds, lengths = payload
-                for env, seed, length in zip(envs, seeds, lengths):
-                    o, info = env.reset(seed=seed, options=None if length is None else {"episode_steps": length})
+                obs, infos = [], []
+                seeds, options = payload
+                for env, seed, opts in zip(envs, seeds, options):
+                    o, info = env.reset(seed=seed, options=opts)
                     obs.append(o)
-                    scenes.append(info["scene"])
+                    infos.append(info)
                 frames = [env.render() for env in envs] if render else None
-                conn.send(("ok", (np.stack(obs), scenes, frames)))
+                conn.send(("ok", (np.stack(obs), infos, frames)))
             elif cmd == "step":
                 out = []
                 for env, action in zip(envs, payload):
                     o, r, term, trunc, info = env.step(action)
                     frame = env.render() if render else None  # the final frame of an ending episode
-                    reset_scene = reset_frame = None
+                    final_obs = reset_info = reset_frame = None
                     if term or trunc:
+                        final_obs = o
                         o, reset_info = env.reset()
-                        reset_scene = reset_info["scene"]
                         reset_frame = env.render() if render else None
-                    out.append((o, r, term, trunc, info["scene"], reset_scene, frame, reset_frame))
+                    out.append((o, r, term, trunc, info, reset_info, frame, reset_frame, final_obs))
                 conn.send(("ok", out))
             elif cmd == "close":
                 for env in envs:
@@ -128,15 +228,20 @@ def resolve_workers(workers: int | str, num_envs: int) -> int:
     return min(workers, num_envs)
 
 
-class PandaVectorEnv:
-    """``num_envs`` Lafite task envs split over ``workers`` processes.
+class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
+    """``num_envs`` Lafite task envs split over ``workers`` processes, a Gymnasium vector env.
+
+    Same-step autoreset; ``infos`` keys are listed in the module docstring.
 
     Example:
-        >>> venv = PandaVectorEnv({"task": "lift"}, num_envs=4, workers=2)  # doctest: +SKIP
-        >>> obs, scenes = venv.reset(seed=0)                               # doctest: +SKIP
-        >>> res = venv.step(np.zeros((4, 4), np.float32))                  # doctest: +SKIP
-        >>> venv.close()                                                   # doctest: +SKIP
+        >>> venv = PandaVectorEnv({"task": "lift"}, num_envs=4, workers=2)           # doctest: +SKIP
+        >>> obs, infos = venv.reset(seed=0)                                         # doctest: +SKIP
+        >>> obs, rewards, terminated, truncated, infos = venv.step(np.zeros((4, 4)))  # doctest: +SKIP
+        >>> infos["scene"][0].distance("gripper", "cube")                           # doctest: +SKIP
+        >>> venv.close()                                                            # doctest: +SKIP
     """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
 
     def __init__(
         self,
@@ -168,14 +273,20 @@ class PandaVectorEnv:
             conn, proc = self._spawn(idx)
             self._conns.append(conn)
             self._procs.append(proc)
-        dims = [self._recv(c) for c in self._conns]
-        self.obs_dim = int(dims[0])
+        spaces = [self._recv(c) for c in self._conns]
+        self.single_observation_space, self.single_action_space = spaces[0]
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.obs_dim = int(np.prod(self.single_observation_space.shape or (0,)))
         self._seed = 0
-        self._last_scenes: list[SceneState | None] = [None] * num_envs
+        # per env, the last observation and info seen: a crashed env's final ones
+        self._last_obs: list[np.ndarray | None] = [None] * num_envs
+        self._last_infos: list[dict[str, Any] | None] = [None] * num_envs
         self.renders = env_kwargs.get("render_mode") == "rgb_array"
+        self.render_mode = "rgb_array" if self.renders else None
         self.frames: list[np.ndarray | None] | None = None
         """With rendering on, each env's frame after the last :meth:`reset` (else ``None``)."""
-        self._closed = False
+        self._shown: list[np.ndarray | None] = [None] * num_envs
 
     def _spawn(self, idx: list[int]) -> tuple[Any, Any]:
         parent, child = self._ctx.Pipe()
@@ -197,27 +308,46 @@ class PandaVectorEnv:
             raise RuntimeError(f"an env worker failed:\n{payload}")
         return payload
 
-    def reset(self, seed: int) -> tuple[np.ndarray, list[SceneState]]:
-        """Reset every env; env ``i`` is seeded with ``seed + i``.
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset every env; env ``i`` is seeded with ``seed + i`` (unseeded with ``seed=None``).
 
-        With ``stagger``, env ``i``'s first episode is ``i * horizon / num_envs`` steps short.
+        ``options`` are passed to every env's ``reset``. With ``stagger``, env ``i``'s first
+        episode is ``i * horizon / num_envs`` steps short (unless ``options`` sets ``episode_steps``).
         """
-        self._seed = seed
+        super().reset(seed=seed)
+        if seed is not None:
+            self._seed = seed
         horizon = int(self._env_kwargs.get("horizon", 100))
         for conn, idx in zip(self._conns, self._slices):
-            lengths = [horizon - (i * horizon) // self.num_envs if self.stagger else None for i in idx]
-            conn.send(("reset", ([seed + i for i in idx], lengths)))
-        obs, scenes, frames = [], [], []  # type: list[np.ndarray], list[SceneState], list[np.ndarray | None]
+            opts: list[dict[str, Any] | None] = []
+            for i in idx:
+                o = dict(options) if options else {}
+                if self.stagger:
+                    o.setdefault("episode_steps", horizon - (i * horizon) // self.num_envs)
+                opts.append(o or None)
+            conn.send(("reset", ([None if seed is None else seed + i for i in idx], opts)))
+        obs, infos, frames = [], [], []  # type: list[np.ndarray], list[dict[str, Any]], list[np.ndarray | None]
         for conn in self._conns:
-            o, s, f = self._recv(conn)
+            o, info, f = self._recv(conn)
             obs.append(o)
-            scenes.extend(s)
-            frames.extend(f or [None] * len(s))
-        self._last_scenes = list(scenes)
+            infos.extend(info)
+            frames.extend(f or [None] * len(info))
+        batch = np.concatenate(obs)
+        self._last_obs, self._last_infos = list(batch), list(infos)
         self.frames = frames if self.renders else None
-        return np.concatenate(obs), scenes
+        self._shown = list(frames)
+        return batch, batch_infos([self._with_frame(info, f) for info, f in zip(infos, frames)])
 
-    def step(self, actions: np.ndarray) -> StepResult:
+    def _with_frame(self, info: dict[str, Any], frame: np.ndarray | None, **extra: Any) -> dict[str, Any]:
+        out = {**info, **extra}
+        if frame is not None:
+            out["frame"] = frame
+        return out
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every env once (see the module docstring for ``infos``); ended envs are reset at once."""
         actions = np.asarray(actions, dtype=np.float32)
         failed: dict[int, str] = {}
         for w, (conn, idx) in enumerate(zip(self._conns, self._slices)):
@@ -240,20 +370,27 @@ class PandaVectorEnv:
                     failed[w] = str(payload).strip().splitlines()[-1]
             rows.extend(self._restart(w, failed[w]))
             crashed[idx] = True
-        res = StepResult(
-            obs=np.stack([r[0] for r in rows]),
-            rewards=np.array([r[1] for r in rows], dtype=np.float32),
-            terminated=np.array([r[2] for r in rows], dtype=bool),
-            truncated=np.array([r[3] for r in rows], dtype=bool),
-            scenes=[r[4] for r in rows],
-            reset_scenes=[r[5] for r in rows],
-            crashed=crashed,
-            frames=[r[6] for r in rows] if self.renders else None,
-            reset_frames=[r[7] for r in rows] if self.renders else None,
-        )
-        for i, (scene, reset_scene) in enumerate(zip(res.scenes, res.reset_scenes)):
-            self._last_scenes[i] = reset_scene if reset_scene is not None else scene
-        return res
+        obs = np.stack([r[0] for r in rows])
+        rewards = np.array([r[1] for r in rows], dtype=np.float32)
+        terminated = np.array([r[2] for r in rows], dtype=bool)
+        truncated = np.array([r[3] for r in rows], dtype=bool)
+        now: list[dict[str, Any]] = []
+        final: list[dict[str, Any] | None] = []
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for i, (o, _, _, _, info, reset_info, frame, reset_frame, last_obs) in enumerate(rows):
+            current = info if reset_info is None else reset_info
+            shown = frame if reset_info is None else reset_frame
+            now.append(self._with_frame(current, shown, crashed=bool(crashed[i])))
+            final.append(None if reset_info is None else self._with_frame(info, frame))
+            if reset_info is not None:
+                final_obs[i] = last_obs
+            self._last_obs[i], self._last_infos[i], self._shown[i] = o, current, shown
+        infos = batch_infos(now)
+        done = terminated | truncated
+        if done.any():
+            infos["final_obs"], infos["_final_obs"] = final_obs, done.copy()
+            infos["final_info"], infos["_final_info"] = batch_infos(final), done.copy()
+        return obs, rewards, terminated, truncated, infos
 
     def _restart(self, w: int, reason: str) -> list[tuple]:
         """Replace worker ``w``; its envs start new episodes, reported as truncated this step."""
@@ -274,25 +411,31 @@ class PandaVectorEnv:
         self._conns[w], self._procs[w] = conn, proc
         self._recv(conn)
         conn.send(("reset", ([self._seed + 7919 * self.restarts + i for i in idx], [None] * len(idx))))
-        obs, scenes, frames = self._recv(conn)
+        obs, infos, frames = self._recv(conn)
         rows = []
         for k, i in enumerate(idx):
-            last = self._last_scenes[i] or scenes[k]
-            rows.append((obs[k], 0.0, False, True, last, scenes[k], None, frames[k] if frames else None))
+            last_info = self._last_infos[i] or infos[k]
+            last_obs = self._last_obs[i] if self._last_obs[i] is not None else obs[k]
+            frame = frames[k] if frames else None
+            # (obs, reward, terminated, truncated, final info, reset info, final frame, reset frame, final obs)
+            rows.append((obs[k], 0.0, False, True, last_info, infos[k], None, frame, last_obs))
         return rows
 
-    def close(self) -> None:
-        if getattr(self, "_closed", True):
-            return
-        self._closed = True
-        for conn in self._conns:
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Each env's current camera frame (the one that matches the last observation), with rendering on."""
+        shown = [f for f in self._shown if f is not None]
+        return tuple(shown) if self.renders and len(shown) == self.num_envs else None
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Stop the worker processes (each closes its envs)."""
+        for conn in getattr(self, "_conns", []):
             try:
                 conn.send(("close", None))
                 if conn.poll(10):
                     conn.recv()
             except (BrokenPipeError, EOFError, OSError):
                 pass
-        for proc in self._procs:
+        for proc in getattr(self, "_procs", []):
             proc.join(timeout=5)
             if proc.is_alive():
                 proc.terminate()

@@ -153,22 +153,28 @@ def test_killed_env_worker_is_replaced_and_the_run_completes(tmp_path):
 
 def test_vector_env_replaces_a_dead_worker_then_gives_up():
     from lafite_core.tasks import BUILTIN_TASKS
-    from lafite_core.vector_env import PandaVectorEnv, WorkerCrashed
+    from lafite_core.vector_env import PandaVectorEnv, StepResult, WorkerCrashed
 
     venv = PandaVectorEnv({"task": BUILTIN_TASKS["lift"], "horizon": 50}, num_envs=2, workers=2, max_restarts=1)
     try:
         venv.reset(seed=0)
-        first = venv.step(np.zeros((2, 4), np.float32))
-        assert not first.crashed.any()
+        first_obs, _, _, _, first = venv.step(np.zeros((2, 4), np.float32))
+        assert not first["crashed"].any() and "final_info" not in first
         os.kill(venv.worker_pids[0], signal.SIGKILL)
         time.sleep(0.5)
-        res = venv.step(np.zeros((2, 4), np.float32))
-        assert res.crashed.tolist() == [True, False]
-        assert res.truncated.tolist() == [True, False] and res.rewards[0] == 0.0
-        assert res.scenes[0] == first.scenes[0]  # the last scene seen is the episode's final scene
-        assert res.reset_scenes[0] is not None and res.reset_scenes[0].step == 0
-        assert np.isfinite(res.obs).all()
-        assert not venv.step(np.zeros((2, 4), np.float32)).crashed.any()  # the new worker steps
+        obs, rewards, terminated, truncated, infos = venv.step(np.zeros((2, 4), np.float32))
+        assert infos["crashed"].tolist() == [True, False] and infos["_crashed"].all()
+        assert truncated.tolist() == [True, False] and not terminated.any() and rewards[0] == 0.0
+        # the last scene and observation seen are the episode's final ones ...
+        assert infos["_final_info"].tolist() == [True, False] and infos["_final_obs"].tolist() == [True, False]
+        assert infos["final_info"]["scene"][0] == first["scene"][0]
+        assert np.array_equal(infos["final_obs"][0], first_obs[0])
+        assert infos["scene"][0].step == 0  # ... and the new worker's env starts an episode
+        res = StepResult.from_infos(obs, rewards, terminated, truncated, infos)
+        assert res.scenes[0] == first["scene"][0] and res.reset_scenes[0] is infos["scene"][0]
+        assert res.crashed is not None and res.crashed.tolist() == [True, False]
+        assert np.isfinite(obs).all()
+        assert not venv.step(np.zeros((2, 4), np.float32))[4]["crashed"].any()  # the new worker steps
         os.kill(venv.worker_pids[1], signal.SIGKILL)
         time.sleep(0.5)
         with pytest.raises(WorkerCrashed, match=r"crashed 2 times, more than env.max_worker_restarts=1"):

@@ -17,7 +17,7 @@ from lafite_core.sources import FeedbackSource
 from lafite_core.tasks import BUILTIN_TASKS
 from lafite_core.training import env_kwargs, train
 from lafite_core.values import Verdict
-from lafite_core.vector_env import PandaVectorEnv
+from lafite_core.vector_env import PandaVectorEnv, StepResult
 
 imageio = pytest.importorskip("imageio.v3", reason='videos are an extra: pip install "lafite[video]"')
 
@@ -115,12 +115,13 @@ def test_queries_carry_the_clip_since_the_reference_state():
     venv = PandaVectorEnv(kwargs, num_envs=1, workers=1)
     try:
         loop = FeedbackLoop(task, source, EveryK(1, 4), 1.0, "since_last_verdict", describe_transition, None, 1)
-        _, scenes = venv.reset(seed=0)
+        _, infos = venv.reset(seed=0)
         first = venv.frames[0]
-        loop.start(scenes, venv.frames)
+        assert np.array_equal(infos["frame"][0], first) and infos["_frame"].all()
+        loop.start(list(infos["scene"]), venv.frames)
         resets = []
         for step in range(14):
-            res = venv.step(np.array([[0.6, 0.0, 0.4, -1.0]], np.float32))
+            res = StepResult.from_infos(*venv.step(np.array([[0.6, 0.0, 0.4, -1.0]], np.float32)))
             done = res.terminated | res.truncated
             if done[0]:
                 resets.append(res.reset_frames[0])
