@@ -121,10 +121,14 @@ def test_queries_carry_the_clip_since_the_reference_state():
         loop.start(list(infos["scene"]), venv.frames)
         resets = []
         for step in range(14):
-            res = StepResult.from_infos(*venv.step(np.array([[0.6, 0.0, 0.4, -1.0]], np.float32)))
+            out = venv.step(np.array([[0.6, 0.0, 0.4, -1.0]], np.float32))
+            res, infos = StepResult.from_infos(*out), out[4]
             done = res.terminated | res.truncated
-            if done[0]:
+            assert infos["frame"].shape == (1, 48, 48, 3) and np.array_equal(venv.render()[0], infos["frame"][0])
+            if done[0]:  # the ended episode's last frame in final_info, the next one's first in frame
+                assert infos["_final_info"][0] and np.array_equal(infos["final_info"]["frame"][0], res.frames[0])
                 resets.append(res.reset_frames[0])
+                assert np.array_equal(resets[-1], infos["frame"][0])
             loop.process(step, np.zeros((1, 4)), res.rewards, res.scenes, done, res.reset_scenes,
                          frames=res.frames, reset_frames=res.reset_frames)  # fmt: skip
     finally:
