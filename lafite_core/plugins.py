@@ -10,8 +10,9 @@ Example:
 from __future__ import annotations
 
 import importlib
-import inspect
 import os
+import re
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
@@ -84,6 +85,7 @@ def make_plugin_manager(load_entrypoints: bool = True, only: set[str] | None = N
                 continue
             register_plugin(pm, plugin, ep.name)
     pm.lafite_inactive = inactive  # type: ignore[attr-defined]
+    _trace(pm)
     return pm
 
 
@@ -91,36 +93,45 @@ class PluginError(Exception):
     """A plugin is broken in a way its author must fix (misspelt hook, duplicate name)."""
 
 
-def _valid_hooks() -> dict[str, list[str]]:
-    return {
-        name: list(inspect.signature(fn).parameters)
-        for name, fn in vars(hookspecs).items()
-        if callable(fn) and hasattr(fn, "lafite_spec")
-    }
-
-
-def _check_plugin(pm: pluggy.PluginManager, plugin: object, name: str) -> None:
-    valid = _valid_hooks()
-    for attr in dir(plugin):
-        if attr.startswith("_") or pm.parse_hookimpl_opts(plugin, attr) is None:
-            continue
-        if attr not in valid:
-            raise PluginError(f"plugin {name!r} implements unknown hook {attr!r}; valid hooks are {sorted(valid)}")
-        args = [a for a in inspect.signature(getattr(plugin, attr)).parameters if a != "self"]
-        bad = [a for a in args if a not in valid[attr]]
-        if bad:
-            raise PluginError(
-                f"plugin {name!r}: hook {attr!r} takes unknown argument(s) {bad}; valid arguments are {valid[attr]}"
-            )
+def _valid_hooks(pm: pluggy.PluginManager) -> list[str]:
+    return sorted(name for name, caller in vars(pm.hook).items() if getattr(caller, "spec", None) is not None)
 
 
 def register_plugin(pm: pluggy.PluginManager, plugin: object, name: str) -> None:
-    """Register ``plugin`` (an entry point's module, or a test's fake) with errors that name it."""
-    _check_plugin(pm, plugin, name)
+    """Register ``plugin`` (an entry point's module, or a test's fake) with errors that name it.
+
+    pluggy checks the hook implementations: an argument a hook does not have fails at
+    registration, a hook that does not exist at ``check_pending``. Both become one-line
+    :class:`PluginError` messages naming the plugin and what is valid.
+    """
     try:
         pm.register(plugin, name=name)
     except pluggy.PluginValidationError as exc:
-        raise PluginError(f"plugin {name!r}: {str(exc).splitlines()[0]}") from None
+        text = str(exc)
+        hook = re.search(r"for hook '([^']+)'", text)
+        args = re.search(r"Argument\(s\) \{([^}]*)\} are declared in the hookimpl", text)
+        if hook and args:
+            spec = getattr(pm.hook, hook.group(1)).spec
+            bad = sorted(a.strip().strip("'") for a in args.group(1).split(","))
+            raise PluginError(
+                f"plugin {name!r}: hook {hook.group(1)!r} takes unknown argument(s) {bad}; "
+                f"valid arguments are {list(spec.argnames)}"
+            ) from None
+        raise PluginError(f"plugin {name!r}: {' '.join(text.split())}") from None
+    try:
+        pm.check_pending()
+    except pluggy.PluginValidationError as exc:
+        pm.unregister(name=name)
+        hook = re.search(r"unknown hook '([^']+)'", str(exc))
+        what = f"implements unknown hook {hook.group(1)!r}" if hook else str(exc).splitlines()[0]
+        raise PluginError(f"plugin {name!r} {what}; valid hooks are {_valid_hooks(pm)}") from None
+
+
+def _trace(pm: pluggy.PluginManager) -> None:
+    """``LAFITE_TRACE_PLUGINS=1``: pluggy's own tracing of every hook call, to stderr."""
+    if os.environ.get("LAFITE_TRACE_PLUGINS", "") not in ("", "0"):
+        pm.trace.root.setwriter(lambda text: print(text, end="", file=sys.stderr))
+        pm.enable_tracing()
 
 
 def collect_registry(pm: pluggy.PluginManager) -> Registry:
@@ -148,8 +159,10 @@ def collect_registry(pm: pluggy.PluginManager) -> Registry:
     for kind in ("sources", "tasks", "tools", "schedulers"):
         hook_name = "register_feedback_sources" if kind == "sources" else f"register_{kind}"
         hook = getattr(pm.hook, hook_name)
-        for impl in hook.get_hookimpls():  # registration order
-            impl.function(register=collector(kind, pm.get_name(impl.plugin) or "?"))
+        for impl in hook.get_hookimpls():  # registration order; called one by one to know each owner
+            owner = pm.get_name(impl.plugin) or "?"
+            pm.trace.root.get("hook")(hook_name, {"plugin": owner})  # shown with LAFITE_TRACE_PLUGINS
+            impl.function(register=collector(kind, owner))
     from lafite_core.panda_env import register_gym_envs
 
     register_gym_envs(reg.tasks.values())  # plugin tasks get gym ids too

@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 import types
@@ -134,3 +135,14 @@ def test_lafite_plugins_cli(capsys):
 def test_console_script_installed():
     proc = subprocess.run([sys.executable, "-m", "lafite_core.cli", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "train" in proc.stdout and "plugins" in proc.stdout
+
+
+def test_trace_plugins_shows_hook_calls_with_pluggys_tracer():
+    env = {**os.environ, "LAFITE_TRACE_PLUGINS": "1"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", "plugins"], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert proc.returncode == 0
+    assert "register_feedback_sources [hook]\n    plugin: rule_oracle" in proc.stderr
+    quiet = subprocess.run([sys.executable, "-m", "lafite_core.cli", "plugins"], capture_output=True, text=True)
+    assert "[hook]" not in quiet.stderr
