@@ -14,6 +14,10 @@ Parts (all in one run, so the ratios compare like with like on the same machine 
   processes at once (what the machine gives two busy processes), and the main process's share.
 - ``train``: PPO training env-steps/s (16 envs x 32 steps), stock vs fast, without a teacher and
   with the rule oracle, with the collection/update split from ``metrics.csv``.
+- ``render``: PPO training env-steps/s with the oracle (fast, 16 envs) with rendering off (the
+  default: no renderer exists, the step path only checks a flag), and with ``env.render`` at
+  128 x 128 and 256 x 256 (what a browser or vision teacher costs); off and on alternate twice, so
+  a drifting machine load shows as the spread between the two "off" measurements.
 - ``--full-run``: wall time of ``lafite train configs/lift_oracle.yaml`` at 200k steps (fast), split
   into collection (env stepping + feedback) and PPO update.
 
@@ -197,7 +201,14 @@ def part_vector(num_envs: int, steps: int) -> dict:
     return out
 
 
-def _train(physics: str, source: str, steps: int, stagger: bool = False, config: str | None = None) -> dict:
+def _train(
+    physics: str,
+    source: str,
+    steps: int,
+    stagger: bool = False,
+    config: str | None = None,
+    render: dict | None = None,
+) -> dict:
     from lafite_core.config import config_from_dict, load_config
     from lafite_core.training import train
 
@@ -206,7 +217,7 @@ def _train(physics: str, source: str, steps: int, stagger: bool = False, config:
     else:
         cfg = config_from_dict(
             {
-                "env": {"num_envs": 16, "physics": physics, "stagger": stagger},
+                "env": {"num_envs": 16, "physics": physics, "stagger": stagger, "render": render or {}},
                 "feedback": {"source": source},
                 "train": {"total_steps": steps},
                 "eval": {"episodes": 0},
@@ -250,9 +261,30 @@ def part_train(steps: int) -> dict:
     return out
 
 
+def part_render(steps: int) -> dict:
+    sizes = {"off": None, "128x128": {"width": 128, "height": 128}, "256x256": {"width": 256, "height": 256}}
+    runs: dict[str, list[float]] = {k: [] for k in sizes}
+    for _ in range(2):
+        for name, render in sizes.items():
+            runs[name].append(_train("fast", "rule_oracle", steps, render=render)["steps_per_s"])
+    off = float(np.mean(runs["off"]))
+    print("\nPPO training with the oracle, Lift, fast physics, 16 envs: rendering off vs env.render")
+    print(f"{'env.render':<14}{'env-steps/s (two runs)':>26}{'vs off':>10}")
+    out: dict = {}
+    for name, rates in runs.items():
+        out[name] = {"steps_per_s": rates, "mean": float(np.mean(rates)), "vs_off": float(np.mean(rates)) / off}
+        print(f"{name:<14}{', '.join(f'{r:.0f}' for r in rates):>26}{out[name]['vs_off']:>10.2f}")
+    spread = abs(runs["off"][0] - runs["off"][1]) / off
+    out["off_spread"] = spread
+    print(f"spread between the two 'off' runs (machine noise): {spread:.1%}")
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--parts", nargs="+", default=["step", "vector", "train"], choices=["step", "vector", "train"])
+    ap.add_argument(
+        "--parts", nargs="+", default=["step", "vector", "train"], choices=["step", "vector", "train", "render"]
+    )
     ap.add_argument("--step-steps", type=int, default=300, help="control steps per task and physics")
     ap.add_argument("--vector-steps", type=int, default=4800, help="env steps per vectorised measurement (fast)")
     ap.add_argument("--train-steps", type=int, default=8192, help="env steps per training measurement (fast)")
@@ -266,6 +298,8 @@ def main() -> None:
         res["vector"] = part_vector(16, a.vector_steps)
     if "train" in a.parts:
         res["train"] = part_train(a.train_steps)
+    if "render" in a.parts:
+        res["render"] = part_render(a.train_steps)
     if a.full_run:
         r = _train("fast", "rule_oracle", 200_000, config="configs/lift_oracle.yaml")
         res["full_run"] = r
