@@ -1,13 +1,23 @@
 """Lafite: LLM, human or scripted teachers giving good/bad-move feedback to RL robots.
 
-Public API::
+Everything a plugin needs is importable from ``lafite_core`` itself (docs/api.md lists it)::
 
-    from lafite_core import hookimpl, parse_verdict, Verdict, SceneState, Transition, Query
+    from lafite_core import FeedbackSource, Query, Verdict, hookimpl, check_options
 """
 
+from typing import Any
+
 from lafite_core.hookspecs import hookimpl
-from lafite_core.sources import FeedbackSource, MissingExtra
-from lafite_core.tasks import TaskSpec
+from lafite_core.schedulers import ScheduleContext, Scheduler
+from lafite_core.sources import (
+    FeedbackSource,
+    MissingExtra,
+    SourceContext,
+    StopTraining,
+    TeacherUnavailable,
+    check_options,
+)
+from lafite_core.tasks import BUILTIN_TASKS, TaskSpec
 from lafite_core.tools import ToolSpec
 from lafite_core.values import Query, SceneState, Transition, Verdict
 from lafite_core.verdicts import parse_verdict
@@ -15,17 +25,41 @@ from lafite_core.verdicts import parse_verdict
 __version__ = "0.1.0"
 
 __all__ = [
+    "BUILTIN_TASKS",
     "FeedbackSource",
+    "LLMOptions",
+    "LafitePPO",
     "MissingExtra",
     "Query",
     "SceneState",
+    "ScheduleContext",
+    "Scheduler",
+    "SourceContext",
+    "StopTraining",
     "TaskSpec",
+    "TeacherUnavailable",
     "ToolSpec",
     "Transition",
     "Verdict",
+    "check_options",
     "hookimpl",
+    "make_llm_teacher",
     "parse_verdict",
 ]
+
+_LAZY = {  # importing these pulls in torch / httpx: only when asked for
+    "LafitePPO": "lafite_core.ppo",
+    "LLMOptions": "lafite_core.llm",
+    "make_llm_teacher": "lafite_core.llm",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'lafite_core' has no attribute {name!r}")
 
 
 def _register_envs() -> None:

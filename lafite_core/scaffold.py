@@ -24,17 +24,31 @@ dependencies = ["lafite"]
 
 [tool.setuptools]
 packages = ["lafite_plugin_{name}"]
+
+[tool.ruff]
+line-length = 120
+
+[tool.ruff.lint]
+select = ["E", "F", "W", "I", "UP", "B"]
+
+[tool.ruff.lint.isort]
+known-first-party = ["lafite_plugin_{name}"]
 """
 
 _HEADER = '''"""Lafite plugin {name!r} ({kind}). Installed, it is listed by `lafite plugins`."""
 
 from __future__ import annotations
 
-import numpy as np
-
-from lafite_core import FeedbackSource, SceneState, ToolSpec, Transition, Verdict, hookimpl
-from lafite_core.schedulers import ScheduleContext
+{imports}
 '''
+
+_IMPORTS = {
+    "source": "from lafite_core import FeedbackSource, Verdict, check_options, hookimpl",
+    "scheduler": "import numpy as np\nfrom lafite_core import ScheduleContext, Scheduler, hookimpl",
+    "tool": "from lafite_core import SceneState, ToolSpec, hookimpl",
+    "describer": "from lafite_core import Transition, hookimpl",
+    "parser": "from lafite_core import Verdict, hookimpl",
+}
 
 _BODIES = {
     "source": '''
@@ -45,9 +59,8 @@ class Teacher(FeedbackSource):
     name = "{name}"
 
     def __init__(self, task, options, ctx=None):
-        unknown = set(options) - {{"move"}}
-        if unknown:
-            raise ValueError(f"feedback.options: unknown option(s) {{sorted(unknown)}}; valid: ['move']")
+        # one-line errors naming the option, the value and what is valid
+        check_options("feedback.options", options, {{"move": float}})
         self.task = task
         self.move = float(options.get("move", 0.005))
 
@@ -67,14 +80,18 @@ def register_feedback_sources(register):
 ''',
     "scheduler": '''
 
-class EveryOther:
-    """Ask about even-numbered envs on even steps and odd-numbered envs on odd steps."""
+class EveryOther(Scheduler):
+    """Ask about even-numbered envs on even vector steps and odd-numbered envs on odd ones."""
 
     def __init__(self, num_envs, options):
         self.num_envs = num_envs
 
     def select(self, ctx: ScheduleContext):
+        # ctx.step counts vector steps (all envs step once per vector step)
         return (np.arange(self.num_envs) % 2) == (ctx.step % 2)
+
+    def expected_queries(self, num_envs, steps, horizon):
+        return num_envs * steps // 2  # said before training starts
 
 
 @hookimpl
@@ -121,8 +138,7 @@ def parse_verdict(text):
 }
 
 _TESTS = {
-    "source": """from lafite_core.tasks import BUILTIN_TASKS
-from lafite_core.values import Query, SceneState, Transition
+    "source": """from lafite_core import BUILTIN_TASKS, Query, SceneState, Transition
 
 from lafite_plugin_{name} import Teacher
 
@@ -138,8 +154,7 @@ def test_closer_is_good_farther_is_bad():
     assert [v.score for v in teacher.judge([closer, farther])] == [1, -1]
 """,
     "scheduler": """import numpy as np
-
-from lafite_core.schedulers import ScheduleContext
+from lafite_core import ScheduleContext
 
 from lafite_plugin_{name} import EveryOther
 
@@ -149,7 +164,7 @@ def test_alternates():
     ctx = ScheduleContext(step=0, episode_steps=np.ones(4, int), scenes=[], done=np.zeros(4, bool))
     assert s.select(ctx).tolist() == [True, False, True, False]
 """,
-    "tool": """from lafite_core.values import SceneState
+    "tool": """from lafite_core import SceneState
 
 from lafite_plugin_{name} import TOOL
 
@@ -159,8 +174,7 @@ def test_height():
     assert TOOL.call(s, {{"object": "cube"}}) == "0.8300"
     assert TOOL.call(s, {{"object": "ball"}}).startswith("error: unknown object")
 """,
-    "describer": """from lafite_core.tasks import BUILTIN_TASKS
-from lafite_core.values import SceneState, Transition
+    "describer": """from lafite_core import BUILTIN_TASKS, SceneState, Transition
 
 from lafite_plugin_{name} import describe_scene
 
@@ -216,7 +230,8 @@ def new_plugin(name: str, kind: str = "source", where: str | Path = ".") -> Path
     (root / f"lafite_plugin_{name}").mkdir(parents=True)
     (root / "tests").mkdir()
     (root / "pyproject.toml").write_text(_PYPROJECT.format(**fill))
-    (root / f"lafite_plugin_{name}" / "__init__.py").write_text(_HEADER.format(**fill) + _BODIES[kind].format(**fill))
+    header = _HEADER.format(imports=_IMPORTS[kind], **fill)
+    (root / f"lafite_plugin_{name}" / "__init__.py").write_text(header + _BODIES[kind].format(**fill))
     (root / "tests" / f"test_{name}.py").write_text(_TESTS[kind].format(**fill))
     usage = _USAGE[kind].format(**fill)
     (root / "README.md").write_text(_README.format(usage=usage, **fill))

@@ -337,3 +337,12 @@ def test_self_consistency_falls_back_to_separate_requests(server):
 def test_self_consistency_needs_temperature():
     with pytest.raises(ValueError, match=r"feedback.options.samples: 3 samples at temperature 0.0 would all agree"):
         LLMOptions.from_dict("feedback.options", {"samples": 3})
+
+
+def test_tool_descriptions_ending_in_a_full_stop_are_not_doubled():
+    from lafite_core.llm.protocol import ToolProtocol
+    from lafite_core.tools import DISTANCE
+
+    text = ToolProtocol("text", {"distance": DISTANCE}).instructions("cube")
+    assert DISTANCE.description.endswith(".") and ".." not in text
+    assert "distance(objectA, objectB): Euclidean distance in metres" in text and "cube). To use one" in text

@@ -70,8 +70,8 @@ class ToolProtocol:
         """What the system prompt says about the tools (``{tools}`` in a prompt file)."""
         if self.mode == "text" and self.tools:
             calls = "; ".join(
-                f"{t.name}({', '.join(t.parameters.get('properties', {}))}): {t.description}"
-                for t in self.tools.values()
+                f"{t.name}({', '.join(t.parameters.get('properties', {}))}): {t.description.rstrip().rstrip('.')}"
+                for t in self.tools.values()  # one full stop after the list, not ".." after a description
             )
             return (
                 f"Tools: {calls}. To use one, reply with only the call, e.g. distance(gripper, {reach}); "

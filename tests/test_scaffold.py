@@ -1,0 +1,30 @@
+"""Every ``lafite new-plugin --kind`` scaffold is clean: ruff passes, its own test passes, and it
+imports only from ``lafite_core`` itself (the public API, docs/api.md)."""
+
+import ast
+import subprocess
+import sys
+
+import pytest
+
+from lafite_core.scaffold import KINDS, new_plugin
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_scaffold_is_ruff_clean_public_api_only_and_its_test_passes(tmp_path, kind):
+    root = new_plugin(f"my_{kind}", kind, tmp_path)
+    for cmd in (["ruff", "check", "."], ["ruff", "format", "--check", "."]):
+        proc = subprocess.run([sys.executable, "-m", *cmd], cwd=root, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+    for py in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(py.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("lafite_core"):
+                assert node.module == "lafite_core", f"{py.name} imports from {node.module}, not the public API"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin", "GIT_PYTHON_REFRESH": "quiet"},
+    )
+    assert proc.returncode == 0 and "passed" in proc.stdout, proc.stdout[-2000:] + proc.stderr[-2000:]
