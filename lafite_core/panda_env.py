@@ -25,7 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from lafite_core.tasks import BUILTIN_TASKS, TaskSpec
+from lafite_core.tasks import BUILTIN_TASKS, TaskSpec, get_task
 from lafite_core.values import SceneState
 
 log = logging.getLogger("lafite.panda_env")
@@ -67,8 +67,9 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
     """A Lafite task as a gymnasium environment (see the module docstring).
 
     Args:
-        task: a built-in task name (``lift``, ``stack``, ``door``, ``pick_place_can``,
-            ``nut_assembly_square``) or any :class:`TaskSpec` with a ``scene`` function (a plugin's).
+        task: the name of a registered task (built in: ``lift``, ``stack``, ``door``,
+            ``pick_place_can``, ``nut_assembly_square``; or one an installed plugin registers, see
+            :func:`~lafite_core.tasks.get_task`) or any :class:`TaskSpec` with a ``scene`` function.
         success_reward: reward on the step that solves the task.
         horizon: steps before truncation.
         control_freq: controller frequency in Hz.
@@ -97,9 +98,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         height: int = 256,
     ) -> None:
         if isinstance(task, str):
-            if task not in BUILTIN_TASKS:
-                raise ValueError(f"unknown task {task!r}; valid tasks are {sorted(BUILTIN_TASKS)}")
-            task = BUILTIN_TASKS[task]
+            task = get_task(task)
         if task.scene is None:
             raise ValueError(
                 f"task {task.name!r} has no scene function: set TaskSpec.scene to a function of the robosuite env "
@@ -247,15 +246,20 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
 def register_gym_envs(tasks: Iterable[TaskSpec] | None = None) -> None:
     """Register tasks with gymnasium under their ``env_id`` (default: the built-in ones).
 
-    Plugin tasks are registered when the plugins are collected (``collect_registry``), so
-    ``gymnasium.make(task.env_id)`` works for them too. ``max_episode_steps`` is the default horizon.
+    Plugin tasks are registered when the plugins are collected (``collect_registry``: ``lafite
+    train``, ``lafite plugins``, :func:`~lafite_core.tasks.get_task` of a plugin's name), or by
+    the plugin itself at import (``register_gym_envs([MY_TASK])``, as
+    ``examples/lafite-plugin-task`` does), so ``gymnasium.make(task.env_id)`` works for them too.
+    An id already registered is left alone. ``max_episode_steps`` is the default horizon (100).
+    A built-in task is registered by name; any other by its spec (it may come from a plugin
+    object that no entry point loads).
     """
     for task in BUILTIN_TASKS.values() if tasks is None else tasks:
         if task.env_id not in gym.registry:
             gym.register(
                 id=task.env_id,
                 entry_point="lafite_core.panda_env:PandaTaskEnv",
-                kwargs={"task": task.name if task.name in BUILTIN_TASKS else task},
+                kwargs={"task": task.name if BUILTIN_TASKS.get(task.name) is task else task},
                 max_episode_steps=100,
                 disable_env_checker=True,
             )

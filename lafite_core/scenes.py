@@ -3,7 +3,9 @@
 A task's ``scene`` function takes the robosuite env and returns ``(objects, grasped, measures)``:
 named object positions (besides the gripper, which :class:`~lafite_core.panda_env.PandaTaskEnv`
 adds), whether the gripper holds the object to carry, and task measures such as a door angle.
-Nothing here imports robosuite; a plugin task supplies its own function the same way.
+Nothing here imports robosuite; a plugin task supplies its own function the same way, and may
+use the helpers :func:`body_position`, :func:`site_position` and :func:`is_grasped`
+(``examples/lafite-plugin-task`` does).
 """
 
 from __future__ import annotations
@@ -17,6 +19,25 @@ def _pos(x: Any) -> tuple[float, float, float]:
 
 def _gripper(env: Any) -> Any:
     return env.robots[0].gripper["right"]
+
+
+def body_position(env: Any, body: int | str) -> tuple[float, float, float]:
+    """World position (m) of a MuJoCo body of ``env``, by id or name."""
+    if isinstance(body, str):
+        body = env.sim.model.body_name2id(body)
+    return _pos(env.sim.data.body_xpos[body])
+
+
+def site_position(env: Any, site: int | str) -> tuple[float, float, float]:
+    """World position (m) of a MuJoCo site of ``env``, by id or name."""
+    if isinstance(site, str):
+        site = env.sim.model.site_name2id(site)
+    return _pos(env.sim.data.site_xpos[site])
+
+
+def is_grasped(env: Any, obj: Any) -> bool:
+    """Whether the Panda's fingers hold ``obj`` (a robosuite object, or its geoms), robosuite's test."""
+    return bool(env._check_grasp(gripper=_gripper(env), object_geoms=obj))
 
 
 def lift(env: Any) -> tuple[dict, bool, dict]:

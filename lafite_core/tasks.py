@@ -1,13 +1,16 @@
 """Tasks: what a Lafite task is (:class:`TaskSpec`) and the built-in robosuite Panda tasks.
 
-A task names its robosuite environment, the objects a teacher can see, its phases and the
-geometry its rules refer to. Nothing here imports robosuite; the environment is built lazily
-by :mod:`lafite_core.panda_env`.
+A task names its robosuite environment, the objects a teacher can see, its phases, the
+geometry its rules refer to, how to read its scene (``scene``) and, optionally, its own prompt
+texts (``prompts``): everything the core needs is on the :class:`TaskSpec`, so a plugin's task
+(``register_tasks``) is a task like the built-in ones. :func:`get_task` finds any registered
+task by name. Nothing here imports robosuite; the environment is built lazily by
+:mod:`lafite_core.panda_env`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
@@ -34,6 +37,15 @@ class TaskSpec:
         release: whether the object must be let go at the goal (stack, pick-place).
         phases: phase names in order.
         robosuite_kwargs: extra keyword arguments for ``robosuite.make``.
+        near: distance (m) under which the gripper counts as at the ``reach`` object.
+        settle_steps: still steps run inside ``reset`` (objects robosuite drops into place land).
+        scene: reads the scene from the robosuite env (see :mod:`lafite_core.scenes`).
+        prompts: this task's own prompt templates by kind (``"observer"``, ``"evaluator"``),
+            with the placeholders of :meth:`fill_prompt`; a kind not given uses the shipped
+            generic template (``lafite_core/prompts/generic_<kind>.txt``).
+
+    An inconsistent spec (``reach`` not among ``objects``, a goal without enough phases, a
+    prompt with an unknown placeholder) raises ``ValueError`` naming the field.
     """
 
     name: str
@@ -55,6 +67,44 @@ class TaskSpec:
     """Still steps run inside ``reset`` so that objects robosuite drops into place have landed."""
     scene: Callable[[Any], tuple[dict[str, Any], bool, dict[str, float]]] | None = field(default=None, compare=False)
     """Reads the scene from the robosuite env: ``(objects, grasped, measures)`` (:mod:`lafite_core.scenes`)."""
+    prompts: Mapping[str, str] = field(default_factory=dict, compare=False)
+    """Prompt templates by kind (``"observer"``, ``"evaluator"``) over the generic ones."""
+
+    def __post_init__(self) -> None:
+        where = f"task {self.name!r}"
+        if not self.objects or "gripper" in self.objects:
+            raise ValueError(
+                f"{where}: objects must name the scene's objects besides 'gripper'; received {self.objects!r}"
+            )
+        for key in ("reach", "carry", "goal"):
+            value = getattr(self, key)
+            if value is not None and value not in self.objects:
+                raise ValueError(f"{where}: {key} {value!r} is not one of its objects {list(self.objects)}")
+        if (self.carry is None) != (self.goal is None):
+            raise ValueError(f"{where}: carry and goal go together; received carry={self.carry!r}, goal={self.goal!r}")
+        if self.goal_measure is None and self.carry is None:
+            raise ValueError(f"{where}: set carry and goal (an object to bring to a goal) or goal_measure")
+        least = 2 if self.goal_measure is not None else 3
+        if len(self.phases) < least:
+            raise ValueError(
+                f"{where}: phases {self.phases!r} needs at least {least} names (approach, grasp, then "
+                f"{'the measure' if self.goal_measure else 'carrying'} phases)"
+            )
+        if self.release and self.carry is None:
+            raise ValueError(f"{where}: release needs carry and goal")
+        unknown = sorted(set(self.prompts) - {"observer", "evaluator"})
+        if unknown:
+            raise ValueError(
+                f"{where}: prompts has unknown kind(s) {unknown}; valid kinds are ['evaluator', 'observer']"
+            )
+        for kind, template in self.prompts.items():
+            try:
+                self.fill_prompt(template)
+            except (KeyError, AttributeError, IndexError, ValueError) as exc:
+                raise ValueError(
+                    f"{where}: prompts[{kind!r}] has a bad placeholder ({type(exc).__name__}: {exc}); valid: "
+                    "{task.<field>}, {objects}, {phases}, {grasp_rule}, {goal_rule}, {tools} (write {{ }} for a brace)"
+                ) from None
 
     def phase(self, scene: SceneState) -> str:
         """The phase ``scene`` is in, from privileged state.
@@ -87,16 +137,17 @@ class TaskSpec:
         return abs(c[0] - g[0]) < 0.02 and abs(c[1] - g[1]) < 0.02 and abs(c[2] - g[2]) < 0.03
 
     def prompt(self, kind: str, tools_text: str = "") -> str:
-        """The shipped prompt ``kind`` (``"observer"`` or ``"evaluator"``) of this task, filled in.
+        """This task's prompt ``kind`` (``"observer"`` or ``"evaluator"``), filled in.
 
-        A file ``prompts/<task>_<kind>.txt`` overrides the generic template for one task.
+        The template is ``prompts[kind]`` when the task has one, else the shipped generic one.
         """
         if kind not in ("observer", "evaluator"):
             raise ValueError(f"prompt kind must be 'observer' or 'evaluator'; received {kind!r}")
-        path = resources.files("lafite_core") / "prompts" / f"{self.name}_{kind}.txt"
-        if not path.is_file():
+        template = self.prompts.get(kind)
+        if template is None:
             path = resources.files("lafite_core") / "prompts" / f"generic_{kind}.txt"
-        return self.fill_prompt(path.read_text(encoding="utf-8"), tools_text)
+            template = path.read_text(encoding="utf-8")
+        return self.fill_prompt(template, tools_text)
 
     def fill_prompt(self, template: str, tools_text: str = "") -> str:
         """Fill ``{task.*}``, ``{objects}``, ``{phases}``, ``{grasp_rule}``, ``{goal_rule}``, ``{tools}``."""
@@ -195,3 +246,23 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
         ),
     ]
 }
+
+
+def get_task(name: str) -> TaskSpec:
+    """The registered task ``name``: a built-in one, else one that an installed plugin registers.
+
+    The plugins are collected only for a name that is not built in (which also gives their
+    tasks gym ids). An unknown name raises ``ValueError`` listing the valid ones.
+
+    Example:
+        >>> get_task("lift").robosuite_env
+        'Lift'
+    """
+    if name in BUILTIN_TASKS:
+        return BUILTIN_TASKS[name]
+    from lafite_core.plugins import collect_registry, make_plugin_manager
+
+    tasks = collect_registry(make_plugin_manager()).tasks
+    if name not in tasks:
+        raise ValueError(f"unknown task {name!r}; valid tasks are {sorted(tasks)}")
+    return tasks[name]

@@ -138,6 +138,59 @@ def test_plugin_task_gets_a_gym_id_and_runs():
         pm.unregister(name="bread")
 
 
+def test_a_plugin_task_by_name(monkeypatch):
+    """``get_task`` / ``PandaTaskEnv("name")`` find a plugin's task: the plugins are collected lazily."""
+    from lafite_core import hookimpl, plugins
+    from lafite_core.panda_env import PandaTaskEnv
+    from lafite_core.tasks import get_task
+
+    task = _bread()
+
+    class TaskPlugin:
+        @hookimpl
+        def register_tasks(self, register):
+            register(task)
+
+    made = []
+
+    def make_plugin_manager(*args, **kwargs):
+        pm = real(*args, **kwargs)
+        plugins.register_plugin(pm, TaskPlugin(), "bread")
+        made.append(pm)
+        return pm
+
+    real = plugins.make_plugin_manager
+    monkeypatch.setattr(plugins, "make_plugin_manager", make_plugin_manager)
+    assert get_task("lift") is BUILTIN_TASKS["lift"] and not made  # built-in names need no plugins
+    assert get_task("pick_place_bread") is task and len(made) == 1
+    valid = r"valid tasks are \[.*'pick_place_bread', 'pick_place_can', 'stack'\]$"
+    with pytest.raises(ValueError, match=rf"^unknown task 'bred'; {valid}"):
+        PandaTaskEnv("bred")
+
+
+def test_task_spec_checks_its_fields():
+    lift = BUILTIN_TASKS["lift"]
+    bad = [
+        ({"reach": "cub"}, "reach 'cub' is not one of its objects ['cube', 'goal']"),
+        ({"goal": None}, "carry and goal go together"),
+        ({"carry": None, "goal": None}, "set carry and goal (an object to bring to a goal) or goal_measure"),
+        ({"phases": ("approach", "grasp")}, "needs at least 3 names"),
+        ({"objects": ("gripper", "cube", "goal")}, "objects must name the scene's objects besides 'gripper'"),
+        ({"prompts": {"judge": "x"}}, "prompts has unknown kind(s) ['judge']"),
+        ({"prompts": {"evaluator": "{task.reech}"}}, "prompts['evaluator'] has a bad placeholder (AttributeError"),
+    ]
+    for changes, message in bad:
+        with pytest.raises(ValueError) as err:
+            replace(lift, **changes)
+        assert str(err.value).startswith("task 'lift': ") and message in str(err.value), changes
+
+
+def test_a_task_brings_its_own_prompts():
+    lift = replace(BUILTIN_TASKS["lift"], prompts={"evaluator": "Judge {task.reach} in phases {phases}.{{x}}"})
+    assert lift.prompt("evaluator") == "Judge cube in phases approach, grasp, lift.{x}"
+    assert lift.prompt("observer") == BUILTIN_TASKS["lift"].prompt("observer")  # generic when not given
+
+
 def test_task_without_scene_function_names_the_fix():
     from dataclasses import replace
 

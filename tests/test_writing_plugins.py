@@ -126,6 +126,47 @@ def test_example_majority_plugin(tmp_path):
         assert r["score"] == votes[0]  # ... so they are always the majority
 
 
+def test_example_task_plugin(tmp_path):
+    """A task from an outside package: listed, a gym id, an env by name, judged by the oracle, trained."""
+    pkg = REPO / "examples" / "lafite-plugin-task"
+    site = tmp_path / "site"
+    pip_install(pkg, site)
+    run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(pkg / "tests")], site, cwd=tmp_path)
+    report = json.loads(lafite(["plugins", "--json"], site).stdout)
+    row = [p for p in report["plugins"] if p["name"] == "nut_round"][0]
+    assert row["status"] == "active" and row["registers"] == {"tasks": ["nut_assembly_round"]}
+    assert "nut_assembly_round" in report["tasks"]
+    # gymnasium alone, in a fresh process: the "module:id" form imports the plugin, which registers its id
+    make = (
+        "import gymnasium as gym, numpy as np\n"
+        "env = gym.make('lafite_plugin_task:nut_round/PandaNutAssemblyRound-v0', horizon=200)\n"
+        "env.reset(seed=0)\n"
+        "for i in range(100):\n"
+        "    _, _, term, trunc, info = env.step(np.zeros(4, np.float32))\n"
+        "print(env.spec.max_episode_steps, i + 1, trunc, term, sorted(info['scene'].objects))\n"
+    )
+    out = run([sys.executable, "-c", make], site, cwd=tmp_path).stdout.split()
+    assert out[:4] == ["100", "100", "True", "False"]  # gym's TimeLimit truncates at max_episode_steps
+    out_dir = tmp_path / "run"
+    lafite(
+        [
+            "train",
+            "configs/lift_oracle.yaml",
+            *sets(["env.num_envs=2", "env.workers=1", "env.horizon=50", "train.total_steps=256"]),
+            *sets(["train.rsl_rl.num_steps_per_env=32", "eval.episodes=2", "task=nut_assembly_round"]),
+            "--no-progress",
+            "--out",
+            str(out_dir),
+        ],
+        site,
+    )
+    result = json.loads((out_dir / "eval.json").read_text())
+    assert result["task"] == "nut_assembly_round" and result["episodes"] == 2 and result["train_env_steps"] == 256
+    rows = read_jsonl(out_dir / "feedback.jsonl")
+    assert rows and {r["source"] for r in rows} == {"rule_oracle"} and {r["error"] for r in rows} == {None}
+    assert all("round peg" in r["scene_text"] for r in rows)  # the task's own description
+
+
 @pytest.mark.parametrize("name,message", [("Bad-Name", "use lower-case letters"), ("class", "use lower-case")])
 def test_new_plugin_rejects_bad_names(tmp_path, name, message):
     proc = subprocess.run(
