@@ -17,11 +17,7 @@ import urllib.request
 
 import numpy as np
 
-from lafite_core.describe import describe_transition
-from lafite_core.panda_env import PandaTaskEnv
-from lafite_core.sources import StopTraining
-from lafite_core.tasks import BUILTIN_TASKS
-from lafite_core.values import Query, Transition
+from lafite_core import BUILTIN_TASKS, PandaTaskEnv, Query, StopTraining, Transition, describe_transition
 from lafite_web_human import WebTeacher
 
 

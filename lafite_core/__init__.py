@@ -7,7 +7,10 @@ Everything a plugin needs is importable from ``lafite_core`` itself (docs/api.md
 
 from typing import Any
 
+from lafite_core.describe import describe_transition
 from lafite_core.hookspecs import hookimpl
+from lafite_core.panda_env import PandaTaskEnv, register_gym_envs
+from lafite_core.plugins import collect_registry, make_plugin_manager
 from lafite_core.schedulers import ScheduleContext, Scheduler
 from lafite_core.sources import (
     FeedbackSource,
@@ -41,10 +44,15 @@ __all__ = [
     "ToolSpec",
     "Transition",
     "Verdict",
+    "PandaTaskEnv",
     "check_options",
+    "collect_registry",
+    "describe_transition",
     "hookimpl",
     "make_llm_teacher",
+    "make_plugin_manager",
     "parse_verdict",
+    "register_gym_envs",
 ]
 
 _LAZY = {  # importing these pulls in torch / httpx: only when asked for
@@ -62,10 +70,4 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'lafite_core' has no attribute {name!r}")
 
 
-def _register_envs() -> None:
-    from lafite_core.panda_env import register_gym_envs
-
-    register_gym_envs()
-
-
-_register_envs()
+register_gym_envs()

@@ -1,9 +1,6 @@
 from lafite_plugin_majority import MajorityVote
 
-from lafite_core import FeedbackSource, Verdict
-from lafite_core.sources import SourceContext
-from lafite_core.tasks import BUILTIN_TASKS
-from lafite_core.values import Query, SceneState, Transition
+from lafite_core import BUILTIN_TASKS, FeedbackSource, Query, SceneState, SourceContext, Transition, Verdict
 
 
 def constant(score):

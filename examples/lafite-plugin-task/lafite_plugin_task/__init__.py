@@ -17,8 +17,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from lafite_core import TaskSpec, hookimpl, scenes
-from lafite_core.panda_env import register_gym_envs
+from lafite_core import TaskSpec, hookimpl, register_gym_envs, scenes
 
 ENV_ID = "nut_round/PandaNutAssemblyRound-v0"
 

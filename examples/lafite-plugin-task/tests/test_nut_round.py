@@ -4,9 +4,7 @@ import gymnasium as gym
 import numpy as np
 from lafite_plugin_task import ENV_ID, NUT_ROUND
 
-from lafite_core.panda_env import PandaTaskEnv
-from lafite_core.plugins import collect_registry, make_plugin_manager
-from lafite_core.values import SceneState, Transition
+from lafite_core import PandaTaskEnv, SceneState, Transition, collect_registry, make_plugin_manager
 from lafite_rule_oracle.oracle import judge_transition
 
 
