@@ -89,6 +89,9 @@ def _entry(name: str, obj: Any) -> list[str]:
             lines.append(f"- `{m}{inspect.signature(getattr(obj, m))}`: {_summary(getattr(obj, m))}")
         if methods:
             lines.append("")
+    elif callable(obj) and not getattr(obj, "__module__", "lafite_core").startswith("lafite_core"):
+        # another library's object (pluggy's marker): its signature is that library's to change
+        lines += [f"`{name}`: pluggy's marker of hook implementations (`@hookimpl`; docs/hooks.md)", ""]
     elif callable(obj):
         lines += [f"`{name}{inspect.signature(obj)}`", "", _summary(obj), ""]
     else:
