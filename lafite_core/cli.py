@@ -62,7 +62,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from lafite_core.training import evaluate_run, video_run
+    from lafite_core.saved_runs import evaluate_run, video_run
 
     if args.episodes is not None and args.episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, received {args.episodes}")

@@ -297,7 +297,7 @@ CLIP_SIZE = 160
 def record_clips(out: Path, arms: list[str], seeds: list[int]) -> dict[str, str]:
     """One evaluation episode per arm as ``clips/<arm>.gif``; per arm the path (relative to
     ``out``) or why there is none (a run restored from an archive has no checkpoint)."""
-    from lafite_core.training import latest_checkpoint, video_run
+    from lafite_core.saved_runs import latest_checkpoint, video_run
 
     made: dict[str, str] = {}
     for arm in arms:

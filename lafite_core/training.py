@@ -10,13 +10,11 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import glob
 import json
 import logging
 import math
 import os
 import random
-import re
 import signal
 import sys
 import threading
@@ -27,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from lafite_core.config import Config, ConfigError, dump_config, load_config, write_atomic
+from lafite_core.config import Config, ConfigError, dump_config, write_atomic
 from lafite_core.feedback import FeedbackLog, FeedbackLoop, WeightSchedule, probe_query
 from lafite_core.plugins import Registry, collect_registry, make_plugin_manager
 from lafite_core.resume import (
@@ -158,15 +156,6 @@ def _quiet_imports() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def latest_checkpoint(run_dir: str | os.PathLike[str]) -> Path | None:
-    found = []
-    for p in glob.glob(os.path.join(run_dir, "model_*.pt")):
-        m = re.search(r"model_(\d+)\.pt$", p)
-        if m:
-            found.append((int(m.group(1)), Path(p)))
-    return max(found)[1] if found else None
-
-
 @contextlib.contextmanager
 def _stop_on_signals() -> Iterator[dict[str, str]]:
     """First SIGINT/SIGTERM sets a flag (checked every step); a second one stops at once."""
@@ -224,134 +213,174 @@ def train(
 
 
 def _train(cfg: Config, out: Path, pm: Any, progress: bool, evaluate_after: bool, resume: bool) -> dict[str, Any]:
-    import torch
-
-    from lafite_core.evaluation import evaluate
-    from lafite_core.rsl_env import LafiteRslEnv
-    from lafite_core.vector_env import PandaVectorEnv
-
     setup = resolve(cfg, pm)
     check_rsl_rl(cfg)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
-    state: dict[str, Any] | None = None
-    if resume:
-        if not (out / RESUME_FILE).is_file():
-            raise ConfigError(f"--resume {out}: no {RESUME_FILE}; start the run again without --resume")
-        state = torch.load(out / RESUME_FILE, weights_only=False, map_location=cfg.train.device)
-        moved = trim_to_checkpoint(out, int(state["iter"]), int(state["infos"]["lafite"]["vector_steps"]))
-        if any(moved.values()) and progress:
-            print(
-                f"lafite: resuming after iteration {state['iter']}; moved {moved['metrics']} metrics row(s) and "
-                f"{moved['feedback']} feedback record(s) written after it to *.discarded.*",
-                file=sys.stderr,
-            )
-    lafite_state = state["infos"]["lafite"] if state else {}
+    state = _load_resume(cfg, out, progress) if resume else None
     with contextlib.ExitStack() as files:
-        # -- build ---------------------------------------------------------------------------------
-        try:
-            source = make_source(setup, str(out))
-            scheduler = make_scheduler(setup) if source is not None else None
-        except ConfigError:
-            if created:  # a config mistake leaves no run directory behind
-                with contextlib.suppress(OSError):
-                    out.rmdir()
-            raise
-        if source is not None:
-            files.callback(source.close)
-        describe = setup.pm.hook.describe_scene
-        if source is not None and cfg.feedback.check:
-            source.check(probe_query(setup.task, lambda task, tr: describe(task=task, transition=tr)))
+        source, scheduler = _build_teacher(setup, out, created, files)
         if not resume:
             write_atomic(out / "config.yaml", dump_config(cfg))
         if progress:
             verb = "resuming" if resume else "training"
             print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
         seed_everything(cfg.train.seed)
-
-        fb_log = FeedbackLog(out / "feedback.jsonl")
-        files.callback(fb_log.close)
-        loop = FeedbackLoop(
-            setup.task,
-            source,
-            scheduler,
-            cfg.feedback.weight,
-            cfg.feedback.reference,
-            lambda task, tr: describe(task=task, transition=tr),
-            fb_log,
-            cfg.env.num_envs,
-            WeightSchedule.from_dict(cfg.feedback.weight_schedule),
-            cfg.feedback.credit,
-        )
-        kwargs = env_kwargs(cfg, setup.task, source)
-        venv = PandaVectorEnv(
-            kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger
-        )
-        files.callback(venv.close)
-        rsl_log = files.enter_context(open(out / "rsl_rl.log", "a", encoding="utf-8"))
-        metrics_path = out / "metrics.csv"
-        new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
-        metrics_fh = files.enter_context(open(metrics_path, "a", encoding="utf-8", newline=""))
-        # a run started by an older Lafite keeps its own columns (new ones are left out, never misaligned)
-        fields = METRICS_FIELDS if new_file else _csv_header(metrics_path) or METRICS_FIELDS
-        writer = csv.DictWriter(metrics_fh, fieldnames=fields, extrasaction="ignore")
-        if new_file:
-            writer.writeheader()
-        start_it = int(state["iter"]) + 1 if state else 0
-        # a resumed run starts fresh episodes (the interrupted ones are gone) with new seeds
-        env_seed = cfg.train.seed + 104_729 * start_it
-        env = LafiteRslEnv(venv, loop, cfg.env.horizon, env_seed, cfg.train.device)
-        env.steps = int(lafite_state.get("vector_steps", 0))
-        runner = make_runner(env, cfg, str(out), rsl_log)
-        rcfg = runner.cfg
-        steps_per_iter = cfg.env.num_envs * rcfg["num_steps_per_env"]
-        iterations = max(1, math.ceil(cfg.train.total_steps / steps_per_iter))
-        loop.total_steps = iterations * rcfg["num_steps_per_env"]
-        if progress and not state and iterations * steps_per_iter != cfg.train.total_steps:
-            print(
-                f"lafite: train.total_steps {cfg.train.total_steps} rounds up to {iterations} PPO iterations of "
-                f"{steps_per_iter} env steps ({cfg.env.num_envs} envs x {rcfg['num_steps_per_env']}) = "
-                f"{iterations * steps_per_iter} env steps",
-                file=sys.stderr,
-            )
-        if progress and not state and source is not None:
-            _say_questions(cfg, source, scheduler, iterations * rcfg["num_steps_per_env"])
-        if state:
-            runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
-            set_rng_state(lafite_state["rng"])
-            load_state(scheduler, lafite_state.get("scheduler", {}))
-            load_state(source, lafite_state.get("source", {}))
-            loop.errors_total = int(lafite_state.get("teacher_errors", 0))
-            loop.first_error = lafite_state.get("first_teacher_error")
-        else:
-            # a checkpoint "after iteration -1": a run stopped (quit, Ctrl-C, kill) during its first
-            # iteration can be resumed too, and the resumed run replays the fresh one
-            runner.current_learning_iteration = -1
-            start = {"vector_steps": 0, "wall_s": 0.0, "worker_restarts": 0, "rng": rng_state(), "last_row": {}}
-            start.update(scheduler=state_of(scheduler), source=state_of(source), teacher_errors=0)
-            save_checkpoint(runner, out / RESUME_FILE, {"lafite": start})
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(
-                total=iterations * steps_per_iter,
-                initial=min(start_it, iterations) * steps_per_iter,
-                unit="step",
-                unit_scale=True,
-                dynamic_ncols=True,
-                file=sys.stderr,
-            )
-            files.callback(bar.close)
-        # -- learn ---------------------------------------------------------------------------------
+        run = _build_run(setup, out, source, scheduler, state, files)
+        iterations, start_it = _plan(run, state, progress)
+        bar = _progress_bar(run, iterations, start_it, files) if progress else None
         with _stop_on_signals() as flag:
-            parts = {"scheduler": scheduler, "source": source, "venv": venv}
-            runner.attach(cfg, out, loop, writer, metrics_fh, rsl_log, parts, lafite_state, bar, flag)
-            runner.current_learning_iteration = start_it
-            runner.learn(max(0, iterations - start_it))
+            run["runner"].attach(
+                cfg, out, run["loop"], run["writer"], run["metrics_fh"], run["rsl_log"],
+                {"scheduler": scheduler, "source": source, "venv": run["venv"]}, run["resumed"], bar, flag,
+            )  # fmt: skip
+            run["runner"].current_learning_iteration = start_it
+            run["runner"].learn(max(0, iterations - start_it))
         files.pop_all().close()  # the envs and the teacher are done before the evaluation starts
+    return _finish(cfg, out, run, evaluate_after)
 
-    # -- finish ------------------------------------------------------------------------------------
+
+def _load_resume(cfg: Config, out: Path, progress: bool) -> dict[str, Any]:
+    """``resume.pt``, with the metrics rows and feedback records written after it moved aside."""
+    import torch
+
+    if not (out / RESUME_FILE).is_file():
+        raise ConfigError(f"--resume {out}: no {RESUME_FILE}; start the run again without --resume")
+    state: dict[str, Any] = torch.load(out / RESUME_FILE, weights_only=False, map_location=cfg.train.device)
+    moved = trim_to_checkpoint(out, int(state["iter"]), int(state["infos"]["lafite"]["vector_steps"]))
+    if any(moved.values()) and progress:
+        print(
+            f"lafite: resuming after iteration {state['iter']}; moved {moved['metrics']} metrics row(s) and "
+            f"{moved['feedback']} feedback record(s) written after it to *.discarded.*",
+            file=sys.stderr,
+        )
+    return state
+
+
+def _build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.ExitStack) -> tuple[Any, Any]:
+    """The source (closed with ``files``) and its scheduler; the source's start-up check."""
+    cfg = setup.cfg
+    try:
+        source = make_source(setup, str(out))
+        scheduler = make_scheduler(setup) if source is not None else None
+    except ConfigError:
+        if created:  # a config mistake leaves no run directory behind
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
+    if source is not None:
+        files.callback(source.close)
+        if cfg.feedback.check:
+            describe = setup.pm.hook.describe_scene
+            source.check(probe_query(setup.task, lambda task, tr: describe(task=task, transition=tr)))
+    return source, scheduler
+
+
+def _build_run(
+    setup: Setup, out: Path, source: Any, scheduler: Any, state: dict[str, Any] | None, files: contextlib.ExitStack
+) -> dict[str, Any]:
+    """Feedback log and loop, vector env, metrics file, rsl-rl env adapter and runner (closed with ``files``)."""
+    from lafite_core.rsl_env import LafiteRslEnv
+    from lafite_core.vector_env import PandaVectorEnv
+
+    cfg = setup.cfg
+    describe = setup.pm.hook.describe_scene
+    fb_log = FeedbackLog(out / "feedback.jsonl")
+    files.callback(fb_log.close)
+    loop = FeedbackLoop(
+        setup.task,
+        source,
+        scheduler,
+        cfg.feedback.weight,
+        cfg.feedback.reference,
+        lambda task, tr: describe(task=task, transition=tr),
+        fb_log,
+        cfg.env.num_envs,
+        WeightSchedule.from_dict(cfg.feedback.weight_schedule),
+        cfg.feedback.credit,
+    )
+    kwargs = env_kwargs(cfg, setup.task, source)
+    venv = PandaVectorEnv(
+        kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger
+    )
+    files.callback(venv.close)
+    rsl_log = files.enter_context(open(out / "rsl_rl.log", "a", encoding="utf-8"))
+    metrics_path = out / "metrics.csv"
+    new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
+    metrics_fh = files.enter_context(open(metrics_path, "a", encoding="utf-8", newline=""))
+    # a run started by an older Lafite keeps its own columns (new ones are left out, never misaligned)
+    fields = METRICS_FIELDS if new_file else _csv_header(metrics_path) or METRICS_FIELDS
+    writer = csv.DictWriter(metrics_fh, fieldnames=fields, extrasaction="ignore")
+    if new_file:
+        writer.writeheader()
+    resumed = state["infos"]["lafite"] if state else {}
+    start_it = int(state["iter"]) + 1 if state else 0
+    # a resumed run starts fresh episodes (the interrupted ones are gone) with new seeds
+    env = LafiteRslEnv(venv, loop, cfg.env.horizon, cfg.train.seed + 104_729 * start_it, cfg.train.device)
+    env.steps = int(resumed.get("vector_steps", 0))
+    runner = make_runner(env, cfg, str(out), rsl_log)
+    return {
+        "cfg": cfg, "source": source, "scheduler": scheduler, "loop": loop, "venv": venv, "kwargs": kwargs,
+        "env": env, "runner": runner, "writer": writer, "metrics_fh": metrics_fh, "rsl_log": rsl_log,
+        "resumed": resumed, "out": out,
+    }  # fmt: skip
+
+
+def _plan(run: dict[str, Any], state: dict[str, Any] | None, progress: bool) -> tuple[int, int]:
+    """Iterations of the run and the first one; restores a resumed run's state, or checkpoints the
+    fresh one before its first rollout. Says the rounding and the question count at start."""
+    cfg, runner, loop, source, scheduler = run["cfg"], run["runner"], run["loop"], run["source"], run["scheduler"]
+    out, steps = run["out"], runner.cfg["num_steps_per_env"]
+    steps_per_iter = cfg.env.num_envs * steps
+    iterations = max(1, math.ceil(cfg.train.total_steps / steps_per_iter))
+    loop.total_steps = iterations * steps
+    if progress and not state and iterations * steps_per_iter != cfg.train.total_steps:
+        print(
+            f"lafite: train.total_steps {cfg.train.total_steps} rounds up to {iterations} PPO iterations of "
+            f"{steps_per_iter} env steps ({cfg.env.num_envs} envs x {steps}) = {iterations * steps_per_iter} env steps",
+            file=sys.stderr,
+        )
+    if progress and not state and source is not None:
+        _say_questions(cfg, source, scheduler, iterations * steps)
+    if state:
+        resumed = run["resumed"]
+        runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
+        set_rng_state(resumed["rng"])
+        load_state(scheduler, resumed.get("scheduler", {}))
+        load_state(source, resumed.get("source", {}))
+        loop.errors_total = int(resumed.get("teacher_errors", 0))
+        loop.first_error = resumed.get("first_teacher_error")
+        return iterations, int(state["iter"]) + 1
+    # a checkpoint "after iteration -1": a run stopped (quit, Ctrl-C, kill) during its first
+    # iteration can be resumed too, and the resumed run replays the fresh one
+    runner.current_learning_iteration = -1
+    start = {"vector_steps": 0, "wall_s": 0.0, "worker_restarts": 0, "rng": rng_state(), "last_row": {}}
+    start.update(scheduler=state_of(scheduler), source=state_of(source), teacher_errors=0)
+    save_checkpoint(runner, out / RESUME_FILE, {"lafite": start})
+    return iterations, 0
+
+
+def _progress_bar(run: dict[str, Any], iterations: int, start_it: int, files: contextlib.ExitStack) -> Any:
+    from tqdm import tqdm
+
+    per_iter = run["cfg"].env.num_envs * run["runner"].cfg["num_steps_per_env"]
+    bar = tqdm(
+        total=iterations * per_iter,
+        initial=min(start_it, iterations) * per_iter,
+        unit="step",
+        unit_scale=True,
+        dynamic_ncols=True,
+        file=sys.stderr,
+    )
+    files.callback(bar.close)
+    return bar
+
+
+def _finish(cfg: Config, out: Path, run: dict[str, Any], evaluate_after: bool) -> dict[str, Any]:
+    """The result: why it stopped early, or the evaluation (``eval.json``, optionally ``eval.mp4``); plots."""
+    from lafite_core.evaluation import evaluate
+
+    runner, loop, kwargs = run["runner"], run["loop"], run["kwargs"]
     last_row, outcome = runner.last_row, runner.outcome
     result: dict[str, Any] = {"final_metrics": last_row}
     teacher = {"teacher_errors": loop.errors_total, "first_teacher_error": loop.first_error}
@@ -392,84 +421,3 @@ def _say_questions(cfg: Config, source: FeedbackSource, scheduler: Any, steps: i
     line += f"{' ' + sched if sched else ''} over {steps:,} steps of {cfg.env.num_envs} envs"
     line += f"; it answers about {asked:,} of {expected:,} scheduled)" if asked != expected else ")"
     print(line, file=sys.stderr)
-
-
-def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config, Setup, Any, Path]:
-    """A run's config, its setup and the inference policy of its latest checkpoint."""
-    _quiet_imports()
-    import torch
-
-    from lafite_core.vector_env import PandaVectorEnv
-
-    torch.set_num_threads(1)
-    run = Path(run_dir)
-    if not (run / "config.yaml").is_file():
-        raise ConfigError(f"{run}: not a run directory (no config.yaml); pass the --out directory of `lafite train`")
-    ckpt = latest_checkpoint(run)
-    if ckpt is None:
-        raise ConfigError(f"{run}: no checkpoint model_<iteration>.pt found")
-    cfg = load_config(run / "config.yaml")
-    setup = resolve(cfg, pm)
-    kwargs = env_kwargs(cfg, setup.task)
-    n = min(cfg.env.num_envs, 16)
-
-    from lafite_core.feedback import FeedbackLoop
-    from lafite_core.rsl_env import LafiteRslEnv
-
-    venv = PandaVectorEnv(kwargs, n, cfg.env.workers)
-    try:
-        loop = FeedbackLoop(setup.task, None, None, 0.0, cfg.feedback.reference, lambda t, tr: "", None, n)
-        env = LafiteRslEnv(venv, loop, cfg.env.horizon, cfg.train.seed, cfg.train.device)
-        cfg.train.rsl_rl = dict(cfg.train.rsl_rl)
-        runner = make_runner(env, cfg, None, None)
-        runner.load(str(ckpt), map_location=cfg.train.device)
-        policy = runner.get_inference_policy(device=cfg.train.device)
-    finally:
-        venv.close()
-    return cfg, setup, policy, ckpt
-
-
-def evaluate_run(
-    run_dir: str | os.PathLike[str],
-    episodes: int | None = None,
-    pm: Any = None,
-    output: str | os.PathLike[str] | None = None,
-) -> dict[str, Any]:
-    """Evaluate a run's latest checkpoint; write ``eval-<checkpoint>-<episodes>ep.json`` in the run
-    (or ``output``). The training's own ``eval.json`` is never overwritten."""
-    from lafite_core.evaluation import evaluate
-
-    cfg, setup, policy, ckpt = load_policy(run_dir, pm)
-    kwargs = env_kwargs(cfg, setup.task)
-    n_eps = cfg.eval.episodes if episodes is None else episodes
-    path = Path(output) if output else Path(run_dir) / f"eval-{ckpt.stem}-{n_eps}ep.json"
-    if path.resolve() == (Path(run_dir) / "eval.json").resolve():
-        raise ConfigError(f"--output {path}: that is the training's own eval.json; choose another file name")
-    ev = evaluate(policy, kwargs, n_eps, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
-    result = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
-    result["checkpoint"] = ckpt.name
-    write_atomic(path, json.dumps(result, indent=2))
-    return {**result, "path": str(path)}
-
-
-def video_run(
-    run_dir: str | os.PathLike[str],
-    path: str | os.PathLike[str] | None = None,
-    episodes: int = 3,
-    pm: Any = None,
-    size: int | None = None,
-) -> dict[str, Any]:
-    """Record ``episodes`` evaluation episodes of a run's latest checkpoint (the first ones
-    ``evaluate`` runs, same seeds) to ``path`` (default ``RUN/eval.mp4``), ``size`` pixels square
-    (default the run's ``eval.video_size``)."""
-    from lafite_core.render import record_video
-
-    if episodes < 1:
-        raise ConfigError(f"--episodes: must be >= 1, received {episodes}")
-    out = Path(path) if path else Path(run_dir) / "eval.mp4"
-    if out.suffix.lower() not in (".mp4", ".gif"):
-        raise ConfigError(f"--video {out}: expected a .mp4 or .gif file name")
-    cfg, setup, policy, ckpt = load_policy(run_dir, pm)
-    options = {**cfg.eval.video_options(), **({"size": size} if size else {})}
-    result = record_video(policy, env_kwargs(cfg, setup.task), episodes, cfg.eval.seed, out, **options)
-    return {**result, "checkpoint": ckpt.name}
