@@ -335,7 +335,7 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             infos.extend(info)
             frames.extend(f or [None] * len(info))
         batch = np.concatenate(obs)
-        self._last_obs, self._last_infos = list(batch), list(infos)
+        self._last_obs, self._last_infos = list(batch.copy()), list(infos)  # a caller may change obs in place
         self.frames = frames if self.renders else None
         self._shown = list(frames)
         return batch, batch_infos([self._with_frame(info, f) for info, f in zip(infos, frames)])
