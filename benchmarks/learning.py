@@ -41,7 +41,7 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     cfg = out / "compare_learning.yaml"
     cfg.write_text(yaml.safe_dump(spec, sort_keys=False))
-    summary = run_compare(cfg, out, results=Path(a.results) / f"learning_{task}", commit=a.commit)
+    summary = run_compare(cfg, out, results=Path(a.results) / f"learning_{task}", commit=a.commit, report=a.report)
     return {
         arm: {
             "runs": [
@@ -72,6 +72,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "learning"))
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--commit", action="store_true", help="git-commit each finished run's archived files")
+    ap.add_argument("--report", action="store_true", help="train nothing: the table of the runs finished so far")
     a = ap.parse_args()
     per_task = {task: run_task(task, a) for task in a.tasks}
     lines = [
@@ -93,7 +94,7 @@ def main() -> int:
     name = "learning" if a.tasks == ["lift"] else "tasks"
     res = Path(a.results)
     res.mkdir(parents=True, exist_ok=True)
-    settings = {k: v for k, v in vars(a).items() if k not in ("out", "results", "commit")}
+    settings = {k: v for k, v in vars(a).items() if k not in ("out", "results", "commit", "report")}
     (res / f"{name}.json").write_text(json.dumps({"settings": settings, "tasks": per_task}, indent=2))
     (res / f"{name}.md").write_text(text)
     print(f"wrote {res / (name + '.json')} and {res / (name + '.md')}", file=sys.stderr)

@@ -61,6 +61,7 @@ def main() -> int:
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--plan", action="store_true", help="write the compare config and print the plan only")
     ap.add_argument("--commit", action="store_true", help="git-commit each finished run's archived files")
+    ap.add_argument("--report", action="store_true", help="train nothing: the table of the runs finished so far")
     a = ap.parse_args()
 
     table = arms(a.steps, a.horizon)
@@ -91,7 +92,7 @@ def main() -> int:
         print(f"compare config: {cfg_path}")
         return 0
 
-    summary = run_compare(cfg_path, out, results=Path(a.results) / "teachers", commit=a.commit)
+    summary = run_compare(cfg_path, out, results=Path(a.results) / "teachers", commit=a.commit, report=a.report)
     ref = summary["arms"].get("k4", {}).get("queries_mean")
     rows = []
     for name, s in summary["arms"].items():

@@ -145,6 +145,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
             executor=args.executor,
             ray_options=ray_options,
             clips=args.clips,
+            report=args.report,
         )
     except CompareInterrupted as exc:
         print(f"lafite: {exc}; rerun `lafite compare {args.config} --out {out}` to resume", file=sys.stderr)
@@ -220,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key in every arm (repeatable)")
     p.add_argument("--seeds", type=int, nargs="+", help="seeds to run instead of the config's")
     p.add_argument("--executor", default="local", choices=["local", "ray"], help="where the runs execute")
+    p.add_argument("--report", action="store_true", help="train nothing: summarise the finished runs only")
     p.add_argument(
         "--clips", action="store_true", help="record one evaluation episode per arm (clips/<arm>.gif) into summary.md"
     )

@@ -212,11 +212,14 @@ def run_compare(
     executor: str = "local",
     ray_options: dict[str, Any] | None = None,
     clips: bool = False,
+    report: bool = False,
 ) -> dict[str, Any]:
     """Run every (arm, seed) of the compare config ``path`` into ``out`` and summarise them.
 
     With ``clips``, one evaluation episode of each arm (its first seed with a checkpoint here) is
-    recorded to ``clips/<arm>.gif`` and shown next to the table in ``summary.md``.
+    recorded to ``clips/<arm>.gif`` and shown next to the table in ``summary.md``. With
+    ``report``, nothing trains: the finished runs (here or archived) are summarised, each arm over
+    the seeds it has (a sweep still in progress).
 
     ``overrides`` (``--set``) apply to every arm, after the config's own; ``seeds`` replace its
     seeds. ``executor`` is ``local`` (this machine: in turn, or ``parallel`` processes) or ``ray``
@@ -279,7 +282,9 @@ def run_compare(
         if archive is not None:
             archive_run(archive, job.arm, job.seed, job.run_dir, commit)
 
-    if executor == "ray":
+    if report:
+        print(f"lafite compare: --report: {len(jobs)} run(s) not finished yet, left out", file=sys.stderr)
+    elif executor == "ray":
         from lafite_core.executors import run_ray
 
         run_ray(jobs, out, finished, **(ray_options or {}))
@@ -287,7 +292,7 @@ def run_compare(
         run_local(jobs, spec["parallel"], finished)
     arms = [a["name"] for a in spec["arms"]]
     made = record_clips(out, arms, spec["seeds"]) if clips else None
-    return summarize(out, arms, spec["seeds"], made)
+    return summarize(out, arms, spec["seeds"], made, finished_only=report)
 
 
 CLIP_SIZE = 160
@@ -375,16 +380,23 @@ def steps_to_success(rows: list[dict[str, str]], level: float = 0.5, window: int
     return None
 
 
-def summarize(out: Path, arms: list[str], seeds: list[int], clips: dict[str, str] | None = None) -> dict[str, Any]:
+def summarize(
+    out: Path, arms: list[str], seeds: list[int], clips: dict[str, str] | None = None, finished_only: bool = False
+) -> dict[str, Any]:
     """Aggregate the runs' own ``eval.json`` and ``metrics.csv`` into summary.json/.md and compare.png
-    (and the per-arm ``clips`` of :func:`record_clips`, when given)."""
+    (and the per-arm ``clips`` of :func:`record_clips`, when given). ``finished_only``: leave out
+    the runs without ``eval.json``, and the arms with none."""
     summary: dict[str, Any] = {"arms": {}, "seeds": seeds}
+    if finished_only:
+        arms = [a for a in arms if any((out / a / f"seed{s}" / "eval.json").is_file() for s in seeds)]
     if clips is not None:
         summary["clips"] = clips
     for arm in arms:
         runs = []
         for seed in seeds:
             d = out / arm / f"seed{seed}"
+            if finished_only and not (d / "eval.json").is_file():
+                continue
             ev = json.loads((d / "eval.json").read_text())
             rows = _metrics(d)
             wall = json.loads((d / "wall.json").read_text())["wall_s"] if (d / "wall.json").exists() else None
@@ -471,7 +483,11 @@ def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path) -> Non
     drawn = {key: False for key, _ in keys}
     for i, arm in enumerate(arms):
         color = f"C{i}"
-        per_seed = [_metrics(out / arm / f"seed{s}") for s in seeds]
+        per_seed = [
+            _metrics(out / arm / f"seed{s}") for s in seeds if (out / arm / f"seed{s}" / "metrics.csv").is_file()
+        ]
+        if not per_seed:
+            continue
         steps = np.array([int(r["env_steps"]) for r in per_seed[0]])
         for ax, (key, _title) in zip(axes, keys):
             curves = []
