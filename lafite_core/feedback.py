@@ -185,18 +185,44 @@ class FeedbackStats:
     """Per server (a verdict's ``info["server"]``): ``[answered, failed]`` queries."""
 
 
+@dataclass
+class EnvTrack:
+    """What the loop keeps about one env between its queries."""
+
+    anchor: SceneState | None = None
+    """The reference state the next query's motion starts from (``feedback.reference``)."""
+    previous: SceneState | None = None
+    """The scene one step ago (``Transition.previous``)."""
+    actions: list[tuple[float, ...]] = field(default_factory=list)
+    """Actions since the reference state (the latest :data:`MAX_ACTIONS_KEPT`)."""
+    frames: list[Any] = field(default_factory=list)
+    """Camera frames since the reference state, when the envs render (:data:`MAX_FRAMES_KEPT`)."""
+    episode_steps: int = 0
+    """Steps of the current episode, this one included."""
+    last_query_step: int = -1
+    """Vector step of the last query (or of the episode's start)."""
+
+    def restart(self, scene: SceneState | None, frame: Any = None) -> None:
+        """A new episode (or the run's start) from ``scene``."""
+        self.anchor = self.previous = scene
+        self.actions, self.frames = [], ([] if frame is None else [frame])
+        self.episode_steps = 0
+
+
 class FeedbackLoop:
     """Schedules queries, keeps each env's reference state, asks the teacher, shapes rewards.
+
+    Build it from a config with :meth:`from_config`, or with keyword arguments:
 
     Args:
         task: the task being trained.
         source: the teacher, or ``None`` for the sparse baseline (no queries at all).
         scheduler: decides which envs are asked at each step.
+        describe: ``describe(task, transition) -> str`` (the ``describe_scene`` hook).
+        num_envs: number of envs.
         weight: ``w`` in ``r = r_env + w * score``.
         reference: ``"since_last_verdict"`` or ``"since_last_query"`` (see module docstring).
-        describe: ``describe(task, transition) -> str`` (the ``describe_scene`` hook).
         log: where each query is recorded (``feedback.jsonl``), or ``None``.
-        num_envs: number of envs.
         weight_schedule: how ``weight`` changes over the run (needs ``total_steps``).
         credit: ``queried_step`` (the paper) or ``spread``.
         total_steps: planned vector-env steps of the run (schedulers and weight schedule use it).
@@ -205,13 +231,14 @@ class FeedbackLoop:
     def __init__(
         self,
         task: TaskSpec,
+        *,
         source: FeedbackSource | None,
         scheduler: Scheduler | None,
-        weight: float,
-        reference: str,
         describe: Callable[[TaskSpec, Transition], str],
-        log: FeedbackLog | None,
         num_envs: int,
+        weight: float = 1.0,
+        reference: str = "since_last_verdict",
+        log: FeedbackLog | None = None,
         weight_schedule: WeightSchedule | None = None,
         credit: str = "queried_step",
         total_steps: int = 0,
@@ -220,39 +247,53 @@ class FeedbackLoop:
             raise ValueError(f"feedback.reference must be one of {list(REFERENCES)}; received {reference!r}")
         if credit not in CREDITS:
             raise ValueError(f"feedback.credit must be one of {list(CREDITS)}; received {credit!r}")
+        self.task, self.source, self.scheduler, self.describe, self.log = task, source, scheduler, describe, log
+        self.num_envs = num_envs
+        self.weight = float(weight)
+        self.reference = reference
         self.weight_schedule = weight_schedule or WeightSchedule()
         self.credit = credit
         self.total_steps = total_steps
-        self.previous: list[SceneState | None] = [None] * num_envs
-        self.last_query_step = np.full(num_envs, -1, dtype=np.int64)
+        self.envs = [EnvTrack() for _ in range(num_envs)]
+        """One :class:`EnvTrack` per env."""
         self.last_feedback = np.zeros(num_envs, dtype=np.float32)
+        """Per env, ``w * score`` of the last step (0 where nothing was asked)."""
         self.credits: list[tuple[int, int, int, float]] = []
-        self.task = task
-        self.source = source
-        self.scheduler = scheduler
-        self.weight = float(weight)
-        self.reference = reference
-        self.describe = describe
-        self.log = log
-        self.num_envs = num_envs
-        self.anchors: list[SceneState | None] = [None] * num_envs
         self.errors_total = 0
         """Failed queries over the whole run (with :attr:`first_error`, in ``eval.json``)."""
         self.first_error: str | None = None
-        self.actions: list[list[tuple[float, ...]]] = [[] for _ in range(num_envs)]
-        self.episode_steps = np.zeros(num_envs, dtype=np.int64)
         self.stats = FeedbackStats()
-        self.frames: list[list[Any]] = [[] for _ in range(num_envs)]
-        """Per env, the camera frames since its reference state (when the envs render)."""
+
+    @classmethod
+    def from_config(
+        cls,
+        cfg: Any,
+        task: TaskSpec,
+        source: FeedbackSource | None,
+        scheduler: Scheduler | None,
+        describe: Callable[[TaskSpec, Transition], str],
+        log: FeedbackLog | None = None,
+    ) -> FeedbackLoop:
+        """The loop a :class:`~lafite_core.config.Config` asks for (``feedback.*``, ``env.num_envs``)."""
+        fb = cfg.feedback
+        return cls(
+            task,
+            source=source,
+            scheduler=scheduler,
+            describe=describe,
+            num_envs=cfg.env.num_envs,
+            weight=fb.weight,
+            reference=fb.reference,
+            log=log,
+            weight_schedule=WeightSchedule.from_dict(fb.weight_schedule),
+            credit=fb.credit,
+        )
 
     def start(self, scenes: list[SceneState], frames: Sequence[Any] | None = None) -> None:
         """Set every env's reference state to its first scene (and its first frame, when rendering)."""
-        self.frames = [[] if frames is None or frames[i] is None else [frames[i]] for i in range(self.num_envs)]
-        self.anchors = list(scenes)
-        self.previous = list(scenes)
-        self.actions = [[] for _ in range(self.num_envs)]
-        self.episode_steps[:] = 0
-        self.last_query_step[:] = -1
+        for i, track in enumerate(self.envs):
+            track.restart(scenes[i], None if frames is None else frames[i])
+            track.last_query_step = -1
         self.credits = []
 
     def weight_at(self, step: int) -> float:
@@ -281,23 +322,21 @@ class FeedbackLoop:
         envs render) are each env's frame after the step and, for an env that ended, the first
         frame of its next episode.
         """
-        self.episode_steps += 1
-        for i in range(self.num_envs):
-            acts = self.actions[i]
-            acts.append(tuple(round(float(a), 3) for a in actions[i]))
-            if len(acts) > MAX_ACTIONS_KEPT:
-                del acts[0]
+        for i, track in enumerate(self.envs):
+            track.episode_steps += 1
+            track.actions.append(tuple(round(float(a), 3) for a in actions[i]))
+            if len(track.actions) > MAX_ACTIONS_KEPT:
+                del track.actions[0]
             if frames is not None and frames[i] is not None:
-                clip = self.frames[i]
-                clip.append(frames[i])
-                if len(clip) > MAX_FRAMES_KEPT:
-                    del clip[1]  # keep the reference state's frame
+                track.frames.append(frames[i])
+                if len(track.frames) > MAX_FRAMES_KEPT:
+                    del track.frames[1]  # keep the reference state's frame
         scores = np.zeros(self.num_envs, dtype=np.float32)
         idx: list[int] = []
         if self.source is not None and self.scheduler is not None:
             ctx = ScheduleContext(
                 step=step,
-                episode_steps=self.episode_steps.copy(),
+                episode_steps=np.array([t.episode_steps for t in self.envs], dtype=np.int64),
                 scenes=scenes,
                 done=done,
                 phases=[self.task.phase(sc) for sc in scenes],
@@ -322,18 +361,17 @@ class FeedbackLoop:
         if self.credit == "spread":
             shaped = np.zeros_like(scores)
             for i in np.flatnonzero(scores):
-                first = max(int(self.last_query_step[i]) + 1, step - int(self.episode_steps[i]) + 1)
+                track = self.envs[int(i)]
+                first = max(track.last_query_step + 1, step - track.episode_steps + 1)
                 self.credits.append((int(i), first, step, float(self.last_feedback[i])))
-        self.last_query_step[idx] = step  # a neutral verdict is a query too
-        self.previous = list(scenes)
+        for i in idx:
+            self.envs[i].last_query_step = step  # a neutral verdict is a query too
+        for i, track in enumerate(self.envs):
+            track.previous = scenes[i]
         for i in np.flatnonzero(done):
-            self.anchors[int(i)] = reset_scenes[int(i)]
-            self.previous[int(i)] = reset_scenes[int(i)]
-            self.actions[int(i)] = []
-            frame0 = reset_frames[int(i)] if reset_frames is not None else None
-            self.frames[int(i)] = [] if frame0 is None else [frame0]
-            self.episode_steps[int(i)] = 0
-            self.last_query_step[int(i)] = step
+            track = self.envs[int(i)]
+            track.restart(reset_scenes[int(i)], reset_frames[int(i)] if reset_frames is not None else None)
+            track.last_query_step = step
         return combine_rewards(env_rewards, shaped, weight)
 
     def pop_credits(self) -> list[tuple[int, int, int, float]]:
@@ -349,10 +387,10 @@ class FeedbackLoop:
         verdicts: Sequence[Verdict | None]
         queries = []
         for i in idx:
-            before = self.anchors[i] or scenes[i]
-            tr = Transition(
-                before, scenes[i], tuple(self.actions[i]), self.previous[i] or before, frames=tuple(self.frames[i])
-            )
+            track = self.envs[i]
+            before = track.anchor or scenes[i]
+            actions, previous = tuple(track.actions), track.previous or before
+            tr = Transition(before, scenes[i], actions, previous, frames=tuple(track.frames))
             phase = self.task.phase(before)
             queries.append(Query(i, step, self.task.name, tr, self.describe(self.task, tr), phase))
         t0 = time.perf_counter()
@@ -375,9 +413,8 @@ class FeedbackLoop:
                 continue
             self._count(v, elapsed / len(queries))
             if v.score != 0 or self.reference == "since_last_query":
-                self.anchors[q.env_index] = q.transition.after
-                self.actions[q.env_index] = []
-                self.frames[q.env_index] = self.frames[q.env_index][-1:]
+                track = self.envs[q.env_index]
+                track.anchor, track.actions, track.frames = q.transition.after, [], track.frames[-1:]
             out.append(v.score)
             records.append(
                 {

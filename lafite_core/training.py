@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from lafite_core.config import Config, ConfigError, dump_config, write_atomic
-from lafite_core.feedback import FeedbackLog, FeedbackLoop, WeightSchedule, probe_query
+from lafite_core.feedback import FeedbackLog, FeedbackLoop, probe_query
 from lafite_core.plugins import Registry, collect_registry, make_plugin_manager
 from lafite_core.resume import (
     RESUME_FILE,
@@ -287,17 +287,8 @@ def _build_run(
     describe = setup.pm.hook.describe_scene
     fb_log = FeedbackLog(out / "feedback.jsonl")
     files.callback(fb_log.close)
-    loop = FeedbackLoop(
-        setup.task,
-        source,
-        scheduler,
-        cfg.feedback.weight,
-        cfg.feedback.reference,
-        lambda task, tr: describe(task=task, transition=tr),
-        fb_log,
-        cfg.env.num_envs,
-        WeightSchedule.from_dict(cfg.feedback.weight_schedule),
-        cfg.feedback.credit,
+    loop = FeedbackLoop.from_config(
+        cfg, setup.task, source, scheduler, lambda task, tr: describe(task=task, transition=tr), fb_log
     )
     kwargs = env_kwargs(cfg, setup.task, source)
     venv = PandaVectorEnv(

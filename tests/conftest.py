@@ -48,7 +48,16 @@ def envs():
 def run_policy(env, policy, steps, source, reference="since_last_verdict", seed=0, k=4):
     """Drive ``env`` with ``policy(scene)`` through a real FeedbackLoop; return (feedback sum, solved, verdicts)."""
     task = env.task
-    loop = FeedbackLoop(task, source, EveryK(1, k), 1.0, reference, describe_transition, None, 1)
+    loop = FeedbackLoop(
+        task,
+        source=source,
+        scheduler=EveryK(1, k),
+        weight=1.0,
+        reference=reference,
+        describe=describe_transition,
+        log=None,
+        num_envs=1,
+    )
     _, info = env.reset(seed=seed)
     scene = info["scene"]
     loop.start([scene])

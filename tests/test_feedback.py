@@ -48,7 +48,16 @@ def drive(loop, zs):
 
 def test_anchor_moves_only_on_non_neutral_verdicts():
     src = Recorder([0, 1, 0])
-    loop = FeedbackLoop(LIFT, src, EveryK(1, k=1), 1.0, "since_last_verdict", describe_transition, None, 1)
+    loop = FeedbackLoop(
+        LIFT,
+        source=src,
+        scheduler=EveryK(1, k=1),
+        weight=1.0,
+        reference="since_last_verdict",
+        describe=describe_transition,
+        log=None,
+        num_envs=1,
+    )
     drive(loop, [1.0, 0.99, 0.98, 0.97])
     befores = [q.transition.before.position("gripper")[2] for q in src.seen]
     assert befores == [1.0, 1.0, 0.98]  # neutral keeps the anchor at 1.0; +1 moves it to 0.98
@@ -56,7 +65,16 @@ def test_anchor_moves_only_on_non_neutral_verdicts():
 
 def test_since_last_query_moves_every_time():
     src = Recorder([0, 1, 0])
-    loop = FeedbackLoop(LIFT, src, EveryK(1, k=1), 1.0, "since_last_query", describe_transition, None, 1)
+    loop = FeedbackLoop(
+        LIFT,
+        source=src,
+        scheduler=EveryK(1, k=1),
+        weight=1.0,
+        reference="since_last_query",
+        describe=describe_transition,
+        log=None,
+        num_envs=1,
+    )
     drive(loop, [1.0, 0.99, 0.98, 0.97])
     assert [q.transition.before.position("gripper")[2] for q in src.seen] == [1.0, 0.99, 0.98]
 
@@ -64,7 +82,14 @@ def test_since_last_query_moves_every_time():
 def test_weight_and_schedule():
     src = Recorder([1, -1])
     loop = FeedbackLoop(
-        LIFT, src, EveryK(1, k=2, at_episode_end=False), 0.5, "since_last_verdict", describe_transition, None, 1
+        LIFT,
+        source=src,
+        scheduler=EveryK(1, k=2, at_episode_end=False),
+        weight=0.5,
+        reference="since_last_verdict",
+        describe=describe_transition,
+        log=None,
+        num_envs=1,
     )
     rewards = drive(loop, [1.0, 0.99, 0.98, 0.97, 0.96])
     assert rewards == [0.0, 0.5, 0.0, -0.5]
@@ -73,7 +98,16 @@ def test_weight_and_schedule():
 
 def test_failing_teacher_yields_zero_is_counted_and_logged(tmp_path):
     log = FeedbackLog(tmp_path / "feedback.jsonl")
-    loop = FeedbackLoop(LIFT, Broken(), EveryK(1, k=1), 1.0, "since_last_verdict", describe_transition, log, 1)
+    loop = FeedbackLoop(
+        LIFT,
+        source=Broken(),
+        scheduler=EveryK(1, k=1),
+        weight=1.0,
+        reference="since_last_verdict",
+        describe=describe_transition,
+        log=log,
+        num_envs=1,
+    )
     rewards = drive(loop, [1.0, 0.9, 0.8])
     log.close()
     assert rewards == [0.0, 0.0]
@@ -85,7 +119,16 @@ def test_failing_teacher_yields_zero_is_counted_and_logged(tmp_path):
 
 def test_log_records_scene_text_and_verdict(tmp_path):
     log = FeedbackLog(tmp_path / "feedback.jsonl")
-    loop = FeedbackLoop(LIFT, RuleOracle(LIFT), EveryK(1, k=1), 1.0, "since_last_verdict", describe_transition, log, 1)
+    loop = FeedbackLoop(
+        LIFT,
+        source=RuleOracle(LIFT),
+        scheduler=EveryK(1, k=1),
+        weight=1.0,
+        reference="since_last_verdict",
+        describe=describe_transition,
+        log=log,
+        num_envs=1,
+    )
     drive(loop, [1.0, 0.95])
     log.close()
     (row,) = read_jsonl(tmp_path / "feedback.jsonl")
@@ -108,7 +151,16 @@ def test_log_appends_and_torn_last_line_is_tolerated(tmp_path, caplog):
 
 def test_episode_end_resets_anchor_to_next_episode():
     src = Recorder([0, 0])
-    loop = FeedbackLoop(LIFT, src, EveryK(1, k=1), 1.0, "since_last_verdict", describe_transition, None, 1)
+    loop = FeedbackLoop(
+        LIFT,
+        source=src,
+        scheduler=EveryK(1, k=1),
+        weight=1.0,
+        reference="since_last_verdict",
+        describe=describe_transition,
+        log=None,
+        num_envs=1,
+    )
     loop.start([scene(1.0)])
     loop.process(0, np.zeros((1, 4)), np.zeros(1), [scene(0.9, 1)], np.array([True]), [scene(0.5)])
     loop.process(1, np.zeros((1, 4)), np.zeros(1), [scene(0.4, 1)], np.array([False]), [None])

@@ -177,7 +177,16 @@ def test_schedulers_never_see_the_answer(name):
     decisions = []
     for score in (1, -1):
         sched = BUILTIN[name](8, dict(options))
-        loop = FeedbackLoop(LIFT, Answers(score), sched, 1.0, "since_last_verdict", lambda t, tr: "", None, 8)
+        loop = FeedbackLoop(
+            LIFT,
+            source=Answers(score),
+            scheduler=sched,
+            weight=1.0,
+            reference="since_last_verdict",
+            describe=lambda t, tr: "",
+            log=None,
+            num_envs=8,
+        )
         loop.total_steps = 600
         asked = []
         for ctx in stream(8, 600):
@@ -309,14 +318,14 @@ def test_noise_options_are_validated(options, message):
 def test_weight_schedule_anneals_the_teacher_weight():
     loop = FeedbackLoop(
         LIFT,
-        Answers(1),
-        BUILTIN["every_k"](1, {"k": 1}),
-        2.0,
-        "since_last_verdict",
-        lambda t, tr: "",
-        None,
-        1,
-        WeightSchedule.from_dict({"final": 0.0, "start": 0.5, "end": 1.0}),
+        source=Answers(1),
+        scheduler=BUILTIN["every_k"](1, {"k": 1}),
+        weight=2.0,
+        reference="since_last_verdict",
+        describe=lambda t, tr: "",
+        log=None,
+        num_envs=1,
+        weight_schedule=WeightSchedule.from_dict({"final": 0.0, "start": 0.5, "end": 1.0}),
     )
     loop.total_steps = 100
     loop.start([scene(1.0)])
@@ -336,13 +345,13 @@ def test_spread_credit_divides_a_verdict_over_the_steps_since_the_last_query():
 
     loop = FeedbackLoop(
         LIFT,
-        Answers(1),
-        BUILTIN["every_k"](2, {"k": 4}),
-        1.0,
-        "since_last_verdict",
-        lambda t, tr: "",
-        None,
-        2,
+        source=Answers(1),
+        scheduler=BUILTIN["every_k"](2, {"k": 4}),
+        weight=1.0,
+        reference="since_last_verdict",
+        describe=lambda t, tr: "",
+        log=None,
+        num_envs=2,
         credit="spread",
     )
     loop.start([scene(1.0), scene(1.0)])
@@ -401,13 +410,13 @@ def test_spread_credit_starts_after_the_previous_query_even_a_neutral_one():
 
     loop = FeedbackLoop(
         LIFT,
-        ThenGood(),
-        BUILTIN["every_k"](1, {"k": 4}),
-        1.0,
-        "since_last_verdict",
-        lambda t, tr: "",
-        None,
-        1,
+        source=ThenGood(),
+        scheduler=BUILTIN["every_k"](1, {"k": 4}),
+        weight=1.0,
+        reference="since_last_verdict",
+        describe=lambda t, tr: "",
+        log=None,
+        num_envs=1,
         credit="spread",
     )
     loop.start([scene(1.0)])
