@@ -13,7 +13,8 @@ Built in (``feedback.schedule.name``):
   ``min_gap`` steps, and at least every ``k`` steps if ``k`` is set.
 * ``uncertainty``: when the policy is unsure (``signal``: the change of the value estimate since
   the env's previous step, or the surprise ``-log pi(a|s)`` of the sampled action), for the
-  ``rate`` most uncertain env-steps (a running quantile) and never more than ``rate`` on average.
+  ``rate`` most uncertain env-steps (a running quantile that follows the scores' drift): ``rate``
+  on average, never more; with ``max_gap``, also any env not asked for ``max_gap`` steps.
 * ``warmup_then_stop``: ``every_k`` until ``stop_after`` env steps, then never.
 """
 
@@ -205,18 +206,35 @@ class PhaseChange(Scheduler):
 
 
 class Uncertainty(Scheduler):
-    """Ask about the env-steps where the policy is least sure, at most ``rate`` of them on average.
+    """Ask about the env-steps where the policy is least sure, ``rate`` of them on average.
 
-    A score per env and step (``signal``) is compared with the ``1 - rate`` quantile of the last
-    ``window`` scores; a token bucket (``rate * num_envs`` per step, at most ``num_envs`` saved)
-    caps the rate. ``value_change`` is ``|V(s_t) - V(s_t-1)|``: estimates of consecutive states
-    that disagree.
+    A score per env and step (``signal``) is compared with a quantile of the last ``window``
+    scores; a token bucket (``rate * num_envs`` tokens per step, one per query) caps the rate.
+    ``value_change`` is ``|V(s_t) - V(s_t-1)|``: estimates of consecutive states that disagree
+    (none at an episode's first step); ``surprise`` is ``-log pi(a_t|s_t)``.
+
+    The scores drift while the policy trains (on Lift the value change shrinks ~5x over the
+    first 10k env steps), so a fixed ``1 - rate`` quantile of a lagging window asks too seldom
+    or too often. Unspent tokens are therefore kept (up to ``num_envs / rate``, asking every env
+    for ``1 / rate`` steps) and lower the threshold as they pile up: the quantile is taken at
+    ``1 - rate * max(1, tokens / num_envs)``. Queries never exceed the tokens, so a run asks at
+    most ``rate`` per env-step and, unless ``min_gap`` forbids it, about that many.
+
+    ``max_gap`` (optional): an env not asked for ``max_gap`` steps of its episode is asked
+    whatever its score (longest waiting first, with the same tokens), so every episode gets
+    about ``horizon / max_gap`` queries or more.
     """
 
     SIGNALS = ("value_change", "surprise")
 
     def __init__(
-        self, num_envs: int, rate: float = 0.0625, signal: str = "value_change", window: int = 4096, min_gap: int = 1
+        self,
+        num_envs: int,
+        rate: float = 0.0625,
+        signal: str = "value_change",
+        window: int = 4096,
+        min_gap: int = 1,
+        max_gap: int | None = None,
     ) -> None:
         if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 1:
             raise ValueError(f"feedback.schedule.rate must be in (0, 1] (queries per env-step); received {rate!r}")
@@ -226,13 +244,15 @@ class Uncertainty(Scheduler):
         self.signal = signal
         self.window: deque[float] = deque(maxlen=_int("window", window, 16))
         self.min_gap = _int("min_gap", min_gap, 1)
+        self.max_gap = None if max_gap is None else _int("max_gap", max_gap, 1)
         self.num_envs = num_envs
+        self.max_tokens = num_envs / self.rate
         self.tokens = 0.0
         self.prev_value: np.ndarray | None = None
         self.gaps = _Gaps(num_envs)
 
     def expected_queries(self, num_envs: int, steps: int, horizon: int) -> int | None:
-        return int(self.rate * num_envs * steps)  # at most; the quantile may ask fewer
+        return int(self.rate * num_envs * steps)  # at most
 
     def score(self, ctx: ScheduleContext) -> np.ndarray:
         if self.signal == "surprise":
@@ -248,20 +268,37 @@ class Uncertainty(Scheduler):
         self.prev_value = value
         return score
 
+    def threshold(self) -> float:
+        """The score an env-step must exceed now: a quantile of the window, lower when tokens pile up."""
+        if len(self.window) < 16:
+            return -np.inf
+        level = min(1.0, self.rate * max(1.0, self.tokens / self.num_envs))
+        return float(np.quantile(self.window, 1 - level))
+
     def select(self, ctx: ScheduleContext) -> tuple[np.ndarray, list[str]]:
         score = self.score(ctx)
         self.gaps.tick()
-        self.tokens = min(self.tokens + self.rate * len(score), float(len(score)))
-        threshold = float(np.quantile(self.window, 1 - self.rate)) if len(self.window) >= 16 else -np.inf
-        self.window.extend(float(s) for s in score)
+        self.tokens = min(self.tokens + self.rate * len(score), self.max_tokens)
+        threshold = self.threshold()
+        scored = ctx.episode_steps > 1 if self.signal == "value_change" else np.ones(len(score), dtype=bool)
+        self.window.extend(float(s) for s in score[scored])
         ask = np.zeros(len(score), dtype=bool)
-        cand = np.flatnonzero((score > threshold) & (self.gaps.since >= self.min_gap))
-        n = min(int(self.tokens), cand.size)
+        eligible = self.gaps.since >= self.min_gap
+        waited = eligible & (self.gaps.since >= self.max_gap) if self.max_gap is not None else ask.copy()
+        overdue = np.flatnonzero(waited)
+        overdue = overdue[np.argsort(-self.gaps.since[overdue], kind="stable")]
+        cand = np.flatnonzero(eligible & ~waited & (score > threshold))
+        order = np.concatenate([overdue, cand[np.argsort(-score[cand], kind="stable")]])
+        n = min(int(self.tokens), order.size)
         if n:
-            ask[cand[np.argsort(-score[cand], kind="stable")[:n]]] = True
+            ask[order[:n]] = True
             self.tokens -= n
+        reasons = [
+            f"{self.signal} {s:.3g}; {g} steps since asked" if w else f"{self.signal} {s:.3g} > {threshold:.3g}"
+            for s, g, w in zip(score, self.gaps.since, waited)
+        ]
         self.gaps.asked(ask, ctx.done)
-        return ask, [f"{self.signal} {s:.3g} > {threshold:.3g}" for s in score]
+        return ask, reasons
 
     def state_dict(self) -> dict[str, Any]:
         return {"window": list(self.window), "tokens": self.tokens}
@@ -309,7 +346,7 @@ def _factory(cls: type, name: str, valid: set[str]) -> Any:
 every_k = _factory(EveryK, "every_k", {"k", "at_episode_end"})
 budget = _factory(Budget, "budget", {"budget", "profile", "min_gap"})
 phase_change = _factory(PhaseChange, "phase_change", {"k", "min_gap"})
-uncertainty = _factory(Uncertainty, "uncertainty", {"rate", "signal", "window", "min_gap"})
+uncertainty = _factory(Uncertainty, "uncertainty", {"rate", "signal", "window", "min_gap", "max_gap"})
 warmup_then_stop = _factory(WarmupThenStop, "warmup_then_stop", {"k", "stop_after", "at_episode_end"})
 
 BUILTIN = {

@@ -126,6 +126,90 @@ def test_uncertainty_asks_the_most_uncertain_at_the_rate():
     assert np.median(asked_scores) > np.quantile(all_scores, 1 - 2 * rate)
 
 
+def drifting(num_envs: int, steps: int, horizon: int = 100, decay: float = 5.0, seed: int = 0):
+    """Contexts whose value estimates get calmer over the run (their step-to-step change shrinks
+    ``decay``-fold, as an untrained critic's does on Lift) in episodes that all start together."""
+    rng = np.random.default_rng(seed)
+    value = np.zeros(num_envs)
+    for t in range(steps):
+        ep = np.full(num_envs, t % horizon + 1)
+        value = value + rng.normal(size=num_envs) * decay ** (-t / steps)
+        yield ScheduleContext(
+            step=t,
+            episode_steps=ep,
+            scenes=[],
+            done=ep == horizon,
+            total_steps=steps,
+            policy={"value": value.copy(), "log_prob": -np.abs(value)},
+        )
+
+
+@pytest.mark.parametrize("signal", ["value_change", "surprise"])
+@pytest.mark.parametrize("decay", [1.0, 5.0, 0.2])
+def test_uncertainty_honours_its_rate_when_the_scores_drift(signal, decay):
+    """Steady, shrinking (the Lift critic early on) or growing scores: the run asks its rate, never more."""
+    num_envs, steps, rate = 16, 4000, 0.0725
+    sched = BUILTIN["uncertainty"](num_envs, {"rate": rate, "signal": signal})
+    asked = sum(int(sched.select(ctx)[0].sum()) for ctx in drifting(num_envs, steps, decay=decay))
+    cap = rate * num_envs * steps
+    assert 0.97 * cap <= asked <= cap, (asked, cap)
+
+
+def test_uncertainty_asks_the_most_uncertain_envs_of_a_step_first():
+    sched = BUILTIN["uncertainty"](4, {"rate": 0.25, "window": 16})
+    sched.window.extend([0.0] * 16)  # every positive score is a candidate
+    sched.prev_value = np.zeros(4)
+    ctx = ScheduleContext(
+        step=0,
+        episode_steps=np.full(4, 5),
+        scenes=[],
+        done=np.zeros(4, bool),
+        policy={"value": np.array([0.1, -3.0, 0.5, 2.0])},
+    )
+    mask, reasons = sched.select(ctx)
+    assert mask.tolist() == [False, True, False, False]  # one token: the largest |V(s_t) - V(s_t-1)|
+    assert reasons[1] == "value_change 3 > 0"
+
+
+def test_uncertainty_keeps_episode_starts_out_of_its_window():
+    sched = BUILTIN["uncertainty"](3, {"rate": 0.5})
+    for ctx in stream(3, 200):
+        sched.select(ctx)
+    scored = sum(int((c.episode_steps > 1).sum()) for c in stream(3, 200))
+    assert len(sched.window) == scored < 600
+
+
+def test_uncertainty_max_gap_asks_every_env_at_least_that_often():
+    num_envs, steps, rate, gap = 8, 3000, 0.08, 16
+    sched = BUILTIN["uncertainty"](num_envs, {"rate": rate, "max_gap": gap})
+    since = np.zeros(num_envs, dtype=int)
+    waits, overdue = [], 0
+    for ctx in stream(num_envs, steps):
+        since += 1
+        mask, reasons = sched.select(ctx)
+        waits += since[mask].tolist()
+        overdue += sum(r.endswith("steps since asked") for r, m in zip(reasons, mask) if m)
+        since[mask | ctx.done] = 0
+    n = len(waits)
+    assert 0.97 * rate * num_envs * steps <= n <= rate * num_envs * steps
+    # overdue envs share the tokens: a few wait a step or three longer, nobody much longer
+    assert np.mean(np.array(waits) <= gap) > 0.95 and max(waits) <= gap + 4
+    assert 0 < overdue < n  # some queries are overdue ones, the rest the most uncertain
+
+
+def test_uncertainty_state_round_trips():
+    a = BUILTIN["uncertainty"](4, {"rate": 0.1})
+    contexts = list(stream(4, 300))
+    for ctx in contexts[:150]:
+        a.select(ctx)
+    b = BUILTIN["uncertainty"](4, {"rate": 0.1})
+    b.load_state_dict(a.state_dict())
+    b.prev_value = a.prev_value
+    b.gaps.since = a.gaps.since.copy()
+    for ctx in contexts[150:]:
+        assert a.select(ctx)[0].tolist() == b.select(ctx)[0].tolist()
+
+
 def test_uncertainty_value_change_needs_policy_values():
     sched = BUILTIN["uncertainty"](2, {})
     ctx = ScheduleContext(step=0, episode_steps=np.ones(2, int), scenes=[], done=np.zeros(2, bool))
@@ -147,6 +231,7 @@ def test_warmup_then_stop_stops():
         ("budget", {"budget": 5, "profile": "bursty"}, "feedback.schedule.profile must be one of ['constant'"),
         ("uncertainty", {"rate": 2}, "feedback.schedule.rate must be in (0, 1]"),
         ("uncertainty", {"signal": "vibes"}, "feedback.schedule.signal must be one of ['value_change', 'surprise']"),
+        ("uncertainty", {"max_gap": 0}, "feedback.schedule.max_gap must be an integer >= 1; received 0"),
         ("phase_change", {"k": 0}, "feedback.schedule.k must be an integer >= 1; received 0"),
         ("warmup_then_stop", {"stop_after": "soon"}, "feedback.schedule.stop_after must be an integer >= 0"),
         ("warmup_then_stop", {"stop": 5}, "unknown option(s) ['stop'] for warmup_then_stop"),
