@@ -223,8 +223,6 @@ def run_compare(
     (:func:`lafite_core.executors.run_ray` with ``ray_options``: address, cpus_per_run,
     max_retries, storage, checkpoints).
     """
-    from lafite_core.config import dump_config
-    from lafite_core.resume import RESUME_FILE, resume_config
 
     if executor not in EXECUTORS:
         raise ConfigError(f"--executor: expected one of {list(EXECUTORS)}, received {executor!r}")
@@ -232,13 +230,45 @@ def run_compare(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     archive = Path(results) if results is not None else (Path(spec["results"]) if spec["results"] else None)
+    jobs = _plan_jobs(spec, out, archive, touch=not report)
+
+    def finished(job: Job) -> None:
+        if archive is not None:
+            archive_run(archive, job.arm, job.seed, job.run_dir, commit)
+
+    if report:
+        print(f"lafite compare: --report: {len(jobs)} run(s) not finished yet, left out", file=sys.stderr)
+    elif executor == "ray":
+        from lafite_core.executors import run_ray
+
+        run_ray(jobs, out, finished, **(ray_options or {}))
+    else:
+        run_local(jobs, spec["parallel"], finished)
+    from lafite_core.compare_report import record_clips, summarize
+
+    arms = [a["name"] for a in spec["arms"]]
+    made = record_clips(out, arms, spec["seeds"]) if clips else None
+    return summarize(out, arms, spec["seeds"], made, finished_only=report)
+
+
+def _plan_jobs(spec: dict[str, Any], out: Path, archive: Path | None, touch: bool = True) -> list[Job]:
+    """The (arm, seed) runs still to train: finished ones (here or archived) are reused, interrupted
+    ones resume, a finished run with another config or an unfinished one is moved aside. Without
+    ``touch`` (a report) nothing is moved: a sweep running in ``out`` is left alone."""
+    from lafite_core.config import dump_config
+    from lafite_core.resume import RESUME_FILE, resume_config
+
     jobs = []
     for arm in spec["arms"]:
         for seed in spec["seeds"]:
             run_dir = out / arm["name"] / f"seed{seed}"
             expected = dump_config(load_config(spec["base"], [*arm["set"], f"train.seed={seed}"]))
-            if (run_dir / "eval.json").is_file() and not _same_config(
-                (run_dir / "config.yaml").read_text() if (run_dir / "config.yaml").is_file() else "", expected
+            if (
+                touch
+                and (run_dir / "eval.json").is_file()
+                and not _same_config(
+                    (run_dir / "config.yaml").read_text() if (run_dir / "config.yaml").is_file() else "", expected
+                )
             ):
                 aside = run_dir.with_name(f"{run_dir.name}.other-config-{datetime.now():%Y%m%d-%H%M%S}")
                 run_dir.rename(aside)
@@ -269,29 +299,12 @@ def run_compare(
                     print(f"lafite compare: {arm['name']} seed {seed}: interrupted earlier, resuming", file=sys.stderr)
                     jobs.append(Job(arm["name"], seed, run_dir, expected))
                     continue
-            if run_dir.exists():
+            if run_dir.exists() and touch:
                 aside = run_dir.with_name(f"{run_dir.name}.incomplete-{datetime.now():%Y%m%d-%H%M%S}")
                 run_dir.rename(aside)
                 print(f"lafite compare: {arm['name']} seed {seed}: unfinished run moved to {aside}", file=sys.stderr)
             jobs.append(Job(arm["name"], seed, run_dir, expected))
-
-    def finished(job: Job) -> None:
-        if archive is not None:
-            archive_run(archive, job.arm, job.seed, job.run_dir, commit)
-
-    if report:
-        print(f"lafite compare: --report: {len(jobs)} run(s) not finished yet, left out", file=sys.stderr)
-    elif executor == "ray":
-        from lafite_core.executors import run_ray
-
-        run_ray(jobs, out, finished, **(ray_options or {}))
-    else:
-        run_local(jobs, spec["parallel"], finished)
-    from lafite_core.compare_report import record_clips, summarize
-
-    arms = [a["name"] for a in spec["arms"]]
-    made = record_clips(out, arms, spec["seeds"]) if clips else None
-    return summarize(out, arms, spec["seeds"], made, finished_only=report)
+    return jobs
 
 
 EXECUTORS = ("local", "ray")

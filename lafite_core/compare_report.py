@@ -147,12 +147,12 @@ def summarize(
     table = "\n".join(lines) + "\n"
     write_atomic(out / "summary.json", json.dumps(summary, indent=2))
     write_atomic(out / "summary.md", table)
-    plot_compare(out, arms, seeds, out / "compare.png")
+    plot_compare(out, arms, seeds, out / "compare.png", finished_only)
     print(table)
     return summary
 
 
-def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path) -> None:
+def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path, finished_only: bool = False) -> None:
     from matplotlib.figure import Figure  # no pyplot: a notebook's backend and figures are left alone
 
     from lafite_core.plots import WINDOW, no_episode_note, rolling_success
@@ -167,12 +167,12 @@ def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path) -> Non
     drawn = {key: False for key, _ in keys}
     for i, arm in enumerate(arms):
         color = f"C{i}"
-        per_seed = [
-            _metrics(out / arm / f"seed{s}") for s in seeds if (out / arm / f"seed{s}" / "metrics.csv").is_file()
-        ]
+        done = "eval.json" if finished_only else "metrics.csv"
+        dirs = [out / arm / f"seed{s}" for s in seeds]
+        per_seed = [_metrics(d) for d in dirs if (d / done).is_file()]
         if not per_seed:
             continue
-        steps = np.array([int(r["env_steps"]) for r in per_seed[0]])
+        steps = np.array([int(r["env_steps"]) for r in max(per_seed, key=len)])
         for ax, (key, _title) in zip(axes, keys):
             curves = []
             for rows in per_seed:
@@ -186,7 +186,7 @@ def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path) -> Non
                 for v in points[: len(steps)]:
                     last = v if v is not None else last  # carry the last value over iterations
                     vals.append(last)
-                curves.append(vals)
+                curves.append(vals + [np.nan] * (len(steps) - len(vals)))  # a shorter run: a gap
             arr = np.array(curves, dtype=float)
             if np.isnan(arr).all():
                 continue

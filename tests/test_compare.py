@@ -66,6 +66,25 @@ def test_compare_two_arms_two_seeds_and_resume(tmp_path):
     assert (out / "none" / "seed1" / "eval.json").stat().st_mtime == mtime
 
 
+def test_report_summarises_the_finished_runs_and_touches_nothing(tmp_path):
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml").replace("seeds: [0, 1]", "seeds: [0]"))
+    out = tmp_path / "sweep"
+    compare(cfg, out)
+    running = out / "none" / "seed1"  # a run in progress: no eval.json yet
+    running.mkdir(parents=True)
+    (running / "metrics.csv").write_text("iteration,env_steps\n0,32\n")
+    proc = compare(cfg, out, "--report", "--seeds", "0", "1")
+    assert "--report: 2 run(s) not finished yet, left out" in proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert {arm: [r["seed"] for r in s["runs"]] for arm, s in summary["arms"].items()} == {
+        "none": [0],
+        "rule_oracle": [0],
+    }
+    assert sorted(p.name for p in (out / "none").iterdir()) == ["seed0", "seed1"]  # nothing moved aside
+    assert (running / "metrics.csv").read_text() == "iteration,env_steps\n0,32\n"
+
+
 def test_compare_clips_put_one_episode_per_arm_next_to_the_table(tmp_path):
     import imageio.v3 as iio
 
