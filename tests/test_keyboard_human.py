@@ -12,6 +12,7 @@ import time
 from conftest import lafite, sets
 
 from lafite_core.feedback import read_jsonl
+from lafite_core.runner import METRICS_FIELDS
 
 HUMAN = [
     "feedback.source=keyboard_human",
@@ -109,16 +110,8 @@ TINY = [
     "train.rsl_rl.num_steps_per_env=16",
     "eval.episodes=2",
 ]
-COMPARED = [
-    "success_rate",
-    "mean_env_return",
-    "mean_episode_length",
-    "mean_feedback",
-    "queries",
-    "good",
-    "bad",
-    "neutral",
-]
+# the metrics a replay reproduces: success_rate ... neutral (not timings, tokens or losses)
+COMPARED = METRICS_FIELDS[METRICS_FIELDS.index("success_rate") : METRICS_FIELDS.index("neutral") + 1]
 
 
 def test_replay_reproduces_verdicts_and_metrics(tmp_path):
