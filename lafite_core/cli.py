@@ -101,6 +101,7 @@ def plugins_report() -> dict:
         "plugins": sorted(plugins, key=lambda p: p["name"]),
         "sources": sorted(registry.sources),
         "tasks": sorted(registry.tasks),
+        "gym_ids": {name: registry.tasks[name].env_id for name in sorted(registry.tasks)},
         "tools": sorted(registry.tools),
         "schedulers": sorted(registry.schedulers),
     }
@@ -111,9 +112,11 @@ def cmd_plugins(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
+    ids = report["gym_ids"]
     for p in report["plugins"]:
         if p["status"] == "active":
-            what = "; ".join(f"{k}: {', '.join(v)}" for k, v in p["registers"].items()) or "hooks only"
+            names = {k: [f"{n} ({ids[n]})" if k == "tasks" else n for n in v] for k, v in p["registers"].items()}
+            what = "; ".join(f"{k}: {', '.join(v)}" for k, v in names.items()) or "hooks only"
             print(f"{p['name']:<16} active    {what}")
         else:
             fix = f"  -> {p['install']}" if p.get("install") else ""

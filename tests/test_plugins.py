@@ -146,3 +146,11 @@ def test_trace_plugins_shows_hook_calls_with_pluggys_tracer():
     assert "register_feedback_sources [hook]\n    plugin: rule_oracle" in proc.stderr
     quiet = subprocess.run([sys.executable, "-m", "lafite_core.cli", "plugins"], capture_output=True, text=True)
     assert "[hook]" not in quiet.stderr
+
+
+def test_plugins_lists_each_task_with_its_gym_id(capsys):
+    assert main(["plugins", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["gym_ids"]["lift"] == "lafite/PandaLift-v0" and set(report["gym_ids"]) == set(report["tasks"])
+    assert main(["plugins"]) == 0
+    assert "lift (lafite/PandaLift-v0)" in capsys.readouterr().out
