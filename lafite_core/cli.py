@@ -52,7 +52,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         how = f"resume with: lafite train --out {out} --resume" if result.get("resumable") else f"logs in {out}"
         print(f"lafite: stopped ({result['stopped']}) after iteration {last}; {how}", file=sys.stderr)
         return 3 if result.get("resumable") else 0
-    if "success_rate" in result:
+    if "success_rate" in result and not result.get("episodes"):
+        print(f"lafite: trained; no evaluation (eval.episodes: 0){teacher}; results in {out}", file=sys.stderr)
+    elif "success_rate" in result:
         print(
             f"lafite: eval success {result['success_rate']:.1%} over {result['episodes']} episodes, "
             f"mean length {result['mean_episode_length']:.1f}{teacher}; results in {out}",

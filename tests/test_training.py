@@ -204,3 +204,9 @@ def test_a_person_is_told_the_share_they_answer(capsys):
     err = capsys.readouterr().err
     assert "keyboard_human will be asked about 312 questions (every_k k=4 over 1,250 steps of 16 envs;" in err
     assert "it answers about 312 of 4,992 scheduled)" in err
+
+
+def test_no_evaluation_episodes_is_said_not_crashed(tmp_path):
+    proc = lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--set", "eval.episodes=0", "--out", str(tmp_path))
+    assert "lafite: trained; no evaluation (eval.episodes: 0)" in proc.stderr
+    assert json.loads((tmp_path / "eval.json").read_text())["episodes"] == 0
