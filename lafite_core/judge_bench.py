@@ -29,12 +29,27 @@ LABELS = ("good", "bad", "neutral")
 BEHAVIOURS = ("scripted", "perturbed", "random")
 
 
-class ScriptedSolver:
-    """Reach the task's object from above, close on it, carry it to the goal, release there."""
+SOLVER_OPTIONS: dict[str, dict[str, float]] = {
+    # the can is 8 cm tall: hovering 4 cm above its centre put the fingers on its rim (it tipped
+    # over); its grasp holds with the grip site up to ~4.5 cm above the centre; 60 steps are too
+    # few for its 0.7 m carry (a brisk scripted solution takes 72-108 steps)
+    "pick_place_can": {"hover": 0.09, "close_at": 0.02, "carry_speed": 1.0, "horizon": 150},
+}
+"""Per-task settings of :class:`ScriptedSolver` and of :func:`collect`'s episode length."""
 
-    def __init__(self, task: TaskSpec) -> None:
+
+class ScriptedSolver:
+    """Reach the task's object from above, close on it, carry it to the goal, release there.
+
+    ``hover``: metres above the object's centre to line up at before going down; ``close_at``:
+    distance to its centre at which to close; ``carry_speed``: fraction of full speed while
+    carrying. Where the scene reports a ``clearance_z``, the object is lifted to it first.
+    """
+
+    def __init__(self, task: TaskSpec, hover: float = 0.04, close_at: float = 0.012, carry_speed: float = 0.1) -> None:
         self.task = task
         self.closing = 0
+        self.hover, self.close_at, self.carry_speed = hover, close_at, carry_speed
 
     def __call__(self, s: SceneState) -> np.ndarray:
         t = self.task
@@ -53,33 +68,43 @@ class ScriptedSolver:
             if self.closing < 6:
                 return np.array([0.0, 0.0, 0.0, 1.0])
             if t.carry and t.goal:
-                delta = np.asarray(s.position(t.goal)) - np.asarray(s.position(t.carry))
+                carried = np.asarray(s.position(t.carry))
+                delta = np.asarray(s.position(t.goal)) - carried
                 if t.release and np.linalg.norm(delta) < 0.02:
                     return np.array([0.0, 0.0, 0.0, -1.0])
-                # slowly, so that the carrying phase spans several judged windows
-                return np.append(np.clip(delta * 10.0, -1, 1) * 0.1, 1.0)
+                clearance = s.measures.get("clearance_z")
+                if clearance is not None and carried[2] < clearance - 0.02:  # up over the walls first
+                    delta = np.array([0.0, 0.0, clearance - carried[2]])
+                # slowly (carry_speed), so that the carrying phase spans several judged windows
+                return np.append(np.clip(delta * 10.0, -1, 1) * self.carry_speed, 1.0)
             return np.array([0.0, 0.0, 0.1, 1.0])
-        if np.linalg.norm(g - r) < 0.012:
+        if np.linalg.norm(g - r) < self.close_at:
             self.closing = 1
             return np.array([0.0, 0.0, 0.0, 1.0])
         if np.linalg.norm(g[:2] - r[:2]) > 0.01:
-            return np.append(to(r + np.array([0.0, 0.0, 0.04])), -1.0)
+            return np.append(to(r + np.array([0.0, 0.0, self.hover])), -1.0)
         return np.append(to(r), -1.0)
 
 
-def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int = 60) -> list[dict[str, Any]]:
-    """Roll out scripted, perturbed and random behaviour; record every k-step window with its oracle label."""
+def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int | None = None) -> list[dict[str, Any]]:
+    """Roll out scripted, perturbed and random behaviour; record every k-step window with its oracle label.
+
+    ``horizon``: steps per episode (default 60, or the task's in :data:`SOLVER_OPTIONS`).
+    """
     from lafite_core.describe import describe_transition
     from lafite_core.panda_env import PandaTaskEnv
     from lafite_rule_oracle import judge_transition
 
+    options = dict(SOLVER_OPTIONS.get(task.name, {}))
+    default = int(options.pop("horizon", 60))
+    horizon = default if horizon is None else horizon
     env = PandaTaskEnv(task, horizon=horizon)
     rng = np.random.default_rng(seed)
     rows: list[dict[str, Any]] = []
     try:
         for ep in range(episodes):
             behaviour = BEHAVIOURS[ep % len(BEHAVIOURS)]
-            solver = ScriptedSolver(task)
+            solver = ScriptedSolver(task, **options)
             _, info = env.reset(seed=seed + ep)
             scene = before = info["scene"]
             actions: list[list[float]] = []

@@ -62,12 +62,48 @@ def door(env: Any) -> tuple[dict, bool, dict]:
     return {"handle": handle, "door": door}, False, {"door_angle": angle}
 
 
+BIN_WALL = 0.10
+"""Height (m) of robosuite's PickPlace bin walls above ``bin2_pos`` (z 0.80 to 0.90)."""
+CAN_CLEARANCE = BIN_WALL + 0.06
+"""Where the can's centre travels and is released: 6 cm above the wall tops (the can is 8 cm
+tall, so its bottom clears them by 2 cm); dropped there over its compartment, it lands inside."""
+
+GRASP_DEPTH = 0.01
+"""Metres the grip site must be below the can's top for robosuite's grasp test to count."""
+
+
 def pick_place_can(env: Any) -> tuple[dict, bool, dict]:
+    """The can (its centre), the goal, ``clearance_z`` and ``can_top_z``.
+
+    The goal is the release point above the can's compartment at ``clearance_z``, the height at
+    which the can clears the bin walls. A goal down in the compartment (the can's centre at the
+    walls' top) put the straight line to it through the walls: carried along it, the can stuck
+    at the first wall with the oracle saying "no progress" (lifting barely shortens a straight
+    line 0.5 m long) or slipped out of the fingers. ``can_top_z`` is the height of the can's
+    highest point (0.90 standing, ~0.87 lying on its side). The rule oracle measures the carry as
+    up to ``clearance_z`` plus across, wants the gripper to come down onto the can from above
+    ``can_top_z`` and calls knocking it over bad (docs/teachers.md, "PickPlaceCan").
+    """
     obj = env.objects[env.object_id]
     can = _pos(env.sim.data.body_xpos[env.obj_body_id[obj.name]])
     target = env.target_bin_placements[env.object_id]
-    goal = (float(target[0]), float(target[1]), float(env.bin2_pos[2]) + 0.10)
-    return {"can": can, "goal": goal}, env._check_grasp(gripper=_gripper(env), object_geoms=obj), {}
+    clearance = float(env.bin2_pos[2]) + CAN_CLEARANCE
+    goal = (float(target[0]), float(target[1]), clearance)
+    top = _cylinder_top(env, obj)
+    # robosuite's test also passes for closed fingertips pressed on the can's lid (the grip site
+    # 0.3 cm above it, the can stays put); held, the site is ~3 cm below the lid
+    site = float(env.sim.data.site_xpos[env.robots[0].eef_site_id["right"]][2])
+    grasped = bool(env._check_grasp(gripper=_gripper(env), object_geoms=obj)) and site < top - GRASP_DEPTH
+    return {"can": can, "goal": goal}, grasped, {"clearance_z": clearance, "can_top_z": top}
+
+
+def _cylinder_top(env: Any, obj: Any) -> float:
+    """World height of the highest point of ``obj``'s first geom, a cylinder (robosuite's can)."""
+    geom = env.sim.model.geom_name2id(obj.contact_geoms[0])
+    radius, half_height = (float(x) for x in env.sim.model.geom_size[geom][[0, 2]])
+    axis_z = min(1.0, abs(float(env.sim.data.geom_xmat[geom][8])))  # the cylinder axis' vertical part
+    centre = float(env.sim.data.geom_xpos[geom][2])
+    return centre + half_height * axis_z + radius * (1.0 - axis_z**2) ** 0.5
 
 
 def nut_assembly_square(env: Any) -> tuple[dict, bool, dict]:

@@ -221,3 +221,31 @@ def test_objects_settling_after_the_reset_are_not_reported_as_a_fall(envs, name)
     later = Transition(replace(first, step=8), replace(info["scene"], step=12))
     line = next(ln for ln in describe_transition(env.task, later).splitlines() if ln.startswith(f"{carry} height"))
     assert "(fell, 1.0 cm)" in line
+
+
+def test_pick_place_can_goal_is_above_the_bin_walls(envs):
+    """The release point: over the can's compartment, high enough that the 8 cm can clears the walls."""
+    env = envs["pick_place_can"]
+    _, info = env.reset(seed=0)
+    scene, rs = info["scene"], env._env
+    goal, target = scene.position("goal"), rs.target_bin_placements[rs.object_id]
+    walls_top = rs.bin2_pos[2] + 0.10
+    assert goal[:2] == pytest.approx(tuple(target[:2])) and goal[2] == scene.measures["clearance_z"]
+    assert goal[2] - 0.04 >= walls_top + 0.015  # the can's bottom over the wall tops
+    assert scene.measures["can_top_z"] == pytest.approx(scene.position("can")[2] + 0.04, abs=0.003)  # standing
+
+
+def test_closed_fingers_on_the_can_lid_are_no_grasp(envs):
+    """robosuite's contact test passes for closed fingertips pressed on the can's lid; the scene's does not."""
+    env = envs["pick_place_can"]
+    _, info = env.reset(seed=0)
+    scene = info["scene"]
+    can = np.asarray(scene.position("can"))
+    for target, steps in ((can + [0, 0, 0.09], 30), (can, 25)):
+        for _ in range(steps):
+            delta = target - np.asarray(scene.position("gripper"))
+            _, _, _, _, info = env.step(np.append(np.clip(delta * 20, -1, 1), 1.0).astype(np.float32))
+            scene = info["scene"]
+    rs = env._env
+    assert rs._check_grasp(gripper=rs.robots[0].gripper["right"], object_geoms=rs.objects[rs.object_id])
+    assert scene.position("gripper")[2] > scene.measures["can_top_z"] - 0.01 and not scene.grasped  # at the lid

@@ -3,11 +3,15 @@
 By the phase of the reference state:
 
 * approach: +1 if the gripper got ``move`` metres closer to the object to reach, -1 if farther.
+  Where the scene reports the object's top (PickPlaceCan's ``can_top_z``), "closer" is along
+  the way in from above, fingers open (:func:`reach_distance`), and knocking it over is -1.
 * grasp (at the object, not holding it): +1 for grasping it or closing the gripper on it,
   -1 for opening it again; moving ``move`` metres toward its centre is +1, away -1 (the
   fingers close on a Lift cube only within ~2 cm of its centre, inside ``near``).
 * lift / transport / place (holding it): +1 if the carried object got ``move`` metres closer
-  to its goal, -1 if farther; losing the grasp away from the goal is -1.
+  to its goal, -1 if farther; losing the grasp away from the goal is -1. Where the scene reports
+  a ``clearance_z`` (PickPlaceCan's bin walls), "closer" is along the way over them
+  (:func:`carry_distance`).
 * door (a measure instead of a goal): +1 if the door angle grew by ``angle`` radians, -1 if it
   shrank; otherwise the approach and grasp rules on the handle (the door opens only when the
   fingers hold the handle: pushing the door's edge moves nothing).
@@ -16,12 +20,13 @@ By the phase of the reference state:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 from lafite_core.sources import FeedbackSource, check_options
 from lafite_core.tasks import TaskSpec
-from lafite_core.values import Query, Transition, Verdict
+from lafite_core.values import Query, SceneState, Transition, Verdict
 from lafite_rule_oracle.noise import NOISE_OPTIONS, Noise
 
 
@@ -102,10 +107,13 @@ def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tup
         return 1, f"grasped {task.reach}", EVENT
     if a.grasped:
         assert task.carry and task.goal
-        ca, cb = a.distance(task.carry, task.goal), b.distance(task.carry, task.goal)
+        ca, cb = carry_distance(task, a), carry_distance(task, b)
         s = _sign(ca - cb, th.move)
         word = {1: "closer to", -1: "farther from", 0: "no progress toward"}[s]
         return s, f"{task.phase(a)}: {task.carry} {abs(ca - cb) * 100:.1f} cm {word} {task.goal}", ca - cb
+    top = f"{task.reach}_top_z"
+    if top in a.measures and top in b.measures and a.measures[top] - b.measures[top] > TIPPED:
+        return -1, f"knocked {task.reach} over", -EVENT
     if da <= near:
         if db > near and reach_progress < -th.move:
             return -1, f"grasp: moved away from {task.reach}", reach_progress
@@ -118,8 +126,88 @@ def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tup
             word = "closer to" if s > 0 else "farther from"
             return s, f"grasp: gripper {abs(reach_progress) * 100:.1f} cm {word} {task.reach}", reach_progress
         return 0, f"grasp: at {task.reach}, no change", 0.0
-    s = _sign(reach_progress, th.move)
-    return s, _approach_reason(s, reach_progress, task.reach), reach_progress
+    progress = reach_distance(task, a) - reach_distance(task, b)
+    s = _sign(progress, th.move)
+    way = ", from above with the fingers open" if top in a.measures else ""
+    return s, _approach_reason(s, progress, task.reach) + way, progress
+
+
+CLEARANCE = "clearance_z"
+"""``SceneState.measures`` key: the height (world z, m) at which the carried object clears the
+obstacles between it and its goal (PickPlaceCan: the bin walls)."""
+
+
+def carry_distance(task: TaskSpec, scene: SceneState) -> float:
+    """How far the carried object is from its goal (m).
+
+    The straight line, unless the scene reports a ``clearance_z`` height: then the way over the
+    obstacles, up (or down) to that height, across to above the goal and to the goal's height,
+    ``|h - z| + horizontal distance + |h - goal z|``. On PickPlaceCan (goal at ``h``) lifting the
+    can over the bin walls is progress at its full height; along the straight line, lifting it
+    10 cm near the first wall shortened the distance by 0.5 cm, under ``move``.
+    """
+    assert task.carry and task.goal
+    h = scene.measures.get(CLEARANCE)
+    if h is None:
+        return scene.distance(task.carry, task.goal)
+    c, g = scene.position(task.carry), scene.position(task.goal)
+    return abs(h - c[2]) + math.hypot(c[0] - g[0], c[1] - g[1]) + abs(h - g[2])
+
+
+HOVER = 0.03
+"""Metres above the top of the object to reach (``<reach>_top_z``) of the point the gripper
+comes down from (PickPlaceCan: the fingertips are ~0.5 cm below the grip site)."""
+COLUMN = 0.015
+"""Metres off the object's axis within which the open fingers come down around it (PickPlaceCan:
+they straddle the can up to 1.5 cm off across the fingers, not at 2 cm)."""
+RADIUS = 0.025
+"""Metres: the object's radius (the can's), the column's width once the grip site is below its top."""
+OPEN = 0.07
+"""Finger opening (m) that counts as open enough to come down around the object (the can is 5 cm
+wide; fully open is ~0.08)."""
+EDGE = 0.01
+"""Metres past :data:`COLUMN` over which the way down turns into the way around (no cliff at the
+column's edge: a jittery policy coming down the middle is not judged by its worst step)."""
+SHUT = 0.02
+"""Metres of finger opening short of :data:`OPEN` over which the way down turns into the way around."""
+FINGERS = 0.5
+"""Metres of approach per metre of finger opening still missing to :data:`OPEN` (fully closed
+to open: 3.5 cm, a good move)."""
+TIPPED = 0.01
+"""Metres: a drop of the top of the object to reach (``<reach>_top_z``) that means it fell over."""
+
+
+def reach_distance(task: TaskSpec, scene: SceneState) -> float:
+    """How far the gripper is from the object to reach, for the approach rule (m).
+
+    The straight line, unless the scene reports the object's top (``<reach>_top_z``, e.g.
+    ``can_top_z``): then the way in from above. With the fingers open (:data:`OPEN`) and within
+    :data:`COLUMN` of the object's axis (:data:`RADIUS` once below its top), the straight line to
+    it; otherwise the way to the point :data:`HOVER` above its top and down from there (blended
+    over :data:`EDGE` and :data:`SHUT`), plus :data:`FINGERS` times the finger opening still
+    missing. Coming down beside the object, or onto it with the fingers closed, is then moving
+    away; opening the fingers on the way is progress.
+
+    Along the straight line, a gripper from its start came down beside the can and tipped it
+    over in 4 of 10 scripted approaches, and closed fingers stopped on its lid 5 cm from its
+    centre with nothing to say. Trained without the finger term (100k steps), PPO learned to
+    hover over the can with the fingers closed; with it, it hovered there with them open: with a
+    sharp column edge, a descent with action noise 0.6 (1.0) that reached the can 9 (8) times in
+    10 got 8 (14) bad verdicts to 16 (8) good, one each time it strayed past the edge; blended
+    and widened below the lid, 2 (7) to 16 (15).
+    """
+    top = scene.measures.get(f"{task.reach}_top_z")
+    if top is None:
+        return scene.distance("gripper", task.reach)
+    g, r = scene.position("gripper"), scene.position(task.reach)
+    above = top + HOVER
+    # below the lid, a grip site over the object's footprint has the fingers around it
+    column = COLUMN + (RADIUS - COLUMN) * min(1.0, max(0.0, (top - g[2]) / EDGE))
+    off_axis = max(0.0, math.hypot(g[0] - r[0], g[1] - r[1]) - column)
+    closed = max(0.0, OPEN - scene.gripper_opening)
+    blocked = min(1.0, max(off_axis / EDGE, closed / SHUT))
+    around = math.dist(g, (r[0], r[1], above)) + above - r[2]
+    return (1.0 - blocked) * math.dist(g, r) + blocked * around + FINGERS * closed
 
 
 def _approach_reason(s: int, progress: float, target: str) -> str:
