@@ -4,9 +4,10 @@
 
 Checks out ``--rev`` (default: the last commit before ``env.render`` and the frames plumbing) in a
 temporary git worktree and trains the same Lift oracle run (fast physics, 16 envs, no
-evaluation) with each tree in turn, ``--rounds`` times, alternating so that a drifting machine
-load hits both alike. Prints env-steps/s per run (the first PPO iteration, worker start-up, left
-out) and the ratio of the means, and writes ``benchmarks/out/render_off_ab.json``.
+evaluation) with each tree in turn, ``--rounds`` times, in the order A B, B A, A B ... so that a
+machine load that drifts linearly hits both alike. Prints env-steps/s per run (the first PPO
+iteration, worker start-up, left out) and the ratio of the means, and writes
+``benchmarks/out/render_off_ab.json``.
 """
 
 from __future__ import annotations
@@ -59,8 +60,9 @@ def main() -> int:
                 (links / pkg).symlink_to(old / "plugins" / folder)
             rates: dict[str, list[float]] = {"this tree": [], a.rev: []}
             for k in range(a.rounds):
-                rates["this tree"].append(_train(ROOT, None, Path(tmp) / f"new{k}", a.steps))
-                rates[a.rev].append(_train(old, links, Path(tmp) / f"old{k}", a.steps))
+                order = [("this tree", ROOT, None), (a.rev, old, links)]
+                for name, tree, extra in order if k % 2 == 0 else order[::-1]:  # ABBA: a linear drift cancels
+                    rates[name].append(_train(tree, extra, Path(tmp) / f"{k}-{len(rates[name])}", a.steps))
                 print(
                     f"round {k + 1}: this tree {rates['this tree'][-1]:.0f}, {a.rev} {rates[a.rev][-1]:.0f} env-steps/s"
                 )
