@@ -62,7 +62,8 @@ def main() -> int:
             for k in range(a.rounds):
                 order = [("this tree", ROOT, None), (a.rev, old, links)]
                 for name, tree, extra in order if k % 2 == 0 else order[::-1]:  # ABBA: a linear drift cancels
-                    rates[name].append(_train(tree, extra, Path(tmp) / f"{k}-{len(rates[name])}", a.steps))
+                    run = Path(tmp) / f"{'new' if extra is None else 'old'}{k}"
+                    rates[name].append(_train(tree, extra, run, a.steps))
                 print(
                     f"round {k + 1}: this tree {rates['this tree'][-1]:.0f}, {a.rev} {rates[a.rev][-1]:.0f} env-steps/s"
                 )
