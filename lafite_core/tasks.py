@@ -98,13 +98,9 @@ class TaskSpec:
                 f"{where}: prompts has unknown kind(s) {unknown}; valid kinds are ['evaluator', 'observer']"
             )
         for kind, template in self.prompts.items():
-            try:
-                self.fill_prompt(template)
-            except (KeyError, AttributeError, IndexError, ValueError) as exc:
-                raise ValueError(
-                    f"{where}: prompts[{kind!r}] has a bad placeholder ({type(exc).__name__}: {exc}); valid: "
-                    "{task.<field>}, {objects}, {phases}, {grasp_rule}, {goal_rule}, {tools} (write {{ }} for a brace)"
-                ) from None
+            problem = self.placeholder_error(template)
+            if problem:
+                raise ValueError(f"{where}: prompts[{kind!r}] has a {problem}")
 
     def phase(self, scene: SceneState) -> str:
         """The phase ``scene`` is in, from privileged state.
@@ -148,6 +144,17 @@ class TaskSpec:
             path = resources.files("lafite_core") / "prompts" / f"generic_{kind}.txt"
             template = path.read_text(encoding="utf-8")
         return self.fill_prompt(template, tools_text)
+
+    def placeholder_error(self, template: str) -> str | None:
+        """What is wrong with ``template``'s placeholders ("bad placeholder (...); valid: ..."), or ``None``."""
+        try:
+            self.fill_prompt(template)
+        except (KeyError, AttributeError, IndexError, ValueError) as exc:
+            return (
+                f"bad placeholder ({type(exc).__name__}: {exc}); valid: {{task.reach}}, {{task.name}}, "
+                "{objects}, {phases}, {grasp_rule}, {goal_rule}, {tools} (write {{ }} for a literal brace)"
+            )
+        return None
 
     def fill_prompt(self, template: str, tools_text: str = "") -> str:
         """Fill ``{task.*}``, ``{objects}``, ``{phases}``, ``{grasp_rule}``, ``{goal_rule}``, ``{tools}``."""

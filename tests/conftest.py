@@ -49,14 +49,7 @@ def run_policy(env, policy, steps, source, reference="since_last_verdict", seed=
     """Drive ``env`` with ``policy(scene)`` through a real FeedbackLoop; return (feedback sum, solved, verdicts)."""
     task = env.task
     loop = FeedbackLoop(
-        task,
-        source=source,
-        scheduler=EveryK(1, k),
-        weight=1.0,
-        reference=reference,
-        describe=describe_transition,
-        log=None,
-        num_envs=1,
+        task, source=source, scheduler=EveryK(1, k), reference=reference, describe=describe_transition, num_envs=1
     )
     _, info = env.reset(seed=seed)
     scene = info["scene"]

@@ -48,16 +48,7 @@ def drive(loop, zs):
 
 def test_anchor_moves_only_on_non_neutral_verdicts():
     src = Recorder([0, 1, 0])
-    loop = FeedbackLoop(
-        LIFT,
-        source=src,
-        scheduler=EveryK(1, k=1),
-        weight=1.0,
-        reference="since_last_verdict",
-        describe=describe_transition,
-        log=None,
-        num_envs=1,
-    )
+    loop = FeedbackLoop(LIFT, source=src, scheduler=EveryK(1, k=1), describe=describe_transition, num_envs=1)
     drive(loop, [1.0, 0.99, 0.98, 0.97])
     befores = [q.transition.before.position("gripper")[2] for q in src.seen]
     assert befores == [1.0, 1.0, 0.98]  # neutral keeps the anchor at 1.0; +1 moves it to 0.98
@@ -69,10 +60,8 @@ def test_since_last_query_moves_every_time():
         LIFT,
         source=src,
         scheduler=EveryK(1, k=1),
-        weight=1.0,
         reference="since_last_query",
         describe=describe_transition,
-        log=None,
         num_envs=1,
     )
     drive(loop, [1.0, 0.99, 0.98, 0.97])
@@ -86,9 +75,7 @@ def test_weight_and_schedule():
         source=src,
         scheduler=EveryK(1, k=2, at_episode_end=False),
         weight=0.5,
-        reference="since_last_verdict",
         describe=describe_transition,
-        log=None,
         num_envs=1,
     )
     rewards = drive(loop, [1.0, 0.99, 0.98, 0.97, 0.96])
@@ -99,14 +86,7 @@ def test_weight_and_schedule():
 def test_failing_teacher_yields_zero_is_counted_and_logged(tmp_path):
     log = FeedbackLog(tmp_path / "feedback.jsonl")
     loop = FeedbackLoop(
-        LIFT,
-        source=Broken(),
-        scheduler=EveryK(1, k=1),
-        weight=1.0,
-        reference="since_last_verdict",
-        describe=describe_transition,
-        log=log,
-        num_envs=1,
+        LIFT, source=Broken(), scheduler=EveryK(1, k=1), describe=describe_transition, log=log, num_envs=1
     )
     rewards = drive(loop, [1.0, 0.9, 0.8])
     log.close()
@@ -120,14 +100,7 @@ def test_failing_teacher_yields_zero_is_counted_and_logged(tmp_path):
 def test_log_records_scene_text_and_verdict(tmp_path):
     log = FeedbackLog(tmp_path / "feedback.jsonl")
     loop = FeedbackLoop(
-        LIFT,
-        source=RuleOracle(LIFT),
-        scheduler=EveryK(1, k=1),
-        weight=1.0,
-        reference="since_last_verdict",
-        describe=describe_transition,
-        log=log,
-        num_envs=1,
+        LIFT, source=RuleOracle(LIFT), scheduler=EveryK(1, k=1), describe=describe_transition, log=log, num_envs=1
     )
     drive(loop, [1.0, 0.95])
     log.close()
@@ -151,16 +124,7 @@ def test_log_appends_and_torn_last_line_is_tolerated(tmp_path, caplog):
 
 def test_episode_end_resets_anchor_to_next_episode():
     src = Recorder([0, 0])
-    loop = FeedbackLoop(
-        LIFT,
-        source=src,
-        scheduler=EveryK(1, k=1),
-        weight=1.0,
-        reference="since_last_verdict",
-        describe=describe_transition,
-        log=None,
-        num_envs=1,
-    )
+    loop = FeedbackLoop(LIFT, source=src, scheduler=EveryK(1, k=1), describe=describe_transition, num_envs=1)
     loop.start([scene(1.0)])
     loop.process(0, np.zeros((1, 4)), np.zeros(1), [scene(0.9, 1)], np.array([True]), [scene(0.5)])
     loop.process(1, np.zeros((1, 4)), np.zeros(1), [scene(0.4, 1)], np.array([False]), [None])

@@ -114,16 +114,7 @@ def test_queries_carry_the_clip_since_the_reference_state():
     kwargs.update(width=48, height=48)
     venv = PandaVectorEnv(kwargs, num_envs=1, workers=1)
     try:
-        loop = FeedbackLoop(
-            task,
-            source=source,
-            scheduler=EveryK(1, 4),
-            weight=1.0,
-            reference="since_last_verdict",
-            describe=describe_transition,
-            log=None,
-            num_envs=1,
-        )
+        loop = FeedbackLoop(task, source=source, scheduler=EveryK(1, 4), describe=describe_transition, num_envs=1)
         _, infos = venv.reset(seed=0)
         first = venv.frames[0]
         assert np.array_equal(infos["frame"][0], first) and infos["_frame"].all()

@@ -262,16 +262,7 @@ def test_schedulers_never_see_the_answer(name):
     decisions = []
     for score in (1, -1):
         sched = BUILTIN[name](8, dict(options))
-        loop = FeedbackLoop(
-            LIFT,
-            source=Answers(score),
-            scheduler=sched,
-            weight=1.0,
-            reference="since_last_verdict",
-            describe=lambda t, tr: "",
-            log=None,
-            num_envs=8,
-        )
+        loop = FeedbackLoop(LIFT, source=Answers(score), scheduler=sched, describe=lambda t, tr: "", num_envs=8)
         loop.total_steps = 600
         asked = []
         for ctx in stream(8, 600):
@@ -406,9 +397,7 @@ def test_weight_schedule_anneals_the_teacher_weight():
         source=Answers(1),
         scheduler=BUILTIN["every_k"](1, {"k": 1}),
         weight=2.0,
-        reference="since_last_verdict",
         describe=lambda t, tr: "",
-        log=None,
         num_envs=1,
         weight_schedule=WeightSchedule.from_dict({"final": 0.0, "start": 0.5, "end": 1.0}),
     )
@@ -432,10 +421,7 @@ def test_spread_credit_divides_a_verdict_over_the_steps_since_the_last_query():
         LIFT,
         source=Answers(1),
         scheduler=BUILTIN["every_k"](2, {"k": 4}),
-        weight=1.0,
-        reference="since_last_verdict",
         describe=lambda t, tr: "",
-        log=None,
         num_envs=2,
         credit="spread",
     )
@@ -497,10 +483,7 @@ def test_spread_credit_starts_after_the_previous_query_even_a_neutral_one():
         LIFT,
         source=ThenGood(),
         scheduler=BUILTIN["every_k"](1, {"k": 4}),
-        weight=1.0,
-        reference="since_last_verdict",
         describe=lambda t, tr: "",
-        log=None,
         num_envs=1,
         credit="spread",
     )

@@ -140,13 +140,9 @@ def check_prompt(where: str, path: Path, text: str, task: TaskSpec, tools: dict[
                         f"{where}: {path} line {n}: {m.group(0)} names {arg!r}, not an object of task {task.name}; "
                         f"valid objects are {names}"
                     )
-    try:
-        task.fill_prompt(text)
-    except (KeyError, AttributeError, IndexError, ValueError) as exc:
-        raise ValueError(
-            f"{where}: {path}: bad placeholder ({type(exc).__name__}: {exc}); valid: {{task.reach}}, {{task.name}}, "
-            "{objects}, {phases}, {grasp_rule}, {goal_rule}, {tools} (write {{ }} for a literal brace)"
-        ) from None
+    problem = task.placeholder_error(text)
+    if problem:
+        raise ValueError(f"{where}: {path}: {problem}")
 
 
 def worked_examples(task: TaskSpec, opts: LLMOptions, ctx: Any) -> list[dict[str, str]]:
