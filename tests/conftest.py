@@ -10,6 +10,15 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
 
+# MuJoCo fixes its OpenGL backend when it is first imported, and tests import it in this process
+# before some of them render here: choose the offscreen backend (EGL, then OSMesa) first
+from lafite_core.render import RenderError, choose_gl  # noqa: E402
+
+try:
+    choose_gl()
+except RenderError:
+    pass  # no offscreen OpenGL here: the rendering tests say so themselves
+
 from lafite_core.describe import describe_transition  # noqa: E402
 from lafite_core.feedback import FeedbackLoop  # noqa: E402
 from lafite_core.schedulers import EveryK  # noqa: E402
