@@ -26,7 +26,7 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "judge_bench_llm"))
     a = p.parse_args()
-    from lafite_core.judge_bench import run_judge_bench
+    from lafite_core.experiments.judge_bench import run_judge_bench
     from lafite_openai.local_server import INSTALL, LlamaCppServer, llama_cpp_available, smollm2_gguf
 
     gguf = smollm2_gguf()

@@ -26,7 +26,7 @@ ARMS = {"baseline": "none", "oracle": "rule_oracle"}
 
 
 def run_task(task: str, a: argparse.Namespace) -> dict:
-    from lafite_core.compare import run_compare
+    from lafite_core.experiments.compare import run_compare
 
     spec = {
         "base": str(ROOT / "configs" / "lift_oracle.yaml"),

@@ -15,11 +15,11 @@ import json
 import time
 from pathlib import Path
 
-from lafite_core.describe import describe_transition
+from lafite_core.envs.tasks import BUILTIN_TASKS
+from lafite_core.feedback.describe import describe_transition
+from lafite_core.feedback.verdicts import parse_verdict
 from lafite_core.llm import LLMOptions, LLMTeacher
-from lafite_core.tasks import BUILTIN_TASKS
 from lafite_core.values import Query, SceneState, Transition
-from lafite_core.verdicts import parse_verdict
 
 LIFT = BUILTIN_TASKS["lift"]
 

@@ -84,7 +84,7 @@ def main() -> int:
     cfg_path = out / "compare_teachers.yaml"
     cfg_path.write_text(yaml.safe_dump(spec, sort_keys=False))
 
-    from lafite_core.compare import load_compare, run_compare
+    from lafite_core.experiments.compare import load_compare, run_compare
 
     load_compare(cfg_path)  # every (arm, seed) config validated before anything trains
     runs = len(chosen) * len(a.seeds)

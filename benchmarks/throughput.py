@@ -45,7 +45,7 @@ def _ms_per_step(task: str, physics: str, steps: int) -> tuple[float, float]:
     """(ms per env step, ms per 25 x mj_step from the same states)."""
     import mujoco
 
-    from lafite_core.panda_env import PandaTaskEnv
+    from lafite_core.envs.panda_env import PandaTaskEnv
 
     env = PandaTaskEnv(task, physics=physics)
     rng = np.random.default_rng(0)
@@ -102,7 +102,7 @@ def part_step(steps: int) -> list[dict]:
 
 def _round_robin(physics: str, n_envs: int, steps: int, queue: mp.Queue | None = None, barrier=None) -> float:
     """Env-steps/s of ``n_envs`` envs stepped in turn in this process (no pipes)."""
-    from lafite_core.panda_env import PandaTaskEnv
+    from lafite_core.envs.panda_env import PandaTaskEnv
 
     envs = [PandaTaskEnv("lift", physics=physics) for _ in range(n_envs)]
     rng = np.random.default_rng(0)
@@ -142,7 +142,7 @@ def _concurrent(physics: str, n_envs: int, steps: int, procs: int) -> float:
 
 
 def _vector(physics: str, num_envs: int, steps: int, stagger: bool) -> dict:
-    from lafite_core.vector_env import PandaVectorEnv
+    from lafite_core.envs.vector_env import PandaVectorEnv
 
     venv = PandaVectorEnv({"task": "lift", "physics": physics}, num_envs, "auto", stagger=stagger)
     rng = np.random.default_rng(0)
@@ -160,7 +160,7 @@ def _vector(physics: str, num_envs: int, steps: int, stagger: bool) -> dict:
 
 
 def part_vector(num_envs: int, steps: int) -> dict:
-    from lafite_core.vector_env import resolve_workers
+    from lafite_core.envs.vector_env import resolve_workers
 
     workers = resolve_workers("auto", num_envs)
     per_worker = num_envs // workers
@@ -210,7 +210,7 @@ def _train(
     render: dict | None = None,
 ) -> dict:
     from lafite_core.config import config_from_dict, load_config
-    from lafite_core.training import train
+    from lafite_core.training.train import train
 
     if config:
         cfg = load_config(config, [f"env.physics={physics}", f"train.total_steps={steps}"])

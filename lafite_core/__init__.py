@@ -7,12 +7,11 @@ Everything a plugin needs is importable from ``lafite_core`` itself (docs/api.md
 
 from typing import Any
 
-from lafite_core.describe import describe_transition
-from lafite_core.hookspecs import hookimpl
-from lafite_core.panda_env import PandaTaskEnv, register_gym_envs
-from lafite_core.plugins import collect_registry, make_plugin_manager
-from lafite_core.schedulers import ScheduleContext, Scheduler
-from lafite_core.sources import (
+from lafite_core.envs.panda_env import PandaTaskEnv, register_gym_envs
+from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec
+from lafite_core.feedback.describe import describe_transition
+from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
+from lafite_core.feedback.sources import (
     FeedbackSource,
     MissingExtra,
     SourceContext,
@@ -20,10 +19,11 @@ from lafite_core.sources import (
     TeacherUnavailable,
     check_options,
 )
-from lafite_core.tasks import BUILTIN_TASKS, TaskSpec
-from lafite_core.tools import ToolSpec
+from lafite_core.feedback.tools import ToolSpec
+from lafite_core.feedback.verdicts import parse_verdict
+from lafite_core.hookspecs import hookimpl
+from lafite_core.plugins import collect_registry, make_plugin_manager
 from lafite_core.values import Query, SceneState, Transition, Verdict
-from lafite_core.verdicts import parse_verdict
 
 __version__ = "0.1.0"
 
@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 _LAZY = {  # importing these pulls in torch / httpx: only when asked for
-    "LafitePPO": "lafite_core.ppo",
+    "LafitePPO": "lafite_core.training.ppo",
     "LLMOptions": "lafite_core.llm",
     "make_llm_teacher": "lafite_core.llm",
 }

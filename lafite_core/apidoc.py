@@ -101,7 +101,7 @@ def _entry(name: str, obj: Any) -> list[str]:
 
 def render() -> str:
     import lafite_core
-    from lafite_core.runner import METRICS_FIELDS
+    from lafite_core.training.runner import METRICS_FIELDS
 
     out = [
         "# API reference",

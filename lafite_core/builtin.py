@@ -7,7 +7,7 @@ from lafite_core.hookspecs import hookimpl
 
 @hookimpl
 def register_tasks(register):
-    from lafite_core.tasks import BUILTIN_TASKS
+    from lafite_core.envs.tasks import BUILTIN_TASKS
 
     for task in BUILTIN_TASKS.values():
         register(task)
@@ -15,21 +15,21 @@ def register_tasks(register):
 
 @hookimpl
 def register_feedback_sources(register):
-    from lafite_core.replay import make_replay
+    from lafite_core.feedback.replay import make_replay
 
     register("replay", make_replay)
 
 
 @hookimpl
 def register_tools(register):
-    from lafite_core.tools import DISTANCE
+    from lafite_core.feedback.tools import DISTANCE
 
     register(DISTANCE)
 
 
 @hookimpl
 def register_schedulers(register):
-    from lafite_core.schedulers import BUILTIN
+    from lafite_core.feedback.schedulers import BUILTIN
 
     for name, factory in BUILTIN.items():
         register(name, factory)
@@ -37,13 +37,13 @@ def register_schedulers(register):
 
 @hookimpl(trylast=True)
 def describe_scene(task, transition):
-    from lafite_core.describe import describe_transition
+    from lafite_core.feedback.describe import describe_transition
 
     return describe_transition(task, transition)
 
 
 @hookimpl(trylast=True)
 def parse_verdict(text):
-    from lafite_core.verdicts import parse_verdict as default
+    from lafite_core.feedback.verdicts import parse_verdict as default
 
     return default(text)

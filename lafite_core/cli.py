@@ -9,9 +9,9 @@ from datetime import datetime
 from pathlib import Path
 
 from lafite_core.config import ConfigError, load_config
+from lafite_core.envs.render import RenderError
+from lafite_core.feedback.sources import TeacherUnavailable
 from lafite_core.plugins import PluginError, collect_registry, make_plugin_manager
-from lafite_core.render import RenderError
-from lafite_core.sources import TeacherUnavailable
 
 
 def _default_out(cfg_path: str | None, source: str) -> Path:
@@ -20,8 +20,8 @@ def _default_out(cfg_path: str | None, source: str) -> Path:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from lafite_core.resume import resume_config
-    from lafite_core.training import train
+    from lafite_core.training.resume import resume_config
+    from lafite_core.training.train import train
 
     if args.resume:
         if not args.out:
@@ -64,7 +64,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from lafite_core.saved_runs import evaluate_run, video_run
+    from lafite_core.training.saved_runs import evaluate_run, video_run
 
     if args.episodes is not None and args.episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, received {args.episodes}")
@@ -127,7 +127,7 @@ def cmd_plugins(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from lafite_core.compare import CompareInterrupted, run_compare
+    from lafite_core.experiments.compare import CompareInterrupted, run_compare
 
     out = Path(args.out) if args.out else Path("runs") / f"compare-{Path(args.config).stem}"
     if args.executor != "ray" and (args.address or args.cpus_per_run or args.storage != "auto"):
@@ -165,7 +165,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_judge_bench(args: argparse.Namespace) -> int:
-    from lafite_core.judge_bench import run_judge_bench
+    from lafite_core.experiments.judge_bench import run_judge_bench
 
     out = Path(args.out) if args.out else Path("runs") / f"judge-bench-{args.task}"
     run_judge_bench(args.task, args.source, out, args.episodes, args.seed, args.transitions, args.limit, args.tolerance)

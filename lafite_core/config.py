@@ -46,8 +46,8 @@ def default_rsl_rl() -> dict[str, Any]:
         },
         "critic": {"class_name": "MLPModel", "hidden_dims": [256, 256], "activation": "elu", "obs_normalization": True},
         "algorithm": {
-            # rsl-rl's PPO plus Lafite's two hooks (lafite_core/ppo.py); "PPO" is read as this
-            "class_name": "lafite_core.ppo:LafitePPO",
+            # rsl-rl's PPO plus Lafite's two hooks (lafite_core/training/ppo.py); "PPO" is read as this
+            "class_name": "lafite_core.training.ppo:LafitePPO",
             "num_learning_epochs": 5,
             "num_mini_batches": 4,
             "clip_param": 0.2,
@@ -247,7 +247,7 @@ def _check_scalar(key_path: str, value: Any, t: Any) -> Any:
 
 def _lafite_ppo(rsl_rl: dict[str, Any]) -> dict[str, Any]:
     """``algorithm.class_name: PPO`` (rsl-rl's own, as older configs say) read as Lafite's PPO subclass."""
-    from lafite_core.ppo import LAFITE_PPO, PLAIN_PPO_NAMES
+    from lafite_core.training.ppo import LAFITE_PPO, PLAIN_PPO_NAMES
 
     alg = rsl_rl.get("algorithm")
     if isinstance(alg, dict) and alg.get("class_name") in PLAIN_PPO_NAMES:
@@ -277,7 +277,7 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     sched = cfg.feedback.schedule
     if "name" not in sched or not isinstance(sched["name"], str):
         raise ConfigError(f"feedback.schedule.name: expected a scheduler name, received {sched.get('name')!r}")
-    from lafite_core.feedback import REFERENCES
+    from lafite_core.feedback.loop import REFERENCES
 
     for key, value in cfg.feedback.prompts.items():
         if key not in ("observer", "evaluator") or not isinstance(value, str):
@@ -291,7 +291,7 @@ def config_from_dict(data: dict[str, Any]) -> Config:
                 f"feedback.sources.{name}: expected a mapping of that source's options, received {opts!r}"
             )
 
-    from lafite_core.vector_env import resolve_workers
+    from lafite_core.envs.vector_env import resolve_workers
 
     try:
         resolve_workers(cfg.env.workers, cfg.env.num_envs)
@@ -304,12 +304,12 @@ def config_from_dict(data: dict[str, Any]) -> Config:
             raise ConfigError(f"env.render.camera: expected a camera name such as frontview, received {value!r}")
         if key != "camera" and (isinstance(value, bool) or not isinstance(value, int) or not 16 <= value <= 2048):
             raise ConfigError(f"env.render.{key}: expected an integer number of pixels in 16..2048, received {value!r}")
-    from lafite_core.panda_env import PHYSICS
+    from lafite_core.envs.panda_env import PHYSICS
 
     if cfg.env.physics not in PHYSICS:
         raise ConfigError(f"env.physics: expected one of {list(PHYSICS)}, received {cfg.env.physics!r}")
 
-    from lafite_core.feedback import CREDITS, WeightSchedule
+    from lafite_core.feedback.loop import CREDITS, WeightSchedule
 
     try:
         WeightSchedule.from_dict(cfg.feedback.weight_schedule)

@@ -163,7 +163,7 @@ def collect_registry(pm: pluggy.PluginManager) -> Registry:
             owner = pm.get_name(impl.plugin) or "?"
             pm.trace.root.get("hook")(hook_name, {"plugin": owner})  # shown with LAFITE_TRACE_PLUGINS
             impl.function(register=collector(kind, owner))
-    from lafite_core.panda_env import register_gym_envs
+    from lafite_core.envs.panda_env import register_gym_envs
 
     register_gym_envs(reg.tasks.values())  # plugin tasks get gym ids too
     return reg

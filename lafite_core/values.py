@@ -82,7 +82,7 @@ class Transition:
     frames: tuple[Any, ...] = field(default=(), compare=False, repr=False)
     """Camera frames (``height x width x 3`` uint8 arrays) of the motion, oldest first: the frame
     of ``before`` and one per step up to ``after``. Empty unless the envs render (``env.render``,
-    or a source with :attr:`~lafite_core.sources.FeedbackSource.wants_frames`). A long motion
+    or a source with :attr:`~lafite_core.feedback.sources.FeedbackSource.wants_frames`). A long motion
     keeps its first frame and the latest ones (``feedback.MAX_FRAMES_KEPT`` in all)."""
 
 

@@ -12,17 +12,17 @@ os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
 
 # MuJoCo fixes its OpenGL backend when it is first imported, and tests import it in this process
 # before some of them render here: choose the offscreen backend (EGL, then OSMesa) first
-from lafite_core.render import RenderError, choose_gl  # noqa: E402
+from lafite_core.envs.render import RenderError, choose_gl  # noqa: E402
 
 try:
     choose_gl()
 except RenderError:
     pass  # no offscreen OpenGL here: the rendering tests say so themselves
 
-from lafite_core.describe import describe_transition  # noqa: E402
-from lafite_core.feedback import FeedbackLoop  # noqa: E402
-from lafite_core.schedulers import EveryK  # noqa: E402
-from lafite_core.tasks import BUILTIN_TASKS  # noqa: E402
+from lafite_core.envs.tasks import BUILTIN_TASKS  # noqa: E402
+from lafite_core.feedback.describe import describe_transition  # noqa: E402
+from lafite_core.feedback.loop import FeedbackLoop  # noqa: E402
+from lafite_core.feedback.schedulers import EveryK  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -46,7 +46,7 @@ def lafite(*args, timeout=600, expect=0):
 @pytest.fixture(scope="session")
 def envs():
     """One real robosuite env per task, shared by the tests of a session (creating one takes ~1 s)."""
-    from lafite_core.panda_env import PandaTaskEnv
+    from lafite_core.envs.panda_env import PandaTaskEnv
 
     made = {name: PandaTaskEnv(name) for name in BUILTIN_TASKS}
     yield made

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lafite_core.tasks import TaskSpec
+from lafite_core.envs.tasks import TaskSpec
 from lafite_core.values import SceneState
 
 

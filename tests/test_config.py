@@ -42,7 +42,7 @@ def test_rsl_rl_block_merges_over_defaults_and_passes_through():
     cfg = config_from_dict({"train": {"rsl_rl": {"num_steps_per_env": 8, "algorithm": {"learning_rate": 1e-3}}}})
     assert cfg.train.rsl_rl["num_steps_per_env"] == 8
     assert cfg.train.rsl_rl["algorithm"]["learning_rate"] == 1e-3
-    assert cfg.train.rsl_rl["algorithm"]["class_name"] == "lafite_core.ppo:LafitePPO"
+    assert cfg.train.rsl_rl["algorithm"]["class_name"] == "lafite_core.training.ppo:LafitePPO"
     # rsl-rl's own name (older configs, archived runs) is Lafite's PPO subclass, merged over the defaults
     old = config_from_dict({"train": {"rsl_rl": {"algorithm": {"class_name": "PPO", "learning_rate": 1e-3}}}})
     assert old.train.rsl_rl["algorithm"] == cfg.train.rsl_rl["algorithm"]
@@ -103,7 +103,7 @@ def test_cli_reports_one_line_without_traceback(override, message, tmp_path):
 def test_shipped_configs_validate(name):
     from conftest import REPO
 
-    from lafite_core.training import resolve
+    from lafite_core.training.train import resolve
 
     cfg = load_config(REPO / "configs" / f"{name}.yaml")
     setup = resolve(cfg)
@@ -121,7 +121,7 @@ def test_every_shipped_config_switches_to_every_source(tmp_path, monkeypatch):
 
     _, terminal = pty.openpty()  # the keyboard teacher needs a terminal on stdin
     monkeypatch.setattr(sys, "stdin", os.fdopen(terminal, "r"))
-    from lafite_core.training import check_run_config
+    from lafite_core.training.train import check_run_config
 
     log = tmp_path / "feedback.jsonl"
     log.write_text("")
@@ -143,7 +143,7 @@ def test_options_override_the_sources_entry_and_unknown_sources_are_named():
         {"feedback": {"sources": {"rule_oracle": {"move": 0.02, "near": 0.04}}, "options": {"move": 0.01}}}
     )
     assert cfg.feedback.source_options() == {"move": 0.01, "near": 0.04}
-    from lafite_core.training import check_run_config
+    from lafite_core.training.train import check_run_config
 
     with pytest.raises(ConfigError, match=r"feedback.sources.rule_orcale: unknown source; valid sources are \["):
         check_run_config(config_from_dict({"feedback": {"sources": {"rule_orcale": {}}}}))

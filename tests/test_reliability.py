@@ -16,9 +16,9 @@ import pytest
 from conftest import lafite, sets
 
 from lafite_core.config import ConfigError, load_config
-from lafite_core.feedback import read_jsonl
-from lafite_core.resume import RESUME_FILE, trim_to_checkpoint
-from lafite_core.training import check_run_config
+from lafite_core.feedback.loop import read_jsonl
+from lafite_core.training.resume import RESUME_FILE, trim_to_checkpoint
+from lafite_core.training.train import check_run_config
 
 # 2 envs x 8 steps = 16 env steps per iteration
 SMALL = ["env.num_envs=2", "train.rsl_rl.num_steps_per_env=8", "eval.episodes=2", "env.horizon=40"]
@@ -152,8 +152,8 @@ def test_killed_env_worker_is_replaced_and_the_run_completes(tmp_path):
 
 
 def test_vector_env_replaces_a_dead_worker_then_gives_up():
-    from lafite_core.tasks import BUILTIN_TASKS
-    from lafite_core.vector_env import PandaVectorEnv, StepResult, WorkerCrashed
+    from lafite_core.envs.tasks import BUILTIN_TASKS
+    from lafite_core.envs.vector_env import PandaVectorEnv, StepResult, WorkerCrashed
 
     venv = PandaVectorEnv({"task": BUILTIN_TASKS["lift"], "horizon": 50}, num_envs=2, workers=2, max_restarts=1)
     try:
@@ -201,7 +201,7 @@ def test_trim_moves_work_after_the_checkpoint_aside(tmp_path, caplog):
 
 def test_resume_refuses_a_changed_config_and_a_dir_without_checkpoint(tmp_path):
     from lafite_core.config import dump_config
-    from lafite_core.resume import resume_config
+    from lafite_core.training.resume import resume_config
 
     with pytest.raises(ConfigError, match=r"--resume .*: not a run directory"):
         resume_config(tmp_path, None)

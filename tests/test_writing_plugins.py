@@ -8,7 +8,7 @@ import sys
 import pytest
 from conftest import REPO, sets
 
-from lafite_core.feedback import read_jsonl
+from lafite_core.feedback.loop import read_jsonl
 
 TINY = [
     "env.num_envs=2",

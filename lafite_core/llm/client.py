@@ -25,8 +25,8 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
+from lafite_core.feedback.sources import MissingExtra
 from lafite_core.llm.options import LLMOptions, read_api_key
-from lafite_core.sources import MissingExtra
 
 
 class TeacherError(Exception):

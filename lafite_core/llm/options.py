@@ -63,7 +63,7 @@ class LLMOptions:
     """With ``verdict: logprobs``: alternatives the server returns per token (1-20)."""
     examples: int = 0
     """Worked examples in the static prompt: scripted transitions judged by the rule oracle, drawn
-    once per run (:mod:`lafite_core.examples`); 0: none."""
+    once per run (:mod:`lafite_core.llm.examples`); 0: none."""
     examples_file: str | None = None
     """Your own examples instead: a YAML list of ``{scene, answer, reason}`` (the first ``examples``
     of them when ``examples`` > 0)."""

@@ -2,7 +2,7 @@
 
 The system prompt is the same in every request, so servers with prefix caching reuse it: the
 task's *scene observer* prompt, its *motion evaluator* prompt (``lafite_core/prompts/`` filled in
-from the :class:`~lafite_core.tasks.TaskSpec`, or the user's ``feedback.prompts`` files), then
+from the :class:`~lafite_core.envs.tasks.TaskSpec`, or the user's ``feedback.prompts`` files), then
 any worked examples. The question is the scene text and, for vision-language models, camera
 frames as base64 PNG ``image_url`` parts.
 """
@@ -12,11 +12,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from lafite_core.describe import describe_transition
-from lafite_core.examples import draw_examples, format_examples, load_examples
+from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.describe import describe_transition
+from lafite_core.llm.examples import draw_examples, format_examples, load_examples
 from lafite_core.llm.options import LLMOptions
 from lafite_core.llm.protocol import TEXT_CALL
-from lafite_core.tasks import TaskSpec
 from lafite_core.values import Query
 
 ASK = "Was the latest motion a good move or a bad move?"
@@ -121,8 +121,8 @@ def check_prompt(where: str, path: Path, text: str, task: TaskSpec, tools: dict[
     """A user's prompt file: placeholders must be known and tool calls must name the task's objects.
 
     Example:
-        >>> from lafite_core.tasks import BUILTIN_TASKS
-        >>> from lafite_core.tools import DISTANCE
+        >>> from lafite_core.envs.tasks import BUILTIN_TASKS
+        >>> from lafite_core.feedback.tools import DISTANCE
         >>> lift = BUILTIN_TASKS["lift"]
         >>> check_prompt("p", Path("p.txt"), "e.g. distance(gripper, cub)", lift, {"distance": DISTANCE})
         Traceback (most recent call last):

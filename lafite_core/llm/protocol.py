@@ -13,7 +13,7 @@ Unknown tools, unknown objects and bad arguments get an error text back, never a
 structured outputs).
 
 Example:
-    >>> from lafite_core.tools import DISTANCE
+    >>> from lafite_core.feedback.tools import DISTANCE
     >>> from lafite_core.values import SceneState
     >>> scene = SceneState(objects={"gripper": (0.0, 0.0, 0.95), "cube": (0.0, 0.0, 0.83)})
     >>> text = ToolProtocol("text", {"distance": DISTANCE})
@@ -31,7 +31,7 @@ import re
 from collections.abc import Callable
 from typing import Any
 
-from lafite_core.tools import ToolSpec
+from lafite_core.feedback.tools import ToolSpec
 from lafite_core.values import SceneState, Verdict
 
 ANSWERS = ("good move", "bad move")

@@ -20,15 +20,15 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.sources import FeedbackSource, TeacherUnavailable
+from lafite_core.feedback.tools import ToolSpec
+from lafite_core.feedback.verdicts import answer_probabilities
 from lafite_core.llm.client import ChatClient, TeacherError, reply_message
 from lafite_core.llm.options import LLMOptions
 from lafite_core.llm.prompts import question_messages, system_prompt, with_test_frames, worked_examples
 from lafite_core.llm.protocol import ANSWERS, ToolProtocol, constrain_body
-from lafite_core.sources import FeedbackSource, TeacherUnavailable
-from lafite_core.tasks import TaskSpec
-from lafite_core.tools import ToolSpec
 from lafite_core.values import Query, Verdict
-from lafite_core.verdicts import answer_probabilities
 
 NO_LOGPROBS = (
     "the server returned no log-probabilities; verdict: logprobs needs a server that supports "
@@ -336,7 +336,7 @@ def make_llm_teacher(
     **overrides: Any,
 ) -> LLMTeacher:
     """Build an :class:`LLMTeacher` (or subclass) from a source factory's arguments."""
-    from lafite_core.verdicts import parse_verdict
+    from lafite_core.feedback.verdicts import parse_verdict
 
     opts = LLMOptions.from_dict("feedback.options", {**overrides, **options})
     return cls(

@@ -10,8 +10,8 @@ import time
 import tty
 from typing import IO, Any
 
-from lafite_core.sources import FeedbackSource, StopTraining, check_options
-from lafite_core.tasks import TaskSpec
+from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.sources import FeedbackSource, StopTraining, check_options
 from lafite_core.values import Query, Verdict
 
 DEFAULT_KEYS = {"good": "g", "bad": "b", "skip": " ", "pause": "p", "quit": "q"}

@@ -5,8 +5,8 @@ Works with any compatible server: OpenAI, Azure OpenAI, llama.cpp's server, Olla
 the key from the variable named by ``api_key_env`` (default ``OPENAI_API_KEY``) or ``key_file``.
 """
 
+from lafite_core.feedback.sources import MissingExtra
 from lafite_core.hookspecs import hookimpl
-from lafite_core.sources import MissingExtra
 
 try:
     import httpx  # noqa: F401

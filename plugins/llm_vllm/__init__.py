@@ -6,8 +6,8 @@
 - optionally starts the server itself (``serve: {model: ..., args: [...]}``) and waits for ``/health``.
 """
 
+from lafite_core.feedback.sources import MissingExtra
 from lafite_core.hookspecs import hookimpl
-from lafite_core.sources import MissingExtra
 
 try:
     import httpx  # noqa: F401

@@ -6,8 +6,8 @@ import os
 import sys
 from typing import Any
 
+from lafite_core.feedback.sources import check_options
 from lafite_core.llm import LLMTeacher, ServerProcess, free_port, make_llm_teacher
-from lafite_core.sources import check_options
 
 DEFAULT_BASE_URL = "http://127.0.0.1:8000/v1"
 

@@ -24,8 +24,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from lafite_core.sources import FeedbackSource, check_options
-from lafite_core.tasks import TaskSpec
+from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.sources import FeedbackSource, check_options
 from lafite_core.values import Query, SceneState, Transition, Verdict
 from lafite_rule_oracle.noise import NOISE_OPTIONS, Noise
 
@@ -69,7 +69,7 @@ def judge_transition(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds
     """Judge ``tr`` on ``task``: returns (score, reason).
 
     Example:
-        >>> from lafite_core.tasks import BUILTIN_TASKS
+        >>> from lafite_core.envs.tasks import BUILTIN_TASKS
         >>> from lafite_core.values import SceneState, Transition
         >>> a = SceneState(objects={"gripper": (0, 0, 1.0), "cube": (0, 0, 0.83), "goal": (0, 0, 0.9)})
         >>> b = SceneState(objects={"gripper": (0, 0, 0.95), "cube": (0, 0, 0.83), "goal": (0, 0, 0.9)})

@@ -33,7 +33,7 @@ from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
-from lafite_core.sources import StopTraining
+from lafite_core.feedback.sources import StopTraining
 from lafite_web_human.common import ANSWERS
 
 HOST = "127.0.0.1"

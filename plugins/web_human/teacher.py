@@ -5,8 +5,8 @@ from __future__ import annotations
 import sys
 from typing import IO, Any
 
-from lafite_core.sources import FeedbackSource, StopTraining, check_options
-from lafite_core.tasks import TaskSpec
+from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.sources import FeedbackSource, StopTraining, check_options
 from lafite_core.values import Query, Verdict
 from lafite_keyboard_human.teacher import human_questions
 from lafite_web_human.common import (

@@ -1,0 +1,275 @@
+"""Tasks: what a Lafite task is (:class:`TaskSpec`) and the built-in robosuite Panda tasks.
+
+A task names its robosuite environment, the objects a teacher can see, its phases, the
+geometry its rules refer to, how to read its scene (``scene``) and, optionally, its own prompt
+texts (``prompts``): everything the core needs is on the :class:`TaskSpec`, so a plugin's task
+(``register_tasks``) is a task like the built-in ones. :func:`get_task` finds any registered
+task by name. Nothing here imports robosuite; the environment is built lazily by
+:mod:`lafite_core.envs.panda_env`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+from lafite_core.envs import scenes
+from lafite_core.values import SceneState
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A manipulation task as Lafite sees it.
+
+    Attributes:
+        name: config name, e.g. ``"lift"``.
+        env_id: gymnasium id, e.g. ``"lafite/PandaLift-v0"``.
+        robosuite_env: robosuite environment class name, e.g. ``"Lift"``.
+        description: one sentence a teacher reads.
+        objects: names in ``SceneState.objects`` besides ``"gripper"``.
+        reach: object the gripper must reach (and grasp, when ``grasp`` is true).
+        carry: object that must be moved to ``goal`` (``None``: nothing is carried).
+        goal: object/point the ``carry`` object must reach.
+        goal_measure: ``SceneState.measures`` key that must increase instead (e.g. door angle).
+        grasp: whether the task needs the gripper to close on ``reach``.
+        release: whether the object must be let go at the goal (stack, pick-place).
+        phases: phase names in order.
+        robosuite_kwargs: extra keyword arguments for ``robosuite.make``.
+        near: distance (m) under which the gripper counts as at the ``reach`` object.
+        settle_steps: still steps run inside ``reset`` (objects robosuite drops into place land).
+        scene: reads the scene from the robosuite env (see :mod:`lafite_core.envs.scenes`).
+        prompts: this task's own prompt templates by kind (``"observer"``, ``"evaluator"``),
+            with the placeholders of :meth:`fill_prompt`; a kind not given uses the shipped
+            generic template (``lafite_core/prompts/generic_<kind>.txt``).
+
+    An inconsistent spec (``reach`` not among ``objects``, a goal without enough phases, a
+    prompt with an unknown placeholder) raises ``ValueError`` naming the field.
+    """
+
+    name: str
+    env_id: str
+    robosuite_env: str
+    description: str
+    objects: tuple[str, ...]
+    reach: str
+    carry: str | None = None
+    goal: str | None = None
+    goal_measure: str | None = None
+    grasp: bool = True
+    release: bool = False
+    phases: tuple[str, ...] = ("approach", "grasp", "lift")
+    robosuite_kwargs: dict[str, Any] = field(default_factory=dict)
+    near: float = 0.03
+    """Distance (m) under which the gripper counts as at the ``reach`` object."""
+    settle_steps: int = 0
+    """Still steps run inside ``reset`` so that objects robosuite drops into place have landed."""
+    scene: Callable[[Any], tuple[dict[str, Any], bool, dict[str, float]]] | None = field(default=None, compare=False)
+    """Reads the scene from the robosuite env: ``(objects, grasped, measures)`` (:mod:`lafite_core.envs.scenes`)."""
+    prompts: Mapping[str, str] = field(default_factory=dict, compare=False)
+    """Prompt templates by kind (``"observer"``, ``"evaluator"``) over the generic ones."""
+
+    def __post_init__(self) -> None:
+        where = f"task {self.name!r}"
+        if not self.objects or "gripper" in self.objects:
+            raise ValueError(
+                f"{where}: objects must name the scene's objects besides 'gripper'; received {self.objects!r}"
+            )
+        for key in ("reach", "carry", "goal"):
+            value = getattr(self, key)
+            if value is not None and value not in self.objects:
+                raise ValueError(f"{where}: {key} {value!r} is not one of its objects {list(self.objects)}")
+        if (self.carry is None) != (self.goal is None):
+            raise ValueError(f"{where}: carry and goal go together; received carry={self.carry!r}, goal={self.goal!r}")
+        if self.goal_measure is None and self.carry is None:
+            raise ValueError(f"{where}: set carry and goal (an object to bring to a goal) or goal_measure")
+        least = 2 if self.goal_measure is not None else 3
+        if len(self.phases) < least:
+            raise ValueError(
+                f"{where}: phases {self.phases!r} needs at least {least} names (approach, grasp, then "
+                f"{'the measure' if self.goal_measure else 'carrying'} phases)"
+            )
+        if self.release and self.carry is None:
+            raise ValueError(f"{where}: release needs carry and goal")
+        unknown = sorted(set(self.prompts) - {"observer", "evaluator"})
+        if unknown:
+            raise ValueError(
+                f"{where}: prompts has unknown kind(s) {unknown}; valid kinds are ['evaluator', 'observer']"
+            )
+        for kind, template in self.prompts.items():
+            problem = self.placeholder_error(template)
+            if problem:
+                raise ValueError(f"{where}: prompts[{kind!r}] has a {problem}")
+
+    def phase(self, scene: SceneState) -> str:
+        """The phase ``scene`` is in, from privileged state.
+
+        Example:
+            >>> s = SceneState(objects={"gripper": (0, 0, 1), "cube": (0, 0, 0.83), "goal": (0, 0, 0.9)})
+            >>> BUILTIN_TASKS["lift"].phase(s)
+            'approach'
+        """
+        if scene.success:
+            return "done"
+        if self.goal_measure is not None:
+            if scene.distance("gripper", self.reach) > self.near:
+                return self.phases[0]
+            if self.grasp and len(self.phases) > 2 and not scene.gripper_closed:
+                return self.phases[1]
+            return self.phases[-1]
+        if not scene.grasped:
+            if scene.distance("gripper", self.reach) > self.near:
+                return self.phases[0]
+            return self.phases[1]
+        if self.release and self.carry and self.goal and self.at_goal(scene):
+            return self.phases[-1]
+        return self.phases[2]
+
+    def at_goal(self, scene: SceneState) -> bool:
+        """Whether the carried object is over its goal (within 2 cm horizontally, 3 cm vertically)."""
+        assert self.carry and self.goal
+        c, g = scene.position(self.carry), scene.position(self.goal)
+        return abs(c[0] - g[0]) < 0.02 and abs(c[1] - g[1]) < 0.02 and abs(c[2] - g[2]) < 0.03
+
+    def prompt(self, kind: str, tools_text: str = "") -> str:
+        """This task's prompt ``kind`` (``"observer"`` or ``"evaluator"``), filled in.
+
+        The template is ``prompts[kind]`` when the task has one, else the shipped generic one.
+        """
+        if kind not in ("observer", "evaluator"):
+            raise ValueError(f"prompt kind must be 'observer' or 'evaluator'; received {kind!r}")
+        template = self.prompts.get(kind)
+        if template is None:
+            path = resources.files("lafite_core") / "prompts" / f"generic_{kind}.txt"
+            template = path.read_text(encoding="utf-8")
+        return self.fill_prompt(template, tools_text)
+
+    def placeholder_error(self, template: str) -> str | None:
+        """What is wrong with ``template``'s placeholders ("bad placeholder (...); valid: ..."), or ``None``."""
+        try:
+            self.fill_prompt(template)
+        except (KeyError, AttributeError, IndexError, ValueError) as exc:
+            return (
+                f"bad placeholder ({type(exc).__name__}: {exc}); valid: {{task.reach}}, {{task.name}}, "
+                "{objects}, {phases}, {grasp_rule}, {goal_rule}, {tools} (write {{ }} for a literal brace)"
+            )
+        return None
+
+    def fill_prompt(self, template: str, tools_text: str = "") -> str:
+        """Fill ``{task.*}``, ``{objects}``, ``{phases}``, ``{grasp_rule}``, ``{goal_rule}``, ``{tools}``."""
+        if self.goal_measure:
+            goal_rule = f"- {self.phases[-1]}: a good move increases {self.goal_measure}; decreasing it is bad."
+        elif self.carry and self.goal:
+            goal_rule = (
+                f"- {', '.join(self.phases[2:])}: while holding it, a good move brings the {self.carry} "
+                f"closer to the {self.goal}; moving it away is bad."
+            )
+        else:
+            goal_rule = ""
+        grasp_rule = (
+            f"- grasp: at the {self.reach}, moving toward its centre, closing the gripper on it or "
+            "grasping it is good; opening it again or leaving is bad."
+            if self.grasp
+            else ""
+        )
+        return template.format(
+            task=self,
+            grasp_rule=grasp_rule,
+            objects=", ".join(self.objects),
+            phases=", ".join(self.phases),
+            goal_rule=goal_rule,
+            tools=tools_text,
+        ).strip()
+
+
+BUILTIN_TASKS: dict[str, TaskSpec] = {
+    t.name: t
+    for t in [
+        TaskSpec(
+            name="lift",
+            scene=scenes.lift,
+            env_id="lafite/PandaLift-v0",
+            robosuite_env="Lift",
+            description="Pick up the red cube from the table and lift it.",
+            objects=("cube", "goal"),
+            reach="cube",
+            carry="cube",
+            goal="goal",
+            phases=("approach", "grasp", "lift"),
+        ),
+        TaskSpec(
+            name="stack",
+            scene=scenes.stack,
+            env_id="lafite/PandaStack-v0",
+            robosuite_env="Stack",
+            description="Pick up the red cube (cubeA) and place it on top of the green cube (cubeB).",
+            objects=("cubeA", "cubeB", "goal"),
+            reach="cubeA",
+            carry="cubeA",
+            goal="goal",
+            release=True,
+            phases=("approach", "grasp", "transport", "place"),
+        ),
+        TaskSpec(
+            name="door",
+            scene=scenes.door,
+            env_id="lafite/PandaDoor-v0",
+            robosuite_env="Door",
+            description="Reach the door handle and pull the door open.",
+            objects=("handle", "door"),
+            reach="handle",
+            goal_measure="door_angle",
+            phases=("approach", "grasp", "open"),
+            robosuite_kwargs={"use_latch": False},
+            near=0.04,
+        ),
+        TaskSpec(
+            name="pick_place_can",
+            scene=scenes.pick_place_can,
+            env_id="lafite/PandaPickPlaceCan-v0",
+            robosuite_env="PickPlaceCan",
+            description="Pick up the can and drop it into its compartment of the target bin.",
+            objects=("can", "goal"),
+            reach="can",
+            carry="can",
+            goal="goal",
+            release=True,
+            phases=("approach", "grasp", "transport", "place"),
+        ),
+        TaskSpec(
+            name="nut_assembly_square",
+            scene=scenes.nut_assembly_square,
+            env_id="lafite/PandaNutAssemblySquare-v0",
+            robosuite_env="NutAssemblySquare",
+            description="Grasp the square nut by its handle and fit it onto the square peg.",
+            objects=("nut_handle", "nut", "goal"),
+            reach="nut_handle",
+            carry="nut",
+            goal="goal",
+            release=True,
+            phases=("approach", "grasp", "transport", "place"),
+            settle_steps=4,
+        ),
+    ]
+}
+
+
+def get_task(name: str) -> TaskSpec:
+    """The registered task ``name``: a built-in one, else one that an installed plugin registers.
+
+    The plugins are collected only for a name that is not built in (which also gives their
+    tasks gym ids). An unknown name raises ``ValueError`` listing the valid ones.
+
+    Example:
+        >>> get_task("lift").robosuite_env
+        'Lift'
+    """
+    if name in BUILTIN_TASKS:
+        return BUILTIN_TASKS[name]
+    from lafite_core.plugins import collect_registry, make_plugin_manager
+
+    tasks = collect_registry(make_plugin_manager()).tasks
+    if name not in tasks:
+        raise ValueError(f"unknown task {name!r}; valid tasks are {sorted(tasks)}")
+    return tasks[name]

@@ -1,0 +1,358 @@
+"""Vectorised Lafite envs in worker processes: a :class:`gymnasium.vector.VectorEnv` with same-step autoreset.
+
+Each worker process owns ``num_envs / workers`` environments and steps them in turn; the
+main process sends one batch of actions per step. :class:`PandaVectorEnv` speaks Gymnasium's
+vector API (``metadata["autoreset_mode"]`` is :attr:`AutoresetMode.SAME_STEP
+<gymnasium.vector.AutoresetMode>`), so Gymnasium's vector wrappers apply to it:
+
+- ``reset(seed=s, options=None) -> (obs, infos)``: env ``i`` is seeded ``s + i``; ``options``
+  go to every env's ``reset`` (``{"episode_steps": n}`` cuts the first episodes short).
+- ``step(actions) -> (obs, rewards, terminated, truncated, infos)``: an env whose episode
+  ended is reset in the same step; ``obs[i]`` is then the first observation of its next
+  episode and the ended episode's last observation and info are in ``infos["final_obs"]`` and
+  ``infos["final_info"]``.
+
+``infos`` follows Gymnasium's dict-of-arrays convention: each key holds an array over the envs
+and ``"_key"`` a boolean mask of the envs that have it.
+
+====================  ========================================================================
+key                   per env
+====================  ========================================================================
+``scene``             the :class:`SceneState` that matches ``obs[i]`` (an ended env: the first
+                      scene of its next episode); object array, at ``reset`` and every ``step``
+``success``           whether the task is solved in that scene (bool)
+``crashed``           (``step`` only, every env) whether its worker died this step and was
+                      replaced: the episode is reported truncated with reward 0 (bool)
+``frame``             with rendering on (``render_mode="rgb_array"``): the camera frame that
+                      matches ``obs[i]``, ``(num_envs, H, W, 3)`` uint8
+``final_obs``         masked by ``_final_obs`` = the envs whose episode ended this step: its
+                      last observation (object array; a crashed env: the last one seen)
+``final_info``        the ended episodes' last infos, itself a dict of arrays with masks:
+                      ``scene`` (a crashed env: the last scene seen), ``success`` and, with
+                      rendering on, ``frame`` (not for a crashed env)
+====================  ========================================================================
+
+:meth:`StepResult.from_infos` turns one step's return into per-env lists (the scene after the
+step, an ended episode's final one; the next episode's first scene), as the feedback loop reads
+them.
+
+A worker that dies (segfault, ``kill -9``, an exception inside MuJoCo or robosuite) is
+replaced: a new process re-creates its envs, their episodes are reported as truncated
+(``infos["crashed"]`` marks them) and stepping goes on. More than ``max_restarts`` crashes in
+one run raise :class:`WorkerCrashed`.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import signal
+import traceback
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from lafite_core.envs.vector_infos import StepResult, batch_infos
+
+__all__ = ["AUTO_WORKERS_ENV", "PandaVectorEnv", "StepResult", "WorkerCrashed", "batch_infos", "resolve_workers"]
+
+log = logging.getLogger("lafite.vector_env")
+
+
+class WorkerCrashed(RuntimeError):
+    """Env workers crashed more often than allowed (``env.max_worker_restarts``)."""
+
+
+def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # Ctrl-C reaches the whole process group: the main process decides how to stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from lafite_core.envs.panda_env import PandaTaskEnv
+
+    try:
+        envs = [PandaTaskEnv(**env_kwargs) for _ in indices]
+        conn.send(("ready", (envs[0].observation_space, envs[0].action_space)))
+        render = envs[0].render_mode == "rgb_array"
+        while True:
+            cmd, payload = conn.recv()
+            if cmd == "reset":
+                obs, infos = [], []
+                seeds, options = payload
+                for env, seed, opts in zip(envs, seeds, options):
+                    o, info = env.reset(seed=seed, options=opts)
+                    obs.append(o)
+                    infos.append(info)
+                frames = [env.render() for env in envs] if render else None
+                conn.send(("ok", (np.stack(obs), infos, frames)))
+            elif cmd == "step":
+                out = []
+                for env, action in zip(envs, payload):
+                    o, r, term, trunc, info = env.step(action)
+                    frame = env.render() if render else None  # the final frame of an ending episode
+                    final_obs = reset_info = reset_frame = None
+                    if term or trunc:
+                        final_obs = o
+                        o, reset_info = env.reset()
+                        reset_frame = env.render() if render else None
+                    out.append((o, r, term, trunc, info, reset_info, frame, reset_frame, final_obs))
+                conn.send(("ok", out))
+            elif cmd == "close":
+                for env in envs:
+                    env.close()
+                conn.send(("ok", None))
+                return
+    except (KeyboardInterrupt, EOFError, BrokenPipeError):
+        return
+    except Exception:
+        try:
+            conn.send(("error", traceback.format_exc()))
+        except (BrokenPipeError, OSError):
+            pass
+
+
+AUTO_WORKERS_ENV = "LAFITE_AUTO_WORKERS"
+"""Caps ``env.workers: auto`` (set by ``lafite compare --executor ray`` to a run's CPUs minus the learner)."""
+
+
+def resolve_workers(workers: int | str, num_envs: int) -> int:
+    """``env.workers`` as a number: ``"auto"`` is one per core this process may use, at most ``num_envs``.
+
+    Example:
+        >>> resolve_workers(4, num_envs=2)
+        2
+    """
+    if workers == "auto":
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cores = os.cpu_count() or 1
+        # a run that an executor gave a share of a machine (a Ray task's CPUs) uses that share
+        granted = os.environ.get(AUTO_WORKERS_ENV, "")
+        if granted.isdigit() and int(granted) >= 1:
+            cores = min(cores, int(granted))
+        return max(1, min(cores, num_envs))
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"env.workers must be 'auto' or an integer >= 1; received {workers!r}")
+    return min(workers, num_envs)
+
+
+class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
+    """``num_envs`` Lafite task envs split over ``workers`` processes, a Gymnasium vector env.
+
+    Same-step autoreset; ``infos`` keys are listed in the module docstring.
+
+    Example:
+        >>> venv = PandaVectorEnv({"task": "lift"}, num_envs=4, workers=2)           # doctest: +SKIP
+        >>> obs, infos = venv.reset(seed=0)                                         # doctest: +SKIP
+        >>> obs, rewards, terminated, truncated, infos = venv.step(np.zeros((4, 4)))  # doctest: +SKIP
+        >>> infos["scene"][0].distance("gripper", "cube")                           # doctest: +SKIP
+        >>> venv.close()                                                            # doctest: +SKIP
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
+
+    def __init__(
+        self,
+        env_kwargs: dict,
+        num_envs: int,
+        workers: int | str = "auto",
+        max_restarts: int = 10,
+        stagger: bool = False,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"env.num_envs must be >= 1; received {num_envs}")
+        workers = resolve_workers(workers, num_envs)
+        self.workers = workers
+        self.stagger = bool(stagger)
+        self.num_envs = num_envs
+        self.num_actions = 4
+        self.max_restarts = max_restarts
+        self.restarts = 0
+        self._env_kwargs = env_kwargs
+        # one BLAS/OpenMP thread per worker: small matrices, and the cores are shared
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
+        self._ctx = mp.get_context("spawn")
+        splits = np.array_split(np.arange(num_envs), workers)
+        self._slices = [list(map(int, s)) for s in splits]
+        self._conns: list[Any] = []
+        self._procs: list[Any] = []
+        for idx in self._slices:
+            conn, proc = self._spawn(idx)
+            self._conns.append(conn)
+            self._procs.append(proc)
+        spaces = [self._recv(c) for c in self._conns]
+        self.single_observation_space, self.single_action_space = spaces[0]
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.obs_dim = int(np.prod(self.single_observation_space.shape or (0,)))
+        self._seed = 0
+        # per env, the last observation and info seen: a crashed env's final ones
+        self._last_obs: list[np.ndarray | None] = [None] * num_envs
+        self._last_infos: list[dict[str, Any] | None] = [None] * num_envs
+        self.renders = env_kwargs.get("render_mode") == "rgb_array"
+        self.render_mode = "rgb_array" if self.renders else None
+        self.frames: list[np.ndarray | None] | None = None
+        """With rendering on, each env's frame after the last :meth:`reset` (else ``None``)."""
+        self._shown: list[np.ndarray | None] = [None] * num_envs
+
+    def _spawn(self, idx: list[int]) -> tuple[Any, Any]:
+        parent, child = self._ctx.Pipe()
+        proc = self._ctx.Process(target=_worker, args=(child, self._env_kwargs, idx), daemon=True)
+        proc.start()
+        child.close()
+        return parent, proc
+
+    @property
+    def worker_pids(self) -> list[int]:
+        return [int(p.pid) for p in self._procs]
+
+    def _recv(self, conn: Any) -> Any:
+        try:
+            status, payload = conn.recv()
+        except EOFError:
+            raise RuntimeError("an env worker process died; see its output above") from None
+        if status == "error":
+            raise RuntimeError(f"an env worker failed:\n{payload}")
+        return payload
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset every env; env ``i`` is seeded with ``seed + i`` (unseeded with ``seed=None``).
+
+        ``options`` are passed to every env's ``reset``. With ``stagger``, env ``i``'s first
+        episode is ``i * horizon / num_envs`` steps short (unless ``options`` sets ``episode_steps``).
+        """
+        super().reset(seed=seed)
+        if seed is not None:
+            self._seed = seed
+        horizon = int(self._env_kwargs.get("horizon", 100))
+        for conn, idx in zip(self._conns, self._slices):
+            opts: list[dict[str, Any] | None] = []
+            for i in idx:
+                o = dict(options) if options else {}
+                if self.stagger:
+                    o.setdefault("episode_steps", horizon - (i * horizon) // self.num_envs)
+                opts.append(o or None)
+            conn.send(("reset", ([None if seed is None else seed + i for i in idx], opts)))
+        obs, infos, frames = [], [], []  # type: list[np.ndarray], list[dict[str, Any]], list[np.ndarray | None]
+        for conn in self._conns:
+            o, info, f = self._recv(conn)
+            obs.append(o)
+            infos.extend(info)
+            frames.extend(f or [None] * len(info))
+        batch = np.concatenate(obs)
+        self._last_obs, self._last_infos = list(batch.copy()), list(infos)  # a caller may change obs in place
+        self.frames = frames if self.renders else None
+        self._shown = list(frames)
+        return batch, batch_infos([self._with_frame(info, f) for info, f in zip(infos, frames)])
+
+    def _with_frame(self, info: dict[str, Any], frame: np.ndarray | None, **extra: Any) -> dict[str, Any]:
+        out = {**info, **extra}
+        if frame is not None:
+            out["frame"] = frame
+        return out
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every env once (see the module docstring for ``infos``); ended envs are reset at once."""
+        actions = np.asarray(actions, dtype=np.float32)
+        failed: dict[int, str] = {}
+        for w, (conn, idx) in enumerate(zip(self._conns, self._slices)):
+            try:
+                conn.send(("step", actions[idx]))
+            except (BrokenPipeError, OSError) as exc:
+                failed[w] = f"{type(exc).__name__} sending to the worker"
+        rows: list[tuple] = []
+        crashed = np.zeros(self.num_envs, dtype=bool)
+        for w, (conn, idx) in enumerate(zip(self._conns, self._slices)):
+            if w not in failed:
+                try:
+                    status, payload = conn.recv()
+                except (EOFError, OSError):
+                    failed[w] = f"worker process exited (exit code {self._procs[w].exitcode})"
+                else:
+                    if status == "ok":
+                        rows.extend(payload)
+                        continue
+                    failed[w] = str(payload).strip().splitlines()[-1]
+            rows.extend(self._restart(w, failed[w]))
+            crashed[idx] = True
+        obs = np.stack([r[0] for r in rows])
+        rewards = np.array([r[1] for r in rows], dtype=np.float32)
+        terminated = np.array([r[2] for r in rows], dtype=bool)
+        truncated = np.array([r[3] for r in rows], dtype=bool)
+        now: list[dict[str, Any]] = []
+        final: list[dict[str, Any] | None] = []
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for i, (o, _, _, _, info, reset_info, frame, reset_frame, last_obs) in enumerate(rows):
+            current = info if reset_info is None else reset_info
+            shown = frame if reset_info is None else reset_frame
+            now.append(self._with_frame(current, shown, crashed=bool(crashed[i])))
+            final.append(None if reset_info is None else self._with_frame(info, frame))
+            if reset_info is not None:
+                final_obs[i] = last_obs
+            self._last_obs[i], self._last_infos[i], self._shown[i] = o, current, shown
+        infos = batch_infos(now)
+        done = terminated | truncated
+        if done.any():
+            infos["final_obs"], infos["_final_obs"] = final_obs, done.copy()
+            infos["final_info"], infos["_final_info"] = batch_infos(final), done.copy()
+        return obs, rewards, terminated, truncated, infos
+
+    def _restart(self, w: int, reason: str) -> list[tuple]:
+        """Replace worker ``w``; its envs start new episodes, reported as truncated this step."""
+        self.restarts += 1
+        idx = self._slices[w]
+        if self.restarts > self.max_restarts:
+            raise WorkerCrashed(
+                f"env workers crashed {self.restarts} times, more than env.max_worker_restarts="
+                f"{self.max_restarts}; last: envs {idx}: {reason}"
+            )
+        log.warning("env worker for envs %s crashed (%s); restarting it (%d so far)", idx, reason, self.restarts)
+        old = self._procs[w]
+        if old.is_alive():
+            old.kill()
+        old.join(timeout=5)
+        self._conns[w].close()
+        conn, proc = self._spawn(idx)
+        self._conns[w], self._procs[w] = conn, proc
+        self._recv(conn)
+        conn.send(("reset", ([self._seed + 7919 * self.restarts + i for i in idx], [None] * len(idx))))
+        obs, infos, frames = self._recv(conn)
+        rows = []
+        for k, i in enumerate(idx):
+            last_info = self._last_infos[i] or infos[k]
+            last_obs = self._last_obs[i] if self._last_obs[i] is not None else obs[k]
+            frame = frames[k] if frames else None
+            # (obs, reward, terminated, truncated, final info, reset info, final frame, reset frame, final obs)
+            rows.append((obs[k], 0.0, False, True, last_info, infos[k], None, frame, last_obs))
+        return rows
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Each env's current camera frame (the one that matches the last observation), with rendering on."""
+        shown = [f for f in self._shown if f is not None]
+        return tuple(shown) if self.renders and len(shown) == self.num_envs else None
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Stop the worker processes (each closes its envs)."""
+        for conn in getattr(self, "_conns", []):
+            try:
+                conn.send(("close", None))
+                if conn.poll(10):
+                    conn.recv()
+            except (BrokenPipeError, EOFError, OSError):
+                pass
+        for proc in getattr(self, "_procs", []):
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass

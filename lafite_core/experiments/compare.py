@@ -1,0 +1,344 @@
+"""``lafite compare CONFIG``: several teachers (arms) on identical setups and seeds.
+
+A compare config names a base config, the seeds and the arms; each arm is a set of overrides::
+
+    base: configs/lift_oracle.yaml
+    seeds: [0, 1, 2]
+    set: {train.total_steps: 200000}          # applied to every arm
+    arms:
+      - {name: none, set: {feedback.source: none}}
+      - {name: rule_oracle, set: {feedback.source: rule_oracle}}
+    parallel: 1                               # (arm, seed) runs in parallel processes
+
+Each (arm, seed) is an ordinary run directory ``OUT/<arm>/seed<seed>``; a finished one
+(``eval.json`` present) is reused, an interrupted one (``resume.pt`` present, same config) is
+resumed, any other unfinished one is moved aside (never deleted) and rerun.
+
+Sweeps that outlive a machine: with ``results: DIR`` (or ``--results DIR``) every finished run's
+small files (``config.yaml``, ``metrics.csv``, ``eval.json``, ``wall.json``; no checkpoints) are
+copied to ``DIR/<arm>-s<seed>/`` (and committed to git with ``--commit``). A later sweep on any
+machine reuses an archived run whose ``config.yaml`` equals the one it would train.
+Writes ``summary.json``, ``summary.md`` (a table like the paper's Table 1) and ``compare.png``
+(success, return and episode length against env steps: mean and min-max band over seeds).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from lafite_core.config import ConfigError, load_config, write_atomic
+
+_KEYS = {"base", "seeds", "set", "arms", "parallel", "results"}
+ARCHIVED = ("config.yaml", "metrics.csv", "eval.json", "wall.json")
+"""A finished run's files that a results archive keeps (no checkpoints, logs or TensorBoard)."""
+
+
+def _overrides(mapping: Any, where: str) -> list[str]:
+    if mapping is None:
+        return []
+    if not isinstance(mapping, dict):
+        raise ConfigError(f"{where}: expected a mapping of KEY: VALUE overrides, received {mapping!r}")
+    return [
+        f"{k}={yaml.safe_dump(v, default_flow_style=True).strip().removesuffix('...').strip()}"
+        for k, v in mapping.items()
+    ]
+
+
+def load_compare(
+    path: str | os.PathLike[str], overrides: list[str] | None = None, seeds: list[int] | None = None
+) -> dict[str, Any]:
+    """Read and validate a compare config; every (arm, seed) config is validated up front.
+
+    ``overrides`` (``KEY=VALUE``, as ``lafite train --set``) apply to every arm after its own
+    overrides; ``seeds`` replace the config's seeds."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"compare config {str(p)!r} not found")
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8")) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{p}: not valid YAML: {str(exc).splitlines()[0]}") from None
+    unknown = set(data) - _KEYS
+    if unknown:
+        raise ConfigError(f"{sorted(unknown)[0]}: unknown key; valid keys are {sorted(_KEYS)}")
+    seeds = list(seeds) if seeds else data.get("seeds", [0])
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) for s in seeds):
+        raise ConfigError(f"seeds: expected a list of integers, received {seeds!r}")
+    arms = data.get("arms")
+    if not isinstance(arms, list) or not arms:
+        raise ConfigError(f"arms: expected a list of {{name, set}} mappings, received {arms!r}")
+    base = data.get("base")
+    base_path = None
+    if base is not None:
+        cand = Path(base) if Path(base).is_absolute() else p.parent / base
+        base_path = str(cand if cand.is_file() else Path(base))
+    common = _overrides(data.get("set"), "set")
+    from lafite_core.plugins import make_plugin_manager
+    from lafite_core.training.train import resolve
+
+    pm = make_plugin_manager()
+    parsed, names = [], set()
+    for i, arm in enumerate(arms):
+        if not isinstance(arm, dict) or not isinstance(arm.get("name"), str):
+            raise ConfigError(f"arms[{i}]: expected {{name: ..., set: {{...}}}}, received {arm!r}")
+        extra = set(arm) - {"name", "set"}
+        if extra:
+            raise ConfigError(f"arms[{i}].{sorted(extra)[0]}: unknown key; valid keys are ['name', 'set']")
+        if arm["name"] in names or "/" in arm["name"]:
+            raise ConfigError(f"arms[{i}].name: {arm['name']!r} is repeated or contains '/'")
+        names.add(arm["name"])
+        sets = common + _overrides(arm.get("set"), f"arms[{i}].set") + list(overrides or [])
+        for seed in seeds:
+            resolve(load_config(base_path, [*sets, f"train.seed={seed}"]), pm)  # fail now, not an hour in
+        parsed.append({"name": arm["name"], "set": sets})
+    parallel = data.get("parallel", 1)
+    if not isinstance(parallel, int) or parallel < 1:
+        raise ConfigError(f"parallel: expected an integer >= 1, received {parallel!r}")
+    results = data.get("results")
+    if results is not None and not isinstance(results, str):
+        raise ConfigError(f"results: expected a directory path, received {results!r}")
+    return {"base": base_path, "seeds": seeds, "arms": parsed, "parallel": parallel, "results": results}
+
+
+def _archived(results: Path, arm: str, seed: int) -> Path:
+    return results / f"{arm}-s{seed}"
+
+
+def restore_archived(results: Path, arm: str, seed: int, expected_config: str, run_dir: Path) -> bool:
+    """Copy an archived finished run into ``run_dir`` when its config equals ``expected_config``."""
+    src = _archived(results, arm, seed)
+    if not (src / "eval.json").is_file() or not (src / "config.yaml").is_file():
+        return False
+    if not _same_config((src / "config.yaml").read_text(), expected_config):
+        print(f"lafite compare: {src} was trained with another config; not reused", file=sys.stderr)
+        return False
+    _copy_archived(src, run_dir)
+    return True
+
+
+def _same_config(archived: str, expected: str) -> bool:
+    """Whether two config.yaml texts are the same run: compared after parsing, so that a key added
+    later with its default (which changes nothing) does not make a finished run look different;
+    without a teacher (``feedback.source: none``) the teacher's options do not count either."""
+    from lafite_core.config import config_from_dict, dump_config
+
+    def norm(text: str) -> Any:
+        cfg = config_from_dict(yaml.safe_load(text))
+        # only the options the named source gets count (and, without a teacher, none)
+        cfg.feedback.options, cfg.feedback.sources = cfg.feedback.source_options(), {}
+        if cfg.feedback.source == "none":
+            cfg.feedback.options, cfg.feedback.prompts = {}, {}
+        return dump_config(cfg)
+
+    try:
+        return bool(norm(archived) == norm(expected))
+    except (ConfigError, TypeError, AttributeError):
+        return False
+
+
+def _copy_archived(src: Path, dst: Path) -> None:
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in ARCHIVED:
+        if (src / name).is_file():
+            write_atomic(dst / name, (src / name).read_text(encoding="utf-8"))
+
+
+def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool) -> Path:
+    """Copy a finished run's small files to ``results/<arm>-s<seed>/`` (and ``git commit`` them)."""
+    import subprocess
+
+    dst = _archived(results, arm, seed)
+    _copy_archived(run_dir, dst)
+    ev = json.loads((run_dir / "eval.json").read_text())
+    line = {"arm": arm, "seed": seed, "eval_success": ev.get("success_rate"), "episodes": ev.get("episodes")}
+    write_atomic(dst / "summary.json", json.dumps(line) + "\n")
+    if commit:
+        msg = f"results: {results.name} {arm} seed {seed}: eval success {line['eval_success']}"
+        try:
+            # cwd=dst: commit in the repository that holds the results, wherever the sweep runs from
+            for cmd in (["git", "add", "--", "."], ["git", "commit", "-q", "-m", msg, "--", "."]):
+                subprocess.run(cmd, check=True, capture_output=True, timeout=60, cwd=dst)
+        except (OSError, subprocess.SubprocessError) as exc:
+            print(f"lafite compare: could not commit {dst}: {exc}", file=sys.stderr)
+    return dst
+
+
+class CompareInterrupted(Exception):
+    """A run of the sweep was stopped by SIGINT / SIGTERM or its teacher's error rate (it is resumable)."""
+
+
+def train_job(config_text: str, out: str, progress: bool) -> dict[str, Any]:
+    """Train (or resume) the run ``config_text`` (a resolved config.yaml) in ``out``; writes ``wall.json``."""
+    from lafite_core.config import config_from_dict
+    from lafite_core.training.resume import RESUME_FILE, resume_config
+    from lafite_core.training.train import train
+
+    cfg = config_from_dict(yaml.safe_load(config_text))
+    resume = (Path(out) / RESUME_FILE).is_file()
+    if resume:
+        cfg = resume_config(out, cfg)
+    t0 = time.perf_counter()
+    result = train(cfg, out, progress=progress, resume=resume)
+    if "interrupted" in result:
+        raise CompareInterrupted(f"{out}: interrupted by {result['interrupted']}")
+    if result.get("resumable"):
+        raise CompareInterrupted(f"{out}: stopped ({result['stopped']}); fix the teacher and rerun to resume")
+    result["wall_s"] = time.perf_counter() - t0
+    write_atomic(Path(out) / "wall.json", json.dumps({"wall_s": result["wall_s"]}))
+    return result
+
+
+def run_compare(
+    path: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    results: str | os.PathLike[str] | None = None,
+    commit: bool = False,
+    overrides: list[str] | None = None,
+    seeds: list[int] | None = None,
+    executor: str = "local",
+    ray_options: dict[str, Any] | None = None,
+    clips: bool = False,
+    report: bool = False,
+) -> dict[str, Any]:
+    """Run every (arm, seed) of the compare config ``path`` into ``out`` and summarise them.
+
+    With ``clips``, one evaluation episode of each arm (its first seed with a checkpoint here) is
+    recorded to ``clips/<arm>.gif`` and shown next to the table in ``summary.md``. With
+    ``report``, nothing trains: the finished runs (here or archived) are summarised, each arm over
+    the seeds it has (a sweep still in progress).
+
+    ``overrides`` (``--set``) apply to every arm, after the config's own; ``seeds`` replace its
+    seeds. ``executor`` is ``local`` (this machine: in turn, or ``parallel`` processes) or ``ray``
+    (:func:`lafite_core.experiments.executors.run_ray` with ``ray_options``: address, cpus_per_run,
+    max_retries, storage, checkpoints).
+    """
+
+    if executor not in EXECUTORS:
+        raise ConfigError(f"--executor: expected one of {list(EXECUTORS)}, received {executor!r}")
+    spec = load_compare(path, overrides or [], seeds)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    archive = Path(results) if results is not None else (Path(spec["results"]) if spec["results"] else None)
+    jobs = _plan_jobs(spec, out, archive, touch=not report)
+
+    def finished(job: Job) -> None:
+        if archive is not None:
+            archive_run(archive, job.arm, job.seed, job.run_dir, commit)
+
+    if report:
+        print(f"lafite compare: --report: {len(jobs)} run(s) not finished yet, left out", file=sys.stderr)
+    elif executor == "ray":
+        from lafite_core.experiments.executors import run_ray
+
+        run_ray(jobs, out, finished, **(ray_options or {}))
+    else:
+        run_local(jobs, spec["parallel"], finished)
+    from lafite_core.experiments.compare_report import record_clips, summarize
+
+    arms = [a["name"] for a in spec["arms"]]
+    made = record_clips(out, arms, spec["seeds"]) if clips else None
+    return summarize(out, arms, spec["seeds"], made, finished_only=report)
+
+
+def _plan_jobs(spec: dict[str, Any], out: Path, archive: Path | None, touch: bool = True) -> list[Job]:
+    """The (arm, seed) runs still to train: finished ones (here or archived) are reused, interrupted
+    ones resume, a finished run with another config or an unfinished one is moved aside. Without
+    ``touch`` (a report) nothing is moved: a sweep running in ``out`` is left alone."""
+    from lafite_core.config import dump_config
+    from lafite_core.training.resume import RESUME_FILE, resume_config
+
+    jobs = []
+    for arm in spec["arms"]:
+        for seed in spec["seeds"]:
+            run_dir = out / arm["name"] / f"seed{seed}"
+            expected = dump_config(load_config(spec["base"], [*arm["set"], f"train.seed={seed}"]))
+            if (
+                touch
+                and (run_dir / "eval.json").is_file()
+                and not _same_config(
+                    (run_dir / "config.yaml").read_text() if (run_dir / "config.yaml").is_file() else "", expected
+                )
+            ):
+                aside = run_dir.with_name(f"{run_dir.name}.other-config-{datetime.now():%Y%m%d-%H%M%S}")
+                run_dir.rename(aside)
+                print(
+                    f"lafite compare: {arm['name']} seed {seed}: finished earlier with another config, "
+                    f"moved to {aside}",
+                    file=sys.stderr,
+                )
+            if (
+                archive is not None
+                and not (run_dir / "eval.json").is_file()
+                and not (run_dir / RESUME_FILE).is_file()
+                and restore_archived(archive, arm["name"], seed, expected, run_dir)
+            ):
+                print(
+                    f"lafite compare: {arm['name']} seed {seed}: finished earlier ({archive}), reused", file=sys.stderr
+                )
+                continue
+            if (run_dir / "eval.json").is_file():
+                print(f"lafite compare: {arm['name']} seed {seed}: finished earlier, reused", file=sys.stderr)
+                continue
+            if (run_dir / RESUME_FILE).is_file():
+                try:
+                    resume_config(run_dir, load_config(spec["base"], [*arm["set"], f"train.seed={seed}"]))
+                except ConfigError as exc:
+                    print(f"lafite compare: {arm['name']} seed {seed}: not resumable ({exc})", file=sys.stderr)
+                else:
+                    print(f"lafite compare: {arm['name']} seed {seed}: interrupted earlier, resuming", file=sys.stderr)
+                    jobs.append(Job(arm["name"], seed, run_dir, expected))
+                    continue
+            if run_dir.exists() and touch:
+                aside = run_dir.with_name(f"{run_dir.name}.incomplete-{datetime.now():%Y%m%d-%H%M%S}")
+                run_dir.rename(aside)
+                print(f"lafite compare: {arm['name']} seed {seed}: unfinished run moved to {aside}", file=sys.stderr)
+            jobs.append(Job(arm["name"], seed, run_dir, expected))
+    return jobs
+
+
+EXECUTORS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One (arm, seed) run of a sweep: where it goes and its resolved ``config.yaml`` text."""
+
+    arm: str
+    seed: int
+    run_dir: Path
+    config_text: str
+
+
+def run_local(jobs: list[Job], parallel: int, finished: Callable[[Job], None]) -> None:
+    """The embedded executor: the runs in turn (with an ETA), or in ``parallel`` spawned processes."""
+    t_start = time.perf_counter()
+    if parallel == 1:
+        for k, job in enumerate(jobs):
+            eta = ""
+            if k:
+                per = (time.perf_counter() - t_start) / k
+                eta = f", ETA {per * (len(jobs) - k) / 60:.0f} min"
+            print(f"lafite compare: [{k + 1}/{len(jobs)}] {job.arm} seed {job.seed}{eta}", file=sys.stderr)
+            train_job(job.config_text, str(job.run_dir), True)
+            finished(job)
+    elif jobs:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(parallel, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(train_job, j.config_text, str(j.run_dir), False): j for j in jobs}
+            for k, fut in enumerate(futures):
+                job = futures[fut]
+                fut.result()
+                finished(job)
+                print(f"lafite compare: [{k + 1}/{len(jobs)}] {job.arm} seed {job.seed} done", file=sys.stderr)

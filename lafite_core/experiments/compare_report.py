@@ -1,0 +1,210 @@
+"""What a sweep reports: ``summary.json`` / ``summary.md`` (the table), ``compare.png`` (the
+curves, a band over seeds) and the per-arm clips, from the runs' own ``eval.json`` and
+``metrics.csv`` (:func:`lafite_core.experiments.compare.run_compare` calls :func:`summarize`)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lafite_core.config import write_atomic
+
+CLIP_SIZE = 160
+"""Pixels (square) of the per-arm clips: a 100-step GIF stays around a megabyte."""
+
+
+def record_clips(out: Path, arms: list[str], seeds: list[int]) -> dict[str, str]:
+    """One evaluation episode per arm as ``clips/<arm>.gif``; per arm the path (relative to
+    ``out``) or why there is none (a run restored from an archive has no checkpoint)."""
+    from lafite_core.training.saved_runs import latest_checkpoint, video_run
+
+    made: dict[str, str] = {}
+    for arm in arms:
+        run = next((out / arm / f"seed{s}" for s in seeds if latest_checkpoint(out / arm / f"seed{s}")), None)
+        if run is None:
+            made[arm] = "no checkpoint here (runs restored from an archive keep none)"
+            continue
+        gif = out / "clips" / f"{arm}.gif"
+        gif.parent.mkdir(exist_ok=True)
+        res = video_run(run, gif, episodes=1, size=CLIP_SIZE)
+        ok = "solved" if res["episodes"][0]["success"] else "not solved"
+        made[arm] = f"clips/{arm}.gif"
+        print(f"lafite compare: {arm}: clip of {run.name} ({ok}, {res['frames']} frames) in {gif}", file=sys.stderr)
+    return made
+
+
+def _metrics(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "metrics.csv", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def steps_to_success(rows: list[dict[str, str]], level: float = 0.5, window: int = 100) -> int | None:
+    """Env steps at which the training success rate over the last ``window`` episodes first reaches ``level``.
+
+    Only points with a full window count: a lucky handful of early episodes is not "50% success".
+
+    Example:
+        >>> rows = [{"env_steps": str(512 * i), "episodes": "50", "success_rate": str(r)}
+        ...         for i, r in enumerate([0.0, 0.6, 0.2, 0.9], start=1)]
+        >>> steps_to_success(rows)
+        2048
+    """
+    from lafite_core.training.plots import rolling_success
+
+    for step, rate, count in zip(*rolling_success(rows, window)):
+        if count >= window and rate >= level:
+            return step
+    return None
+
+
+def summarize(
+    out: Path, arms: list[str], seeds: list[int], clips: dict[str, str] | None = None, finished_only: bool = False
+) -> dict[str, Any]:
+    """Aggregate the runs' own ``eval.json`` and ``metrics.csv`` into summary.json/.md and compare.png
+    (and the per-arm ``clips`` of :func:`record_clips`, when given). ``finished_only``: leave out
+    the runs without ``eval.json``, and the arms with none."""
+    summary: dict[str, Any] = {"arms": {}, "seeds": seeds}
+    if finished_only:
+        arms = [a for a in arms if any((out / a / f"seed{s}" / "eval.json").is_file() for s in seeds)]
+    if clips is not None:
+        summary["clips"] = clips
+    for arm in arms:
+        runs = []
+        for seed in seeds:
+            d = out / arm / f"seed{seed}"
+            if finished_only and not (d / "eval.json").is_file():
+                continue
+            ev = json.loads((d / "eval.json").read_text())
+            rows = _metrics(d)
+            wall = json.loads((d / "wall.json").read_text())["wall_s"] if (d / "wall.json").exists() else None
+            placed = json.loads((d / "ray.json").read_text()) if (d / "ray.json").exists() else {}
+            runs.append(
+                {
+                    "seed": seed,
+                    "eval_success": ev["success_rate"],
+                    "eval_length": ev["mean_episode_length"],
+                    "steps_to_50pct": steps_to_success(rows),
+                    "queries": sum(int(r["queries"]) for r in rows),
+                    "teacher_errors": sum(int(r["teacher_errors"]) for r in rows),
+                    "first_teacher_error": ev.get("first_teacher_error"),
+                    "tokens": sum(
+                        int(r.get("prompt_tokens") or 0) + int(r.get("completion_tokens") or 0) for r in rows
+                    ),
+                    "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
+                    "wall_s": wall,
+                    "attempts": placed.get("attempts", 1),
+                    "node": placed.get("node"),
+                }
+            )
+        succ = [r["eval_success"] for r in runs]
+        summary["arms"][arm] = {
+            "runs": runs,
+            "eval_success_mean": float(np.mean(succ)),
+            "eval_success_std": float(np.std(succ)),
+            "eval_length_mean": float(np.mean([r["eval_length"] for r in runs])),
+            "queries_mean": float(np.mean([r["queries"] for r in runs])),
+            "teacher_errors": int(sum(r["teacher_errors"] for r in runs)),
+            "tokens": int(sum(r["tokens"] for r in runs)),
+            "wall_s": float(sum(r["wall_s"] or 0 for r in runs)),
+        }
+    lines = [
+        f"seeds {seeds}; evaluation: deterministic, teacher off",
+        "",
+        "| arm | eval success (mean ± std) | episode length | steps to 50% training success | queries / run "
+        "| teacher errors | tokens | wall time |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for arm, s in summary["arms"].items():
+        reach = ", ".join(str(r["steps_to_50pct"] or "never") for r in s["runs"])
+        lines.append(
+            f"| {arm} | {s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%} | {s['eval_length_mean']:.1f} "
+            f"| {reach} | {s['queries_mean']:.0f} | {s['teacher_errors']} | {s['tokens']} "
+            f"| {s['wall_s'] / 60:.1f} min |"
+        )
+    summary["retried"] = [
+        f"{arm} seed {r['seed']} ({r['attempts']} attempts)"
+        for arm, s in summary["arms"].items()
+        for r in s["runs"]
+        if r["attempts"] > 1
+    ]
+    if summary["retried"]:
+        lines += ["", f"Retried after a lost node: {', '.join(summary['retried'])}."]
+    failed = [(arm, r) for arm, s in summary["arms"].items() for r in s["runs"] if r["first_teacher_error"]]
+    if failed:
+        lines.append("")
+        lines += [f"- {arm} seed {r['seed']}: first teacher error: {r['first_teacher_error']}" for arm, r in failed]
+    if clips:
+        lines += ["", "One evaluation episode per arm (first seed; deterministic policy, teacher off):", ""]
+        lines += ["| " + " | ".join(clips) + " |", "|" + "---|" * len(clips)]
+        lines.append("| " + " | ".join(f"![{a}]({c})" if c.endswith(".gif") else c for a, c in clips.items()) + " |")
+    table = "\n".join(lines) + "\n"
+    write_atomic(out / "summary.json", json.dumps(summary, indent=2))
+    write_atomic(out / "summary.md", table)
+    plot_compare(out, arms, seeds, out / "compare.png", finished_only)
+    print(table)
+    return summary
+
+
+def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path, finished_only: bool = False) -> None:
+    from matplotlib.figure import Figure  # no pyplot: a notebook's backend and figures are left alone
+
+    from lafite_core.training.plots import WINDOW, no_episode_note, rolling_success
+
+    fig = Figure(figsize=(13, 3.6))
+    axes = fig.subplots(1, 3)
+    keys = [
+        ("success_rate", f"training success (last {WINDOW} episodes)"),
+        ("mean_env_return", "env return"),
+        ("mean_episode_length", "episode length"),
+    ]
+    drawn = {key: False for key, _ in keys}
+    for i, arm in enumerate(arms):
+        color = f"C{i}"
+        done = "eval.json" if finished_only else "metrics.csv"
+        dirs = [out / arm / f"seed{s}" for s in seeds]
+        per_seed = [_metrics(d) for d in dirs if (d / done).is_file()]
+        if not per_seed:
+            continue
+        steps = np.array([int(r["env_steps"]) for r in max(per_seed, key=len)])
+        for ax, (key, _title) in zip(axes, keys):
+            curves = []
+            for rows in per_seed:
+                points: list[float | None]
+                if key == "success_rate":
+                    at = dict(zip(*rolling_success(rows)[:2]))
+                    points = [at.get(int(r["env_steps"])) for r in rows]
+                else:
+                    points = [float(r[key]) if r[key] != "" else None for r in rows]
+                vals, last = [], np.nan
+                for v in points[: len(steps)]:
+                    last = v if v is not None else last  # carry the last value over iterations
+                    vals.append(last)
+                curves.append(vals + [np.nan] * (len(steps) - len(vals)))  # a shorter run: a gap
+            arr = np.array(curves, dtype=float)
+            if np.isnan(arr).all():
+                continue
+            drawn[key] = True
+            with warnings.catch_warnings():  # iterations before any episode ended are all-NaN: a gap in the plot
+                warnings.simplefilter("ignore", RuntimeWarning)
+                ax.plot(steps, np.nanmean(arr, 0), color=color, label=arm)
+                ax.fill_between(steps, np.nanmin(arr, 0), np.nanmax(arr, 0), color=color, alpha=0.2)
+    for ax, (key, title) in zip(axes, keys):
+        if not drawn[key]:
+            no_episode_note(ax)
+        ax.set_title(title)
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+    legend_ax = next((ax for ax, (key, _) in zip(axes, keys) if drawn[key]), None)
+    if legend_ax is not None:
+        legend_ax.legend()
+    fig.tight_layout()
+    tmp = png.with_name(f".{png.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, png)

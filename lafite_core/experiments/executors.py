@@ -1,0 +1,238 @@
+"""``lafite compare --executor ray``: a sweep's (arm, seed) runs as Ray tasks on a cluster.
+
+Each run is one Ray task asking for ``cpus_per_run`` CPUs (its env workers plus the learner;
+``env.workers: auto`` then means that many minus one), so Ray packs runs onto nodes. Results land
+in the sweep directory exactly as with the local executor. Two storage cases (``storage``):
+
+* ``shared``: the sweep directory is on storage every node sees (NFS, a cluster filesystem). The
+  run writes there directly, ``resume.pt`` included, so a run whose node dies is retried by Ray
+  (``max_retries``) and resumes from its last full iteration (``lafite train --resume``: no
+  iteration twice).
+* ``driver``: only the driver sees it. The run writes into a temporary directory on its node and
+  its files come back to the driver when it ends (checkpoints only with ``checkpoints=True``); a
+  retried run starts again.
+* ``auto`` (default): a probe file the driver writes into the sweep directory tells each task
+  which case it is in.
+
+Every finished run gets ``ray.json`` (node, attempts, storage); the summary lists retried runs.
+Ctrl-C cancels the Ray tasks; finished runs stay reusable, as with the local executor.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from lafite_core.config import ConfigError, write_atomic
+from lafite_core.envs.vector_env import AUTO_WORKERS_ENV
+from lafite_core.experiments.compare import CompareInterrupted, Job, train_job
+
+INSTALL = 'pip install "lafite[ray]"'
+STORAGE = ("auto", "shared", "driver")
+PROBE = ".lafite-storage-probe"
+
+
+class SweepFailed(RuntimeError):
+    """Runs of a Ray sweep failed for good (retries spent); the finished ones are kept."""
+
+
+def import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError(f"--executor ray needs Ray: {INSTALL}") from None
+    return ray
+
+
+def _monitor_class(ray: Any) -> Any:
+    @ray.remote(num_cpus=0)
+    class Monitor:
+        """Lives on the driver's node: which node each run is on, its attempts and env steps."""
+
+        def __init__(self) -> None:
+            self.runs: dict[str, dict[str, Any]] = {}
+
+        def started(self, key: str, node: str) -> int:
+            run = self.runs.setdefault(key, {"attempts": 0, "steps": 0, "nodes": []})
+            run["attempts"] += 1
+            run["nodes"].append(node)
+            run["t0"] = time.time()
+            return int(run["attempts"])
+
+        def progress(self, key: str, steps: int, total: int) -> None:
+            run = self.runs.setdefault(key, {"attempts": 1, "nodes": []})
+            run.update(steps=steps, total=total, t=time.time())
+
+        def snapshot(self) -> dict[str, dict[str, Any]]:
+            return self.runs
+
+    return Monitor
+
+
+def _report(run_dir: Path, key: str, total: int, monitor: Any, stop: threading.Event) -> None:
+    while not stop.wait(2.0):
+        try:
+            lines = (run_dir / "metrics.csv").read_text(encoding="utf-8").splitlines()
+        except OSError:
+            continue
+        if len(lines) > 1:
+            steps = lines[-1].split(",")[1]
+            if steps.isdigit():
+                monitor.progress.remote(key, int(steps), total)
+
+
+def _task(
+    key: str, config_text: str, run_dir: str, probe: str, storage: str, checkpoints: bool, cpus: int, monitor: Any
+) -> dict[str, Any]:
+    """One (arm, seed) run inside a Ray worker process."""
+    import ray
+    import yaml
+
+    node = ray.get_runtime_context().get_node_id()
+    attempt = ray.get(monitor.started.remote(key, node))
+    if storage == "auto":
+        marker = Path(run_dir).parent.parent / PROBE
+        shared = marker.is_file() and marker.read_text().strip() == probe
+    else:
+        shared = storage == "shared"
+    os.environ[AUTO_WORKERS_ENV] = str(max(1, cpus - 1))
+    where = Path(run_dir) if shared else Path(tempfile.mkdtemp(prefix="lafite-ray-"))
+    where.mkdir(parents=True, exist_ok=True)
+    with open(where / "ray_attempts.jsonl", "a", encoding="utf-8") as fh:  # one line per attempt
+        fh.write(json.dumps({"attempt": attempt, "node": node, "time": time.time()}) + "\n")
+    cfg = yaml.safe_load(config_text)
+    total = int(cfg["train"]["total_steps"])
+    stop = threading.Event()
+    reporter = threading.Thread(target=_report, args=(where, key, total, monitor, stop), daemon=True)
+    reporter.start()
+    try:
+        train_job(config_text, str(where), False)
+    finally:
+        stop.set()
+        reporter.join(timeout=5)
+    files: dict[str, bytes] = {}
+    if not shared:
+        for p in where.rglob("*"):
+            if p.is_file() and (checkpoints or p.suffix != ".pt"):
+                files[str(p.relative_to(where))] = p.read_bytes()
+        shutil.rmtree(where, ignore_errors=True)
+    return {"node": node, "attempt": attempt, "shared": shared, "files": files}
+
+
+def run_ray(
+    jobs: list[Job],
+    out: Path,
+    finished: Callable[[Job], None],
+    address: str | None = None,
+    cpus_per_run: int | None = None,
+    max_retries: int = 2,
+    storage: str = "auto",
+    checkpoints: bool = False,
+    progress_s: float = 10.0,
+) -> None:
+    """Run ``jobs`` as Ray tasks; call ``finished(job)`` as each one's files are in ``job.run_dir``.
+
+    ``address``: ``auto``, ``ray://host:10001`` or ``host:6379``; ``None`` starts a local Ray
+    (or uses the one this process is already connected to).
+    """
+    if storage not in STORAGE:
+        raise ConfigError(f"--storage: expected one of {list(STORAGE)}, received {storage!r}")
+    if cpus_per_run is not None and cpus_per_run < 1:
+        raise ConfigError(f"--cpus-per-run: must be >= 1, received {cpus_per_run}")
+    if max_retries < 0:
+        raise ConfigError(f"--max-retries: must be >= 0, received {max_retries}")
+    if not jobs:
+        return
+    ray = import_ray()
+    if not ray.is_initialized():
+        ray.init(address=address, log_to_driver=False, ignore_reinit_error=True)
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    here = ray.get_runtime_context().get_node_id()
+    monitor = _monitor_class(ray).options(scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=False)).remote()
+    probe = uuid.uuid4().hex
+    write_atomic(out / PROBE, probe)
+    remote = ray.remote(_task)
+    refs: dict[Any, Job] = {}
+    for job in jobs:
+        cpus = cpus_per_run or _default_cpus(job.config_text)
+        ref = remote.options(num_cpus=cpus, max_retries=max_retries, retry_exceptions=False).remote(
+            f"{job.arm}/seed{job.seed}", job.config_text, str(job.run_dir), probe, storage, checkpoints, cpus, monitor
+        )
+        refs[ref] = job
+    pending, failed, done, last = list(refs), {}, 0, 0.0
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
+            for ref in ready:
+                job = refs[ref]
+                try:
+                    res = ray.get(ref)
+                except ray.exceptions.RayError as exc:
+                    failed[job] = str(exc).strip().splitlines()[-1][:300]
+                    print(f"lafite compare: {job.arm} seed {job.seed} failed: {failed[job]}", file=sys.stderr)
+                    continue
+                for rel, data in res["files"].items():
+                    dst = job.run_dir / rel
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    dst.write_bytes(data)
+                runs = ray.get(monitor.snapshot.remote())
+                info = runs.get(f"{job.arm}/seed{job.seed}", {})
+                record = {
+                    "executor": "ray",
+                    "node": res["node"],
+                    "attempts": info.get("attempts", res["attempt"]),
+                    "nodes": info.get("nodes", [res["node"]]),
+                    "storage": "shared" if res["shared"] else "driver",
+                }
+                write_atomic(job.run_dir / "ray.json", json.dumps(record, indent=2))
+                finished(job)
+                done += 1
+            if time.monotonic() - last > progress_s or not pending:
+                last = time.monotonic()
+                _print_progress(ray.get(monitor.snapshot.remote()), refs, pending, done, failed)
+    except KeyboardInterrupt:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise CompareInterrupted("interrupted; the Ray tasks were cancelled, finished runs are kept") from None
+    if failed:
+        names = ", ".join(f"{j.arm} seed {j.seed}" for j in failed)
+        raise SweepFailed(
+            f"{len(failed)} run(s) failed after their retries: {names}; first error: {next(iter(failed.values()))}"
+        )
+
+
+def _default_cpus(config_text: str) -> int:
+    import yaml
+
+    env = yaml.safe_load(config_text)["env"]
+    workers = env["workers"] if isinstance(env["workers"], int) else min(2, int(env["num_envs"]))
+    return min(int(workers), int(env["num_envs"])) + 1
+
+
+def _print_progress(
+    runs: dict[str, dict[str, Any]], refs: dict[Any, Job], pending: list[Any], done: int, failed: dict[Job, str]
+) -> None:
+    retried = sum(1 for r in runs.values() if r.get("attempts", 1) > 1)
+    parts = []
+    for ref in pending:
+        job = refs[ref]
+        r = runs.get(f"{job.arm}/seed{job.seed}")
+        if not r or not r.get("nodes"):
+            continue
+        steps, total = int(r.get("steps", 0)), int(r.get("total", 0))
+        eta = ""
+        if steps and total and r.get("t") and r.get("t0"):
+            eta = f", ETA {(r['t'] - r['t0']) / steps * (total - steps) / 60:.0f} min"
+        parts.append(f"{job.arm}/s{job.seed} on {r['nodes'][-1][:8]}: {steps}/{total}{eta}")
+    status = f"lafite compare [ray]: {done} finished, {len(pending)} to go, {retried} retried, {len(failed)} failed"
+    print(status + ("; " + "; ".join(parts) if parts else ""), file=sys.stderr)

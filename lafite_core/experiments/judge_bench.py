@@ -1,0 +1,421 @@
+"""``lafite judge-bench``: how well does a teacher judge, independently of RL?
+
+A fixed, seeded set of transitions is collected on a task from scripted good behaviour,
+perturbed behaviour and random behaviour (windows of ``k`` steps, so every phase appears),
+labelled by the rule oracle, and saved (``transitions.jsonl``) so that any source can be scored
+later on exactly the same questions. Each source is scored against the oracle's decisive labels:
+accuracy on the queries it answered (errors and abstentions never count as agreement), coverage
+(the fraction it answered), errors, per phase; a coverage-accuracy curve over ``min_margin`` for
+confidence-scored sources (``verdict: logprobs``); the confusion matrix, latency, tokens and cost.
+Writes ``judge_bench.json``, ``judge_bench.md`` and ``judge_bench.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from lafite_core.config import ConfigError, write_atomic
+from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.loop import read_jsonl
+from lafite_core.values import Query, SceneState, Transition
+
+LABELS = ("good", "bad", "neutral")
+BEHAVIOURS = ("scripted", "perturbed", "random")
+
+
+SOLVER_OPTIONS: dict[str, dict[str, float]] = {
+    # the can is 8 cm tall: hovering 4 cm above its centre put the fingers on its rim (it tipped
+    # over); its grasp holds with the grip site up to ~4.5 cm above the centre; 60 steps are too
+    # few for its 0.7 m carry (a brisk scripted solution takes 72-108 steps)
+    "pick_place_can": {"hover": 0.09, "close_at": 0.02, "carry_speed": 1.0, "horizon": 150},
+}
+"""Per-task settings of :class:`ScriptedSolver` and of :func:`collect`'s episode length."""
+
+
+class ScriptedSolver:
+    """Reach the task's object from above, close on it, carry it to the goal, release there.
+
+    ``hover``: metres above the object's centre to line up at before going down; ``close_at``:
+    distance to its centre at which to close; ``carry_speed``: fraction of full speed while
+    carrying. Where the scene reports a ``clearance_z``, the object is lifted to it first.
+    """
+
+    def __init__(self, task: TaskSpec, hover: float = 0.04, close_at: float = 0.012, carry_speed: float = 0.1) -> None:
+        self.task = task
+        self.closing = 0
+        self.hover, self.close_at, self.carry_speed = hover, close_at, carry_speed
+
+    def __call__(self, s: SceneState) -> np.ndarray:
+        t = self.task
+        g = np.asarray(s.position("gripper"))
+        r = np.asarray(s.position(t.reach))
+
+        def to(p: np.ndarray) -> np.ndarray:
+            return np.clip((p - g) * 10.0, -1, 1)
+
+        if t.goal_measure is not None:  # door: reach the handle, then pull it toward the robot
+            if np.linalg.norm(g - r) > t.near:
+                return np.append(to(r), -1.0)
+            return np.append(to(r + np.array([0.05, 0.05, 0.0])), 1.0)
+        if s.grasped or self.closing:
+            self.closing += 1
+            if self.closing < 6:
+                return np.array([0.0, 0.0, 0.0, 1.0])
+            if t.carry and t.goal:
+                carried = np.asarray(s.position(t.carry))
+                delta = np.asarray(s.position(t.goal)) - carried
+                if t.release and np.linalg.norm(delta) < 0.02:
+                    return np.array([0.0, 0.0, 0.0, -1.0])
+                clearance = s.measures.get("clearance_z")
+                if clearance is not None and carried[2] < clearance - 0.02:  # up over the walls first
+                    delta = np.array([0.0, 0.0, clearance - carried[2]])
+                # slowly (carry_speed), so that the carrying phase spans several judged windows
+                return np.append(np.clip(delta * 10.0, -1, 1) * self.carry_speed, 1.0)
+            return np.array([0.0, 0.0, 0.1, 1.0])
+        if np.linalg.norm(g - r) < self.close_at:
+            self.closing = 1
+            return np.array([0.0, 0.0, 0.0, 1.0])
+        if np.linalg.norm(g[:2] - r[:2]) > 0.01:
+            return np.append(to(r + np.array([0.0, 0.0, self.hover])), -1.0)
+        return np.append(to(r), -1.0)
+
+
+def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int | None = None) -> list[dict[str, Any]]:
+    """Roll out scripted, perturbed and random behaviour; record every k-step window with its oracle label.
+
+    ``horizon``: steps per episode (default 60, or the task's in :data:`SOLVER_OPTIONS`).
+    """
+    from lafite_core.envs.panda_env import PandaTaskEnv
+    from lafite_core.feedback.describe import describe_transition
+    from lafite_rule_oracle import judge_transition
+
+    options = dict(SOLVER_OPTIONS.get(task.name, {}))
+    default = int(options.pop("horizon", 60))
+    horizon = default if horizon is None else horizon
+    env = PandaTaskEnv(task, horizon=horizon)
+    rng = np.random.default_rng(seed)
+    rows: list[dict[str, Any]] = []
+    try:
+        for ep in range(episodes):
+            behaviour = BEHAVIOURS[ep % len(BEHAVIOURS)]
+            solver = ScriptedSolver(task, **options)
+            _, info = env.reset(seed=seed + ep)
+            scene = before = info["scene"]
+            actions: list[list[float]] = []
+            for step in range(horizon):
+                a = solver(scene)
+                if behaviour == "random" or (behaviour == "perturbed" and rng.random() < 0.4):
+                    a = rng.uniform(-1, 1, 4)
+                _, _, term, trunc, info = env.step(a.astype(np.float32))
+                scene = info["scene"]
+                actions.append([round(float(x), 3) for x in a])
+                if (step + 1) % k == 0 or term or trunc:
+                    tr = Transition(before, scene, tuple(tuple(x) for x in actions))
+                    score, reason = judge_transition(task, tr)
+                    rows.append(
+                        {
+                            "task": task.name,
+                            "behaviour": behaviour,
+                            "episode": ep,
+                            "step": step + 1,
+                            "phase": task.phase(before),
+                            "oracle": score,
+                            "reason": reason,
+                            "scene_text": describe_transition(task, tr),
+                            "before": before.to_dict(),
+                            "after": scene.to_dict(),
+                            "actions": actions,
+                        }
+                    )
+                    before, actions = scene, []
+                if term or trunc:
+                    break
+    finally:
+        env.close()
+    return rows
+
+
+def _label(score: int) -> str:
+    return {1: "good", -1: "bad", 0: "neutral"}[score]
+
+
+def score_source(source: Any, rows: list[dict[str, Any]], batch: int = 16) -> dict[str, Any]:
+    verdicts = []
+    for i in range(0, len(rows), batch):
+        chunk = rows[i : i + batch]
+        queries = [
+            Query(
+                j,
+                r["step"],
+                r["task"],
+                Transition(
+                    SceneState.from_dict(r["before"]),
+                    SceneState.from_dict(r["after"]),
+                    tuple(tuple(a) for a in r["actions"]),
+                ),
+                r["scene_text"],
+                r["phase"],
+            )
+            for j, r in enumerate(chunk)
+        ]
+        verdicts.extend(source.judge(queries))
+    confusion = {o: {v: 0 for v in LABELS} for o in LABELS}
+    for r, v in zip(rows, verdicts):
+        confusion[_label(r["oracle"])][_label(v.score if v is not None else 0)] += 1
+    lat = [v.latency_s for v in verdicts if v is not None]
+    n = len(rows)
+    tokens = sum((v.info.get("prompt_tokens", 0) + v.info.get("completion_tokens", 0)) for v in verdicts if v)
+    decisive = [(r, v) for r, v in zip(rows, verdicts) if r["oracle"] != 0]
+    phases = sorted({r["phase"] for r in rows})
+    own = _point([(r, v.score if _answered(v) else 0) for r, v in decisive], phases)
+    return {
+        "queries": n,
+        # agreement on what the teacher answered: an error or an abstention never counts as agreeing
+        "accuracy": own["accuracy"],
+        "balanced_accuracy": own["balanced_accuracy"],
+        "coverage": own["coverage"],
+        "errors": sum(1 for v in verdicts if v is not None and v.error),
+        "abstain_rate": sum(1 for v in verdicts if not _answered(v)) / n if n else None,
+        "signed_on_neutral": _rate([_answered(v) for r, v in zip(rows, verdicts) if r["oracle"] == 0]),
+        "confusion": confusion,
+        "per_phase": own["per_phase"],
+        "curve": coverage_accuracy(decisive, phases),
+        "latency_p50_s": float(np.percentile(lat, 50)) if lat else None,
+        "latency_p95_s": float(np.percentile(lat, 95)) if lat else None,
+        "tokens_per_query": tokens / n if n else 0.0,
+        "cost_per_query_usd": sum(v.info.get("cost_usd", 0.0) for v in verdicts if v) / n if n else 0.0,
+    }
+
+
+def _answered(v: Any) -> bool:
+    return v is not None and v.error is None and v.score != 0
+
+
+def _rate(xs: list[bool]) -> float | None:
+    return sum(xs) / len(xs) if xs else None
+
+
+def _point(signed: list[tuple[dict[str, Any], int]], phases: list[str]) -> dict[str, Any]:
+    """Coverage (nonzero signs / all) and accuracy (signs equal to the oracle's / nonzero), overall and per phase."""
+
+    def stats(sel: list[tuple[dict[str, Any], int]]) -> dict[str, float | None]:
+        answered = [(r, s) for r, s in sel if s != 0]
+        good, bad = (_rate([s == r["oracle"] for r, s in answered if r["oracle"] == lab]) for lab in (1, -1))
+        return {
+            "coverage": len(answered) / len(sel) if sel else None,
+            "accuracy": _rate([s == r["oracle"] for r, s in answered]),
+            # mean of the accuracies on good and on bad moves: 50% for a teacher that always says one thing
+            "balanced_accuracy": None if good is None or bad is None else (good + bad) / 2,
+        }
+
+    return {**stats(signed), "per_phase": {p: stats([(r, s) for r, s in signed if r["phase"] == p]) for p in phases}}
+
+
+MARGINS = tuple(round(m, 2) for m in np.arange(0.0, 1.0, 0.05))
+
+
+def coverage_accuracy(decisive: list[tuple[dict[str, Any], Any]], phases: list[str]) -> list[dict[str, Any]]:
+    """Coverage and accuracy on the oracle's decisive labels as the abstention threshold rises.
+
+    For verdicts with a confidence (``info["margin"]``, from ``verdict: logprobs``), each
+    ``min_margin`` in :data:`MARGINS` keeps the answers whose ``|margin|`` exceeds it and takes
+    their sign; other sources give one point, at the coverage they chose themselves.
+    """
+    scored = [v is not None and v.error is None and "margin" in v.info for _, v in decisive]
+    if not decisive or sum(scored) < len(decisive) / 2:
+        return [{"min_margin": None, **_point([(r, v.score if _answered(v) else 0) for r, v in decisive], phases)}]
+    curve = []
+    for m in MARGINS:
+        signed = []
+        for (r, v), ok in zip(decisive, scored):
+            margin = v.info["margin"] if ok else 0.0
+            signed.append((r, (1 if margin > 0 else -1) if abs(margin) > m else 0))
+        curve.append({"min_margin": m, **_point(signed, phases)})
+    return curve
+
+
+def expected_success(accuracy: float, tolerance: list[tuple[float, float]]) -> float | None:
+    """Evaluation success read off an error-tolerance curve ``[(mistake rate, success), ...]`` at
+    the mistake rate ``1 - accuracy`` (linear between measured points, clamped at the ends)."""
+    if not tolerance:
+        return None
+    pts = sorted(tolerance)
+    eps = 1.0 - accuracy
+    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+    return float(np.interp(eps, xs, ys))
+
+
+def tolerance_curve(path: str | os.PathLike[str]) -> list[tuple[float, float]]:
+    """``(mistake rate, mean eval success)`` from ``benchmarks/teachers.py``'s ``teachers.json``:
+    the ``k4`` arm is 0, the ``eps<rate>`` arms their rate."""
+    data = json.loads(Path(path).read_text())
+    arms = data.get("arms", data)
+    out = []
+    for name, arm in arms.items():
+        rate = 0.0 if name == "k4" else float(name[3:]) if name.startswith("eps") else None
+        if rate is not None and arm.get("eval_success_mean") is not None:
+            out.append((rate, float(arm["eval_success_mean"])))
+    return sorted(out)
+
+
+def parse_source_spec(spec: str) -> tuple[str, str, dict[str, Any]]:
+    """``[LABEL=]NAME[ YAML-options]``, e.g. ``noisy=rule_oracle {mistake: 0.2}``."""
+    label, _, rest = spec.partition("=") if "=" in spec.split(" ", 1)[0] else ("", "", spec)
+    name, _, raw = rest.strip().partition(" ")
+    try:
+        options = yaml.safe_load(raw) if raw.strip() else {}
+    except yaml.YAMLError:
+        raise ConfigError(f"--source {spec!r}: the options after the name are not valid YAML") from None
+    if not isinstance(options, dict):
+        raise ConfigError(f"--source {spec!r}: options must be a mapping such as {{mistake: 0.2}}")
+    return label or name, name, options
+
+
+def run_judge_bench(
+    task_name: str,
+    specs: list[str],
+    out: str | os.PathLike[str],
+    episodes: int = 6,
+    seed: int = 0,
+    transitions: str | None = None,
+    limit: int | None = None,
+    tolerance: str | None = None,
+) -> dict[str, Any]:
+    """Score every ``--source`` spec on the saved (or freshly collected) transitions; with
+    ``tolerance`` (a ``teachers.json``), also the evaluation success each teacher's accuracy
+    implies on that error-tolerance curve."""
+    from lafite_core.config import config_from_dict
+    from lafite_core.training.train import make_source, resolve
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    setup = resolve(config_from_dict({"task": task_name, "feedback": {"source": "none"}}))
+    if transitions:
+        rows = read_jsonl(transitions)
+        if rows and rows[0]["task"] != task_name:
+            raise ConfigError(f"--transitions {transitions}: recorded on task {rows[0]['task']!r}, not {task_name!r}")
+    else:
+        rows = collect(setup.task, episodes, seed)
+        write_atomic(out / "transitions.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
+    if limit:
+        rows = rows[:limit]
+    results: dict[str, Any] = {
+        "task": task_name,
+        "transitions": len(rows),
+        "oracle_labels": {lab: sum(_label(r["oracle"]) == lab for r in rows) for lab in LABELS},
+        "phases": sorted({r["phase"] for r in rows}),
+        "sources": {},
+    }
+    for spec in specs:
+        label, name, options = parse_source_spec(spec)
+        cfg = config_from_dict({"task": task_name, "feedback": {"source": name, "options": options}})
+        source = make_source(resolve(cfg, setup.pm), str(out))
+        try:
+            results["sources"][label] = {"source": name, **score_source(source, rows)}
+        finally:
+            if source is not None:
+                source.close()
+    curve = tolerance_curve(tolerance) if tolerance else []
+    if curve:
+        results["tolerance_curve"] = curve
+        for r in results["sources"].values():
+            r["expected_success"] = expected_success(r["accuracy"], curve) if r["accuracy"] is not None else None
+    table = report(results)
+    write_atomic(out / "judge_bench.json", json.dumps(results, indent=2))
+    write_atomic(out / "judge_bench.md", table)
+    _plot(results, out / "judge_bench.png")
+    print(table)
+    return results
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0%}"
+
+
+def report(results: dict[str, Any]) -> str:
+    """The markdown table: accuracy on answered decisive queries, coverage, errors, per phase, and
+    for confidence-scored sources one row per ``min_margin`` in 0.0 / 0.3 / 0.6."""
+    phases = results["phases"]
+    lines = [
+        f"{results['task']}: {results['transitions']} transitions (oracle labels {results['oracle_labels']}); "
+        "accuracy = agreement with the oracle on the decisive queries the teacher answered, balanced = the mean "
+        "of its accuracies on good and on bad moves (50% for a teacher that always gives one answer), "
+        "coverage = the fraction of those it answered; errors and abstentions never count as agreement",
+        "",
+        "| source | accuracy | balanced | coverage | errors | signs the oracle's neutrals | "
+        + " | ".join(f"{p} acc / cov" for p in phases)
+        + " | latency p50 | tokens / query |"
+        + (" expected eval success |" if "tolerance_curve" in results else ""),
+        "|---|---|---|---|---|---|"
+        + "---|" * len(phases)
+        + "---|---|"
+        + ("---|" if "tolerance_curve" in results else ""),
+    ]
+    for label, r in results["sources"].items():
+        rows = [(label, r["accuracy"], r["balanced_accuracy"], r["coverage"], r["per_phase"])]
+        if r["curve"][0]["min_margin"] is not None:
+            rows = [
+                (
+                    f"{label} (min_margin {p['min_margin']})",
+                    p["accuracy"],
+                    p["balanced_accuracy"],
+                    p["coverage"],
+                    p["per_phase"],
+                )
+                for p in r["curve"]
+                if p["min_margin"] in (0.0, 0.3, 0.6)
+            ]
+        for name, acc, bal, cov, per in rows:
+            cells = " | ".join(f"{_pct(per[p]['accuracy'])} / {_pct(per[p]['coverage'])}" for p in phases)
+            lat = f"{r['latency_p50_s']:.3f} s" if r["latency_p50_s"] is not None else "-"
+            extra = ""
+            if "tolerance_curve" in results:
+                exp = expected_success(acc, results["tolerance_curve"]) if acc is not None else None
+                extra = f" {_pct(exp)} |"
+            lines.append(
+                f"| {name} | {_pct(acc)} | {_pct(bal)} | {_pct(cov)} | {r['errors']} "
+                f"| {_pct(r['signed_on_neutral'])} | {cells} "
+                f"| {lat} | {r['tokens_per_query']:.0f} |{extra}"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _plot(results: dict[str, Any], png: Path) -> None:
+    """Coverage-accuracy: one panel overall and one per phase; a line per confidence-scored source
+    (its ``min_margin`` sweep), a point per other source. Dashed: the accuracy of always giving the
+    commoner answer (overall labels); dotted: 50%."""
+    from matplotlib.figure import Figure  # no pyplot: a notebook's backend and figures are left alone
+
+    panels = ["all", *results["phases"]]
+    fig = Figure(figsize=(3.3 * len(panels), 3.2))
+    axes = fig.subplots(1, len(panels), sharey=True, squeeze=False)
+    for ax, panel in zip(axes[0], panels):
+        for i, (label, r) in enumerate(results["sources"].items()):
+            pts = [p if panel == "all" else p["per_phase"][panel] for p in r["curve"]]
+            xy = [(p["coverage"], p["accuracy"]) for p in pts if p["coverage"] and p["accuracy"] is not None]
+            if not xy:
+                continue
+            xs, ys = zip(*xy)
+            ax.plot(xs, ys, "-o" if len(xy) == 1 else "-", ms=5, color=f"C{i}", label=label)
+        labels = results["oracle_labels"]
+        decisive = labels["good"] + labels["bad"]
+        if decisive:  # what answering one word to everything scores on these labels
+            ax.axhline(max(labels["good"], labels["bad"]) / decisive, color="grey", lw=0.8, ls="--")
+        ax.axhline(0.5, color="grey", lw=0.8, ls=":")
+        ax.set_xlim(0, 1.02)
+        ax.set_ylim(0, 1.02)
+        ax.set_xlabel("coverage (answered / decisive)")
+        ax.set_title(panel)
+    axes[0][0].set_ylabel("accuracy on answered")
+    axes[0][-1].legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"judge-bench: {results['task']}, {results['transitions']} transitions", fontsize=9)
+    fig.tight_layout()
+    tmp = png.with_name(f".{png.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, png)

@@ -1,0 +1,462 @@
+"""The reward-combination loop: ask the teacher on schedule, turn verdicts into reward.
+
+Read top to bottom: :func:`combine_rewards` is the whole reward rule; :class:`FeedbackLoop`
+decides, per step, which envs are queried (scheduler), what each query compares against
+(the *reference state*), asks the teacher, logs every answer and returns the rewards.
+
+The reference state is owned here, not by teachers:
+
+* ``since_last_verdict`` (default): the state at the last non-neutral verdict. The anchor
+  moves only when the teacher says +1 or -1, so a slow drift back is judged against the
+  same anchor as the fast move that earned the +1, and the feedback over an episode sums to
+  roughly net progress. Judging against the previous query instead can be farmed (fast in,
+  slow out): on Lift, PPO taught that way reached 0/100 evaluation successes, anchored 96/100.
+* ``since_last_query``: the paper's s_t -> s_t+k.
+
+Beyond the paper's ``r_env + w * score``: ``feedback.weight_schedule`` anneals ``w`` (e.g. to 0
+by the end of training, :class:`WeightSchedule`), and ``feedback.credit: spread`` divides a
+verdict over the steps since the env's previous query instead of crediting the queried step
+(:meth:`FeedbackLoop.pop_credits`; the training loop adds them to the rollout before PPO's
+returns are computed).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
+from lafite_core.feedback.sources import FeedbackSource, StopTraining
+from lafite_core.values import Query, SceneState, Transition, Verdict
+
+log = logging.getLogger("lafite.feedback")
+
+REFERENCES = ("since_last_verdict", "since_last_query")
+CREDITS = ("queried_step", "spread")
+MAX_ACTIONS_KEPT = 32
+MAX_FRAMES_KEPT = 32
+"""Frames kept per env for :attr:`Transition.frames`: the reference state's and the latest ones."""
+
+
+def combine_rewards(env_rewards: np.ndarray, scores: np.ndarray, weight: float) -> np.ndarray:
+    """``r = r_env + weight * r_feedback`` (the paper's rule).
+
+    Example:
+        >>> combine_rewards(np.array([0.0, 100.0]), np.array([1, -1]), 1.0).tolist()
+        [1.0, 99.0]
+    """
+    return env_rewards.astype(np.float32) + np.float32(weight) * scores.astype(np.float32)
+
+
+def probe_query(task: TaskSpec, describe: Callable[[TaskSpec, Transition], str]) -> Query:
+    """A made-up query for :meth:`FeedbackSource.check`: the gripper, open, moves 5 cm straight
+    down toward the task's ``reach`` object (a good move on every built-in task)."""
+    objects = {name: (0.1 * i, 0.1 * i, 0.83) for i, name in enumerate(task.objects)}
+    objects[task.reach] = (0.0, 0.0, 0.83)
+    measures = {task.goal_measure: 0.0} if task.goal_measure else {}
+    before = SceneState(objects={"gripper": (0.0, 0.0, 1.03), **objects}, gripper_opening=0.078, measures=measures)
+    after = SceneState(
+        objects={"gripper": (0.0, 0.0, 0.98), **objects}, gripper_opening=0.078, measures=measures, step=4
+    )
+    tr = Transition(before, after, tuple((0.0, 0.0, -1.0, -1.0) for _ in range(4)), before)
+    return Query(0, 3, task.name, tr, describe(task, tr), task.phase(before))
+
+
+class FeedbackLog:
+    """Append-only JSON lines, one object per query, flushed after every batch.
+
+    Opened in append mode: an existing log is never truncated.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh: IO[str] | None = open(self.path, "a", encoding="utf-8")
+
+    def write(self, records: list[dict[str, Any]]) -> None:
+        if self._fh is None:
+            raise RuntimeError(f"feedback log {self.path} is closed")
+        for rec in records:
+            self._fh.write(json.dumps(rec, default=str) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+def read_jsonl(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """Read a JSON-lines file; a torn last line (from a crash) is skipped with a warning."""
+    rows = []
+    lines = Path(path).read_text(encoding="utf-8").splitlines()
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:
+                log.warning("%s: skipped a torn last line %d", path, i + 1)
+                continue
+            raise ValueError(f"{path}:{i + 1}: not valid JSON: {line[:80]!r}") from None
+    return rows
+
+
+@dataclass(frozen=True)
+class WeightSchedule:
+    """The teacher's weight over training: ``weight`` until ``start``, ``final`` from ``end``.
+
+    ``start`` and ``end`` are fractions of the run; in between ``shape`` (``linear`` or
+    ``cosine``) interpolates. The default keeps ``weight`` constant.
+
+    Example:
+        >>> ws = WeightSchedule(final=0.0, start=0.5, end=1.0)
+        >>> [ws.factor(f) for f in (0.0, 0.5, 0.75, 1.0)]
+        [1.0, 1.0, 0.5, 0.0]
+    """
+
+    final: float = 1.0
+    """Factor of ``feedback.weight`` at the end (0: teacher off)."""
+    start: float = 0.0
+    end: float = 1.0
+    shape: str = "linear"
+
+    @classmethod
+    def from_dict(cls, options: dict[str, Any]) -> WeightSchedule:
+        valid = {"final", "start", "end", "shape"}
+        unknown = set(options) - valid
+        if unknown:
+            raise ValueError(
+                f"feedback.weight_schedule: unknown key(s) {sorted(unknown)}; valid keys are {sorted(valid)}"
+            )
+        for key in ("final", "start", "end"):
+            v = options.get(key, 0.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0 or (key != "final" and v > 1):
+                what = ">= 0" if key == "final" else "in [0, 1] (a fraction of training)"
+                raise ValueError(f"feedback.weight_schedule.{key}: must be a number {what}, received {v!r}")
+        if options.get("shape", "linear") not in ("linear", "cosine"):
+            raise ValueError(
+                f"feedback.weight_schedule.shape: expected linear or cosine, received {options['shape']!r}"
+            )
+        ws = cls(
+            final=float(options.get("final", 1.0)),
+            start=float(options.get("start", 0.0)),
+            end=float(options.get("end", 1.0)),
+            shape=str(options.get("shape", "linear")),
+        )
+        if ws.end < ws.start:
+            raise ValueError(f"feedback.weight_schedule: end ({ws.end}) must be >= start ({ws.start})")
+        return ws
+
+    def factor(self, f: float) -> float:
+        if f <= self.start:
+            return 1.0
+        if f >= self.end:
+            return self.final
+        x = (f - self.start) / (self.end - self.start)
+        if self.shape == "cosine":
+            x = (1 - math.cos(math.pi * x)) / 2
+        return 1.0 + (self.final - 1.0) * x
+
+
+@dataclass
+class FeedbackStats:
+    """Counters since the last :meth:`FeedbackLoop.pop_stats`."""
+
+    queries: int = 0
+    good: int = 0
+    bad: int = 0
+    neutral: int = 0
+    errors: int = 0
+    latency_sum: float = 0.0
+    extra: dict[str, float] = field(default_factory=dict)
+    servers: dict[str, list[int]] = field(default_factory=dict)
+    """Per server (a verdict's ``info["server"]``): ``[answered, failed]`` queries."""
+
+
+@dataclass
+class EnvTrack:
+    """What the loop keeps about one env between its queries."""
+
+    anchor: SceneState | None = None
+    """The reference state the next query's motion starts from (``feedback.reference``)."""
+    previous: SceneState | None = None
+    """The scene one step ago (``Transition.previous``)."""
+    actions: list[tuple[float, ...]] = field(default_factory=list)
+    """Actions since the reference state (the latest :data:`MAX_ACTIONS_KEPT`)."""
+    frames: list[Any] = field(default_factory=list)
+    """Camera frames since the reference state, when the envs render (:data:`MAX_FRAMES_KEPT`)."""
+    episode_steps: int = 0
+    """Steps of the current episode, this one included."""
+    last_query_step: int = -1
+    """Vector step of the last query (or of the episode's start)."""
+
+    def restart(self, scene: SceneState | None, frame: Any = None) -> None:
+        """A new episode (or the run's start) from ``scene``."""
+        self.anchor = self.previous = scene
+        self.actions, self.frames = [], ([] if frame is None else [frame])
+        self.episode_steps = 0
+
+
+class FeedbackLoop:
+    """Schedules queries, keeps each env's reference state, asks the teacher, shapes rewards.
+
+    Build it from a config with :meth:`from_config`, or with keyword arguments:
+
+    Args:
+        task: the task being trained.
+        source: the teacher, or ``None`` for the sparse baseline (no queries at all).
+        scheduler: decides which envs are asked at each step.
+        describe: ``describe(task, transition) -> str`` (the ``describe_scene`` hook).
+        num_envs: number of envs.
+        weight: ``w`` in ``r = r_env + w * score``.
+        reference: ``"since_last_verdict"`` or ``"since_last_query"`` (see module docstring).
+        log: where each query is recorded (``feedback.jsonl``), or ``None``.
+        weight_schedule: how ``weight`` changes over the run (needs ``total_steps``).
+        credit: ``queried_step`` (the paper) or ``spread``.
+        total_steps: planned vector-env steps of the run (schedulers and weight schedule use it).
+    """
+
+    def __init__(
+        self,
+        task: TaskSpec,
+        *,
+        source: FeedbackSource | None,
+        scheduler: Scheduler | None,
+        describe: Callable[[TaskSpec, Transition], str],
+        num_envs: int,
+        weight: float = 1.0,
+        reference: str = "since_last_verdict",
+        log: FeedbackLog | None = None,
+        weight_schedule: WeightSchedule | None = None,
+        credit: str = "queried_step",
+        total_steps: int = 0,
+    ) -> None:
+        if reference not in REFERENCES:
+            raise ValueError(f"feedback.reference must be one of {list(REFERENCES)}; received {reference!r}")
+        if credit not in CREDITS:
+            raise ValueError(f"feedback.credit must be one of {list(CREDITS)}; received {credit!r}")
+        self.task, self.source, self.scheduler, self.describe, self.log = task, source, scheduler, describe, log
+        self.num_envs = num_envs
+        self.weight = float(weight)
+        self.reference = reference
+        self.weight_schedule = weight_schedule or WeightSchedule()
+        self.credit = credit
+        self.total_steps = total_steps
+        self.envs = [EnvTrack() for _ in range(num_envs)]
+        """One :class:`EnvTrack` per env."""
+        self.last_feedback = np.zeros(num_envs, dtype=np.float32)
+        """Per env, ``w * score`` of the last step (0 where nothing was asked)."""
+        self.credits: list[tuple[int, int, int, float]] = []
+        self.errors_total = 0
+        """Failed queries over the whole run (with :attr:`first_error`, in ``eval.json``)."""
+        self.first_error: str | None = None
+        self.stats = FeedbackStats()
+
+    @classmethod
+    def from_config(
+        cls,
+        cfg: Any,
+        task: TaskSpec,
+        source: FeedbackSource | None,
+        scheduler: Scheduler | None,
+        describe: Callable[[TaskSpec, Transition], str],
+        log: FeedbackLog | None = None,
+    ) -> FeedbackLoop:
+        """The loop a :class:`~lafite_core.config.Config` asks for (``feedback.*``, ``env.num_envs``)."""
+        fb = cfg.feedback
+        return cls(
+            task,
+            source=source,
+            scheduler=scheduler,
+            describe=describe,
+            num_envs=cfg.env.num_envs,
+            weight=fb.weight,
+            reference=fb.reference,
+            log=log,
+            weight_schedule=WeightSchedule.from_dict(fb.weight_schedule),
+            credit=fb.credit,
+        )
+
+    def start(self, scenes: list[SceneState], frames: Sequence[Any] | None = None) -> None:
+        """Set every env's reference state to its first scene (and its first frame, when rendering)."""
+        for i, track in enumerate(self.envs):
+            track.restart(scenes[i], None if frames is None else frames[i])
+            track.last_query_step = -1
+        self.credits = []
+
+    def weight_at(self, step: int) -> float:
+        """``w`` at vector step ``step`` (``feedback.weight`` times the weight schedule)."""
+        f = step / self.total_steps if self.total_steps > 0 else 0.0
+        return self.weight * self.weight_schedule.factor(f)
+
+    def process(
+        self,
+        step: int,
+        actions: np.ndarray,
+        env_rewards: np.ndarray,
+        scenes: list[SceneState],
+        done: np.ndarray,
+        reset_scenes: list[SceneState | None],
+        crashed: np.ndarray | None = None,
+        policy: dict[str, np.ndarray] | None = None,
+        *,
+        frames: Sequence[Any] | None = None,
+        reset_frames: Sequence[Any] | None = None,
+    ) -> np.ndarray:
+        """Run one step of the loop and return the rewards the agent trains on.
+
+        Envs in ``crashed`` (their worker died this step) are not asked about: their final
+        scene is the last one seen before the crash. ``frames`` / ``reset_frames`` (when the
+        envs render) are each env's frame after the step and, for an env that ended, the first
+        frame of its next episode.
+        """
+        for i, track in enumerate(self.envs):
+            track.episode_steps += 1
+            track.actions.append(tuple(round(float(a), 3) for a in actions[i]))
+            if len(track.actions) > MAX_ACTIONS_KEPT:
+                del track.actions[0]
+            if frames is not None and frames[i] is not None:
+                track.frames.append(frames[i])
+                if len(track.frames) > MAX_FRAMES_KEPT:
+                    del track.frames[1]  # keep the reference state's frame
+        scores = np.zeros(self.num_envs, dtype=np.float32)
+        idx: list[int] = []
+        if self.source is not None and self.scheduler is not None:
+            ctx = ScheduleContext(
+                step=step,
+                episode_steps=np.array([t.episode_steps for t in self.envs], dtype=np.int64),
+                scenes=scenes,
+                done=done,
+                phases=[self.task.phase(sc) for sc in scenes],
+                total_steps=self.total_steps,
+                policy=dict(policy or {}),
+            )
+            decision = self.scheduler.select(ctx)
+            reasons: list[str] | None = None
+            if isinstance(decision, tuple):
+                decision, reasons = decision
+            ask = np.asarray(decision, dtype=bool)
+            if ask.shape != (self.num_envs,):
+                raise RuntimeError(f"scheduler returned shape {ask.shape}; expected ({self.num_envs},)")
+            if crashed is not None:
+                ask = ask & ~crashed
+            idx = [int(i) for i in np.flatnonzero(ask)]
+            if idx:
+                scores[idx] = self._ask(step, idx, scenes, reasons)
+        weight = self.weight_at(step)
+        self.last_feedback = np.float32(weight) * scores
+        shaped = scores
+        if self.credit == "spread":
+            shaped = np.zeros_like(scores)
+            for i in np.flatnonzero(scores):
+                track = self.envs[int(i)]
+                first = max(track.last_query_step + 1, step - track.episode_steps + 1)
+                self.credits.append((int(i), first, step, float(self.last_feedback[i])))
+        for i in idx:
+            self.envs[i].last_query_step = step  # a neutral verdict is a query too
+        for i, track in enumerate(self.envs):
+            track.previous = scenes[i]
+        for i in np.flatnonzero(done):
+            track = self.envs[int(i)]
+            track.restart(reset_scenes[int(i)], reset_frames[int(i)] if reset_frames is not None else None)
+            track.last_query_step = step
+        return combine_rewards(env_rewards, shaped, weight)
+
+    def pop_credits(self) -> list[tuple[int, int, int, float]]:
+        """Spread verdicts since the last call: ``(env, first_step, last_step, total)`` each.
+
+        ``total`` (weighted score) is meant to be divided evenly over vector steps
+        ``first_step .. last_step`` of env ``env`` (the steps since its previous query).
+        """
+        credits, self.credits = self.credits, []
+        return credits
+
+    def _ask(self, step: int, idx: list[int], scenes: list[SceneState], reasons: list[str] | None) -> list[int]:
+        verdicts: Sequence[Verdict | None]
+        queries = []
+        for i in idx:
+            track = self.envs[i]
+            before = track.anchor or scenes[i]
+            actions, previous = tuple(track.actions), track.previous or before
+            tr = Transition(before, scenes[i], actions, previous, frames=tuple(track.frames))
+            phase = self.task.phase(before)
+            queries.append(Query(i, step, self.task.name, tr, self.describe(self.task, tr), phase))
+        t0 = time.perf_counter()
+        assert self.source is not None
+        try:
+            verdicts = self.source.judge(queries)
+            if len(verdicts) != len(queries):
+                raise RuntimeError(f"{self.source.name} returned {len(verdicts)} verdicts for {len(queries)} queries")
+        except StopTraining:
+            raise
+        except Exception as exc:  # a failing teacher never stops training
+            log.warning("teacher %s failed: %s", self.source.name, exc)
+            err = f"{type(exc).__name__}: {exc}"
+            verdicts = [Verdict(0, source=self.source.name, error=err) for _ in queries]
+        elapsed = time.perf_counter() - t0
+        records, out = [], []
+        for q, v in zip(queries, verdicts):
+            if v is None:  # not asked (e.g. a person is shown one env per step)
+                out.append(0)
+                continue
+            self._count(v, elapsed / len(queries))
+            if v.score != 0 or self.reference == "since_last_query":
+                track = self.envs[q.env_index]
+                track.anchor, track.actions, track.frames = q.transition.after, [], track.frames[-1:]
+            out.append(v.score)
+            records.append(
+                {
+                    "step": q.step,
+                    "env": q.env_index,
+                    "episode_step": q.transition.after.step,
+                    "phase": q.phase,
+                    "schedule_reason": reasons[q.env_index] if reasons else None,
+                    "source": v.source or self.source.name,
+                    "score": v.score,
+                    "verdict": v.label,
+                    "response": v.text,
+                    "latency_s": round(v.latency_s or elapsed / len(queries), 6),
+                    "error": v.error,
+                    "info": v.info,
+                    "scene_text": q.scene_text,
+                    "before": q.transition.before.to_dict(),
+                    "after": q.transition.after.to_dict(),
+                }
+            )
+        if self.log is not None:
+            self.log.write(records)
+        return out
+
+    def _count(self, v: Verdict, latency: float) -> None:
+        if v.error is not None:
+            self.errors_total += 1
+            self.first_error = self.first_error or v.error
+        s = self.stats
+        s.queries += 1
+        s.good += v.score == 1
+        s.bad += v.score == -1
+        s.neutral += v.score == 0
+        s.errors += v.error is not None
+        s.latency_sum += v.latency_s or latency
+        server = v.info.get("server")
+        if isinstance(server, str):
+            s.servers.setdefault(server, [0, 0])[0 if v.error is None else 1] += 1
+        for key, value in v.info.items():
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                s.extra[key] = s.extra.get(key, 0.0) + float(value)
+
+    def pop_stats(self) -> FeedbackStats:
+        stats, self.stats = self.stats, FeedbackStats()
+        return stats

@@ -1,0 +1,76 @@
+"""Deterministic evaluation: N fresh, seeded episodes with the teacher off."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from lafite_core.envs.vector_env import PandaVectorEnv
+
+
+def evaluate(
+    policy: Callable[[TensorDict], torch.Tensor],
+    env_kwargs: dict[str, Any],
+    episodes: int,
+    seed: int,
+    num_envs: int = 16,
+    workers: int | str = "auto",
+) -> dict[str, Any]:
+    """Run ``episodes`` episodes (episode j seeded with ``seed + j``) with deterministic actions.
+
+    Returns success rate, mean env return and mean episode length, and the per-episode rows.
+    """
+    if episodes <= 0:
+        return {
+            "episodes": 0,
+            "success_rate": None,
+            "mean_env_return": None,
+            "mean_episode_length": None,
+            "per_episode": [],
+        }
+    n = max(1, min(num_envs, episodes))
+    venv = PandaVectorEnv(env_kwargs, num_envs=n, workers=workers)
+    rows: list[dict[str, Any]] = []
+    try:
+        batch = 0
+        while len(rows) < episodes:
+            base = seed + batch * n
+            obs, _ = venv.reset(seed=base)
+            active = np.ones(n, dtype=bool)
+            ret = np.zeros(n)
+            length = np.zeros(n, dtype=int)
+            success = np.zeros(n, dtype=bool)
+            while active.any():
+                with torch.inference_mode():
+                    td = TensorDict({"policy": torch.as_tensor(obs)}, batch_size=[n])
+                    act = policy(td).clamp(-1, 1).cpu().numpy()
+                obs, rewards, terminated, truncated, _ = venv.step(act)
+                ret[active] += rewards[active]
+                length[active] += 1
+                success[active] |= terminated[active]
+                active &= ~(terminated | truncated)
+            for i in range(n):
+                if len(rows) < episodes:
+                    rows.append(
+                        {
+                            "seed": base + i,
+                            "success": bool(success[i]),
+                            "return": float(ret[i]),
+                            "length": int(length[i]),
+                        }
+                    )
+            batch += 1
+    finally:
+        venv.close()
+    return {
+        "episodes": len(rows),
+        "seed": seed,
+        "success_rate": float(np.mean([r["success"] for r in rows])),
+        "mean_env_return": float(np.mean([r["return"] for r in rows])),
+        "mean_episode_length": float(np.mean([r["length"] for r in rows])),
+        "per_episode": rows,
+    }

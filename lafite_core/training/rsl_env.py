@@ -1,0 +1,100 @@
+"""The rsl-rl ``VecEnv`` adapter: vector env + feedback loop, as rsl-rl's PPO expects them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from lafite_core.envs.vector_env import PandaVectorEnv, StepResult
+from lafite_core.feedback.loop import FeedbackLoop
+
+
+@dataclass
+class EpisodeStats:
+    """Episodes that ended since the last :meth:`LafiteRslEnv.pop_episodes`."""
+
+    success: list[bool] = field(default_factory=list)
+    env_return: list[float] = field(default_factory=list)
+    feedback: list[float] = field(default_factory=list)
+    length: list[int] = field(default_factory=list)
+
+
+class LafiteRslEnv(VecEnv):
+    """rsl-rl's view of Lafite: observations in a ``TensorDict`` (group ``policy``), shaped rewards.
+
+    ``extras["time_outs"]`` marks truncations at the horizon (PPO bootstraps them);
+    success terminates an episode.
+    """
+
+    def __init__(self, venv: PandaVectorEnv, loop: FeedbackLoop, horizon: int, seed: int, device: str = "cpu") -> None:
+        self.venv = venv
+        self.loop = loop
+        self.num_envs = venv.num_envs
+        self.num_actions = venv.num_actions
+        self.max_episode_length = horizon
+        self.device = device
+        self.cfg: dict = {"horizon": horizon}
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=device)
+        obs, infos = venv.reset(seed=seed)
+        loop.start(list(infos["scene"]), venv.frames)
+        self._obs = torch.as_tensor(obs, device=device)
+        self.steps = 0
+        self._env_return = np.zeros(self.num_envs)
+        self._fb_return = np.zeros(self.num_envs)
+        self.episodes = EpisodeStats()
+        self.policy_stats: dict[str, np.ndarray] = {}
+        """Per-env statistics of the policy for the next step (set by the training loop)."""
+
+    def get_observations(self) -> TensorDict:
+        return TensorDict({"policy": self._obs}, batch_size=[self.num_envs], device=self.device)
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        act = actions.detach().clamp(-1.0, 1.0).cpu().numpy()
+        res = StepResult.from_infos(*self.venv.step(act))
+        done = res.terminated | res.truncated
+        rewards = self.loop.process(
+            self.steps,
+            act,
+            res.rewards,
+            res.scenes,
+            done,
+            res.reset_scenes,
+            res.crashed,
+            self.policy_stats,
+            frames=res.frames,
+            reset_frames=res.reset_frames,
+        )
+        self.steps += 1
+        self._env_return += res.rewards
+        self._fb_return += self.loop.last_feedback
+        self.episode_length_buf += 1
+        for i in np.flatnonzero(done):
+            self.episodes.success.append(bool(res.terminated[i]))
+            self.episodes.env_return.append(float(self._env_return[i]))
+            self.episodes.feedback.append(float(self._fb_return[i]))
+            self.episodes.length.append(int(self.episode_length_buf[i]))
+            self._env_return[i] = 0.0
+            self._fb_return[i] = 0.0
+            self.episode_length_buf[i] = 0
+        self._obs = torch.as_tensor(res.obs, device=self.device)
+        extras = {
+            "time_outs": torch.as_tensor(res.truncated, device=self.device),
+            "log": {"/lafite/feedback_per_step": float(np.mean(self.loop.last_feedback))},
+        }
+        return (
+            self.get_observations(),
+            torch.as_tensor(rewards, device=self.device),
+            torch.as_tensor(done, device=self.device),
+            extras,
+        )
+
+    def pop_episodes(self) -> EpisodeStats:
+        eps, self.episodes = self.episodes, EpisodeStats()
+        return eps
+
+    def close(self) -> None:
+        self.venv.close()

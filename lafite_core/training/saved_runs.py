@@ -1,0 +1,123 @@
+"""What you can do with a finished run: load its policy, re-evaluate it, record it on video.
+
+``lafite eval RUN`` (:func:`evaluate_run`, :func:`video_run`) and ``lafite compare --clips``
+use these; the training's own files are never overwritten.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import json
+import os
+import re
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from lafite_core.config import Config, ConfigError, load_config, write_atomic
+from lafite_core.training.runner import make_runner
+from lafite_core.training.train import Setup, _quiet_imports, env_kwargs, resolve
+
+
+@contextlib.contextmanager
+def _one_thread() -> Iterator[None]:
+    """One torch thread while a policy runs next to env workers; the caller's setting comes back."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def latest_checkpoint(run_dir: str | os.PathLike[str]) -> Path | None:
+    found = []
+    for p in glob.glob(os.path.join(run_dir, "model_*.pt")):
+        m = re.search(r"model_(\d+)\.pt$", p)
+        if m:
+            found.append((int(m.group(1)), Path(p)))
+    return max(found)[1] if found else None
+
+
+@_one_thread()
+def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config, Setup, Any, Path]:
+    """A run's config, its setup and the inference policy of its latest checkpoint."""
+    _quiet_imports()
+    from lafite_core.envs.vector_env import PandaVectorEnv
+
+    run = Path(run_dir)
+    if not (run / "config.yaml").is_file():
+        raise ConfigError(f"{run}: not a run directory (no config.yaml); pass the --out directory of `lafite train`")
+    ckpt = latest_checkpoint(run)
+    if ckpt is None:
+        raise ConfigError(f"{run}: no checkpoint model_<iteration>.pt found")
+    cfg = load_config(run / "config.yaml")
+    setup = resolve(cfg, pm)
+    kwargs = env_kwargs(cfg, setup.task)
+    n = min(cfg.env.num_envs, 16)
+
+    from lafite_core.feedback.loop import FeedbackLoop
+    from lafite_core.training.rsl_env import LafiteRslEnv
+
+    venv = PandaVectorEnv(kwargs, n, cfg.env.workers)
+    try:
+        loop = FeedbackLoop(setup.task, source=None, scheduler=None, describe=lambda t, tr: "", num_envs=n, weight=0.0)
+        env = LafiteRslEnv(venv, loop, cfg.env.horizon, cfg.train.seed, cfg.train.device)
+        cfg.train.rsl_rl = dict(cfg.train.rsl_rl)
+        runner = make_runner(env, cfg, None, None)
+        runner.load(str(ckpt), map_location=cfg.train.device)
+        policy = runner.get_inference_policy(device=cfg.train.device)
+    finally:
+        venv.close()
+    return cfg, setup, policy, ckpt
+
+
+@_one_thread()
+def evaluate_run(
+    run_dir: str | os.PathLike[str],
+    episodes: int | None = None,
+    pm: Any = None,
+    output: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
+    """Evaluate a run's latest checkpoint; write ``eval-<checkpoint>-<episodes>ep.json`` in the run
+    (or ``output``). The training's own ``eval.json`` is never overwritten."""
+    from lafite_core.training.evaluation import evaluate
+
+    cfg, setup, policy, ckpt = load_policy(run_dir, pm)
+    kwargs = env_kwargs(cfg, setup.task)
+    n_eps = cfg.eval.episodes if episodes is None else episodes
+    path = Path(output) if output else Path(run_dir) / f"eval-{ckpt.stem}-{n_eps}ep.json"
+    if path.resolve() == (Path(run_dir) / "eval.json").resolve():
+        raise ConfigError(f"--output {path}: that is the training's own eval.json; choose another file name")
+    ev = evaluate(policy, kwargs, n_eps, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
+    result = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
+    result["checkpoint"] = ckpt.name
+    write_atomic(path, json.dumps(result, indent=2))
+    return {**result, "path": str(path)}
+
+
+@_one_thread()
+def video_run(
+    run_dir: str | os.PathLike[str],
+    path: str | os.PathLike[str] | None = None,
+    episodes: int = 3,
+    pm: Any = None,
+    size: int | None = None,
+) -> dict[str, Any]:
+    """Record ``episodes`` evaluation episodes of a run's latest checkpoint (the first ones
+    ``evaluate`` runs, same seeds) to ``path`` (default ``RUN/eval.mp4``), ``size`` pixels square
+    (default the run's ``eval.video_size``)."""
+    from lafite_core.envs.render import record_video
+
+    if episodes < 1:
+        raise ConfigError(f"--episodes: must be >= 1, received {episodes}")
+    out = Path(path) if path else Path(run_dir) / "eval.mp4"
+    if out.suffix.lower() not in (".mp4", ".gif"):
+        raise ConfigError(f"--video {out}: expected a .mp4 or .gif file name")
+    cfg, setup, policy, ckpt = load_policy(run_dir, pm)
+    options = {**cfg.eval.video_options(), **({"size": size} if size else {})}
+    result = record_video(policy, env_kwargs(cfg, setup.task), episodes, cfg.eval.seed, out, **options)
+    return {**result, "checkpoint": ckpt.name}

@@ -1,0 +1,414 @@
+"""``lafite train``: build task, envs, teacher, scheduler and rsl-rl PPO; train; evaluate; plot.
+
+A run directory holds ``config.yaml`` (resolved), ``metrics.csv`` (one row per PPO iteration),
+``feedback.jsonl`` (one line per query), ``resume.pt`` (after every iteration, for ``--resume``:
+:mod:`lafite_core.training.resume`), rsl-rl checkpoints ``model_<it>.pt``, TensorBoard event files,
+``eval.json`` and ``curves.png``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import logging
+import math
+import os
+import random
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lafite_core.config import Config, ConfigError, dump_config, write_atomic
+from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, probe_query
+from lafite_core.feedback.sources import FeedbackSource, SourceContext
+from lafite_core.plugins import Registry, collect_registry, make_plugin_manager
+from lafite_core.training.resume import (
+    RESUME_FILE,
+    load_state,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    state_of,
+    trim_to_checkpoint,
+)
+from lafite_core.training.runner import METRICS_FIELDS, check_rsl_rl, make_runner
+
+log = logging.getLogger("lafite.training")
+
+
+@dataclass
+class Setup:
+    """Everything a run is built from, resolved from a :class:`Config`."""
+
+    cfg: Config
+    task: TaskSpec
+    registry: Registry
+    pm: Any
+
+
+def resolve(cfg: Config, pm: Any = None) -> Setup:
+    """Check names against what the plugins registered; errors list the valid names."""
+    pm = pm or make_plugin_manager()
+    registry = collect_registry(pm)
+    if cfg.task not in registry.tasks:
+        raise ConfigError(f"task: unknown task {cfg.task!r}; valid tasks are {sorted(registry.tasks)}")
+    src = cfg.feedback.source
+    if src != "none" and src not in registry.sources:
+        inactive = {p.name: p for p in getattr(pm, "lafite_inactive", [])}
+        hint = f" (plugin {src!r} is installed but inactive: {inactive[src].reason})" if src in inactive else ""
+        raise ConfigError(
+            f"feedback.source: unknown source {src!r}{hint}; valid sources are {['none', *sorted(registry.sources)]}"
+        )
+    name = cfg.feedback.schedule["name"]
+    if name not in registry.schedulers:
+        raise ConfigError(
+            f"feedback.schedule.name: unknown scheduler {name!r}; valid schedulers are {sorted(registry.schedulers)}"
+        )
+    return Setup(cfg, registry.tasks[cfg.task], registry, pm)
+
+
+def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | None:
+    fb = setup.cfg.feedback
+    if fb.source == "none":
+        return None
+    ctx = SourceContext(
+        tools=dict(setup.registry.tools),
+        parse_verdict=lambda text: setup.pm.hook.parse_verdict(text=text),
+        prompts=dict(fb.prompts),
+        run_dir=run_dir,
+        sources=dict(setup.registry.sources),
+        describe=lambda task, tr: setup.pm.hook.describe_scene(task=task, transition=tr),
+        seed=setup.cfg.train.seed,
+    )
+    try:
+        return setup.registry.sources[fb.source](setup.task, fb.source_options(), ctx)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc).splitlines()[0]) from None
+
+
+def make_scheduler(setup: Setup) -> Any:
+    options = {k: v for k, v in setup.cfg.feedback.schedule.items() if k != "name"}
+    try:
+        return setup.registry.schedulers[setup.cfg.feedback.schedule["name"]](setup.cfg.env.num_envs, options)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc).splitlines()[0]) from None
+
+
+def check_run_config(cfg: Config, pm: Any = None) -> None:
+    """Everything ``lafite train`` checks before it starts workers: names, source and scheduler options.
+
+    Raises :class:`ConfigError` with one line; builds (and closes) the teacher, so a
+    teacher that starts a server (``llm_vllm`` with ``serve``) starts it here.
+    """
+    setup = resolve(cfg, pm)
+    unknown = sorted(set(cfg.feedback.sources) - set(setup.registry.sources))
+    if unknown:
+        raise ConfigError(
+            f"feedback.sources.{unknown[0]}: unknown source; valid sources are {sorted(setup.registry.sources)}"
+        )
+    source = make_source(setup)
+    try:
+        if source is not None:
+            make_scheduler(setup)
+    finally:
+        if source is not None:
+            source.close()
+
+
+def _csv_header(path: Path) -> list[str]:
+    with open(path, encoding="utf-8", newline="") as fh:
+        return next(csv.reader(fh), [])
+
+
+def env_kwargs(cfg: Config, task: TaskSpec, source: FeedbackSource | None = None) -> dict[str, Any]:
+    """``PandaTaskEnv`` arguments; they render a camera when ``env.render`` is set or ``source`` wants frames."""
+    kwargs = {
+        "task": task,
+        "success_reward": cfg.env.success_reward,
+        "horizon": cfg.env.horizon,
+        "control_freq": cfg.env.control_freq,
+        "physics": cfg.env.physics,
+    }
+    render = cfg.env.render_options(bool(getattr(source, "wants_frames", False)))
+    if render is not None:
+        kwargs.update(render_mode="rgb_array", **render)
+    return kwargs
+
+
+def seed_everything(seed: int) -> None:
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def _quiet_imports() -> None:
+    os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[dict[str, str]]:
+    """First SIGINT/SIGTERM sets a flag (checked every step); a second one stops at once."""
+    flag: dict[str, str] = {}
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        name = signal.Signals(signum).name
+        if flag:
+            raise KeyboardInterrupt
+        flag["signal"] = name
+        print(f"lafite: {name}: stopping after this step (send it again to stop at once)", file=sys.stderr)
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def train(
+    cfg: Config,
+    out_dir: str | os.PathLike[str],
+    pm: Any = None,
+    progress: bool = True,
+    evaluate_after: bool = True,
+    resume: bool = False,
+) -> dict[str, Any]:
+    """Train one run into ``out_dir`` and return its ``eval.json`` content (or the last metrics row).
+
+    The phases: build (teacher, its start-up check, scheduler, feedback loop, envs, runner), learn
+    (:class:`~lafite_core.training.runner.LafiteRunner`), finish (evaluation, ``eval.json``, plots).
+
+    With ``resume=True`` the run in ``out_dir`` continues from its ``resume.pt`` (written after
+    every iteration): PPO state, iteration, RNG, scheduler and teacher state. SIGINT / SIGTERM
+    stop after the current step; the result then holds ``interrupted`` (the signal's name).
+
+    Example:
+        >>> from lafite_core.config import config_from_dict
+        >>> cfg = config_from_dict({"train": {"total_steps": 2048}})  # doctest: +SKIP
+        >>> train(cfg, "runs/demo")["success_rate"]                 # doctest: +SKIP
+    """
+    _quiet_imports()
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small networks, cores busy with env workers; the caller's setting comes back
+    try:
+        return _train(cfg, Path(out_dir), pm, progress, evaluate_after, resume)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(cfg: Config, out: Path, pm: Any, progress: bool, evaluate_after: bool, resume: bool) -> dict[str, Any]:
+    setup = resolve(cfg, pm)
+    check_rsl_rl(cfg)
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    state = _load_resume(cfg, out, progress) if resume else None
+    with contextlib.ExitStack() as files:
+        source, scheduler = _build_teacher(setup, out, created, files)
+        if not resume:
+            write_atomic(out / "config.yaml", dump_config(cfg))
+        if progress:
+            verb = "resuming" if resume else "training"
+            print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
+        seed_everything(cfg.train.seed)
+        run = _build_run(setup, out, source, scheduler, state, files)
+        iterations, start_it = _plan(run, state, progress)
+        bar = _progress_bar(run, iterations, start_it, files) if progress else None
+        with _stop_on_signals() as flag:
+            run["runner"].attach(
+                cfg, out, run["loop"], run["writer"], run["metrics_fh"], run["rsl_log"],
+                {"scheduler": scheduler, "source": source, "venv": run["venv"]}, run["resumed"], bar, flag,
+            )  # fmt: skip
+            run["runner"].current_learning_iteration = start_it
+            run["runner"].learn(max(0, iterations - start_it))
+        files.pop_all().close()  # the envs and the teacher are done before the evaluation starts
+    return _finish(cfg, out, run, evaluate_after)
+
+
+def _load_resume(cfg: Config, out: Path, progress: bool) -> dict[str, Any]:
+    """``resume.pt``, with the metrics rows and feedback records written after it moved aside."""
+    import torch
+
+    if not (out / RESUME_FILE).is_file():
+        raise ConfigError(f"--resume {out}: no {RESUME_FILE}; start the run again without --resume")
+    state: dict[str, Any] = torch.load(out / RESUME_FILE, weights_only=False, map_location=cfg.train.device)
+    moved = trim_to_checkpoint(out, int(state["iter"]), int(state["infos"]["lafite"]["vector_steps"]))
+    if any(moved.values()) and progress:
+        print(
+            f"lafite: resuming after iteration {state['iter']}; moved {moved['metrics']} metrics row(s) and "
+            f"{moved['feedback']} feedback record(s) written after it to *.discarded.*",
+            file=sys.stderr,
+        )
+    return state
+
+
+def _build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.ExitStack) -> tuple[Any, Any]:
+    """The source (closed with ``files``) and its scheduler; the source's start-up check."""
+    cfg = setup.cfg
+    try:
+        source = make_source(setup, str(out))
+        scheduler = make_scheduler(setup) if source is not None else None
+    except ConfigError:
+        if created:  # a config mistake leaves no run directory behind
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
+    if source is not None:
+        files.callback(source.close)
+        if cfg.feedback.check:
+            describe = setup.pm.hook.describe_scene
+            source.check(probe_query(setup.task, lambda task, tr: describe(task=task, transition=tr)))
+    return source, scheduler
+
+
+def _build_run(
+    setup: Setup, out: Path, source: Any, scheduler: Any, state: dict[str, Any] | None, files: contextlib.ExitStack
+) -> dict[str, Any]:
+    """Feedback log and loop, vector env, metrics file, rsl-rl env adapter and runner (closed with ``files``)."""
+    from lafite_core.envs.vector_env import PandaVectorEnv
+    from lafite_core.training.rsl_env import LafiteRslEnv
+
+    cfg = setup.cfg
+    describe = setup.pm.hook.describe_scene
+    fb_log = FeedbackLog(out / "feedback.jsonl")
+    files.callback(fb_log.close)
+    loop = FeedbackLoop.from_config(
+        cfg, setup.task, source, scheduler, lambda task, tr: describe(task=task, transition=tr), fb_log
+    )
+    kwargs = env_kwargs(cfg, setup.task, source)
+    venv = PandaVectorEnv(
+        kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger
+    )
+    files.callback(venv.close)
+    rsl_log = files.enter_context(open(out / "rsl_rl.log", "a", encoding="utf-8"))
+    metrics_path = out / "metrics.csv"
+    new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
+    metrics_fh = files.enter_context(open(metrics_path, "a", encoding="utf-8", newline=""))
+    # a run started by an older Lafite keeps its own columns (new ones are left out, never misaligned)
+    fields = METRICS_FIELDS if new_file else _csv_header(metrics_path) or METRICS_FIELDS
+    writer = csv.DictWriter(metrics_fh, fieldnames=fields, extrasaction="ignore")
+    if new_file:
+        writer.writeheader()
+    resumed = state["infos"]["lafite"] if state else {}
+    start_it = int(state["iter"]) + 1 if state else 0
+    # a resumed run starts fresh episodes (the interrupted ones are gone) with new seeds
+    env = LafiteRslEnv(venv, loop, cfg.env.horizon, cfg.train.seed + 104_729 * start_it, cfg.train.device)
+    env.steps = int(resumed.get("vector_steps", 0))
+    runner = make_runner(env, cfg, str(out), rsl_log)
+    return {
+        "cfg": cfg, "source": source, "scheduler": scheduler, "loop": loop, "venv": venv, "kwargs": kwargs,
+        "env": env, "runner": runner, "writer": writer, "metrics_fh": metrics_fh, "rsl_log": rsl_log,
+        "resumed": resumed, "out": out,
+    }  # fmt: skip
+
+
+def _plan(run: dict[str, Any], state: dict[str, Any] | None, progress: bool) -> tuple[int, int]:
+    """Iterations of the run and the first one; restores a resumed run's state, or checkpoints the
+    fresh one before its first rollout. Says the rounding and the question count at start."""
+    cfg, runner, loop, source, scheduler = run["cfg"], run["runner"], run["loop"], run["source"], run["scheduler"]
+    out, steps = run["out"], runner.cfg["num_steps_per_env"]
+    steps_per_iter = cfg.env.num_envs * steps
+    iterations = max(1, math.ceil(cfg.train.total_steps / steps_per_iter))
+    loop.total_steps = iterations * steps
+    if progress and not state and iterations * steps_per_iter != cfg.train.total_steps:
+        print(
+            f"lafite: train.total_steps {cfg.train.total_steps} rounds up to {iterations} PPO iterations of "
+            f"{steps_per_iter} env steps ({cfg.env.num_envs} envs x {steps}) = {iterations * steps_per_iter} env steps",
+            file=sys.stderr,
+        )
+    if progress and not state and source is not None:
+        _say_questions(cfg, source, scheduler, iterations * steps)
+    if state:
+        resumed = run["resumed"]
+        runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
+        set_rng_state(resumed["rng"])
+        load_state(scheduler, resumed.get("scheduler", {}))
+        load_state(source, resumed.get("source", {}))
+        loop.errors_total = int(resumed.get("teacher_errors", 0))
+        loop.first_error = resumed.get("first_teacher_error")
+        return iterations, int(state["iter"]) + 1
+    # a checkpoint "after iteration -1": a run stopped (quit, Ctrl-C, kill) during its first
+    # iteration can be resumed too, and the resumed run replays the fresh one
+    runner.current_learning_iteration = -1
+    start = {"vector_steps": 0, "wall_s": 0.0, "worker_restarts": 0, "rng": rng_state(), "last_row": {}}
+    start.update(scheduler=state_of(scheduler), source=state_of(source), teacher_errors=0)
+    save_checkpoint(runner, out / RESUME_FILE, {"lafite": start})
+    return iterations, 0
+
+
+def _progress_bar(run: dict[str, Any], iterations: int, start_it: int, files: contextlib.ExitStack) -> Any:
+    from tqdm import tqdm
+
+    per_iter = run["cfg"].env.num_envs * run["runner"].cfg["num_steps_per_env"]
+    bar = tqdm(
+        total=iterations * per_iter,
+        initial=min(start_it, iterations) * per_iter,
+        unit="step",
+        unit_scale=True,
+        dynamic_ncols=True,
+        file=sys.stderr,
+    )
+    files.callback(bar.close)
+    return bar
+
+
+def _finish(cfg: Config, out: Path, run: dict[str, Any], evaluate_after: bool) -> dict[str, Any]:
+    """The result: why it stopped early, or the evaluation (``eval.json``, optionally ``eval.mp4``); plots."""
+    from lafite_core.training.evaluation import evaluate
+
+    runner, loop, kwargs = run["runner"], run["loop"], run["kwargs"]
+    last_row, outcome = runner.last_row, runner.outcome
+    result: dict[str, Any] = {"final_metrics": last_row}
+    teacher = {"teacher_errors": loop.errors_total, "first_teacher_error": loop.first_error}
+    if "failing" in outcome:
+        return {**result, **teacher, "stopped": outcome["failing"], "resumable": True}
+    if "interrupted" in outcome:
+        result["interrupted"] = outcome["interrupted"]
+        result["resumable"] = (out / RESUME_FILE).is_file()
+        return result
+    if "stopped" in outcome:
+        result["stopped"] = outcome["stopped"]
+    elif evaluate_after:
+        policy = runner.get_inference_policy(device=cfg.train.device)
+        ev = evaluate(policy, kwargs, cfg.eval.episodes, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
+        result = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
+        result["train_env_steps"] = last_row.get("env_steps")
+        result.update(teacher)
+        write_atomic(out / "eval.json", json.dumps(result, indent=2))
+        if cfg.eval.video:
+            from lafite_core.envs.render import record_video
+
+            kw = cfg.eval.video_options()
+            record_video(policy, kwargs, cfg.eval.video_episodes, cfg.eval.seed, out / "eval.mp4", **kw)
+    from lafite_core.training.plots import plot_run
+
+    plot_run(out / "metrics.csv", out / "curves.png", title=f"{cfg.task} / {cfg.feedback.source}")
+    return result
+
+
+def _say_questions(cfg: Config, source: FeedbackSource, scheduler: Any, steps: int) -> None:
+    """Before training: about how many questions the teacher will be asked (a person's time)."""
+    expected = getattr(scheduler, "expected_queries", lambda *a: None)(cfg.env.num_envs, steps, cfg.env.horizon)
+    if expected is None:
+        return
+    asked = source.questions(expected, cfg.env.num_envs, steps)
+    sched = ", ".join(f"{k}={v}" for k, v in cfg.feedback.schedule.items() if k != "name")
+    line = f"lafite: {cfg.feedback.source} will be asked about {asked:,} questions ({cfg.feedback.schedule['name']}"
+    line += f"{' ' + sched if sched else ''} over {steps:,} steps of {cfg.env.num_envs} envs"
+    line += f"; it answers about {asked:,} of {expected:,} scheduled)" if asked != expected else ")"
+    print(line, file=sys.stderr)

@@ -1,0 +1,189 @@
+import json
+import subprocess
+import sys
+
+import pytest
+import yaml
+from conftest import REPO, lafite
+
+from lafite_core.config import ConfigError
+from lafite_core.experiments.compare import load_compare
+
+TINY = """
+base: {base}
+seeds: [0, 1]
+set:
+  env.num_envs: 2
+  env.workers: 1
+  env.horizon: 20
+  train.total_steps: 64
+  train.rsl_rl.num_steps_per_env: 16
+  eval.episodes: 2
+arms:
+  - {{name: none, set: {{feedback.source: none}}}}
+  - {{name: rule_oracle, set: {{feedback.source: rule_oracle}}}}
+"""
+
+
+def compare(cfg, out, *extra):
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", "compare", str(cfg), "--out", str(out), *extra],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_compare_two_arms_two_seeds_and_resume(tmp_path):
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml"))
+    out = tmp_path / "sweep"
+    compare(cfg, out)
+    summary = json.loads((out / "summary.json").read_text())
+    table = (out / "summary.md").read_text()
+    assert (out / "compare.png").stat().st_size > 10_000
+    for arm in ("none", "rule_oracle"):
+        runs = summary["arms"][arm]["runs"]
+        assert [r["seed"] for r in runs] == [0, 1]
+        for r in runs:
+            ev = json.loads((out / arm / f"seed{r['seed']}" / "eval.json").read_text())
+            assert r["eval_success"] == ev["success_rate"] and r["eval_length"] == ev["mean_episode_length"]
+            assert ev["train_seed"] == r["seed"]
+        assert f"| {arm} |" in table
+    assert summary["arms"]["none"]["queries_mean"] == 0
+    assert summary["arms"]["rule_oracle"]["queries_mean"] == 16  # 2 envs x 32 steps / k=4
+    # identical setups: the teacher is the only difference
+    a = (out / "none" / "seed0" / "config.yaml").read_text()
+    b = (out / "rule_oracle" / "seed0" / "config.yaml").read_text()
+    assert [line for line in a.splitlines() if "source" not in line] == [
+        line for line in b.splitlines() if "source" not in line
+    ]
+    mtime = (out / "none" / "seed1" / "eval.json").stat().st_mtime
+    proc = compare(cfg, out)
+    assert proc.stderr.count("finished earlier, reused") == 4
+    assert (out / "none" / "seed1" / "eval.json").stat().st_mtime == mtime
+
+
+def test_report_summarises_the_finished_runs_and_touches_nothing(tmp_path):
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml").replace("seeds: [0, 1]", "seeds: [0]"))
+    out = tmp_path / "sweep"
+    compare(cfg, out)
+    running = out / "none" / "seed1"  # a run in progress: no eval.json yet
+    running.mkdir(parents=True)
+    (running / "metrics.csv").write_text("iteration,env_steps\n0,32\n")
+    proc = compare(cfg, out, "--report", "--seeds", "0", "1")
+    assert "--report: 2 run(s) not finished yet, left out" in proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert {arm: [r["seed"] for r in s["runs"]] for arm, s in summary["arms"].items()} == {
+        "none": [0],
+        "rule_oracle": [0],
+    }
+    assert sorted(p.name for p in (out / "none").iterdir()) == ["seed0", "seed1"]  # nothing moved aside
+    assert (running / "metrics.csv").read_text() == "iteration,env_steps\n0,32\n"
+
+
+def test_compare_clips_put_one_episode_per_arm_next_to_the_table(tmp_path):
+    import imageio.v3 as iio
+
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml").replace("seeds: [0, 1]", "seeds: [0]"))
+    out = tmp_path / "sweep"
+    compare(cfg, out, "--clips")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["clips"] == {"none": "clips/none.gif", "rule_oracle": "clips/rule_oracle.gif"}
+    for arm in ("none", "rule_oracle"):
+        frames = iio.imread(out / "clips" / f"{arm}.gif", index=None)
+        length = json.loads((out / arm / "seed0" / "eval.json").read_text())["per_episode"][0]["length"]
+        assert frames.shape == (length + 1, 160, 160, 3)  # the first frame, then one per step
+    table = (out / "summary.md").read_text()
+    assert "| none | rule_oracle |" in table and "![rule_oracle](clips/rule_oracle.gif)" in table
+
+
+def test_compare_results_archive_continues_a_sweep_elsewhere(tmp_path):
+    """Archived small files stand in for finished runs on a machine without the run directories."""
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml").replace("seeds: [0, 1]", "seeds: [0]"))
+    archive = tmp_path / "results" / "tiny"
+    compare(cfg, tmp_path / "first", "--results", str(archive))
+    for arm in ("none", "rule_oracle"):
+        kept = sorted(p.name for p in (archive / f"{arm}-s0").iterdir())
+        assert kept == ["config.yaml", "eval.json", "metrics.csv", "summary.json", "wall.json"]
+    first = json.loads((tmp_path / "first" / "summary.json").read_text())
+    # a new machine: no run directories, only the archive
+    proc = compare(cfg, tmp_path / "second", "--results", str(archive))
+    assert proc.stderr.count("reused") == 2 and "[1/" not in proc.stderr
+    second = json.loads((tmp_path / "second" / "summary.json").read_text())
+    assert second["arms"] == first["arms"]
+    assert not list((tmp_path / "second").glob("*/seed0/model_*.pt"))  # nothing was trained
+    # a changed config is not passed off as the archived run
+    cfg.write_text(cfg.read_text().replace("eval.episodes: 2", "eval.episodes: 3"))
+    proc = compare(cfg, tmp_path / "third", "--results", str(archive))
+    assert proc.stderr.count("trained with another config; not reused") == 2
+    assert json.loads((tmp_path / "third" / "none" / "seed0" / "eval.json").read_text())["episodes"] == 3
+    # nor is a finished run directory of the old config: it is moved aside, the archive's new run used
+    proc = compare(cfg, tmp_path / "first", "--results", str(archive))
+    assert proc.stderr.count("finished earlier with another config, moved to") == 2
+    assert json.loads((tmp_path / "first" / "none" / "seed0" / "eval.json").read_text())["episodes"] == 3
+    assert len(list((tmp_path / "first" / "none").glob("seed0.other-config-*/eval.json"))) == 1
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("arms: []", "arms: expected a list"),
+        ("arms: [{name: a, set: {feedback.source: nope}}]", "feedback.source: unknown source 'nope'"),
+        ("arms: [{name: a, set: {env.num_envs: 0}}]", "env.num_envs: must be >= 1"),
+        ("seeds: [a]\narms: [{name: a}]", "seeds: expected a list of integers"),
+        ("arm: []", "arm: unknown key"),
+        ("arms: [{name: a}, {name: a}]", "arms[1].name: 'a' is repeated"),
+    ],
+)
+def test_compare_config_errors(tmp_path, text, message):
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("(", r"\(")):
+        load_compare(p)
+
+
+def test_shipped_compare_configs_validate():
+    for name in ("compare_lift", "compare_lift_llm"):
+        spec = load_compare(REPO / "configs" / f"{name}.yaml")
+        assert spec["seeds"] == [0, 1, 2] and spec["arms"][0]["name"] == "none"
+
+
+def test_an_archived_config_without_a_later_default_key_is_the_same_run():
+    from lafite_core.config import config_from_dict, dump_config
+    from lafite_core.experiments.compare import _same_config
+
+    current = dump_config(config_from_dict({"task": "lift"}))
+    older = yaml.safe_load(current)
+    del older["feedback"]["check"], older["feedback"]["max_error_rate"]  # written before these keys existed
+    assert _same_config(yaml.safe_dump(older), current)
+    older["feedback"]["weight"] = 0.5
+    assert not _same_config(yaml.safe_dump(older), current)
+    older["feedback"]["retired_key"] = 1  # a key this version does not know: never passed off as the same
+    assert not _same_config(yaml.safe_dump(older), current)
+    # a baseline never reads the teacher's options
+    base = yaml.safe_load(dump_config(config_from_dict({"feedback": {"source": "none", "options": {"move": 0.005}}})))
+    now = dump_config(config_from_dict({"feedback": {"source": "none", "options": {"move": 0.02}}}))
+    assert _same_config(yaml.safe_dump(base), now)
+    oracle = dump_config(config_from_dict({"feedback": {"options": {"move": 0.02}}}))
+    assert not _same_config(dump_config(config_from_dict({"feedback": {"options": {"move": 0.005}}})), oracle)
+
+
+def test_set_and_seeds_apply_to_every_arm(tmp_path):
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml"))
+    out = tmp_path / "sweep"
+    compare(cfg, out, "--seeds", "3", "--set", "eval.episodes=1", "--set", "feedback.weight=0.5")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seeds"] == [3]
+    for arm in ("none", "rule_oracle"):
+        run = yaml.safe_load((out / arm / "seed3" / "config.yaml").read_text())
+        assert run["train"]["seed"] == 3 and run["eval"]["episodes"] == 1 and run["feedback"]["weight"] == 0.5
+        assert json.loads((out / arm / "seed3" / "eval.json").read_text())["episodes"] == 1
+    proc = lafite("compare", str(cfg), "--set", "eval.episodes=lots", timeout=120, expect=2)
+    assert "eval.episodes: expected an integer, received 'lots'" in proc.stderr

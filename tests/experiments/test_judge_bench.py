@@ -1,0 +1,133 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from lafite_core.experiments.judge_bench import MARGINS, coverage_accuracy, expected_success, tolerance_curve
+from lafite_core.feedback.loop import read_jsonl
+from lafite_core.values import Verdict
+
+
+def bench(*args):
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", "judge-bench", *args], capture_output=True, text=True, timeout=900
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_oracle_agrees_with_itself_noisy_oracle_by_its_error_rate(tmp_path):
+    out = tmp_path / "jb"
+    bench(
+        "--task",
+        "lift",
+        "--episodes",
+        "6",
+        "--source",
+        "rule_oracle",
+        "--source",
+        "noisy=rule_oracle {mistake: 0.3, seed: 1}",
+        "--source",
+        "dead=llm_openai {base_url: 'http://127.0.0.1:9/v1', retries: 0, tools: none}",
+        "--out",
+        str(out),
+    )
+    res = json.loads((out / "judge_bench.json").read_text())
+    rows = read_jsonl(out / "transitions.jsonl")
+    assert res["transitions"] == len(rows) >= 60
+    assert set(res["phases"]) == {"approach", "grasp", "lift"}  # every phase of the task is covered
+    assert {r["behaviour"] for r in rows} == {"scripted", "perturbed", "random"}
+    oracle, noisy, dead = res["sources"]["rule_oracle"], res["sources"]["noisy"], res["sources"]["dead"]
+    assert oracle["accuracy"] == oracle["coverage"] == oracle["balanced_accuracy"] == 1.0
+    assert oracle["signed_on_neutral"] == 0.0
+    assert all((p["accuracy"], p["coverage"]) == (1.0, 1.0) for p in oracle["per_phase"].values())
+    assert abs(noisy["accuracy"] - 0.7) < 0.12 and noisy["coverage"] == 1.0, noisy["accuracy"]
+    # a teacher whose every query failed agrees with nothing (its neutrals are not agreement)
+    assert dead["errors"] == len(rows) and dead["coverage"] == 0.0 and dead["accuracy"] is None
+    assert dead["abstain_rate"] == 1.0 and "| dead | - | - | 0% |" in (out / "judge_bench.md").read_text()
+    c = noisy["confusion"]
+    assert sum(sum(row.values()) for row in c.values()) == len(rows)
+    assert c["good"]["bad"] + c["bad"]["good"] > 0 and c["neutral"]["good"] == c["neutral"]["bad"] == 0
+    for f in ("judge_bench.md", "judge_bench.png"):
+        assert (out / f).stat().st_size > 0
+    # the saved set scores another source on exactly the same questions
+    out2 = tmp_path / "jb2"
+    bench(
+        "--task", "lift", "--transitions", str(out / "transitions.jsonl"), "--source", "rule_oracle", "--out", str(out2)
+    )
+    res2 = json.loads((out2 / "judge_bench.json").read_text())
+    assert res2["transitions"] == len(rows) and res2["sources"]["rule_oracle"]["confusion"] == oracle["confusion"]
+    # the fixed, seeded set is the same, byte for byte, when another process collects it
+    out3 = tmp_path / "jb3"
+    bench("--task", "lift", "--episodes", "6", "--source", "rule_oracle", "--out", str(out3))
+    assert (out3 / "transitions.jsonl").read_bytes() == (out / "transitions.jsonl").read_bytes()
+
+
+def _row(oracle, phase="approach"):
+    return {"oracle": oracle, "phase": phase}
+
+
+def test_coverage_accuracy_curve_and_expected_success(tmp_path):
+    # margins 0.9 (right), 0.5 (right), 0.2 (wrong), 0.1 (right): raising min_margin drops the wrong one
+    pairs = [
+        (_row(1), Verdict(1, info={"margin": 0.9})),
+        (_row(-1), Verdict(-1, info={"margin": -0.5})),
+        (_row(1, "grasp"), Verdict(-1, info={"margin": -0.2})),
+        (_row(-1, "grasp"), Verdict(-1, info={"margin": -0.1})),
+    ]
+    curve = {p["min_margin"]: p for p in coverage_accuracy(pairs, ["approach", "grasp"])}
+    assert (curve[0.0]["coverage"], curve[0.0]["accuracy"]) == (1.0, 0.75)
+    assert curve[0.0]["balanced_accuracy"] == (1 / 2 + 2 / 2) / 2  # good moves: 1 of 2 right; bad: 2 of 2
+    assert (curve[0.15]["coverage"], curve[0.15]["accuracy"]) == (0.75, 2 / 3)
+    assert (curve[0.25]["coverage"], curve[0.25]["accuracy"]) == (0.5, 1.0)
+    assert curve[0.25]["per_phase"]["grasp"] == {"coverage": 0.0, "accuracy": None, "balanced_accuracy": None}
+    assert curve[0.95]["coverage"] == 0.0 and curve[0.95]["accuracy"] is None
+    # a source without confidences is one point
+    plain = [(_row(1), Verdict(1)), (_row(-1), Verdict(0)), (_row(-1), Verdict(0, error="timeout"))]
+    (point,) = coverage_accuracy(plain, ["approach"])
+    assert point["min_margin"] is None and point["coverage"] == 1 / 3 and point["accuracy"] == 1.0
+    teachers = {
+        "arms": {
+            "k4": {"eval_success_mean": 0.9},
+            "eps0.2": {"eval_success_mean": 0.5},
+            "none": {"eval_success_mean": 0.01},
+        }
+    }
+    (tmp_path / "teachers.json").write_text(json.dumps(teachers))
+    tol = tolerance_curve(tmp_path / "teachers.json")
+    assert tol == [(0.0, 0.9), (0.2, 0.5)]
+    assert expected_success(0.9, tol) == pytest.approx(0.7) and expected_success(0.5, tol) == 0.5
+
+
+def test_real_llm_is_scored_and_recorded(llama_server, tmp_path):
+    out = tmp_path / "jb"
+    src = f"smollm2=llm_openai {{base_url: '{llama_server}', model: judge, tools: none, constrain: grammar}}"
+    bench(
+        "--task",
+        "lift",
+        "--episodes",
+        "3",
+        "--limit",
+        "24",
+        "--source",
+        src,
+        "--source",
+        src.replace("smollm2=", "smollm2_logprobs=").replace("}", ", verdict: logprobs}"),
+        "--source",
+        "rule_oracle",
+        "--out",
+        str(out),
+    )
+    res = json.loads((out / "judge_bench.json").read_text())
+    r = res["sources"]["smollm2"]
+    # a 135M model judges near chance: the number is recorded, not asserted
+    assert r["queries"] == 24 and r["errors"] == 0 and 0.0 <= r["accuracy"] <= 1.0
+    assert r["abstain_rate"] == 0.0 and r["coverage"] == 1.0  # the grammar forces good/bad
+    assert r["latency_p50_s"] > 0 and r["tokens_per_query"] > 100
+    lp = res["sources"]["smollm2_logprobs"]
+    assert lp["errors"] == 0 and [p["min_margin"] for p in lp["curve"]] == list(MARGINS)
+    cov = [p["coverage"] for p in lp["curve"]]
+    assert cov == sorted(cov, reverse=True) and cov[0] > 0  # a higher min_margin answers less
+    md = (out / "judge_bench.md").read_text()
+    assert "| smollm2 |" in md and "| smollm2_logprobs (min_margin 0.3) |" in md

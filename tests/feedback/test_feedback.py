@@ -1,0 +1,147 @@
+"""The feedback loop with small honest sources: reference state, failures, logging."""
+
+import json
+
+import numpy as np
+
+from lafite_core import FeedbackSource, SceneState, Verdict
+from lafite_core.envs.tasks import BUILTIN_TASKS
+from lafite_core.feedback.describe import describe_transition
+from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, combine_rewards, read_jsonl
+from lafite_core.feedback.schedulers import EveryK
+from lafite_rule_oracle import RuleOracle
+
+LIFT = BUILTIN_TASKS["lift"]
+
+
+def scene(z, step=0):
+    return SceneState(objects={"gripper": (0.0, 0.0, z), "cube": (0.0, 0.0, 0.83), "goal": (0.0, 0.0, 0.9)}, step=step)
+
+
+class Recorder(FeedbackSource):
+    name = "recorder"
+
+    def __init__(self, scores):
+        self.scores = list(scores)
+        self.seen = []
+
+    def judge(self, queries):
+        self.seen.extend(queries)
+        return [Verdict(self.scores.pop(0), text="x", source=self.name) for _ in queries]
+
+
+class Broken(FeedbackSource):
+    name = "broken"
+
+    def judge(self, queries):
+        raise ConnectionError("server down")
+
+
+def drive(loop, zs):
+    loop.start([scene(zs[0])])
+    out = []
+    for t, z in enumerate(zs[1:]):
+        r = loop.process(t, np.zeros((1, 4)), np.zeros(1), [scene(z, t + 1)], np.array([False]), [None])
+        out.append(float(r[0]))
+    return out
+
+
+def test_anchor_moves_only_on_non_neutral_verdicts():
+    src = Recorder([0, 1, 0])
+    loop = FeedbackLoop(LIFT, source=src, scheduler=EveryK(1, k=1), describe=describe_transition, num_envs=1)
+    drive(loop, [1.0, 0.99, 0.98, 0.97])
+    befores = [q.transition.before.position("gripper")[2] for q in src.seen]
+    assert befores == [1.0, 1.0, 0.98]  # neutral keeps the anchor at 1.0; +1 moves it to 0.98
+
+
+def test_since_last_query_moves_every_time():
+    src = Recorder([0, 1, 0])
+    loop = FeedbackLoop(
+        LIFT,
+        source=src,
+        scheduler=EveryK(1, k=1),
+        reference="since_last_query",
+        describe=describe_transition,
+        num_envs=1,
+    )
+    drive(loop, [1.0, 0.99, 0.98, 0.97])
+    assert [q.transition.before.position("gripper")[2] for q in src.seen] == [1.0, 0.99, 0.98]
+
+
+def test_weight_and_schedule():
+    src = Recorder([1, -1])
+    loop = FeedbackLoop(
+        LIFT,
+        source=src,
+        scheduler=EveryK(1, k=2, at_episode_end=False),
+        weight=0.5,
+        describe=describe_transition,
+        num_envs=1,
+    )
+    rewards = drive(loop, [1.0, 0.99, 0.98, 0.97, 0.96])
+    assert rewards == [0.0, 0.5, 0.0, -0.5]
+    assert combine_rewards(np.array([100.0]), np.array([1]), 2.0).tolist() == [102.0]
+
+
+def test_failing_teacher_yields_zero_is_counted_and_logged(tmp_path):
+    log = FeedbackLog(tmp_path / "feedback.jsonl")
+    loop = FeedbackLoop(
+        LIFT, source=Broken(), scheduler=EveryK(1, k=1), describe=describe_transition, log=log, num_envs=1
+    )
+    rewards = drive(loop, [1.0, 0.9, 0.8])
+    log.close()
+    assert rewards == [0.0, 0.0]
+    stats = loop.pop_stats()
+    assert stats.errors == 2 and stats.queries == 2 and stats.neutral == 2
+    rows = read_jsonl(tmp_path / "feedback.jsonl")
+    assert [r["error"] for r in rows] == ["ConnectionError: server down"] * 2
+
+
+def test_log_records_scene_text_and_verdict(tmp_path):
+    log = FeedbackLog(tmp_path / "feedback.jsonl")
+    loop = FeedbackLoop(
+        LIFT, source=RuleOracle(LIFT), scheduler=EveryK(1, k=1), describe=describe_transition, log=log, num_envs=1
+    )
+    drive(loop, [1.0, 0.95])
+    log.close()
+    (row,) = read_jsonl(tmp_path / "feedback.jsonl")
+    assert row["score"] == 1 and row["verdict"] == "good" and row["source"] == "rule_oracle"
+    assert "Distance gripper -> cube: 0.170 m -> 0.120 m (decreased by 5.0 cm)" in row["scene_text"]
+    assert row["env"] == 0 and row["step"] == 0 and row["latency_s"] >= 0
+
+
+def test_log_appends_and_torn_last_line_is_tolerated(tmp_path, caplog):
+    path = tmp_path / "feedback.jsonl"
+    path.write_text(json.dumps({"a": 1}) + "\n")
+    log = FeedbackLog(path)
+    log.write([{"a": 2}])
+    log.close()
+    with open(path, "a") as fh:
+        fh.write('{"a": 3, "tor')
+    assert [r["a"] for r in read_jsonl(path)] == [1, 2]
+    assert "torn last line" in caplog.text
+
+
+def test_episode_end_resets_anchor_to_next_episode():
+    src = Recorder([0, 0])
+    loop = FeedbackLoop(LIFT, source=src, scheduler=EveryK(1, k=1), describe=describe_transition, num_envs=1)
+    loop.start([scene(1.0)])
+    loop.process(0, np.zeros((1, 4)), np.zeros(1), [scene(0.9, 1)], np.array([True]), [scene(0.5)])
+    loop.process(1, np.zeros((1, 4)), np.zeros(1), [scene(0.4, 1)], np.array([False]), [None])
+    assert src.seen[1].transition.before.position("gripper")[2] == 0.5
+
+
+def test_scene_text_tells_the_gripper_command_from_the_fingers():
+    """A person reading "closed" with the fingers 4.6 cm apart and "open" at 3.7 cm was confused: the
+    command flips at once, the fingers take ~5 steps; the text says both."""
+    from lafite_core.envs.tasks import BUILTIN_TASKS
+    from lafite_core.feedback.describe import describe_transition
+    from lafite_core.values import SceneState, Transition
+
+    objects = {"gripper": (0, 0, 0.85), "cube": (0, 0, 0.83), "goal": (0, 0, 0.93)}
+    a = SceneState(objects=objects, gripper_opening=0.078)
+    b = SceneState(objects=objects, gripper_opening=0.058, gripper_closed=True, step=4)
+    text = describe_transition(BUILTIN_TASKS["lift"], Transition(a, b))
+    assert "Gripper command: close (was open); fingers 5.8 cm apart (closing, were 7.8 cm)." in text
+    text = describe_transition(BUILTIN_TASKS["lift"], Transition(b, b))
+    assert "Gripper command: close (unchanged); fingers 5.8 cm apart (still, were 5.8 cm)." in text

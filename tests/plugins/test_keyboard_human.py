@@ -1,0 +1,178 @@
+"""The keyboard teacher driven through a real pseudo-terminal, and replay of recorded sessions."""
+
+import csv
+import json
+import os
+import pty
+import select
+import subprocess
+import sys
+import time
+
+from conftest import lafite, sets
+
+from lafite_core.feedback.loop import read_jsonl
+from lafite_core.training.runner import METRICS_FIELDS
+
+HUMAN = [
+    "feedback.source=keyboard_human",
+    "feedback.options={timeout_s: 1.5, envs: [0], max_per_step: 1}",
+    "feedback.schedule={name: every_k, k: 4}",
+    "env.num_envs=2",
+    "env.workers=1",
+    "env.horizon=20",
+    "train.total_steps=100000",
+    "train.rsl_rl.num_steps_per_env=8",
+    "eval.episodes=1",
+]
+PROMPT = b"[g] good move"
+
+
+def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_path):
+    out = tmp_path / "human"
+    args = [
+        sys.executable,
+        "-m",
+        "lafite_core.cli",
+        "train",
+        "configs/lift_human.yaml",
+        *sets(HUMAN),
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: lafite with the pty as its terminal
+        os.execvp(args[0], args)
+    # what the person types at each prompt; None: type nothing (the prompt times out)
+    script = [b"xg", b"b", b" ", None, b"q"]
+    buf, prompts, deadline = b"", 0, time.time() + 240
+    while time.time() < deadline:
+        ready, _, _ = select.select([fd], [], [], 0.2)
+        if ready:
+            try:
+                chunk = os.read(fd, 4096)
+            except OSError:
+                break
+            if not chunk:
+                break
+            buf += chunk
+        while prompts < len(script) and buf.count(PROMPT) > prompts:
+            keys = script[prompts]
+            prompts += 1
+            if keys:
+                time.sleep(0.2)
+                for k in keys:
+                    os.write(fd, bytes([k]))
+                    time.sleep(0.1)
+    _, status = os.waitpid(pid, 0)
+    text = buf.decode(errors="replace")
+    assert os.WEXITSTATUS(status) == 0, text[-2000:]
+    assert "key 'x' ignored" in text
+    assert "no answer in 1.5 s: neutral" in text
+    assert "stopped (keyboard_human: the teacher pressed quit)" in text
+
+    rows = read_jsonl(out / "feedback.jsonl")
+    assert [r["score"] for r in rows] == [1, -1, 0, 0]
+    assert [r["info"].get("key") for r in rows] == ["g", "b", " ", None]
+    assert rows[3]["info"]["timeout"] == 1
+    assert all(r["source"] == "keyboard_human" and r["env"] == 0 for r in rows)
+    assert rows[0]["info"]["reaction_s"] > 0
+    assert rows[0]["scene_text"] in text.replace("\r", "")  # the person saw exactly the logged scene text
+    # the header counts steps as the scene text does ("Step 4 of the episode" is episode step 4)
+    first = rows[0]["episode_step"]
+    assert f"episode step {first} (run step {rows[0]['step'] + 1})" in text
+    assert f"Step {first} of the episode" in rows[0]["scene_text"]
+    metrics = list(csv.DictReader(open(out / "metrics.csv")))
+    assert [int(m["iteration"]) for m in metrics] == [0, 1]
+    assert sum(int(m["queries"]) for m in metrics) == 4
+    assert (out / "model_1.pt").exists()
+    assert not (out / "eval.json").exists()
+
+
+def test_without_a_terminal_it_fails_at_start():
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", "train", "configs/lift_human.yaml", "--out", "/tmp/never"],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "keyboard_human needs an interactive terminal" in proc.stderr and "Traceback" not in proc.stderr
+
+
+TINY = [
+    "env.num_envs=4",
+    "env.workers=2",
+    "env.horizon=20",
+    "train.total_steps=128",
+    "train.rsl_rl.num_steps_per_env=16",
+    "eval.episodes=2",
+]
+# the metrics a replay reproduces: success_rate ... neutral (not timings, tokens or losses)
+COMPARED = METRICS_FIELDS[METRICS_FIELDS.index("success_rate") : METRICS_FIELDS.index("neutral") + 1]
+
+
+def test_replay_reproduces_verdicts_and_metrics(tmp_path):
+    rec, rep, other = tmp_path / "recorded", tmp_path / "replayed", tmp_path / "other_seed"
+    lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--no-progress", "--out", str(rec))
+    lafite(
+        "train",
+        "configs/lift_oracle.yaml",
+        *sets(TINY),
+        "--set",
+        "feedback.source=replay",
+        "--set",
+        f"feedback.options={{path: {rec}}}",
+        "--no-progress",
+        "--out",
+        str(rep),
+    )
+    a, b = read_jsonl(rec / "feedback.jsonl"), read_jsonl(rep / "feedback.jsonl")
+    assert [(r["env"], r["step"], r["score"]) for r in a] == [(r["env"], r["step"], r["score"]) for r in b]
+    assert {r["source"] for r in b} == {"replay:rule_oracle"}
+    ma, mb = list(csv.DictReader(open(rec / "metrics.csv"))), list(csv.DictReader(open(rep / "metrics.csv")))
+    assert [[r[k] for k in COMPARED] for r in ma] == [[r[k] for k in COMPARED] for r in mb]
+    assert (
+        json.loads((rec / "eval.json").read_text())["per_episode"]
+        == json.loads((rep / "eval.json").read_text())["per_episode"]
+    )
+    # a rerun that diverges (another seed and more steps) says how many queries missed
+    proc = lafite(
+        "train",
+        "configs/lift_oracle.yaml",
+        *sets(TINY),
+        "--set",
+        "train.total_steps=192",
+        "--set",
+        "feedback.source=replay",
+        "--set",
+        f"feedback.options={{path: {rec}}}",
+        "--no-progress",
+        "--out",
+        str(other),
+    )
+    assert "queries had no recorded verdict" in proc.stderr
+    assert "replay: 16 of 48 queries had no recorded verdict" in proc.stderr
+
+
+def test_replay_asks_only_what_the_recorded_person_was_asked(tmp_path):
+    """A person is shown env 0 (or one env per step): the other envs' queries are not asked again."""
+    from dataclasses import replace
+
+    from lafite_core.envs.tasks import BUILTIN_TASKS
+    from lafite_core.feedback.describe import describe_transition
+    from lafite_core.feedback.loop import probe_query
+    from lafite_core.feedback.replay import ReplaySource
+
+    rows = [{"env": 0, "step": 3, "score": 1, "source": "keyboard_human"}, {"env": 1, "step": 7, "score": -1}]
+    (tmp_path / "feedback.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    replay = ReplaySource(str(tmp_path))
+    q = probe_query(BUILTIN_TASKS["lift"], describe_transition)
+    asked = [(0, 3), (1, 3), (2, 3), (1, 7), (0, 7), (3, 11), (0, 11)]
+    got = replay.judge([replace(q, env_index=e, step=s) for e, s in asked])
+    scores = [None if v is None else (v.score, v.error) for v in got]
+    # (1, 3) and (0, 7): the person answered about another env at that step; env 2 and 3: never shown
+    assert scores == [(1, None), None, None, (-1, None), None, None, (0, "no recorded verdict")]
+    assert (replay.asked, replay.misses) == (3, 1)

@@ -1,0 +1,270 @@
+"""The oracle on real robosuite scenes: approach is good, retreat is bad, farming pays nothing."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import run_policy
+from scripted import Farmer, LiftSolver, approach, retreat, toward
+
+from lafite_core.envs.tasks import BUILTIN_TASKS
+from lafite_core.feedback.sources import FeedbackSource
+from lafite_core.values import SceneState, Transition
+from lafite_rule_oracle import RuleOracle, Thresholds, judge_transition
+
+TASKS = sorted(BUILTIN_TASKS)
+FINE = Thresholds(move=0.005)  # the rules at a threshold that the scripted half-speed motions cross every query
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_approach_good_retreat_bad(envs, name):
+    env, task = envs[name], BUILTIN_TASKS[name]
+    oracle = RuleOracle(task, FINE)
+    _, _, scores = run_policy(env, lambda s: approach(task, s, 0.5), 16, oracle)
+    assert scores and all(s == 1 for s in scores), scores
+    _, _, scores = run_policy(env, lambda s: retreat(task, s, 0.5), 16, oracle)
+    assert scores and all(s == -1 for s in scores), scores
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_farming_pays_nothing_under_default_reference(envs, name):
+    env, task = envs[name], BUILTIN_TASKS[name]
+    oracle = RuleOracle(task, FINE)
+    farmed, _, _ = run_policy(env, Farmer(task), 96, oracle)
+    honest, _, _ = run_policy(env, lambda s: approach(task, s, 0.5), 24, oracle)
+    assert farmed <= 0, f"anchored reference paid {farmed} for farming"
+    assert honest >= 4, f"a straight approach earned only {honest}"
+    # the paper's reference (previous query) is farmable: this is why it is not the default
+    paper, _, _ = run_policy(env, Farmer(task), 96, oracle, reference="since_last_query")
+    assert paper > farmed
+
+
+def test_scripted_solver_earns_positive_feedback_on_lift(envs):
+    total, solved, scores = run_policy(envs["lift"], LiftSolver(), 100, RuleOracle(BUILTIN_TASKS["lift"]))
+    assert solved and total >= 4 and scores[-1] == 1, (total, solved, scores)
+
+
+def _scene(g, cube, grasped=False, closed=False):
+    return SceneState(
+        objects={"gripper": g, "cube": cube, "goal": (cube[0], cube[1], 0.9)}, grasped=grasped, gripper_closed=closed
+    )
+
+
+def test_rules_by_phase():
+    lift = BUILTIN_TASKS["lift"]
+    at = _scene((0, 0, 0.83), (0, 0, 0.83))
+    assert judge_transition(lift, Transition(at, _scene((0, 0, 0.83), (0, 0, 0.83), closed=True)))[0] == 1
+    assert judge_transition(lift, Transition(_scene((0, 0, 0.83), (0, 0, 0.83), closed=True), at))[0] == -1
+    held = _scene((0, 0, 0.83), (0, 0, 0.83), grasped=True, closed=True)
+    higher = _scene((0, 0, 0.86), (0, 0, 0.86), grasped=True, closed=True)
+    assert judge_transition(lift, Transition(held, higher))[0] == 1
+    assert judge_transition(lift, Transition(higher, held))[0] == -1
+    dropped = _scene((0, 0, 0.86), (0, 0, 0.83), closed=True)
+    score, reason = judge_transition(lift, Transition(higher, dropped))
+    assert score == -1 and "lost the grasp" in reason
+    assert judge_transition(lift, Transition(at, _scene((0, 0, 0.832), (0, 0, 0.83))))[0] == 0
+
+
+def test_grasp_phase_rewards_centring_and_door_needs_the_handle_held():
+    lift, door = BUILTIN_TASKS["lift"], BUILTIN_TASKS["door"]
+    above = _scene((0, 0, 0.855), (0, 0, 0.83))  # 2.5 cm above the centre: inside near, too high to grasp
+    centred = _scene((0, 0, 0.832), (0, 0, 0.83))
+    score, reason = judge_transition(lift, Transition(above, centred))
+    assert score == 1 and reason == "grasp: gripper 2.3 cm closer to cube"
+    assert judge_transition(lift, Transition(centred, above))[0] == -1
+
+    def at_handle(closed, angle=0.0):
+        objects = {"gripper": (0.0, 0.0, 1.0), "handle": (0.0, 0.0, 1.01), "door": (0.0, -0.1, 1.0)}
+        return SceneState(objects=objects, gripper_closed=closed, measures={"door_angle": angle})
+
+    assert door.phase(at_handle(False)) == "grasp" and door.phase(at_handle(True)) == "open"
+    assert judge_transition(door, Transition(at_handle(False), at_handle(True))) == (
+        1,
+        "grasp: closed the gripper at handle",
+    )
+    assert judge_transition(door, Transition(at_handle(True), at_handle(True, 0.05)))[0] == 1
+    assert judge_transition(door, Transition(at_handle(True, 0.05), at_handle(True)))[0] == -1
+
+
+def test_thresholds_are_configurable_and_validated():
+    lift = BUILTIN_TASKS["lift"]
+    a, b = _scene((0, 0, 1.0), (0, 0, 0.83)), _scene((0, 0, 0.99), (0, 0, 0.83))
+    assert judge_transition(lift, Transition(a, b), Thresholds(move=0.005))[0] == 1
+    assert judge_transition(lift, Transition(a, b), Thresholds(move=0.02))[0] == 0
+    with pytest.raises(ValueError, match=r"feedback.options.move must be > 0; received -1"):
+        Thresholds(move=-1)
+    with pytest.raises(
+        ValueError, match=r"unknown option 'mvoe'; valid options are \[.angle., .delay., .equal., .mistake., .move."
+    ):
+        RuleOracle.from_options(lift, {"mvoe": 0.1})
+
+
+class Recording(FeedbackSource):
+    """The oracle, remembering each query's phase and verdict."""
+
+    name = "recording"
+
+    def __init__(self, task):
+        self.oracle, self.seen = RuleOracle(task), []
+
+    def judge(self, queries):
+        out = self.oracle.judge(queries)
+        self.seen += [(q.phase, v.score, v.text) for q, v in zip(queries, out)]
+        return out
+
+
+class CanSolver:
+    """PickPlaceCan: over the can with the fingers open, down around it, close, up over the bin walls, across, drop."""
+
+    def __init__(self):
+        self.stage, self.n = "above", 0
+
+    def __call__(self, s):
+        g, c, goal = (np.asarray(s.position(n)) for n in ("gripper", "can", "goal"))
+        if self.stage == "above":  # line up 7 cm above the can's centre: its top is 4 cm above it
+            if np.linalg.norm(g[:2] - c[:2]) > 0.006 or g[2] > c[2] + 0.09:
+                return np.append(toward(s, c + [0, 0, 0.07], gain=20), -1.0)
+            self.stage = "down"
+        if self.stage == "down":  # the open fingers (8 cm) straddle the can (5 cm)
+            if g[2] > c[2] + 0.015:
+                return np.append(toward(s, c + [0, 0, 0.005], gain=20), -1.0)
+            self.stage = "close"
+        if self.stage == "close":
+            self.n += 1
+            if self.n < 5:
+                return np.array([0, 0, 0, 1.0])
+            self.stage = "carry"
+        if self.stage == "carry":  # rise to the goal's height, travel once the can clears the walls
+            if np.linalg.norm(goal[:2] - c[:2]) > 0.012 or c[2] < goal[2] - 0.02:
+                v = np.append((goal[:2] - c[:2]) * (1.0 if c[2] > goal[2] - 0.03 else 0.3), goal[2] - c[2])
+                return np.append(np.clip(v * 20, -1, 1), 1.0)
+            self.stage, self.n = "release", 0
+        self.n += 1
+        return np.array([0, 0, 0, -1.0]) if self.n < 8 else np.array([0, 0, 1.0, -1.0])
+
+
+@pytest.fixture(scope="module")
+def can_env():
+    """PickPlaceCan with room for a whole scripted solution (72-108 steps on seeds 0-19)."""
+    from lafite_core.envs.panda_env import PandaTaskEnv
+
+    env = PandaTaskEnv("pick_place_can", horizon=150)
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_scripted_pick_place_can_is_good_in_every_phase(can_env, seed):
+    task = BUILTIN_TASKS["pick_place_can"]
+    teacher = Recording(task)
+    total, solved, scores = run_policy(can_env, CanSolver(), 150, teacher, seed=seed)
+    assert solved and scores[-1] == 1, (solved, teacher.seen)
+    assert min(scores) >= 0, [t for t in teacher.seen if t[1] < 0]  # no bad verdict anywhere on the way
+    # a query's phase is its reference state's: "place" (holding the can over the compartment) is
+    # asked about only when a verdict anchored there; the release and the solve are +1 either way
+    for phase in ("approach", "grasp", "transport"):
+        got = [score for p, score, _ in teacher.seen if p == phase]
+        assert got and got.count(1) >= 1, (phase, teacher.seen)
+    transport = [score for p, score, _ in teacher.seen if p == "transport"]
+    assert transport.count(1) >= 0.8 * len(transport), transport  # neutral: the last 2 cm
+    assert "task solved" in teacher.seen[-1][2]
+
+
+def _can(can, grasped=True, clearance=0.96):
+    goal = (0.2, 0.4, clearance)
+    return SceneState(
+        objects={"gripper": (can[0], can[1], can[2] + 0.01), "can": can, "goal": goal},
+        grasped=grasped,
+        gripper_closed=True,
+        measures={"clearance_z": clearance},
+    )
+
+
+def test_carry_over_the_bin_walls():
+    task = BUILTIN_TASKS["pick_place_can"]
+    at_wall, lifted = _can((0.09, -0.05, 0.89)), _can((0.09, -0.05, 0.96))
+    # lifting the can 7 cm at the first wall: progress (along the straight line it is 0.5 cm)
+    assert judge_transition(task, Transition(at_wall, lifted)) == (1, "transport: can 7.0 cm closer to goal")
+    assert judge_transition(task, Transition(lifted, at_wall))[0] == -1
+    straight = [replace(s, measures={}) for s in (at_wall, lifted)]
+    assert judge_transition(task, Transition(*straight))[0] == 0
+    # across at the clearance height, and released over the compartment
+    over = _can((0.2, 0.39, 0.96))
+    assert judge_transition(task, Transition(lifted, over))[0] == 1
+    assert task.phase(over) == "place"
+    assert judge_transition(task, Transition(over, _can((0.2, 0.39, 0.95), grasped=False))) == (
+        1,
+        "released can at the goal",
+    )
+    assert judge_transition(task, Transition(lifted, _can((0.09, -0.05, 0.95), grasped=False)))[0] == -1
+
+
+class _Scripted:
+    """A stand-in env that replays a list of scenes (for the feedback loop, no physics)."""
+
+    def __init__(self, task, scenes):
+        self.task, self.scenes, self.i = task, scenes, 0
+
+    def reset(self, seed=None):
+        self.i = 0
+        return None, {"scene": self.scenes[0]}
+
+    def step(self, action):
+        self.i += 1
+        return None, 0.0, False, self.i == len(self.scenes) - 1, {"scene": self.scenes[self.i]}
+
+
+def test_carry_farming_pays_nothing_under_default_reference():
+    """Lift the held can 3 cm in 4 steps, lower it 0.5 cm per 4 steps back, again: anchored, it nets nothing."""
+    task = BUILTIN_TASKS["pick_place_can"]
+    zs = [0.90]
+    for _ in range(6):
+        zs += [zs[-1] + 0.03 * (i + 1) / 4 for i in range(4)]
+        top = zs[-1]
+        zs += [top - 0.005 * (i + 1) / 4 for i in range(24)]
+    scenes = [_can((0.09, -0.05, z)) for z in zs]
+    farmed, _, _ = run_policy(_Scripted(task, scenes), lambda s: np.zeros(4), len(scenes), RuleOracle(task))
+    paper, _, _ = run_policy(
+        _Scripted(task, scenes), lambda s: np.zeros(4), len(scenes), RuleOracle(task), reference="since_last_query"
+    )
+    assert farmed <= 0 < paper, (farmed, paper)
+
+
+def _at_can(gripper, can=(0.0, 0.0, 0.86), top=0.90, opening=0.08):
+    objects = {"gripper": gripper, "can": can, "goal": (0.2, 0.4, 0.96)}
+    return SceneState(objects=objects, gripper_opening=opening, measures={"clearance_z": 0.96, "can_top_z": top})
+
+
+def test_can_is_approached_from_above_fingers_open_and_knocking_it_over_is_bad():
+    task = BUILTIN_TASKS["pick_place_can"]
+    beside_high, beside_low = _at_can((0.04, 0.0, 0.90)), _at_can((0.04, 0.0, 0.86))
+    # coming down beside the can, below its top: bad (along the straight line: 1.7 cm closer, neutral)
+    assert judge_transition(task, Transition(beside_high, beside_low)) == (
+        -1,
+        "approach: gripper 3.1 cm farther from can, from above with the fingers open",
+    )
+    assert judge_transition(task, Transition(*[replace(s, measures={}) for s in (beside_high, beside_low)]))[0] == 0
+    # over it (3 cm above its top), then down around it with the fingers open: good
+    above = _at_can((0.005, 0.0, 0.95))
+    assert judge_transition(task, Transition(_at_can((0.05, 0.0, 0.95)), above))[0] == 1
+    assert judge_transition(task, Transition(above, _at_can((0.005, 0.0, 0.905)))) == (
+        1,
+        "approach: gripper 4.5 cm closer to can, from above with the fingers open",
+    )
+    # down onto its lid with the fingers closed: bad; opening them there: good
+    over, lid = _at_can((0.005, 0.0, 0.93), opening=0.01), _at_can((0.005, 0.0, 0.90), opening=0.01)
+    assert judge_transition(task, Transition(over, lid))[0] == -1
+    assert judge_transition(task, Transition(over, replace(lid, gripper_opening=0.08)))[0] == 1
+    assert judge_transition(task, Transition(lid, replace(lid, gripper_opening=0.08)))[0] == 1
+    # the can falls over (its top drops from 0.90 to 0.87): bad, whatever the gripper did
+    fallen = _at_can((0.04, 0.0, 0.92), can=(0.02, 0.0, 0.845), top=0.87)
+    assert judge_transition(task, Transition(beside_high, fallen)) == (-1, "knocked can over")
+
+
+def test_judge_bench_solver_solves_pick_place_can():
+    from lafite_core.experiments.judge_bench import collect
+
+    rows = collect(BUILTIN_TASKS["pick_place_can"], 1, 0)  # one scripted episode
+    assert rows[-1]["after"]["success"], rows[-1]["reason"]
+    assert {r["phase"] for r in rows} >= {"approach", "grasp", "transport"}
+    assert all(r["oracle"] >= 0 for r in rows), [r["reason"] for r in rows if r["oracle"] < 0]

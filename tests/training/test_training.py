@@ -1,0 +1,212 @@
+"""Real PPO (rsl-rl) on real robosuite Lift, with tiny budgets."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+import yaml
+from conftest import lafite, sets
+
+from lafite_core.feedback.loop import read_jsonl
+
+TINY = [
+    "env.num_envs=4",
+    "env.workers=2",
+    "env.horizon=20",
+    "train.total_steps=256",
+    "train.rsl_rl.num_steps_per_env=16",
+    "train.rsl_rl.save_interval=2",
+    "eval.episodes=3",
+]
+
+
+@pytest.fixture(scope="module")
+def oracle_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "oracle"
+    lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--out", str(out))
+    return out
+
+
+def test_run_directory_has_every_file(oracle_run):
+    names = {p.name for p in oracle_run.iterdir()}
+    for f in ("config.yaml", "metrics.csv", "feedback.jsonl", "eval.json", "curves.png"):
+        assert f in names, f"{f} missing from {sorted(names)}"
+    assert any(n.startswith("model_") and n.endswith(".pt") for n in names)
+    assert any(n.startswith("events.out.tfevents") for n in names)
+    cfg = yaml.safe_load((oracle_run / "config.yaml").read_text())
+    assert cfg["env"]["num_envs"] == 4 and cfg["feedback"]["source"] == "rule_oracle"
+
+
+def test_metrics_count_feedback(oracle_run):
+    rows = list(csv.DictReader(open(oracle_run / "metrics.csv")))
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3]
+    assert rows[-1]["env_steps"] == "256"
+    for r in rows:
+        q = int(r["queries"])
+        # every_k with k = 4, 4 envs, 16 steps: 16 queries per iteration
+        assert q == 16 and int(r["good"]) + int(r["bad"]) + int(r["neutral"]) == q
+    assert sum(int(r["good"]) + int(r["bad"]) for r in rows) > 0
+    assert any(r["success_rate"] != "" for r in rows)  # horizon 20: episodes end inside the run
+
+
+def test_feedback_log_matches_metrics(oracle_run):
+    rows = read_jsonl(oracle_run / "feedback.jsonl")
+    metrics = list(csv.DictReader(open(oracle_run / "metrics.csv")))
+    assert len(rows) == sum(int(r["queries"]) for r in metrics)
+    assert {r["source"] for r in rows} == {"rule_oracle"}
+    assert all(r["score"] in (-1, 0, 1) and r["scene_text"].startswith("Task: ") for r in rows)
+    assert sum(r["score"] == 1 for r in rows) == sum(int(r["good"]) for r in metrics)
+
+
+def test_eval_json(oracle_run):
+    ev = json.loads((oracle_run / "eval.json").read_text())
+    assert ev["episodes"] == 3 and len(ev["per_episode"]) == 3
+    assert [e["seed"] for e in ev["per_episode"]] == [1_000_000, 1_000_001, 1_000_002]
+    assert 0.0 <= ev["success_rate"] <= 1.0 and 1 <= ev["mean_episode_length"] <= 20
+
+
+def test_lafite_eval_loads_checkpoint(oracle_run):
+    before = json.loads((oracle_run / "eval.json").read_text())
+    proc = lafite("eval", str(oracle_run), "--episodes", "2")
+    summary = json.loads(proc.stdout)
+    assert summary["episodes"] == 2 and summary["checkpoint"] == "model_3.pt"
+    written = oracle_run / "eval-model_3-2ep.json"
+    assert f"lafite: wrote {written}" in proc.stderr
+    after = json.loads(written.read_text())
+    # deterministic policy, same seeds: the reloaded checkpoint replays the run's own first two episodes
+    assert after["per_episode"] == before["per_episode"][:2]
+    assert json.loads((oracle_run / "eval.json").read_text()) == before  # the training's own result is kept
+    refused = lafite("eval", str(oracle_run), "--output", str(oracle_run / "eval.json"), expect=2)
+    assert "that is the training's own eval.json" in refused.stderr
+
+
+def test_baseline_has_no_queries(tmp_path):
+    out = tmp_path / "baseline"
+    lafite(
+        "train",
+        "configs/lift_baseline.yaml",
+        *sets(TINY),
+        "--set",
+        "eval.episodes=1",
+        "--out",
+        str(out),
+    )
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert rows and all(int(r["queries"]) == 0 for r in rows)
+    assert (out / "feedback.jsonl").read_text() == ""
+    ev = json.loads((out / "eval.json").read_text())
+    assert ev["source"] == "none"
+
+
+def test_refuses_to_overwrite_a_run(oracle_run):
+    proc = subprocess.run(
+        [sys.executable, "-m", "lafite_core.cli", "train", "--out", str(oracle_run)], capture_output=True, text=True
+    )
+    assert proc.returncode == 2 and "already holds a run" in proc.stderr
+
+
+TIMING = {"steps_per_s", "wall_s", "collect_s", "learn_s", "mean_latency_s"}
+
+
+def test_same_seed_same_run(tmp_path):
+    """Same config and seed in fresh processes: the same metrics, feedback records and evaluation.
+
+    Holds because a seeded reset fixes the whole robosuite world (object sizes included) in every
+    worker, and torch, NumPy and the teacher are seeded from ``train.seed``.
+    """
+    first_run, again = tmp_path / "first", tmp_path / "again"
+    for out in (first_run, again):
+        lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--out", str(out))
+
+    def metrics(run):
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(open(run / "metrics.csv"))]
+
+    def feedback(run):
+        return [{k: v for k, v in r.items() if k != "latency_s"} for r in read_jsonl(run / "feedback.jsonl")]
+
+    assert metrics(again) == metrics(first_run)
+    assert feedback(again) == feedback(first_run)
+    first, second = (json.loads((run / "eval.json").read_text()) for run in (first_run, again))
+    assert second["per_episode"] == first["per_episode"]
+
+
+def test_curves_say_when_no_episode_has_finished(tmp_path, monkeypatch):
+    from lafite_core.training import plots
+    from lafite_core.training.runner import METRICS_FIELDS
+
+    path = tmp_path / "metrics.csv"
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=METRICS_FIELDS)
+        w.writeheader()
+        w.writerow({k: "" for k in METRICS_FIELDS} | {"iteration": 0, "env_steps": 1024, "episodes": 0})
+    notes = []
+    monkeypatch.setattr(plots, "no_episode_note", lambda ax, *a: notes.append(ax.get_title() or ax))
+    out = plots.plot_run(path, tmp_path / "curves.png")
+    assert out.stat().st_size > 5_000 and len(notes) == 3
+
+
+def test_plotting_leaves_a_notebooks_matplotlib_alone(tmp_path):
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    from lafite_core.training import plots
+    from lafite_core.training.runner import METRICS_FIELDS
+
+    path = tmp_path / "metrics.csv"
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=METRICS_FIELDS)
+        w.writeheader()
+        w.writerow({k: "" for k in METRICS_FIELDS} | {"iteration": 0, "env_steps": 64, "episodes": 2} | {
+            "success_rate": 0.5, "mean_env_return": 50.0, "mean_episode_length": 20.0})  # fmt: skip
+    before = matplotlib.get_backend()
+    mine = plt.figure()  # a figure the user has open
+    plots.plot_run(path, tmp_path / "curves.png")
+    assert matplotlib.get_backend() == before and plt.get_fignums() == [mine.number]
+    plt.close(mine)
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("train.rsl_rl.algorithm.class_name=NoSuchPPO", "train.rsl_rl: rsl-rl rejected the settings"),
+        ("train.rsl_rl.algorithm.learning_rat=0.001", "train.rsl_rl: rsl-rl rejected the settings: TypeError"),
+        ("feedback.options.move=far", "feedback.options.move: expected float, received 'far'"),
+        ("feedback.schedule.k=0", "feedback.schedule"),
+    ],
+)
+def test_a_config_error_leaves_no_run_directory(tmp_path, override, message):
+    out = tmp_path / "run"
+    proc = lafite("train", "configs/lift_oracle.yaml", "--set", override, "--out", str(out), expect=2)
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_the_run_says_how_many_questions_it_will_ask(tmp_path):
+    proc = lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--out", str(tmp_path / "run"))
+    # 4 envs x 64 steps, every 4th step of each 20-step episode (its last step is a 4th one too)
+    assert "lafite: rule_oracle will be asked about 64 questions (every_k k=4 over 64 steps of 4 envs)" in proc.stderr
+    asked = len(read_jsonl(tmp_path / "run" / "feedback.jsonl"))
+    assert asked == 64
+
+
+def test_a_person_is_told_the_share_they_answer(capsys):
+    from lafite_core.config import config_from_dict
+    from lafite_core.feedback.schedulers import EveryK
+    from lafite_core.training.train import _say_questions
+    from lafite_keyboard_human.teacher import KeyboardTeacher
+
+    cfg = config_from_dict({"feedback": {"source": "keyboard_human"}, "train": {"total_steps": 20_000}})
+    person = KeyboardTeacher.__new__(KeyboardTeacher)  # no terminal in a test: only the counting is used
+    person.envs, person.max_per_step = {0}, 1
+    _say_questions(cfg, person, EveryK(16, 4), steps=1250)
+    err = capsys.readouterr().err
+    assert "keyboard_human will be asked about 312 questions (every_k k=4 over 1,250 steps of 16 envs;" in err
+    assert "it answers about 312 of 4,992 scheduled)" in err
+
+
+def test_no_evaluation_episodes_is_said_not_crashed(tmp_path):
+    proc = lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--set", "eval.episodes=0", "--out", str(tmp_path))
+    assert "lafite: trained; no evaluation (eval.episodes: 0)" in proc.stderr
+    assert json.loads((tmp_path / "eval.json").read_text())["episodes"] == 0
