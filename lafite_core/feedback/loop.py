@@ -22,22 +22,35 @@ returns are computed).
 
 from __future__ import annotations
 
-import json
 import logging
-import math
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 
 from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.jsonl import FeedbackLog, read_jsonl
 from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
 from lafite_core.feedback.sources import FeedbackSource, StopTraining
+from lafite_core.feedback.weights import WeightSchedule, combine_rewards
 from lafite_core.values import Query, SceneState, Transition, Verdict
+
+__all__ = [
+    "CREDITS",
+    "MAX_ACTIONS_KEPT",
+    "MAX_FRAMES_KEPT",
+    "REFERENCES",
+    "EnvTrack",
+    "FeedbackLog",
+    "FeedbackLoop",
+    "FeedbackStats",
+    "WeightSchedule",
+    "combine_rewards",
+    "probe_query",
+    "read_jsonl",
+]
 
 log = logging.getLogger("lafite.feedback")
 
@@ -46,16 +59,6 @@ CREDITS = ("queried_step", "spread")
 MAX_ACTIONS_KEPT = 32
 MAX_FRAMES_KEPT = 32
 """Frames kept per env for :attr:`Transition.frames`: the reference state's and the latest ones."""
-
-
-def combine_rewards(env_rewards: np.ndarray, scores: np.ndarray, weight: float) -> np.ndarray:
-    """``r = r_env + weight * r_feedback`` (the paper's rule).
-
-    Example:
-        >>> combine_rewards(np.array([0.0, 100.0]), np.array([1, -1]), 1.0).tolist()
-        [1.0, 99.0]
-    """
-    return env_rewards.astype(np.float32) + np.float32(weight) * scores.astype(np.float32)
 
 
 def probe_query(task: TaskSpec, describe: Callable[[TaskSpec, Transition], str]) -> Query:
@@ -70,104 +73,6 @@ def probe_query(task: TaskSpec, describe: Callable[[TaskSpec, Transition], str])
     )
     tr = Transition(before, after, tuple((0.0, 0.0, -1.0, -1.0) for _ in range(4)), before)
     return Query(0, 3, task.name, tr, describe(task, tr), task.phase(before))
-
-
-class FeedbackLog:
-    """Append-only JSON lines, one object per query, flushed after every batch.
-
-    Opened in append mode: an existing log is never truncated.
-    """
-
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh: IO[str] | None = open(self.path, "a", encoding="utf-8")
-
-    def write(self, records: list[dict[str, Any]]) -> None:
-        if self._fh is None:
-            raise RuntimeError(f"feedback log {self.path} is closed")
-        for rec in records:
-            self._fh.write(json.dumps(rec, default=str) + "\n")
-        self._fh.flush()
-
-    def close(self) -> None:
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
-
-
-def read_jsonl(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """Read a JSON-lines file; a torn last line (from a crash) is skipped with a warning."""
-    rows = []
-    lines = Path(path).read_text(encoding="utf-8").splitlines()
-    for i, line in enumerate(lines):
-        if not line.strip():
-            continue
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            if i == len(lines) - 1:
-                log.warning("%s: skipped a torn last line %d", path, i + 1)
-                continue
-            raise ValueError(f"{path}:{i + 1}: not valid JSON: {line[:80]!r}") from None
-    return rows
-
-
-@dataclass(frozen=True)
-class WeightSchedule:
-    """The teacher's weight over training: ``weight`` until ``start``, ``final`` from ``end``.
-
-    ``start`` and ``end`` are fractions of the run; in between ``shape`` (``linear`` or
-    ``cosine``) interpolates. The default keeps ``weight`` constant.
-
-    Example:
-        >>> ws = WeightSchedule(final=0.0, start=0.5, end=1.0)
-        >>> [ws.factor(f) for f in (0.0, 0.5, 0.75, 1.0)]
-        [1.0, 1.0, 0.5, 0.0]
-    """
-
-    final: float = 1.0
-    """Factor of ``feedback.weight`` at the end (0: teacher off)."""
-    start: float = 0.0
-    end: float = 1.0
-    shape: str = "linear"
-
-    @classmethod
-    def from_dict(cls, options: dict[str, Any]) -> WeightSchedule:
-        valid = {"final", "start", "end", "shape"}
-        unknown = set(options) - valid
-        if unknown:
-            raise ValueError(
-                f"feedback.weight_schedule: unknown key(s) {sorted(unknown)}; valid keys are {sorted(valid)}"
-            )
-        for key in ("final", "start", "end"):
-            v = options.get(key, 0.0)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0 or (key != "final" and v > 1):
-                what = ">= 0" if key == "final" else "in [0, 1] (a fraction of training)"
-                raise ValueError(f"feedback.weight_schedule.{key}: must be a number {what}, received {v!r}")
-        if options.get("shape", "linear") not in ("linear", "cosine"):
-            raise ValueError(
-                f"feedback.weight_schedule.shape: expected linear or cosine, received {options['shape']!r}"
-            )
-        ws = cls(
-            final=float(options.get("final", 1.0)),
-            start=float(options.get("start", 0.0)),
-            end=float(options.get("end", 1.0)),
-            shape=str(options.get("shape", "linear")),
-        )
-        if ws.end < ws.start:
-            raise ValueError(f"feedback.weight_schedule: end ({ws.end}) must be >= start ({ws.start})")
-        return ws
-
-    def factor(self, f: float) -> float:
-        if f <= self.start:
-            return 1.0
-        if f >= self.end:
-            return self.final
-        x = (f - self.start) / (self.end - self.start)
-        if self.shape == "cosine":
-            x = (1 - math.cos(math.pi * x)) / 2
-        return 1.0 + (self.final - 1.0) * x
 
 
 @dataclass
