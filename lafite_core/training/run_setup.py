@@ -1,0 +1,110 @@
+"""A run's setup from a :class:`~lafite_core.config.Config`: names checked against what the plugins
+registered, the teacher and its scheduler built, the env arguments.
+
+:mod:`lafite_core.training.train` builds every run from these (and re-exports them); ``lafite
+judge-bench`` and ``lafite eval`` use them too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from lafite_core.config import Config, ConfigError
+from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.sources import FeedbackSource, SourceContext
+from lafite_core.plugins import Registry, collect_registry, make_plugin_manager
+
+
+@dataclass
+class Setup:
+    """Everything a run is built from, resolved from a :class:`Config`."""
+
+    cfg: Config
+    task: TaskSpec
+    registry: Registry
+    pm: Any
+
+
+def resolve(cfg: Config, pm: Any = None) -> Setup:
+    """Check names against what the plugins registered; errors list the valid names."""
+    pm = pm or make_plugin_manager()
+    registry = collect_registry(pm)
+    if cfg.task not in registry.tasks:
+        raise ConfigError(f"task: unknown task {cfg.task!r}; valid tasks are {sorted(registry.tasks)}")
+    src = cfg.feedback.source
+    if src != "none" and src not in registry.sources:
+        inactive = {p.name: p for p in getattr(pm, "lafite_inactive", [])}
+        hint = f" (plugin {src!r} is installed but inactive: {inactive[src].reason})" if src in inactive else ""
+        raise ConfigError(
+            f"feedback.source: unknown source {src!r}{hint}; valid sources are {['none', *sorted(registry.sources)]}"
+        )
+    name = cfg.feedback.schedule["name"]
+    if name not in registry.schedulers:
+        raise ConfigError(
+            f"feedback.schedule.name: unknown scheduler {name!r}; valid schedulers are {sorted(registry.schedulers)}"
+        )
+    return Setup(cfg, registry.tasks[cfg.task], registry, pm)
+
+
+def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | None:
+    fb = setup.cfg.feedback
+    if fb.source == "none":
+        return None
+    ctx = SourceContext(
+        tools=dict(setup.registry.tools),
+        parse_verdict=lambda text: setup.pm.hook.parse_verdict(text=text),
+        prompts=dict(fb.prompts),
+        run_dir=run_dir,
+        sources=dict(setup.registry.sources),
+        describe=lambda task, tr: setup.pm.hook.describe_scene(task=task, transition=tr),
+        seed=setup.cfg.train.seed,
+    )
+    try:
+        return setup.registry.sources[fb.source](setup.task, fb.source_options(), ctx)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc).splitlines()[0]) from None
+
+
+def make_scheduler(setup: Setup) -> Any:
+    options = {k: v for k, v in setup.cfg.feedback.schedule.items() if k != "name"}
+    try:
+        return setup.registry.schedulers[setup.cfg.feedback.schedule["name"]](setup.cfg.env.num_envs, options)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc).splitlines()[0]) from None
+
+
+def check_run_config(cfg: Config, pm: Any = None) -> None:
+    """Everything ``lafite train`` checks before it starts workers: names, source and scheduler options.
+
+    Raises :class:`ConfigError` with one line; builds (and closes) the teacher, so a
+    teacher that starts a server (``llm_vllm`` with ``serve``) starts it here.
+    """
+    setup = resolve(cfg, pm)
+    unknown = sorted(set(cfg.feedback.sources) - set(setup.registry.sources))
+    if unknown:
+        raise ConfigError(
+            f"feedback.sources.{unknown[0]}: unknown source; valid sources are {sorted(setup.registry.sources)}"
+        )
+    source = make_source(setup)
+    try:
+        if source is not None:
+            make_scheduler(setup)
+    finally:
+        if source is not None:
+            source.close()
+
+
+def env_kwargs(cfg: Config, task: TaskSpec, source: FeedbackSource | None = None) -> dict[str, Any]:
+    """``PandaTaskEnv`` arguments; they render a camera when ``env.render`` is set or ``source`` wants frames."""
+    kwargs = {
+        "task": task,
+        "success_reward": cfg.env.success_reward,
+        "horizon": cfg.env.horizon,
+        "control_freq": cfg.env.control_freq,
+        "physics": cfg.env.physics,
+    }
+    render = cfg.env.render_options(bool(getattr(source, "wants_frames", False)))
+    if render is not None:
+        kwargs.update(render_mode="rgb_array", **render)
+    return kwargs
