@@ -2,7 +2,7 @@
 
 Everything a plugin needs is importable from ``lafite_core`` itself (docs/api.md lists it)::
 
-    from lafite_core import FeedbackSource, Query, Verdict, hookimpl, check_options
+    from lafite_core import FeedbackSource, Query, Verdict, hookimpl, declare_options, option
 """
 
 from typing import Any
@@ -22,6 +22,7 @@ from lafite_core.feedback.sources import (
 from lafite_core.feedback.tools import ToolSpec
 from lafite_core.feedback.verdicts import parse_verdict
 from lafite_core.hookspecs import hookimpl
+from lafite_core.options import declare_options, describe_options, option, parse_options
 from lafite_core.plugins import collect_registry, make_plugin_manager
 from lafite_core.values import Query, SceneState, Transition, Verdict
 
@@ -47,10 +48,14 @@ __all__ = [
     "PandaTaskEnv",
     "check_options",
     "collect_registry",
+    "declare_options",
+    "describe_options",
     "describe_transition",
     "hookimpl",
     "make_llm_teacher",
     "make_plugin_manager",
+    "option",
+    "parse_options",
     "parse_verdict",
     "register_gym_envs",
 ]

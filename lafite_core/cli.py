@@ -84,6 +84,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def plugins_report() -> dict:
+    from lafite_core.options import declared_options
+
     pm = make_plugin_manager()
     registry = collect_registry(pm)
     plugins = []
@@ -106,6 +108,10 @@ def plugins_report() -> dict:
         "gym_ids": {name: registry.tasks[name].env_id for name in sorted(registry.tasks)},
         "tools": sorted(registry.tools),
         "schedulers": sorted(registry.schedulers),
+        "options": {  # each source's and scheduler's declared options (None: not declared)
+            "sources": {n: declared_options(f) for n, f in sorted(registry.sources.items())},
+            "schedulers": {n: declared_options(f) for n, f in sorted(registry.schedulers.items())},
+        },
     }
 
 

@@ -22,9 +22,11 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import Any
 
 import yaml
+
+from lafite_core.options import CONFIG, option, parse_options
 
 
 class ConfigError(ValueError):
@@ -64,25 +66,51 @@ def default_rsl_rl() -> dict[str, Any]:
     }
 
 
+PHYSICS = ("fast", "robosuite")
+"""Valid ``env.physics`` values (see :mod:`lafite_core.envs.fast_physics`)."""
+REFERENCES = ("since_last_verdict", "since_last_query")
+"""Valid ``feedback.reference`` values."""
+CREDITS = ("queried_step", "spread")
+"""Valid ``feedback.credit`` values."""
+
+
+def _any(value: Any, path: str) -> Any:
+    return value  # checked with the other fields in config_from_dict
+
+
+def _rsl_rl(value: Any, path: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{path}: expected a mapping, received {value!r}")
+    return _deep_merge(default_rsl_rl(), _lafite_ppo(value))
+
+
+def _schedule(value: Any, path: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{path}: expected a mapping, received {value!r}")
+    default = FeedbackConfig().schedule
+    same = value.get("name", default["name"]) == default["name"]
+    return {**default, **value} if same else dict(value)
+
+
 @dataclass
 class EnvConfig:
-    num_envs: int = 16
+    num_envs: int = option(16, ge=1)
     """Parallel environments."""
-    workers: int | str = "auto"
+    workers: int | str = option("auto", convert=_any)
     """Worker processes that step them: a number, or ``auto`` (one per available core, at most ``num_envs``)."""
-    physics: str = "fast"
+    physics: str = option("fast", choices=PHYSICS)
     """``fast``: Lafite's control loop, robosuite 1.5.2's control law exactly, ~6-8x faster;
     ``robosuite``: robosuite's own stepping (the reference)."""
     stagger: bool = False
     """Start env ``i``'s first episode ``i * horizon / num_envs`` steps short, so that resets and
     every-k queries do not all fall on the same vector step (rsl-rl's ``init_at_random_ep_len`` idea)."""
-    success_reward: float = 100.0
+    success_reward: float = option(100.0, ge=0)
     """Reward on the step that solves the task (the episode then terminates)."""
-    horizon: int = 100
+    horizon: int = option(100, ge=1)
     """Steps before an episode is truncated."""
-    control_freq: int = 20
+    control_freq: int = option(20, ge=1)
     """Controller frequency in Hz."""
-    max_worker_restarts: int = 10
+    max_worker_restarts: int = option(10, ge=0)
     """Crashed env workers replaced in one run before it stops with an error."""
     render: dict[str, Any] = field(default_factory=dict)
     """Camera frames while training, for teachers that look at the robot (a person in a browser,
@@ -104,11 +132,11 @@ RENDER_DEFAULTS: dict[str, Any] = {"camera": "frontview", "width": 128, "height"
 class FeedbackConfig:
     source: str = "rule_oracle"
     """A registered feedback source (``lafite plugins``), or ``none`` for the sparse baseline."""
-    weight: float = 1.0
+    weight: float = option(1.0, ge=0)
     """``w`` in ``r = r_env + w * score``."""
-    reference: str = "since_last_verdict"
+    reference: str = option("since_last_verdict", choices=REFERENCES)
     """What a query compares against: ``since_last_verdict`` (anchored) or ``since_last_query`` (paper)."""
-    schedule: dict[str, Any] = field(default_factory=lambda: {"name": "every_k", "k": 4})
+    schedule: dict[str, Any] = option(default_factory=lambda: {"name": "every_k", "k": 4}, convert=_schedule)
     """A registered scheduler (``name``) and its options."""
     options: dict[str, Any] = field(default_factory=dict)
     """Options of the feedback source (see its docs); they override its entry in ``sources``."""
@@ -124,40 +152,40 @@ class FeedbackConfig:
     """LLM prompt files overriding the task's own: ``{observer: path, evaluator: path}``."""
     weight_schedule: dict[str, Any] = field(default_factory=dict)
     """Anneal ``weight``: ``{final: 0.0, start: 0.5, end: 1.0, shape: linear|cosine}`` (fractions of training)."""
-    credit: str = "queried_step"
+    credit: str = option("queried_step", choices=CREDITS)
     """Where a verdict's reward goes: ``queried_step`` (the paper) or ``spread`` over the steps since the last query."""
     check: bool = True
     """Ask the teacher one made-up query before training and stop with one line if it cannot answer
     (server down, model not served, an answer that does not parse)."""
-    max_error_rate: float = 1.0
+    max_error_rate: float = option(1.0, ge=0, le=1)
     """Stop the run (resumably) when more than this fraction of the queries of the last
     ``ERROR_WINDOW`` iterations failed; 1.0 never stops. Above 10% a warning is logged once."""
 
 
 @dataclass
 class TrainConfig:
-    total_steps: int = 200_000
+    total_steps: int = option(200_000, ge=1)
     """Environment steps (all envs together); rounded up to whole PPO iterations."""
     seed: int = 0
     """Seeds torch, the policy and the envs (env i gets seed + i)."""
     device: str = "cpu"
     """Torch device for PPO."""
-    rsl_rl: dict[str, Any] = field(default_factory=default_rsl_rl)
+    rsl_rl: dict[str, Any] = option(default_factory=default_rsl_rl, convert=_rsl_rl)
     """Passed to ``rsl_rl.runners.OnPolicyRunner`` (merged over the defaults)."""
 
 
 @dataclass
 class EvalConfig:
-    episodes: int = 100
+    episodes: int = option(100, ge=0)
     """Deterministic evaluation episodes after training (teacher off)."""
     seed: int = 1_000_000
     """Seed of the first evaluation episode (fresh: far from training seeds)."""
     video: bool = False
     """Also write ``eval.mp4`` after training: the first ``video_episodes`` evaluation episodes."""
-    video_episodes: int = 3
+    video_episodes: int = option(3, ge=1)
     camera: str = "frontview"
     """robosuite camera of the video (frontview, agentview, sideview, birdview, ...)."""
-    video_size: int = 256
+    video_size: int = option(256, ge=16, le=2048)
     """Frame width and height in pixels."""
 
     def video_options(self) -> dict[str, Any]:
@@ -175,74 +203,6 @@ class Config:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-
-_RANGES: dict[str, tuple[float | None, float | None]] = {
-    "env.num_envs": (1, None),
-    "env.horizon": (1, None),
-    "env.control_freq": (1, None),
-    "env.max_worker_restarts": (0, None),
-    "env.success_reward": (0, None),
-    "feedback.weight": (0, None),
-    "feedback.max_error_rate": (0, 1),
-    "train.total_steps": (1, None),
-    "eval.episodes": (0, None),
-    "eval.video_episodes": (1, None),
-    "eval.video_size": (16, 2048),
-}
-
-
-def _type_name(t: Any) -> str:
-    return {int: "an integer", float: "a number", str: "a string", bool: "true/false"}.get(t, "a mapping")
-
-
-def _build(cls: type, data: Any, path: str) -> Any:
-    if not isinstance(data, dict):
-        where = path or "the config"
-        raise ConfigError(f"{where}: expected a mapping, received {data!r}")
-    hints = get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        key_path = f"{path}.{key}" if path else str(key)
-        if key not in names:
-            raise ConfigError(f"{key_path}: unknown key; valid keys are {sorted(names)}")
-        t = hints[key]
-        if dataclasses.is_dataclass(t):
-            kwargs[key] = _build(t, value, key_path)  # type: ignore[arg-type]
-        elif key_path == "train.rsl_rl":
-            if not isinstance(value, dict):
-                raise ConfigError(f"{key_path}: expected a mapping, received {value!r}")
-            kwargs[key] = _deep_merge(default_rsl_rl(), _lafite_ppo(value))
-        elif key_path == "env.workers":
-            kwargs[key] = value  # 'auto' or an integer: checked in config_from_dict
-        elif key_path == "feedback.schedule" and isinstance(value, dict):
-            default = FeedbackConfig().schedule
-            same = value.get("name", default["name"]) == default["name"]
-            kwargs[key] = {**default, **value} if same else dict(value)
-        else:
-            kwargs[key] = _check_scalar(key_path, value, t)
-    obj = cls(**kwargs)
-    return obj
-
-
-def _check_scalar(key_path: str, value: Any, t: Any) -> Any:
-    origin = getattr(t, "__origin__", t)
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(f"{key_path}: expected a mapping, received {value!r}")
-        return value
-    ok = isinstance(value, t) and not (isinstance(value, bool) and t is not bool)
-    if t is float and isinstance(value, int) and not isinstance(value, bool):
-        value, ok = float(value), True
-    if not ok:
-        raise ConfigError(f"{key_path}: expected {_type_name(t)}, received {value!r}")
-    lo, hi = _RANGES.get(key_path, (None, None))
-    if lo is not None and value < lo:
-        raise ConfigError(f"{key_path}: must be >= {lo}, received {value!r}")
-    if hi is not None and value > hi:
-        raise ConfigError(f"{key_path}: must be <= {hi}, received {value!r}")
-    return value
 
 
 def _lafite_ppo(rsl_rl: dict[str, Any]) -> dict[str, Any]:
@@ -273,12 +233,15 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 def config_from_dict(data: dict[str, Any]) -> Config:
     """Validate a plain dict (as loaded from YAML) into a :class:`Config`."""
-    cfg: Config = _build(Config, data, "")
+    try:
+        cfg = parse_options(Config, data, "", CONFIG)
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     sched = cfg.feedback.schedule
     if "name" not in sched or not isinstance(sched["name"], str):
         raise ConfigError(f"feedback.schedule.name: expected a scheduler name, received {sched.get('name')!r}")
-    from lafite_core.feedback.loop import REFERENCES
-
     for key, value in cfg.feedback.prompts.items():
         if key not in ("observer", "evaluator") or not isinstance(value, str):
             raise ConfigError(
@@ -304,23 +267,12 @@ def config_from_dict(data: dict[str, Any]) -> Config:
             raise ConfigError(f"env.render.camera: expected a camera name such as frontview, received {value!r}")
         if key != "camera" and (isinstance(value, bool) or not isinstance(value, int) or not 16 <= value <= 2048):
             raise ConfigError(f"env.render.{key}: expected an integer number of pixels in 16..2048, received {value!r}")
-    from lafite_core.envs.panda_env import PHYSICS
-
-    if cfg.env.physics not in PHYSICS:
-        raise ConfigError(f"env.physics: expected one of {list(PHYSICS)}, received {cfg.env.physics!r}")
-
-    from lafite_core.feedback.loop import CREDITS, WeightSchedule
+    from lafite_core.feedback.loop import WeightSchedule
 
     try:
         WeightSchedule.from_dict(cfg.feedback.weight_schedule)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    if cfg.feedback.credit not in CREDITS:
-        raise ConfigError(f"feedback.credit: expected one of {list(CREDITS)}, received {cfg.feedback.credit!r}")
-    if cfg.feedback.reference not in REFERENCES:
-        raise ConfigError(
-            f"feedback.reference: expected one of {list(REFERENCES)}, received {cfg.feedback.reference!r}"
-        )
     return cfg
 
 

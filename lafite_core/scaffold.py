@@ -43,8 +43,14 @@ from __future__ import annotations
 '''
 
 _IMPORTS = {
-    "source": "from lafite_core import FeedbackSource, Verdict, check_options, hookimpl",
-    "scheduler": "import numpy as np\nfrom lafite_core import ScheduleContext, Scheduler, hookimpl",
+    "source": (
+        "from dataclasses import dataclass\n\n"
+        "from lafite_core import FeedbackSource, Verdict, declare_options, hookimpl, option"
+    ),
+    "scheduler": (
+        "from dataclasses import dataclass\n\nimport numpy as np\n"
+        "from lafite_core import ScheduleContext, Scheduler, declare_options, hookimpl, option"
+    ),
     "tool": "from lafite_core import SceneState, ToolSpec, hookimpl",
     "describer": "from lafite_core import Transition, hookimpl",
     "parser": "from lafite_core import Verdict, hookimpl",
@@ -53,16 +59,22 @@ _IMPORTS = {
 _BODIES = {
     "source": '''
 
+@dataclass(frozen=True)
+class Options:
+    """``feedback.options`` of {name}: declared once; `lafite plugins --json` shows them."""
+
+    move: float = option(0.005, gt=0)
+    """Metres closer to the task's object that count as a good move."""
+
+
 class Teacher(FeedbackSource):
     """Good move when the gripper got at least `move` metres closer to the task's object, else bad."""
 
     name = "{name}"
 
-    def __init__(self, task, options, ctx=None):
-        # one-line errors naming the option, the value and what is valid
-        check_options("feedback.options", options, {{"move": float}})
+    def __init__(self, task, options: Options):
         self.task = task
-        self.move = float(options.get("move", 0.005))
+        self.move = options.move
 
     def judge(self, queries):
         out = []
@@ -74,29 +86,43 @@ class Teacher(FeedbackSource):
         return out
 
 
+@declare_options(Options)  # the config's dict arrives parsed; a bad value fails with one line
+def make_teacher(task, options: Options, ctx=None):
+    return Teacher(task, options)
+
+
 @hookimpl
 def register_feedback_sources(register):
-    register("{name}", Teacher)
+    register("{name}", make_teacher)
 ''',
     "scheduler": '''
 
-class EveryOther(Scheduler):
-    """Ask about even-numbered envs on even vector steps and odd-numbered envs on odd ones."""
+@dataclass(frozen=True)
+class Options:
+    """``feedback.schedule`` options of {name} (besides ``name``)."""
 
-    def __init__(self, num_envs, options):
+    period: int = option(2, ge=1)
+    """Ask about env ``i`` on the vector steps where ``(step + i) % period == 0``."""
+
+
+class Staggered(Scheduler):
+    """Ask about each env every ``period`` vector steps, the envs in turn."""
+
+    def __init__(self, num_envs, options: Options):
         self.num_envs = num_envs
+        self.period = options.period
 
     def select(self, ctx: ScheduleContext):
         # ctx.step counts vector steps (all envs step once per vector step)
-        return (np.arange(self.num_envs) % 2) == (ctx.step % 2)
+        return (ctx.step + np.arange(self.num_envs)) % self.period == 0
 
     def expected_queries(self, num_envs, steps, horizon):
-        return num_envs * steps // 2  # said before training starts
+        return num_envs * steps // self.period  # said before training starts
 
 
 @hookimpl
 def register_schedulers(register):
-    register("{name}", EveryOther)
+    register("{name}", declare_options(Options, "feedback.schedule")(Staggered))
 ''',
     "tool": """
 
@@ -138,9 +164,10 @@ def parse_verdict(text):
 }
 
 _TESTS = {
-    "source": """from lafite_core import BUILTIN_TASKS, Query, SceneState, Transition
+    "source": """import pytest
+from lafite_core import BUILTIN_TASKS, Query, SceneState, Transition
 
-from lafite_plugin_{name} import Teacher
+from lafite_plugin_{name} import make_teacher
 
 
 def scene(z):
@@ -148,19 +175,24 @@ def scene(z):
 
 
 def test_closer_is_good_farther_is_bad():
-    teacher = Teacher(BUILTIN_TASKS["lift"], {{}})
+    teacher = make_teacher(BUILTIN_TASKS["lift"], {{}})
     closer = Query(0, 0, "lift", Transition(scene(1.0), scene(0.95)), "")
     farther = Query(0, 0, "lift", Transition(scene(0.95), scene(1.0)), "")
     assert [v.score for v in teacher.judge([closer, farther])] == [1, -1]
+
+
+def test_a_bad_option_is_one_line():
+    with pytest.raises(ValueError, match="feedback.options.move: must be > 0, received -1.0"):
+        make_teacher(BUILTIN_TASKS["lift"], {{"move": -1}})
 """,
     "scheduler": """import numpy as np
 from lafite_core import ScheduleContext
 
-from lafite_plugin_{name} import EveryOther
+from lafite_plugin_{name} import Options, Staggered
 
 
 def test_alternates():
-    s = EveryOther(4, {{}})
+    s = Staggered(4, Options())
     ctx = ScheduleContext(step=0, episode_steps=np.ones(4, int), scenes=[], done=np.zeros(4, bool))
     assert s.select(ctx).tolist() == [True, False, True, False]
 """,

@@ -25,13 +25,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from lafite_core.config import PHYSICS
 from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec, get_task
 from lafite_core.values import SceneState
 
 log = logging.getLogger("lafite.panda_env")
-
-PHYSICS = ("fast", "robosuite")
-"""Valid values of ``env.physics`` (see :mod:`lafite_core.envs.fast_physics`)."""
 
 
 def import_robosuite() -> Any:

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from lafite_core.config import CREDITS, REFERENCES
 from lafite_core.envs.tasks import TaskSpec
 from lafite_core.feedback.jsonl import FeedbackLog, read_jsonl
 from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
@@ -54,8 +55,6 @@ __all__ = [
 
 log = logging.getLogger("lafite.feedback")
 
-REFERENCES = ("since_last_verdict", "since_last_query")
-CREDITS = ("queried_step", "spread")
 MAX_ACTIONS_KEPT = 32
 MAX_FRAMES_KEPT = 32
 """Frames kept per env for :attr:`Transition.frames`: the reference state's and the latest ones."""

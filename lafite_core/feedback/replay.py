@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import logging
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from lafite_core.envs.tasks import TaskSpec
 from lafite_core.feedback.loop import read_jsonl
-from lafite_core.feedback.sources import FeedbackSource, check_options
+from lafite_core.feedback.sources import FeedbackSource
+from lafite_core.options import declare_options, option
 from lafite_core.values import Query, Verdict
 
 log = logging.getLogger("lafite.replay")
@@ -77,8 +79,12 @@ class ReplaySource(FeedbackSource):
             print(f"lafite: {msg}", file=sys.stderr)
 
 
-def make_replay(task: TaskSpec, options: dict[str, Any], ctx: Any = None) -> ReplaySource:
-    check_options("feedback.options", options, {"path": str})
-    if "path" not in options:
-        raise ValueError("feedback.options.path: required for replay (a feedback.jsonl or a run directory)")
-    return ReplaySource(options["path"])
+@dataclass(frozen=True)
+class ReplayOptions:
+    path: str = option()
+    """A ``feedback.jsonl``, or the run directory that holds it."""
+
+
+@declare_options(ReplayOptions)
+def make_replay(task: TaskSpec, options: ReplayOptions, ctx: Any = None) -> ReplaySource:
+    return ReplaySource(options.path)

@@ -23,11 +23,12 @@ from __future__ import annotations
 import logging
 from abc import ABC, abstractmethod
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
+from lafite_core.options import SCHEDULE, declare_options, option
 from lafite_core.values import SceneState
 
 log = logging.getLogger("lafite.schedulers")
@@ -79,18 +80,6 @@ class Scheduler(ABC):
         """Restore what :meth:`state_dict` returned."""
 
 
-def _int(where: str, value: Any, lo: int) -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or value < lo:
-        raise ValueError(f"feedback.schedule.{where} must be an integer >= {lo}; received {value!r}")
-    return value
-
-
-def _check(name: str, options: dict[str, Any], valid: set[str]) -> None:
-    unknown = set(options) - valid
-    if unknown:
-        raise ValueError(f"feedback.schedule: unknown option(s) {sorted(unknown)} for {name}; valid: {sorted(valid)}")
-
-
 class _Gaps:
     """Per env: steps since its last query (or since its episode began)."""
 
@@ -115,7 +104,7 @@ class EveryK(Scheduler):
     """
 
     def __init__(self, num_envs: int, k: int = 4, at_episode_end: bool = True) -> None:
-        self.k = _int("k", k, 1)
+        self.k = k
         self.at_episode_end = bool(at_episode_end)
 
     def expected_queries(self, num_envs: int, steps: int, horizon: int) -> int | None:
@@ -136,14 +125,10 @@ class Budget(Scheduler):
     start, none at the end) or ``f^2`` (increasing). Needs the run's planned length.
     """
 
-    PROFILES = ("constant", "decreasing", "increasing")
-
     def __init__(self, num_envs: int, budget: int, profile: str = "constant", min_gap: int = 1) -> None:
-        self.budget = _int("budget", budget, 0)
-        if profile not in self.PROFILES:
-            raise ValueError(f"feedback.schedule.profile must be one of {list(self.PROFILES)}; received {profile!r}")
+        self.budget = budget
         self.profile = profile
-        self.min_gap = _int("min_gap", min_gap, 1)
+        self.min_gap = min_gap
         self.used = 0
         self.gaps = _Gaps(num_envs)
 
@@ -180,8 +165,8 @@ class PhaseChange(Scheduler):
     """Ask when an env's phase changes (at most every ``min_gap`` steps), and every ``k`` steps if set."""
 
     def __init__(self, num_envs: int, k: int | None = None, min_gap: int = 1) -> None:
-        self.k = None if k is None else _int("k", k, 1)
-        self.min_gap = _int("min_gap", min_gap, 1)
+        self.k = k
+        self.min_gap = min_gap
         self.last: list[str | None] = [None] * num_envs
         self.gaps = _Gaps(num_envs)
 
@@ -225,8 +210,6 @@ class Uncertainty(Scheduler):
     about ``horizon / max_gap`` queries or more.
     """
 
-    SIGNALS = ("value_change", "surprise")
-
     def __init__(
         self,
         num_envs: int,
@@ -236,15 +219,11 @@ class Uncertainty(Scheduler):
         min_gap: int = 1,
         max_gap: int | None = None,
     ) -> None:
-        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 1:
-            raise ValueError(f"feedback.schedule.rate must be in (0, 1] (queries per env-step); received {rate!r}")
-        if signal not in self.SIGNALS:
-            raise ValueError(f"feedback.schedule.signal must be one of {list(self.SIGNALS)}; received {signal!r}")
         self.rate = float(rate)
         self.signal = signal
-        self.window: deque[float] = deque(maxlen=_int("window", window, 16))
-        self.min_gap = _int("min_gap", min_gap, 1)
-        self.max_gap = None if max_gap is None else _int("max_gap", max_gap, 1)
+        self.window: deque[float] = deque(maxlen=window)
+        self.min_gap = min_gap
+        self.max_gap = max_gap
         self.num_envs = num_envs
         self.max_tokens = num_envs / self.rate
         self.tokens = 0.0
@@ -313,7 +292,7 @@ class WarmupThenStop(EveryK):
 
     def __init__(self, num_envs: int, stop_after: int, k: int = 4, at_episode_end: bool = True) -> None:
         super().__init__(num_envs, k, at_episode_end)
-        self.stop_after = _int("stop_after", stop_after, 0)
+        self.stop_after = stop_after
         self.num_envs = num_envs
         self.stopped = False
 
@@ -330,24 +309,70 @@ class WarmupThenStop(EveryK):
         return ask, [f"warmup {r}" for r in reasons]
 
 
-def _factory(cls: type, name: str, valid: set[str]) -> Any:
-    def make(num_envs: int, options: dict[str, Any]) -> Any:
-        _check(name, options, valid)
-        try:
-            return cls(num_envs, **options)
-        except TypeError as exc:  # a required option is missing
-            raise ValueError(f"feedback.schedule: {name} {str(exc).split(')', 1)[-1].strip()}") from None
-
-    make.__name__ = name
-    make.__doc__ = f"Build :class:`{cls.__name__}` from ``feedback.schedule`` options {sorted(valid)}."
-    return make
+# The options of each built-in scheduler (``feedback.schedule``, besides ``name``), declared once:
+# ``lafite plugins --json`` shows them and the factories below parse them.
 
 
-every_k = _factory(EveryK, "every_k", {"k", "at_episode_end"})
-budget = _factory(Budget, "budget", {"budget", "profile", "min_gap"})
-phase_change = _factory(PhaseChange, "phase_change", {"k", "min_gap"})
-uncertainty = _factory(Uncertainty, "uncertainty", {"rate", "signal", "window", "min_gap", "max_gap"})
-warmup_then_stop = _factory(WarmupThenStop, "warmup_then_stop", {"k", "stop_after", "at_episode_end"})
+@dataclass(frozen=True)
+class EveryKOptions:
+    k: int = option(4, ge=1)
+    """Ask about each env every ``k`` steps of its episode."""
+    at_episode_end: bool = True
+    """Also ask at an episode's last step."""
+
+
+@dataclass(frozen=True)
+class BudgetOptions:
+    budget: int = option(ge=0)
+    """Queries over the whole run (all envs together)."""
+    profile: str = option("constant", choices=("constant", "decreasing", "increasing"))
+    """Their rate over training."""
+    min_gap: int = option(1, ge=1)
+    """Steps between two queries of one env, at least."""
+
+
+@dataclass(frozen=True)
+class PhaseChangeOptions:
+    k: int | None = option(None, ge=1)
+    """Also ask every ``k`` steps within a phase (``None``: only at changes)."""
+    min_gap: int = option(1, ge=1)
+    """Steps between two queries of one env, at least."""
+
+
+@dataclass(frozen=True)
+class UncertaintyOptions:
+    rate: float = option(0.0625, gt=0, le=1)
+    """Queries per env-step, on average and at most."""
+    signal: str = option("value_change", choices=("value_change", "surprise"))
+    """The policy's uncertainty: the change of its value estimate, or ``-log pi(a|s)``."""
+    window: int = option(4096, ge=16)
+    """Recent scores the quantile is taken over."""
+    min_gap: int = option(1, ge=1)
+    """Steps between two queries of one env, at least."""
+    max_gap: int | None = option(None, ge=1)
+    """Ask any env not asked for this many steps of its episode (``None``: off)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class WarmupThenStopOptions(EveryKOptions):
+    stop_after: int = option(ge=0)
+    """Env steps (all envs together) after which the teacher is no longer asked."""
+
+
+def _factory(cls: type, name: str, options: type) -> Any:
+    def make(num_envs: int, opts: Any) -> Any:
+        return cls(num_envs, **asdict(opts))
+
+    make.__name__ = make.__qualname__ = name
+    make.__doc__ = f"Build :class:`{cls.__name__}` from ``feedback.schedule`` (:class:`{options.__name__}`)."
+    return declare_options(options, "feedback.schedule", SCHEDULE)(make)
+
+
+every_k = _factory(EveryK, "every_k", EveryKOptions)
+budget = _factory(Budget, "budget", BudgetOptions)
+phase_change = _factory(PhaseChange, "phase_change", PhaseChangeOptions)
+uncertainty = _factory(Uncertainty, "uncertainty", UncertaintyOptions)
+warmup_then_stop = _factory(WarmupThenStop, "warmup_then_stop", WarmupThenStopOptions)
 
 BUILTIN = {
     "every_k": every_k,

@@ -96,7 +96,11 @@ class FeedbackSource(ABC):
 
 
 def check_options(where: str, options: dict[str, Any], valid: dict[str, type | tuple[type, ...]]) -> None:
-    """Fail with one line naming the option, the value and what is valid.
+    """Check an undeclared option dict: each key must be in ``valid`` with a value of its type(s).
+
+    A shorthand for small option sets; :func:`lafite_core.options.declare_options` declares
+    options with defaults, bounds and docs (shown by ``lafite plugins --json``). Both use the
+    same validator and fail with one line naming the option, the value and what is valid.
 
     Example:
         >>> check_options("feedback.options", {"near": "x"}, {"near": float})
@@ -104,13 +108,9 @@ def check_options(where: str, options: dict[str, Any], valid: dict[str, type | t
         ...
         ValueError: feedback.options.near: expected float, received 'x'
     """
+    from lafite_core.options import OPTIONS, check_value
+
     for key, value in options.items():
         if key not in valid:
-            raise ValueError(f"{where}: unknown option {key!r}; valid options are {sorted(valid)}")
-        spec = valid[key]
-        types: tuple[type, ...] = spec if isinstance(spec, tuple) else (spec,)
-        if float in types and isinstance(value, int) and not isinstance(value, bool):
-            continue
-        if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
-            names = " or ".join(t.__name__ for t in types)
-            raise ValueError(f"{where}.{key}: expected {names}, received {value!r}")
+            raise ValueError(OPTIONS.unknown.format(where=where, key=key, valid=sorted(valid)))
+        check_value(f"{where}.{key}", value, valid[key])

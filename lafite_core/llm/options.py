@@ -11,9 +11,11 @@ Every error names the option, the value and what is valid, e.g.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from lafite_core.options import option, parse_options
 
 IMAGE_MODES = ("none", "first_last", "all")
 
@@ -23,7 +25,7 @@ class LLMOptions:
     """``feedback.options`` of an LLM source (validated; unknown keys are errors)."""
 
     model: str = "judge"
-    base_url: str | list[str] | None = None
+    base_url: str | list[str] | None = option(None, convert=lambda v, path: _urls(v, path))
     """Server URL up to ``/v1``; default from ``OPENAI_BASE_URL``, else the backend's default. A list
     spreads the queries over several servers (least outstanding requests first; a failing one is
     left out for ``breaker_cooldown_s``)."""
@@ -32,46 +34,46 @@ class LLMOptions:
     key_file: str | None = None
     """File whose content is the API key (used when the environment variable is unset)."""
     temperature: float = 0.0
-    max_tokens: int = 48
-    concurrency: int = 16
-    timeout_s: float = 30.0
-    retries: int = 3
-    backoff_s: float = 0.5
+    max_tokens: int = option(48, ge=1)
+    concurrency: int = option(16, ge=1)
+    timeout_s: float = option(30.0, ge=0)
+    retries: int = option(3, ge=0)
+    backoff_s: float = option(0.5, ge=0)
     max_backoff_s: float = 8.0
-    breaker_failures: int = 8
+    breaker_failures: int = option(8, ge=0)
     """Consecutive failed queries that open the circuit breaker."""
     breaker_cooldown_s: float = 15.0
     cache: bool = True
     """Reuse responses to identical requests (only at temperature 0)."""
-    cache_size: int = 4096
+    cache_size: int = option(4096, ge=1)
     """Most responses the cache keeps (the least recently used go first); it is saved in ``resume.pt``."""
-    tools: str = "text"
+    tools: str = option("text", choices=("native", "text", "none"))
     """``native`` (OpenAI tool calls), ``text`` (the model writes ``distance(a, b)``) or ``none``."""
-    max_tool_rounds: int = 2
-    constrain: str = "none"
+    max_tool_rounds: int = option(2, ge=0)
+    constrain: str = option("none", choices=("none", "grammar", "structured_outputs"))
     """Force the final answer: ``none``, ``grammar`` (llama.cpp), ``structured_outputs`` (vLLM)."""
-    samples: int = 1
+    samples: int = option(1, ge=1)
     """Self-consistency: answers drawn per query (needs ``temperature`` > 0); the majority verdict wins."""
-    min_agreement: float = 0.5
+    min_agreement: float = option(0.5, ge=0, le=1)
     """With ``samples`` > 1: abstain (0) unless this fraction of the samples agree on the winning sign."""
-    verdict: str = "text"
+    verdict: str = option("text", choices=("text", "logprobs"))
     """How the answer becomes a verdict: ``text`` (``parse_verdict`` on the reply) or ``logprobs``
     (P(good move) vs P(bad move) at the answer's first distinguishing token)."""
-    min_margin: float = 0.2
+    min_margin: float = option(0.2, ge=0, le=1)
     """With ``verdict: logprobs``: abstain (0) unless P(good) and P(bad) differ by more than this."""
-    top_logprobs: int = 20
+    top_logprobs: int = option(20, ge=1, le=20)
     """With ``verdict: logprobs``: alternatives the server returns per token (1-20)."""
-    examples: int = 0
+    examples: int = option(0, ge=0)
     """Worked examples in the static prompt: scripted transitions judged by the rule oracle, drawn
     once per run (:mod:`lafite_core.llm.examples`); 0: none."""
     examples_file: str | None = None
     """Your own examples instead: a YAML list of ``{scene, answer, reason}`` (the first ``examples``
     of them when ``examples`` > 0)."""
-    images: str = "none"
+    images: str = option("none", choices=IMAGE_MODES)
     """Camera frames in the question, for vision-language servers: ``none`` (text only),
     ``first_last`` (the reference state's frame and the latest) or ``all`` (the clip, at most
     ``max_images`` frames evenly spaced). Sent as base64 PNG ``image_url`` parts; turns on rendering."""
-    max_images: int = 8
+    max_images: int = option(8, ge=1)
     """With ``images: all``: most frames per question (the first and the latest always among them)."""
     price_prompt_per_1k: float = 0.0
     price_completion_per_1k: float = 0.0
@@ -87,57 +89,21 @@ class LLMOptions:
                 f"{where}.api_key: keys are never read from configs; set the {env} environment variable"
                 " or point key_file at a file"
             )
-        valid = {f.name: f for f in fields(cls)}
-        defaults = cls()
-        kwargs: dict[str, Any] = {}
-        for key, value in options.items():
-            if key == "base_url" and isinstance(value, list):
-                if not value or not all(isinstance(u, str) and u for u in value):
-                    raise ValueError(
-                        f"{where}.base_url: expected a URL or a non-empty list of URLs, received {value!r}"
-                    )
-                kwargs[key] = list(value)
-                continue
-            if key not in valid:
-                raise ValueError(f"{where}: unknown option {key!r}; valid options are {sorted(valid)}")
-            want = type(getattr(defaults, key))
-            if key in ("base_url", "key_file", "examples_file"):
-                want = str
-            ok = isinstance(value, want) and not (isinstance(value, bool) and want is not bool)
-            if want is float and isinstance(value, int) and not isinstance(value, bool):
-                value, ok = float(value), True
-            if value is None and key in ("base_url", "key_file", "examples_file"):
-                ok = True
-            if not ok:
-                raise ValueError(f"{where}.{key}: expected {want.__name__}, received {value!r}")
-            kwargs[key] = value
-        opts = cls(**kwargs)
-        choices = {
-            "tools": ("native", "text", "none"),
-            "constrain": ("none", "grammar", "structured_outputs"),
-            "verdict": ("text", "logprobs"),
-            "images": IMAGE_MODES,
-        }
-        for key, allowed in choices.items():
-            if getattr(opts, key) not in allowed:
-                raise ValueError(f"{where}.{key}: expected one of {list(allowed)}, received {getattr(opts, key)!r}")
-        for key in ("concurrency", "max_tokens", "cache_size", "samples", "max_images"):
-            if getattr(opts, key) < 1:
-                raise ValueError(f"{where}.{key}: must be >= 1, received {getattr(opts, key)!r}")
-        for key in ("timeout_s", "retries", "max_tool_rounds", "backoff_s", "breaker_failures", "examples"):
-            if getattr(opts, key) < 0:
-                raise ValueError(f"{where}.{key}: must be >= 0, received {getattr(opts, key)!r}")
+        opts = parse_options(cls, options, where)
         if opts.samples > 1 and opts.temperature <= 0:
             raise ValueError(
                 f"{where}.samples: {opts.samples} samples at temperature {opts.temperature} would all agree; "
                 "set temperature > 0 (e.g. 0.7) or samples: 1"
             )
-        for key in ("min_agreement", "min_margin"):
-            if not 0 <= getattr(opts, key) <= 1:
-                raise ValueError(f"{where}.{key}: must be in [0, 1], received {getattr(opts, key)!r}")
-        if not 1 <= opts.top_logprobs <= 20:
-            raise ValueError(f"{where}.top_logprobs: must be in [1, 20], received {opts.top_logprobs!r}")
         return opts
+
+
+def _urls(value: Any, path: str) -> str | list[str] | None:
+    if value is None or isinstance(value, str):
+        return value
+    if not isinstance(value, list) or not value or not all(isinstance(u, str) and u for u in value):
+        raise ValueError(f"{path}: expected a URL or a non-empty list of URLs, received {value!r}")
+    return list(value)
 
 
 def read_api_key(opts: LLMOptions) -> str | None:

@@ -8,13 +8,70 @@ import sys
 import termios
 import time
 import tty
+from dataclasses import asdict, dataclass
 from typing import IO, Any
 
 from lafite_core.envs.tasks import TaskSpec
-from lafite_core.feedback.sources import FeedbackSource, StopTraining, check_options
+from lafite_core.feedback.sources import FeedbackSource, StopTraining
+from lafite_core.options import check_fields, declare_options, option
 from lafite_core.values import Query, Verdict
 
 DEFAULT_KEYS = {"good": "g", "bad": "b", "skip": " ", "pause": "p", "quit": "q"}
+
+
+def key_map(keys: Any, path: str = "feedback.options.keys") -> dict[str, str]:
+    """The full key map (``keys`` over :data:`DEFAULT_KEYS`), or a one-line ``ValueError``.
+
+    Example:
+        >>> key_map({"good": "1"})["good"], key_map(None)["skip"]
+        ('1', ' ')
+        >>> key_map({"good": "b"})
+        Traceback (most recent call last):
+        ...
+        ValueError: feedback.options.keys: two actions share a key: {'good': 'b', 'bad': 'b', ...}
+    """
+    if keys is not None and not isinstance(keys, dict):
+        raise ValueError(f"{path}: expected a mapping of action to key, received {keys!r}")
+    merged = {**DEFAULT_KEYS, **(keys or {})}
+    for action, key in merged.items():
+        if action not in DEFAULT_KEYS:
+            raise ValueError(f"{path}: unknown action {action!r}; valid are {sorted(DEFAULT_KEYS)}")
+        if not isinstance(key, str) or len(key) != 1:
+            raise ValueError(f"{path}.{action}: expected one character, received {key!r}")
+    if len(set(merged.values())) != len(merged):
+        raise ValueError(f"{path}: two actions share a key: {merged}")
+    return merged
+
+
+def _keys(value: Any, path: str) -> dict[str, str] | None:
+    key_map(value, path)
+    return value
+
+
+def _envs(value: Any, path: str) -> list[int] | None:
+    if value is not None and (
+        not isinstance(value, list) or any(not isinstance(e, int) or isinstance(e, bool) or e < 0 for e in value)
+    ):
+        raise ValueError(f"{path}: expected env indices (integers >= 0), received {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class HumanOptions:
+    """``feedback.options`` of a person at the keyboard (``keyboard_human``) or in a browser (``web_human``)."""
+
+    keys: dict[str, str] | None = option(None, convert=_keys)
+    """Key per action (``good``, ``bad``, ``skip``, ``pause``, ``quit``; one character each) over
+    the defaults g, b, space, p, q."""
+    timeout_s: float = option(30.0, ge=0)
+    """Seconds to wait for an answer; then the query is neutral (0 waits forever)."""
+    envs: list[int] | None = option(None, convert=_envs)
+    """Which env indices may be asked about (default: only env 0)."""
+    max_per_step: int = option(1, ge=1)
+    """At most this many questions per step."""
+
+    def __post_init__(self) -> None:
+        check_fields(self, "feedback.options")
 
 
 class KeyboardTeacher(FeedbackSource):
@@ -43,18 +100,8 @@ class KeyboardTeacher(FeedbackSource):
         out: IO[str] | None = None,
     ) -> None:
         self.task = task
-        self.keys = {**DEFAULT_KEYS, **(keys or {})}
-        for action, key in self.keys.items():
-            if action not in DEFAULT_KEYS:
-                raise ValueError(f"feedback.options.keys: unknown action {action!r}; valid are {sorted(DEFAULT_KEYS)}")
-            if not isinstance(key, str) or len(key) != 1:
-                raise ValueError(f"feedback.options.keys.{action}: expected one character, received {key!r}")
-        if len(set(self.keys.values())) != len(self.keys):
-            raise ValueError(f"feedback.options.keys: two actions share a key: {self.keys}")
-        if timeout_s < 0:
-            raise ValueError(f"feedback.options.timeout_s: must be >= 0, received {timeout_s!r}")
-        if max_per_step < 1:
-            raise ValueError(f"feedback.options.max_per_step: must be >= 1, received {max_per_step!r}")
+        HumanOptions(keys, timeout_s, envs, max_per_step)  # the same checks as from a config
+        self.keys = key_map(keys)
         self.timeout_s = float(timeout_s)
         self.envs = set(envs if envs is not None else [0])
         self.max_per_step = int(max_per_step)
@@ -175,6 +222,6 @@ def _show(key: str) -> str:
     return "space" if key == " " else key
 
 
-def make_source(task: TaskSpec, options: dict[str, Any], ctx: Any = None) -> KeyboardTeacher:
-    check_options("feedback.options", options, {"keys": dict, "timeout_s": float, "envs": list, "max_per_step": int})
-    return KeyboardTeacher(task, **options)
+@declare_options(HumanOptions)
+def make_source(task: TaskSpec, options: HumanOptions, ctx: Any = None) -> KeyboardTeacher:
+    return KeyboardTeacher(task, **asdict(options))

@@ -7,6 +7,7 @@ the key from the variable named by ``api_key_env`` (default ``OPENAI_API_KEY``) 
 
 from lafite_core.feedback.sources import MissingExtra
 from lafite_core.hookspecs import hookimpl
+from lafite_core.llm.options import LLMOptions
 
 try:
     import httpx  # noqa: F401
@@ -20,6 +21,9 @@ def make_source(task, options, ctx=None):
     from lafite_core.llm import LLMTeacher, make_llm_teacher
 
     return make_llm_teacher(LLMTeacher, "llm_openai", DEFAULT_BASE_URL, task, options, ctx)
+
+
+make_source.options = LLMOptions  # declared options, for `lafite plugins --json` (LLMOptions.from_dict parses them)
 
 
 @hookimpl

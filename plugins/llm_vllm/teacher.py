@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import os
 import sys
+from dataclasses import dataclass
 from typing import Any
 
-from lafite_core.feedback.sources import check_options
 from lafite_core.llm import LLMTeacher, ServerProcess, free_port, make_llm_teacher
+from lafite_core.llm.options import LLMOptions
+from lafite_core.options import option, parse_options
 
 DEFAULT_BASE_URL = "http://127.0.0.1:8000/v1"
 
@@ -43,6 +45,26 @@ class VLLMServer(ServerProcess):
         )
 
 
+@dataclass(frozen=True)
+class ServeOptions:
+    """``feedback.options.serve``: the vLLM server ``llm_vllm`` starts itself."""
+
+    model: str = option()
+    """A model name or a local path (``vllm serve MODEL``)."""
+    args: list[Any] = option(default_factory=list)
+    """More ``vllm serve`` arguments, e.g. ``[--max-model-len, 2048]``."""
+    startup_timeout_s: float = option(300.0, gt=0)
+    """Seconds to wait for ``/health``."""
+
+
+@dataclass
+class VLLMOptions(LLMOptions):
+    """``feedback.options`` of ``llm_vllm``: every :class:`LLMOptions` key, plus ``serve``."""
+
+    serve: ServeOptions | None = None
+    """Start a vLLM server for the run (``None``: use the one at ``base_url``)."""
+
+
 class VLLMTeacher(LLMTeacher):
     """An :class:`LLMTeacher` whose final answer vLLM constrains to "good move" / "bad move"."""
 
@@ -63,23 +85,22 @@ def make_source(task: Any, options: dict[str, Any], ctx: Any = None) -> VLLMTeac
     serve = options.pop("serve", None)
     server = None
     if serve is not None:
-        if not isinstance(serve, dict):
-            raise ValueError(f"feedback.options.serve: expected a mapping with model/args, received {serve!r}")
-        check_options("feedback.options.serve", serve, {"model": str, "args": list, "startup_timeout_s": float})
-        if "model" not in serve:
-            raise ValueError("feedback.options.serve.model: required (a model name or a local path)")
+        serve = parse_options(ServeOptions, serve, "feedback.options.serve")
         log_path = os.path.join(ctx.run_dir, "vllm_server.log") if getattr(ctx, "run_dir", None) else None
         server = VLLMServer(
-            serve["model"],
-            [str(a) for a in serve.get("args", [])],
-            float(serve.get("startup_timeout_s", 300)),
+            serve.model,
+            [str(a) for a in serve.args],
+            serve.startup_timeout_s,
             log_path,
         )
         options.setdefault("base_url", server.base_url)
-        options.setdefault("model", serve["model"])
+        options.setdefault("model", serve.model)
     teacher = make_llm_teacher(
         VLLMTeacher, "llm_vllm", DEFAULT_BASE_URL, task, options, ctx, constrain="structured_outputs"
     )
     assert isinstance(teacher, VLLMTeacher)
     teacher.server = server
     return teacher
+
+
+make_source.options = VLLMOptions  # declared options, for `lafite plugins --json`

@@ -26,18 +26,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from lafite_core.options import BOUNDS, check_fields, option
 from lafite_core.values import Query
-
-NOISE_OPTIONS: dict[str, type | tuple[type, ...]] = {
-    "mistake": float,
-    "skip": float,
-    "skip_below": float,
-    "equal": float,
-    "myopic": bool,
-    "stochastic": float,
-    "delay": int,
-    "seed": int,
-}
 
 
 @dataclass
@@ -50,25 +40,28 @@ class Noise:
         (-1, 'flipped by noise: closer')
     """
 
-    mistake: float = 0.0
-    skip: float = 0.0
-    skip_below: float = 0.0
-    equal: float = 0.0
+    mistake: float = option(0.0, ge=0, le=1)
+    """Probability of flipping a good or bad verdict."""
+    skip: float = option(0.0, ge=0, le=1)
+    """Probability of abstaining (neutral)."""
+    skip_below: float = option(0.0, ge=0)
+    """Always abstain when the progress is under this many metres (events always count)."""
+    equal: float = option(0.0, ge=0)
+    """Neutral when the progress is under this many metres."""
     myopic: bool = False
-    stochastic: float = 0.0
-    delay: int = 0
+    """Judge only the latest step of the window, not the motion since the reference state."""
+    stochastic: float = option(0.0, ge=0)
+    """Rationality beta per metre: good with probability sigmoid(beta * progress); 0: off."""
+    delay: int = option(0, ge=0)
+    """Steps a verdict arrives late (the latest earlier verdict of the env at least this old)."""
     seed: int = 0
+    """Seed of the noise's random draws."""
     rng: random.Random = field(init=False, repr=False)
     pending: dict[int, deque[tuple[int, int, str]]] = field(init=False, repr=False)
     last_step: dict[int, int] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        for key in ("mistake", "skip"):
-            if not 0.0 <= getattr(self, key) <= 1.0:
-                raise ValueError(f"feedback.options.{key} must be in [0, 1]; received {getattr(self, key)!r}")
-        for key in ("skip_below", "equal", "stochastic", "delay"):
-            if getattr(self, key) < 0:
-                raise ValueError(f"feedback.options.{key} must be >= 0; received {getattr(self, key)!r}")
+        check_fields(self, "feedback.options", BOUNDS)
         self.rng = random.Random(self.seed)
         self.pending = {}
         self.last_step = {}

@@ -25,9 +25,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from lafite_core.envs.tasks import TaskSpec
-from lafite_core.feedback.sources import FeedbackSource, check_options
+from lafite_core.feedback.sources import FeedbackSource
+from lafite_core.options import BOUNDS, check_fields, declare_options, option
 from lafite_core.values import Query, SceneState, Transition, Verdict
-from lafite_rule_oracle.noise import NOISE_OPTIONS, Noise
+from lafite_rule_oracle.noise import Noise
 
 
 @dataclass(frozen=True)
@@ -45,16 +46,12 @@ class Thresholds:
         angle: radians of door opening that count as progress.
     """
 
-    move: float = 0.02
-    near: float | None = None
-    angle: float = 0.02
+    move: float = option(0.02, gt=0)
+    near: float | None = option(None, gt=0)
+    angle: float = option(0.02, gt=0)
 
     def __post_init__(self) -> None:
-        for key in ("move", "angle"):
-            if getattr(self, key) <= 0:
-                raise ValueError(f"feedback.options.{key} must be > 0; received {getattr(self, key)!r}")
-        if self.near is not None and self.near <= 0:
-            raise ValueError(f"feedback.options.near must be > 0; received {self.near!r}")
+        check_fields(self, "feedback.options", BOUNDS)
 
 
 EVENT = 1.0
@@ -230,12 +227,11 @@ class RuleOracle(FeedbackSource):
         self.thresholds = thresholds
         self.noise = noise or Noise()
 
-    @classmethod
-    def from_options(cls, task: TaskSpec, options: dict[str, Any], ctx: Any = None) -> RuleOracle:
-        check_options("feedback.options", options, {"move": float, "near": float, "angle": float, **NOISE_OPTIONS})
-        noise = {k: v for k, v in options.items() if k in NOISE_OPTIONS}
-        th = {k: v for k, v in options.items() if k not in noise}
-        return cls(task, Thresholds(**th), Noise(**noise))
+    @staticmethod
+    @declare_options((Thresholds, Noise), wording=BOUNDS)
+    def from_options(task: TaskSpec, options: tuple[Thresholds, Noise], ctx: Any = None) -> RuleOracle:
+        """The oracle for ``feedback.options`` (:class:`Thresholds` and :class:`Noise` fields)."""
+        return RuleOracle(task, *options)
 
     def judge(self, queries: list[Query]) -> list[Verdict]:
         out = []

@@ -1,4 +1,5 @@
-"""What the browser teacher shares with ``keyboard_human``: keys, option checks, verdicts, tally.
+"""What the browser teacher shares with ``keyboard_human``: keys, verdicts, tally (the options
+are ``keyboard_human``'s :class:`~lafite_keyboard_human.teacher.HumanOptions` plus ``port`` and ``fps``).
 
 Both teachers ask a person the same question (the scene text, the step, the tally) and record
 the answer the same way, so that a session's ``feedback.jsonl`` reads the same whichever of the
@@ -17,8 +18,6 @@ __all__ = [
     "TEXTS",
     "answer_verdict",
     "asked_indices",
-    "check_keys",
-    "check_limits",
     "show_key",
     "timeout_verdict",
 ]
@@ -37,41 +36,6 @@ def show_key(key: str) -> str:
         ('space', 'g')
     """
     return _show(key)
-
-
-def check_keys(keys: dict[str, str] | None) -> dict[str, str]:
-    """The full key map (defaults: ``keyboard_human``'s), or a one-line ``ValueError``.
-
-    Example:
-        >>> check_keys({"good": "1"})["good"], check_keys(None)["skip"]
-        ('1', ' ')
-        >>> check_keys({"good": "b"})
-        Traceback (most recent call last):
-        ...
-        ValueError: feedback.options.keys: two actions share a key: {'good': 'b', 'bad': 'b', ...}
-    """
-    if keys is not None and not isinstance(keys, dict):
-        raise ValueError(f"feedback.options.keys: expected a mapping of action to key, received {keys!r}")
-    merged = {**DEFAULT_KEYS, **(keys or {})}
-    for action, key in merged.items():
-        if action not in DEFAULT_KEYS:
-            raise ValueError(f"feedback.options.keys: unknown action {action!r}; valid are {sorted(DEFAULT_KEYS)}")
-        if not isinstance(key, str) or len(key) != 1:
-            raise ValueError(f"feedback.options.keys.{action}: expected one character, received {key!r}")
-    if len(set(merged.values())) != len(merged):
-        raise ValueError(f"feedback.options.keys: two actions share a key: {merged}")
-    return merged
-
-
-def check_limits(timeout_s: float, max_per_step: int, envs: list[int] | None) -> None:
-    """``timeout_s >= 0``, ``max_per_step >= 1``, ``envs`` a list of env indices, as ``keyboard_human``."""
-    if timeout_s < 0:
-        raise ValueError(f"feedback.options.timeout_s: must be >= 0, received {timeout_s!r}")
-    if max_per_step < 1:
-        raise ValueError(f"feedback.options.max_per_step: must be >= 1, received {max_per_step!r}")
-    for e in envs or []:
-        if not isinstance(e, int) or isinstance(e, bool) or e < 0:
-            raise ValueError(f"feedback.options.envs: expected env indices (integers >= 0), received {envs!r}")
 
 
 def asked_indices(queries: list[Query], envs: set[int], max_per_step: int) -> list[int]:

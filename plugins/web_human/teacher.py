@@ -3,22 +3,32 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import asdict, dataclass
 from typing import IO, Any
 
 from lafite_core.envs.tasks import TaskSpec
-from lafite_core.feedback.sources import FeedbackSource, StopTraining, check_options
+from lafite_core.feedback.sources import FeedbackSource, StopTraining
+from lafite_core.options import declare_options, option
 from lafite_core.values import Query, Verdict
-from lafite_keyboard_human.teacher import human_questions
+from lafite_keyboard_human.teacher import HumanOptions, human_questions, key_map
 from lafite_web_human.common import (
     answer_verdict,
     asked_indices,
-    check_keys,
-    check_limits,
     timeout_verdict,
 )
 from lafite_web_human.server import PageSession, encode_png
 
 DEFAULT_PORT = 8765
+
+
+@dataclass(frozen=True)
+class WebOptions(HumanOptions):
+    """``feedback.options`` of ``web_human``: :class:`HumanOptions` plus the page's port and clip speed."""
+
+    port: int = option(DEFAULT_PORT, ge=0, le=65535)
+    """TCP port on 127.0.0.1 (0: a free one; the URL is printed)."""
+    fps: float = option(10.0, gt=0, le=60)
+    """Frames per second of the clip's animation on the page."""
 
 
 class WebTeacher(FeedbackSource):
@@ -56,12 +66,8 @@ class WebTeacher(FeedbackSource):
         out: IO[str] | None = None,
     ) -> None:
         self.task = task
-        self.keys = check_keys(keys)
-        check_limits(timeout_s, max_per_step, envs)
-        if not 0 <= port <= 65535:
-            raise ValueError(f"feedback.options.port: expected 0 to 65535 (0 picks a free port), received {port!r}")
-        if not 0 < fps <= 60:
-            raise ValueError(f"feedback.options.fps: expected more than 0 and at most 60, received {fps!r}")
+        WebOptions(keys, timeout_s, envs, max_per_step, port, fps)  # the same checks as from a config
+        self.keys = key_map(keys)
         self.timeout_s = float(timeout_s)
         self.envs = set(envs if envs is not None else [0])
         self.max_per_step = int(max_per_step)
@@ -133,10 +139,6 @@ class WebTeacher(FeedbackSource):
         self.session.close()
 
 
-def make_source(task: TaskSpec, options: dict[str, Any], ctx: Any = None) -> WebTeacher:
-    check_options(
-        "feedback.options",
-        options,
-        {"keys": dict, "timeout_s": float, "envs": list, "max_per_step": int, "port": int, "fps": float},
-    )
-    return WebTeacher(task, **options)
+@declare_options(WebOptions)
+def make_source(task: TaskSpec, options: WebOptions, ctx: Any = None) -> WebTeacher:
+    return WebTeacher(task, **asdict(options))

@@ -226,10 +226,10 @@ def test_warmup_then_stop_stops():
 @pytest.mark.parametrize(
     "name,options,message",
     [
-        ("budget", {}, "feedback.schedule: budget missing 1 required positional argument: 'budget'"),
+        ("budget", {}, "feedback.schedule: budget missing required option 'budget'"),
         ("budget", {"budget": -1}, "feedback.schedule.budget must be an integer >= 0; received -1"),
         ("budget", {"budget": 5, "profile": "bursty"}, "feedback.schedule.profile must be one of ['constant'"),
-        ("uncertainty", {"rate": 2}, "feedback.schedule.rate must be in (0, 1]"),
+        ("uncertainty", {"rate": 2}, "feedback.schedule.rate must be a number in (0, 1]"),
         ("uncertainty", {"signal": "vibes"}, "feedback.schedule.signal must be one of ['value_change', 'surprise']"),
         ("uncertainty", {"max_gap": 0}, "feedback.schedule.max_gap must be an integer >= 1; received 0"),
         ("phase_change", {"k": 0}, "feedback.schedule.k must be an integer >= 1; received 0"),
