@@ -87,7 +87,7 @@ class Wording:
     """Templates of the error messages (``{path}`` is ``where.key``)."""
 
     unknown: str = "{where}: unknown option {key!r}; valid options are {valid}"
-    type: str = "{path}: expected {expected}, received {value!r}"
+    wrong_type: str = "{path}: expected {expected}, received {value!r}"
     bound: str = "{path}: must be {bound}, received {value!r}"
     choice: str = "{path}: expected one of {choices}, received {value!r}"
     missing: str = "{where}: missing required option {key!r}"
@@ -111,7 +111,7 @@ BOUNDS = Wording(bound="{path} must be {bound}; received {value!r}")
 """The rule oracle: ``feedback.options.move must be > 0; received -1``."""
 SCHEDULE = Wording(
     unknown="{where}: unknown option(s) {keys} for {owner}; valid: {valid}",
-    type="{path} must be {expected}{space}{bound}; received {value!r}",
+    wrong_type="{path} must be {expected}{space}{bound}; received {value!r}",
     bound="{path} must be {expected}{space}{bound}; received {value!r}",
     choice="{path} must be one of {choices}; received {value!r}",
     missing="{where}: {owner} missing required option {key!r}",
@@ -188,7 +188,7 @@ def check_value(
     if meta.get("convert") is not None:
         return meta["convert"](value, path)
     if not _type_ok(value, t):
-        raise ValueError(wording.type.format(expected=_type_name(t, wording), **fill))
+        raise ValueError(wording.wrong_type.format(expected=_type_name(t, wording), **fill))
     bases = [_base(m) for m in _members(t)]
     if float in bases and int not in bases and isinstance(value, int) and not isinstance(value, bool):
         value = fill["value"] = float(value)

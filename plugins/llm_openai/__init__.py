@@ -23,7 +23,7 @@ def make_source(task, options, ctx=None):
     return make_llm_teacher(LLMTeacher, "llm_openai", DEFAULT_BASE_URL, task, options, ctx)
 
 
-make_source.options = LLMOptions  # declared options, for `lafite plugins --json` (LLMOptions.from_dict parses them)
+make_source.options = LLMOptions  # type: ignore[attr-defined]  # declared options, for `lafite plugins --json` (LLMOptions.from_dict parses them)
 
 
 @hookimpl

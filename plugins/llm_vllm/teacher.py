@@ -103,4 +103,4 @@ def make_source(task: Any, options: dict[str, Any], ctx: Any = None) -> VLLMTeac
     return teacher
 
 
-make_source.options = VLLMOptions  # declared options, for `lafite plugins --json`
+make_source.options = VLLMOptions  # type: ignore[attr-defined]  # declared options, for `lafite plugins --json`
