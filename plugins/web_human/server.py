@@ -19,31 +19,36 @@ from __future__ import annotations
 
 import errno
 import io
-import json
 import secrets
-import sys
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
 from lafite_core.feedback.sources import StopTraining
 from lafite_web_human.common import ANSWERS
+from lafite_web_human.http_api import LONG_POLL_S, MAX_BODY, Handler, Server
+
+__all__ = [
+    "CLOSE_GRACE_S",
+    "HOST",
+    "LONG_POLL_S",
+    "MAX_BODY",
+    "PAGE_SEEN_S",
+    "Answer",
+    "PageSession",
+    "encode_png",
+]
 
 HOST = "127.0.0.1"
-LONG_POLL_S = 20.0
-"""How long ``GET /api/state`` waits for a change before it answers anyway."""
 PAGE_SEEN_S = 5.0
 """A page that polled within this many seconds (or is polling now) counts as open."""
 CLOSE_GRACE_S = 1.0
 """How long :meth:`PageSession.close` waits for an open page to hear that training ended."""
-MAX_BODY = 16_384
 
 
 def encode_png(frame: Any) -> bytes:
@@ -112,9 +117,9 @@ class PageSession:
         self.last_poll = float("-inf")
         self.start_clock = 0.0
         self.page = resources.files("lafite_web_human").joinpath("page.html").read_bytes()
-        handler = type("Handler", (_Handler,), {"session": self})
+        handler = type("Handler", (Handler,), {"session": self})
         try:
-            self.httpd = _Server((HOST, port), handler)
+            self.httpd = Server((HOST, port), handler)
         except OSError as exc:
             if exc.errno == errno.EADDRINUSE:
                 raise ValueError(
@@ -305,111 +310,3 @@ class PageSession:
 
 def _outcome(action: str) -> str:
     return {"good": "good move", "bad": "bad move", "skip": "skipped"}[action]
-
-
-def _loopback_host(host: str) -> bool:
-    """Whether a request's ``Host`` names this machine's loopback (any port: an SSH tunnel may change it).
-
-    Example:
-        >>> [_loopback_host(h) for h in ("127.0.0.1:8765", "localhost:9000", "[::1]:80", "evil.example:8765", "")]
-        [True, True, True, False, False]
-    """
-    name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
-    return name.lower() in ("127.0.0.1", "localhost", "[::1]")
-
-
-class _Server(ThreadingHTTPServer):
-    daemon_threads = True
-
-    def handle_error(self, request: Any, client_address: Any) -> None:
-        if isinstance(sys.exc_info()[1], ConnectionError):  # a page closed mid-request
-            return
-        super().handle_error(request, client_address)
-
-
-class _Handler(BaseHTTPRequestHandler):
-    session: PageSession
-    server_version = "lafite-web-human"
-
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the base class's name
-        pass
-
-    def _send(self, status: int, body: bytes, ctype: str, cache: bool = False) -> None:
-        self.send_response(status)
-        self.send_header("Content-Type", ctype)
-        self.send_header("Content-Length", str(len(body)))
-        self.send_header("Cache-Control", "private, max-age=3600, immutable" if cache else "no-store")
-        self.send_header("X-Content-Type-Options", "nosniff")
-        self.end_headers()
-        self.wfile.write(body)
-
-    def _json(self, status: int, obj: dict[str, Any]) -> None:
-        self._send(status, json.dumps(obj).encode(), "application/json")
-
-    def _host_ok(self) -> bool:
-        host = self.headers.get("Host", "")
-        if _loopback_host(host):
-            return True
-        self._json(403, {"error": f"Host {host!r} refused: this server answers only at {self.session.url}"})
-        return False
-
-    def do_GET(self) -> None:  # noqa: N802 - the base class's name
-        if not self._host_ok():
-            return
-        url = urlsplit(self.path)
-        parts = url.path.strip("/").split("/")
-        if url.path in ("/", "/index.html"):
-            self._send(200, self.session.page, "text/html; charset=utf-8")
-        elif url.path == "/api/state":
-            since = parse_qs(url.query).get("since", ["-1"])[0]
-            try:
-                v = int(since)
-            except ValueError:
-                self._json(400, {"error": f"since: expected an integer version, received {since!r}"})
-                return
-            self._json(200, self.session.wait_state(v, LONG_POLL_S))
-        elif len(parts) == 5 and parts[:2] == ["api", "frame"] and parts[4].endswith(".png"):
-            try:
-                png = self.session.frame(parts[2], int(parts[3]), int(parts[4][:-4]))
-            except ValueError:
-                png = None
-            if png is None:
-                self._json(404, {"error": f"{url.path}: no such frame (an earlier question or run?)"})
-            else:
-                self._send(200, png, "image/png", cache=True)
-        else:
-            self._json(404, {"error": f"{url.path}: not found; the page is at {self.session.url}"})
-
-    def do_POST(self) -> None:  # noqa: N802 - the base class's name
-        if not self._host_ok():
-            return
-        ctype = self.headers.get("Content-Type", "").split(";")[0].strip().lower()
-        if ctype != "application/json":
-            self._json(415, {"error": f"Content-Type: expected application/json, received {ctype!r}"})
-            return
-        try:
-            length = int(self.headers.get("Content-Length") or 0)
-        except ValueError:
-            length = -1
-        if not 0 <= length <= MAX_BODY:
-            self._json(413, {"error": f"Content-Length: expected 0 to {MAX_BODY} bytes"})
-            return
-        try:
-            body = json.loads(self.rfile.read(length) or b"{}")
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            self._json(400, {"error": f"body: expected JSON, received invalid JSON ({exc})"})
-            return
-        if not isinstance(body, dict):
-            self._json(400, {"error": f"body: expected a JSON object, received {type(body).__name__}"})
-            return
-        routes = {
-            "/api/answer": self.session.post_answer,
-            "/api/pause": self.session.post_pause,
-            "/api/quit": self.session.post_quit,
-        }
-        path = urlsplit(self.path).path
-        if path not in routes:
-            self._json(404, {"error": f"{path}: not found; POST to one of {sorted(routes)}"})
-            return
-        status, obj = routes[path](body)
-        self._json(status, obj)
