@@ -64,6 +64,73 @@ def steps_to_success(rows: list[dict[str, str]], level: float = 0.5, window: int
     return None
 
 
+def _run_summary(d: Path, seed: int) -> dict[str, Any]:
+    """One run's row of the summary, from its ``eval.json``, ``metrics.csv`` and (when there)
+    ``wall.json`` and ``ray.json``."""
+    ev = json.loads((d / "eval.json").read_text())
+    rows = _metrics(d)
+    wall = json.loads((d / "wall.json").read_text())["wall_s"] if (d / "wall.json").exists() else None
+    placed = json.loads((d / "ray.json").read_text()) if (d / "ray.json").exists() else {}
+    return {
+        "seed": seed,
+        "eval_success": ev["success_rate"],
+        "eval_length": ev["mean_episode_length"],
+        "steps_to_50pct": steps_to_success(rows),
+        "queries": sum(int(r["queries"]) for r in rows),
+        "teacher_errors": sum(int(r["teacher_errors"]) for r in rows),
+        "first_teacher_error": ev.get("first_teacher_error"),
+        "tokens": sum(int(r.get("prompt_tokens") or 0) + int(r.get("completion_tokens") or 0) for r in rows),
+        "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
+        "wall_s": wall,
+        "attempts": placed.get("attempts", 1),
+        "node": placed.get("node"),
+    }
+
+
+def _arm_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """An arm's entry: its runs and their means and totals."""
+    succ = [r["eval_success"] for r in runs]
+    return {
+        "runs": runs,
+        "eval_success_mean": float(np.mean(succ)),
+        "eval_success_std": float(np.std(succ)),
+        "eval_length_mean": float(np.mean([r["eval_length"] for r in runs])),
+        "queries_mean": float(np.mean([r["queries"] for r in runs])),
+        "teacher_errors": int(sum(r["teacher_errors"] for r in runs)),
+        "tokens": int(sum(r["tokens"] for r in runs)),
+        "wall_s": float(sum(r["wall_s"] or 0 for r in runs)),
+    }
+
+
+def _summary_table(summary: dict[str, Any], seeds: list[int], clips: dict[str, str] | None) -> str:
+    """``summary.md``: one row per arm, then the retried runs, the first teacher errors and the clips."""
+    lines = [
+        f"seeds {seeds}; evaluation: deterministic, teacher off",
+        "",
+        "| arm | eval success (mean ± std) | episode length | steps to 50% training success | queries / run "
+        "| teacher errors | tokens | wall time |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for arm, s in summary["arms"].items():
+        reach = ", ".join(str(r["steps_to_50pct"] or "never") for r in s["runs"])
+        lines.append(
+            f"| {arm} | {s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%} | {s['eval_length_mean']:.1f} "
+            f"| {reach} | {s['queries_mean']:.0f} | {s['teacher_errors']} | {s['tokens']} "
+            f"| {s['wall_s'] / 60:.1f} min |"
+        )
+    if summary["retried"]:
+        lines += ["", f"Retried after a lost node: {', '.join(summary['retried'])}."]
+    failed = [(arm, r) for arm, s in summary["arms"].items() for r in s["runs"] if r["first_teacher_error"]]
+    if failed:
+        lines.append("")
+        lines += [f"- {arm} seed {r['seed']}: first teacher error: {r['first_teacher_error']}" for arm, r in failed]
+    if clips:
+        lines += ["", "One evaluation episode per arm (first seed; deterministic policy, teacher off):", ""]
+        lines += ["| " + " | ".join(clips) + " |", "|" + "---|" * len(clips)]
+        lines.append("| " + " | ".join(f"![{a}]({c})" if c.endswith(".gif") else c for a, c in clips.items()) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def summarize(
     out: Path, arms: list[str], seeds: list[int], clips: dict[str, str] | None = None, finished_only: bool = False
 ) -> dict[str, Any]:
@@ -81,70 +148,15 @@ def summarize(
             d = out / arm / f"seed{seed}"
             if finished_only and not (d / "eval.json").is_file():
                 continue
-            ev = json.loads((d / "eval.json").read_text())
-            rows = _metrics(d)
-            wall = json.loads((d / "wall.json").read_text())["wall_s"] if (d / "wall.json").exists() else None
-            placed = json.loads((d / "ray.json").read_text()) if (d / "ray.json").exists() else {}
-            runs.append(
-                {
-                    "seed": seed,
-                    "eval_success": ev["success_rate"],
-                    "eval_length": ev["mean_episode_length"],
-                    "steps_to_50pct": steps_to_success(rows),
-                    "queries": sum(int(r["queries"]) for r in rows),
-                    "teacher_errors": sum(int(r["teacher_errors"]) for r in rows),
-                    "first_teacher_error": ev.get("first_teacher_error"),
-                    "tokens": sum(
-                        int(r.get("prompt_tokens") or 0) + int(r.get("completion_tokens") or 0) for r in rows
-                    ),
-                    "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
-                    "wall_s": wall,
-                    "attempts": placed.get("attempts", 1),
-                    "node": placed.get("node"),
-                }
-            )
-        succ = [r["eval_success"] for r in runs]
-        summary["arms"][arm] = {
-            "runs": runs,
-            "eval_success_mean": float(np.mean(succ)),
-            "eval_success_std": float(np.std(succ)),
-            "eval_length_mean": float(np.mean([r["eval_length"] for r in runs])),
-            "queries_mean": float(np.mean([r["queries"] for r in runs])),
-            "teacher_errors": int(sum(r["teacher_errors"] for r in runs)),
-            "tokens": int(sum(r["tokens"] for r in runs)),
-            "wall_s": float(sum(r["wall_s"] or 0 for r in runs)),
-        }
-    lines = [
-        f"seeds {seeds}; evaluation: deterministic, teacher off",
-        "",
-        "| arm | eval success (mean ± std) | episode length | steps to 50% training success | queries / run "
-        "| teacher errors | tokens | wall time |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for arm, s in summary["arms"].items():
-        reach = ", ".join(str(r["steps_to_50pct"] or "never") for r in s["runs"])
-        lines.append(
-            f"| {arm} | {s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%} | {s['eval_length_mean']:.1f} "
-            f"| {reach} | {s['queries_mean']:.0f} | {s['teacher_errors']} | {s['tokens']} "
-            f"| {s['wall_s'] / 60:.1f} min |"
-        )
+            runs.append(_run_summary(d, seed))
+        summary["arms"][arm] = _arm_summary(runs)
     summary["retried"] = [
         f"{arm} seed {r['seed']} ({r['attempts']} attempts)"
         for arm, s in summary["arms"].items()
         for r in s["runs"]
         if r["attempts"] > 1
     ]
-    if summary["retried"]:
-        lines += ["", f"Retried after a lost node: {', '.join(summary['retried'])}."]
-    failed = [(arm, r) for arm, s in summary["arms"].items() for r in s["runs"] if r["first_teacher_error"]]
-    if failed:
-        lines.append("")
-        lines += [f"- {arm} seed {r['seed']}: first teacher error: {r['first_teacher_error']}" for arm, r in failed]
-    if clips:
-        lines += ["", "One evaluation episode per arm (first seed; deterministic policy, teacher off):", ""]
-        lines += ["| " + " | ".join(clips) + " |", "|" + "---|" * len(clips)]
-        lines.append("| " + " | ".join(f"![{a}]({c})" if c.endswith(".gif") else c for a, c in clips.items()) + " |")
-    table = "\n".join(lines) + "\n"
+    table = _summary_table(summary, seeds, clips)
     write_atomic(out / "summary.json", json.dumps(summary, indent=2))
     write_atomic(out / "summary.md", table)
     plot_compare(out, arms, seeds, out / "compare.png", finished_only)
