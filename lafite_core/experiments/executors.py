@@ -181,20 +181,7 @@ def run_ray(
                     failed[job] = str(exc).strip().splitlines()[-1][:300]
                     print(f"lafite compare: {job.arm} seed {job.seed} failed: {failed[job]}", file=sys.stderr)
                     continue
-                for rel, data in res["files"].items():
-                    dst = job.run_dir / rel
-                    dst.parent.mkdir(parents=True, exist_ok=True)
-                    dst.write_bytes(data)
-                runs = ray.get(monitor.snapshot.remote())
-                info = runs.get(f"{job.arm}/seed{job.seed}", {})
-                record = {
-                    "executor": "ray",
-                    "node": res["node"],
-                    "attempts": info.get("attempts", res["attempt"]),
-                    "nodes": info.get("nodes", [res["node"]]),
-                    "storage": "shared" if res["shared"] else "driver",
-                }
-                write_atomic(job.run_dir / "ray.json", json.dumps(record, indent=2))
+                _land(ray, res, job, monitor)
                 finished(job)
                 done += 1
             if time.monotonic() - last > progress_s or not pending:
@@ -209,6 +196,25 @@ def run_ray(
         raise SweepFailed(
             f"{len(failed)} run(s) failed after their retries: {names}; first error: {next(iter(failed.values()))}"
         )
+
+
+def _land(ray: Any, res: dict[str, Any], job: Job, monitor: Any) -> None:
+    """A finished task's result into ``job.run_dir``: the files it sent back (driver storage) and
+    ``ray.json`` (node, attempts, nodes, storage)."""
+    for rel, data in res["files"].items():
+        dst = job.run_dir / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_bytes(data)
+    runs = ray.get(monitor.snapshot.remote())
+    info = runs.get(f"{job.arm}/seed{job.seed}", {})
+    record = {
+        "executor": "ray",
+        "node": res["node"],
+        "attempts": info.get("attempts", res["attempt"]),
+        "nodes": info.get("nodes", [res["node"]]),
+        "storage": "shared" if res["shared"] else "driver",
+    }
+    write_atomic(job.run_dir / "ray.json", json.dumps(record, indent=2))
 
 
 def _default_cpus(config_text: str) -> int:
