@@ -18,7 +18,7 @@ import urllib.request
 import numpy as np
 
 from lafite_core import BUILTIN_TASKS, PandaTaskEnv, Query, StopTraining, Transition, describe_transition
-from lafite_web_human import WebTeacher
+from lafite_web_human import WebOptions, WebTeacher
 
 
 def approach_clip(steps: int = 8) -> Query:
@@ -61,7 +61,7 @@ def main() -> None:
     from selenium.webdriver.chrome.service import Service
 
     q = approach_clip()
-    teacher = WebTeacher(BUILTIN_TASKS["lift"], port=0, timeout_s=30)
+    teacher = WebTeacher(BUILTIN_TASKS["lift"], WebOptions(port=0, timeout_s=30))
     chromium = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
     driver_path = shutil.which("chromedriver")
     if chromium is None or driver_path is None:

@@ -8,7 +8,7 @@ import sys
 import termios
 import time
 import tty
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import IO, Any
 
 from lafite_core.envs.tasks import TaskSpec
@@ -74,17 +74,29 @@ class HumanOptions:
         check_fields(self, "feedback.options")
 
 
-class KeyboardTeacher(FeedbackSource):
+class PersonAsked:
+    """What both human teachers keep of their :class:`HumanOptions`."""
+
+    def configure(self, options: HumanOptions) -> None:
+        self.keys = key_map(options.keys)
+        self.timeout_s = float(options.timeout_s)
+        self.envs = set(options.envs if options.envs is not None else [0])
+        self.max_per_step = int(options.max_per_step)
+
+    def questions(self, scheduled: int, num_envs: int, steps: int) -> int:
+        return human_questions(self.envs, self.max_per_step, scheduled, num_envs, steps)
+
+
+class KeyboardTeacher(PersonAsked, FeedbackSource):
     """Asks a person about ``max_per_step`` of the scheduled queries of each step.
 
     Queries about other envs are not asked (the feedback loop treats them as not queried).
 
     Args:
         task: the task being trained.
-        keys: key map for ``good``, ``bad``, ``skip``, ``pause``, ``quit`` (one character each).
-        timeout_s: seconds to wait for a key; then the query is neutral (0 waits forever).
-        envs: which env indices may be asked about (default: only env 0).
-        max_per_step: at most this many questions per step.
+        options: :class:`HumanOptions` (keys, timeout_s, envs, max_per_step; default: the defaults).
+        stdin: the terminal the keys come from (default ``sys.stdin``; must be a TTY).
+        out: where questions and answers are printed (default stderr).
     """
 
     name = "keyboard_human"
@@ -92,19 +104,13 @@ class KeyboardTeacher(FeedbackSource):
     def __init__(
         self,
         task: TaskSpec,
-        keys: dict[str, str] | None = None,
-        timeout_s: float = 30.0,
-        envs: list[int] | None = None,
-        max_per_step: int = 1,
+        options: HumanOptions | None = None,
+        *,
         stdin: IO[str] | None = None,
         out: IO[str] | None = None,
     ) -> None:
         self.task = task
-        HumanOptions(keys, timeout_s, envs, max_per_step)  # the same checks as from a config
-        self.keys = key_map(keys)
-        self.timeout_s = float(timeout_s)
-        self.envs = set(envs if envs is not None else [0])
-        self.max_per_step = int(max_per_step)
+        self.configure(options or HumanOptions())
         self.stdin = stdin or sys.stdin
         self.out = out or sys.stderr
         try:
@@ -119,9 +125,6 @@ class KeyboardTeacher(FeedbackSource):
             )
         self.fd = fd
         self.tally = {"good": 0, "bad": 0, "skip": 0, "timeout": 0}
-
-    def questions(self, scheduled: int, num_envs: int, steps: int) -> int:
-        return human_questions(self.envs, self.max_per_step, scheduled, num_envs, steps)
 
     def _say(self, text: str) -> None:
         self.out.write(text + "\n")
@@ -224,4 +227,4 @@ def _show(key: str) -> str:
 
 @declare_options(HumanOptions)
 def make_source(task: TaskSpec, options: HumanOptions, ctx: Any = None) -> KeyboardTeacher:
-    return KeyboardTeacher(task, **asdict(options))
+    return KeyboardTeacher(task, options)

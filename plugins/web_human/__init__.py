@@ -1,9 +1,9 @@
 """web_human: a person in a browser as the teacher, seeing the robot's motion and the scene text an LLM sees."""
 
 from lafite_core.hookspecs import hookimpl
-from lafite_web_human.teacher import WebTeacher, make_source
+from lafite_web_human.teacher import WebOptions, WebTeacher, make_source
 
-__all__ = ["WebTeacher", "make_source"]
+__all__ = ["WebOptions", "WebTeacher", "make_source"]
 
 
 @hookimpl

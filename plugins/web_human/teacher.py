@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import IO, Any
 
 from lafite_core.envs.tasks import TaskSpec
 from lafite_core.feedback.sources import FeedbackSource, StopTraining
 from lafite_core.options import declare_options, option
 from lafite_core.values import Query, Verdict
-from lafite_keyboard_human.teacher import HumanOptions, human_questions, key_map
+from lafite_keyboard_human.teacher import HumanOptions, PersonAsked
 from lafite_web_human.common import (
     answer_verdict,
     asked_indices,
@@ -31,7 +31,7 @@ class WebOptions(HumanOptions):
     """Frames per second of the clip's animation on the page."""
 
 
-class WebTeacher(FeedbackSource):
+class WebTeacher(PersonAsked, FeedbackSource):
     """Asks a person in a browser about ``max_per_step`` of the scheduled queries of each step.
 
     The page at :attr:`url` (127.0.0.1 only) shows the clip of the motion since the reference
@@ -41,39 +41,22 @@ class WebTeacher(FeedbackSource):
 
     Args:
         task: the task being trained.
-        keys: key map for ``good``, ``bad``, ``skip``, ``pause``, ``quit`` (one character each).
-        timeout_s: seconds to wait for an answer, paused time not counted; then the query is
-            neutral (0 waits forever). A closed page leaves the question open until then.
-        envs: which env indices may be asked about (default: only env 0).
-        max_per_step: at most this many questions per step.
-        port: TCP port on 127.0.0.1 (0: a free one; the URL is printed and in :attr:`url`).
-        fps: frames per second of the clip's animation on the page.
+        options: :class:`WebOptions` (keys, timeout_s, envs, max_per_step, port, fps). The
+            timeout does not count paused time; a closed page leaves the question open until
+            then. Port 0 picks a free one (the URL is printed and in :attr:`url`).
         out: where the URL and timeouts are printed (default stderr).
     """
 
     name = "web_human"
     wants_frames = True
 
-    def __init__(
-        self,
-        task: TaskSpec,
-        keys: dict[str, str] | None = None,
-        timeout_s: float = 30.0,
-        envs: list[int] | None = None,
-        max_per_step: int = 1,
-        port: int = DEFAULT_PORT,
-        fps: float = 10.0,
-        out: IO[str] | None = None,
-    ) -> None:
+    def __init__(self, task: TaskSpec, options: WebOptions | None = None, *, out: IO[str] | None = None) -> None:
         self.task = task
-        WebOptions(keys, timeout_s, envs, max_per_step, port, fps)  # the same checks as from a config
-        self.keys = key_map(keys)
-        self.timeout_s = float(timeout_s)
-        self.envs = set(envs if envs is not None else [0])
-        self.max_per_step = int(max_per_step)
+        options = options or WebOptions()
+        self.configure(options)
         self.out = out or sys.stderr
         self.session = PageSession(
-            port, self.keys, self.timeout_s, fps, {"name": task.name, "description": task.description}
+            options.port, self.keys, self.timeout_s, options.fps, {"name": task.name, "description": task.description}
         )
         self.url = self.session.url
         """The page's address, ``http://127.0.0.1:PORT/``."""
@@ -91,9 +74,6 @@ class WebTeacher(FeedbackSource):
     def _say(self, text: str) -> None:
         self.out.write(text + "\n")
         self.out.flush()
-
-    def questions(self, scheduled: int, num_envs: int, steps: int) -> int:
-        return human_questions(self.envs, self.max_per_step, scheduled, num_envs, steps)
 
     def judge(self, queries: list[Query]) -> list[Verdict | None]:
         if self.session.quit:  # quit pressed between questions
@@ -141,4 +121,4 @@ class WebTeacher(FeedbackSource):
 
 @declare_options(WebOptions)
 def make_source(task: TaskSpec, options: WebOptions, ctx: Any = None) -> WebTeacher:
-    return WebTeacher(task, **asdict(options))
+    return WebTeacher(task, options)

@@ -29,7 +29,7 @@ from lafite_core.feedback.describe import describe_transition
 from lafite_core.feedback.loop import read_jsonl
 from lafite_core.feedback.sources import StopTraining
 from lafite_core.values import Query, Transition, Verdict
-from lafite_web_human import WebTeacher, make_source
+from lafite_web_human import WebOptions, WebTeacher, make_source
 from lafite_web_human import server as web_server
 
 LIFT = BUILTIN_TASKS["lift"]
@@ -65,7 +65,7 @@ def teacher():
     made: list[WebTeacher] = []
 
     def make(**options: Any) -> WebTeacher:
-        t = WebTeacher(LIFT, port=0, out=io.StringIO(), **options)
+        t = WebTeacher(LIFT, WebOptions(port=0, **options), out=io.StringIO())
         made.append(t)
         return t
 
@@ -272,7 +272,7 @@ def test_quit_stops_training(teacher, clip):
 def test_a_taken_port_is_refused_in_one_line(teacher):
     first = teacher()
     with pytest.raises(ValueError) as err:
-        WebTeacher(LIFT, port=first.port, out=io.StringIO())
+        WebTeacher(LIFT, WebOptions(port=first.port), out=io.StringIO())
     msg = str(err.value)
     assert "\n" not in msg
     assert msg.startswith(f"feedback.options.port: 127.0.0.1:{first.port} is already in use")
