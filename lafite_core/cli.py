@@ -190,9 +190,8 @@ def cmd_new_plugin(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="lafite", description="Teach RL robots with LLM, human or scripted feedback.")
-    sub = parser.add_subparsers(dest="command", required=True)
+def _add_train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``lafite train``: its config, ``--set`` overrides, run directory and ``--resume``."""
     p = sub.add_parser("train", help="train PPO with a teacher, then evaluate and plot")
     p.add_argument("config", nargs="?", help="YAML config (e.g. configs/lift_oracle.yaml)")
     p.add_argument(
@@ -204,6 +203,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue the interrupted run in --out from its last iteration"
     )
     p.set_defaults(func=cmd_train)
+
+
+def _add_eval_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``lafite eval``: re-evaluate a saved run, or record it on video."""
     p = sub.add_parser("eval", help="re-evaluate a saved run")
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=int, help="episodes (default: the run's eval.episodes; 3 with --video)")
@@ -220,6 +223,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="where the results go (default RUN_DIR/eval-<checkpoint>-<N>ep.json; the training's eval.json is kept)",
     )
     p.set_defaults(func=cmd_eval)
+
+
+def _add_compare_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``lafite compare``: the sweep's options, then the Ray executor's."""
     p = sub.add_parser("compare", help="run several teachers (arms) on identical setups and seeds")
     p.add_argument("config", help="compare config (e.g. configs/compare_lift.yaml)")
     p.add_argument("--out", help="sweep directory (default runs/compare-<config>); rerun it to resume")
@@ -247,6 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--checkpoints", action="store_true", help="with --storage driver: bring checkpoints back too")
     p.set_defaults(func=cmd_compare)
+
+
+def _add_judge_bench_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``lafite judge-bench``: the task, the teachers to score and the transitions."""
     p = sub.add_parser("judge-bench", help="score teachers against the oracle on a fixed set of transitions")
     p.add_argument("--task", default="lift")
     p.add_argument(
@@ -267,6 +278,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", help="output directory (default runs/judge-bench-<task>)")
     p.set_defaults(func=cmd_judge_bench)
+
+
+def _add_plugin_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``lafite new-plugin`` and ``lafite plugins``."""
     p = sub.add_parser("new-plugin", help="write a ready-to-install plugin package")
     p.add_argument("name", help="plugin name, e.g. my_teacher")
     p.add_argument("--kind", default="source", choices=["source", "scheduler", "tool", "describer", "parser"])
@@ -275,6 +290,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plugins", help="list plugins, their status and what they register")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plugins)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lafite", description="Teach RL robots with LLM, human or scripted feedback.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_train_parser(sub)
+    _add_eval_parser(sub)
+    _add_compare_parser(sub)
+    _add_judge_bench_parser(sub)
+    _add_plugin_parsers(sub)
     return parser
 
 
