@@ -166,9 +166,9 @@ def test_seeded_reset_fixes_object_sizes(pairs):
 
 
 WORLD_SCRIPT = """
-import json, sys
+import json, os, sys
 import numpy as np
-sys.path.insert(0, sys.argv[1])
+sys.path[:0] = [sys.argv[1], os.path.dirname(sys.argv[1])]  # tests/envs/ and tests/ (scripted.py)
 from test_fast_physics import _rollout
 from lafite_core.envs.panda_env import PandaTaskEnv
 out = {}
@@ -191,7 +191,7 @@ def test_two_processes_with_one_seed_build_identical_worlds(tmp_path):
     """Object sizes, initial state and 100-step trajectories agree across processes, both physics paths."""
     from pathlib import Path
 
-    here = str(Path(__file__).parents[1])
+    here = str(Path(__file__).parent)
     procs = [
         subprocess.Popen(
             [sys.executable, "-c", WORLD_SCRIPT, here, json.dumps(TASKS)], stdout=subprocess.PIPE, text=True
