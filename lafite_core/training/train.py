@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
-import logging
 import math
 import os
 import random
@@ -50,7 +49,6 @@ __all__ = [
     "train",
 ]
 
-log = logging.getLogger("lafite.training")
 
 
 def _csv_header(path: Path) -> list[str]:
