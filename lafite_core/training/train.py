@@ -50,7 +50,6 @@ __all__ = [
 ]
 
 
-
 def _csv_header(path: Path) -> list[str]:
     with open(path, encoding="utf-8", newline="") as fh:
         return next(csv.reader(fh), [])
