@@ -44,11 +44,19 @@ class Thresholds:
             PPO never found the grasp on 2 of 3 seeds; 2 cm lets it arrive in ~40 steps.
         near: metres under which the gripper is at the object (default: the task's ``near``).
         angle: radians of door opening that count as progress.
+        close_xy: judge where the fingers close (``None``: not judged): when they close past
+            :data:`CLOSING` within :data:`CLOSE_NEAR` of the object to reach without grasping
+            it, -1 if the gripper is more than ``close_xy`` metres off the object's vertical
+            axis, +1 within ``0.75 * close_xy``. On Lift the fingers pinch the cube's edge or
+            miss it from ~2 cm off its axis: 27 of the 28 failed evaluation episodes of a 72%
+            policy closed 2-3 cm off it (1.5 cm in successes), and no rule said so (the grasp
+            rules fire only inside ``near``, and that policy closes from 4 cm).
     """
 
     move: float = option(0.02, gt=0)
     near: float | None = option(None, gt=0)
     angle: float = option(0.02, gt=0)
+    close_xy: float | None = option(None, gt=0)
 
     def __post_init__(self) -> None:
         check_fields(self, "feedback.options", BOUNDS)
@@ -108,6 +116,9 @@ def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tup
         s = _sign(ca - cb, th.move)
         word = {1: "closer to", -1: "farther from", 0: "no progress toward"}[s]
         return s, f"{task.phase(a)}: {task.carry} {abs(ca - cb) * 100:.1f} cm {word} {task.goal}", ca - cb
+    closing = _closing(task, tr, th)
+    if closing is not None:
+        return closing
     top = f"{task.reach}_top_z"
     if top in a.measures and top in b.measures and a.measures[top] - b.measures[top] > TIPPED:
         return -1, f"knocked {task.reach} over", -EVENT
@@ -127,6 +138,28 @@ def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tup
     s = _sign(progress, th.move)
     way = ", from above with the fingers open" if top in a.measures else ""
     return s, _approach_reason(s, progress, task.reach) + way, progress
+
+
+CLOSING = 0.055
+"""Finger opening (m) whose crossing counts as closing the fingers (a Lift cube is ~4 cm wide)."""
+CLOSE_NEAR = 0.06
+"""Metres from the object to reach within which closing the fingers is judged by ``close_xy``."""
+
+
+def _closing(task: TaskSpec, tr: Transition, th: Thresholds) -> tuple[int, str, float] | None:
+    """The ``close_xy`` rule: where the fingers closed, when they closed near the object."""
+    a, b = tr.before, tr.after
+    if th.close_xy is None or not task.grasp or b.grasped:
+        return None
+    if not (a.gripper_opening >= CLOSING > b.gripper_opening) or b.distance("gripper", task.reach) > CLOSE_NEAR:
+        return None
+    g, r = b.position("gripper"), b.position(task.reach)
+    off = math.hypot(g[0] - r[0], g[1] - r[1])
+    if off > th.close_xy:
+        return -1, f"grasp: closed the fingers {off * 100:.1f} cm off {task.reach}'s axis", -EVENT
+    if off <= 0.75 * th.close_xy:
+        return 1, f"grasp: closed the fingers around {task.reach} ({off * 100:.1f} cm off its axis)", EVENT
+    return None
 
 
 CLEARANCE = "clearance_z"

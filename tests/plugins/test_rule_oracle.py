@@ -94,7 +94,8 @@ def test_thresholds_are_configurable_and_validated():
     with pytest.raises(ValueError, match=r"feedback.options.move must be > 0; received -1"):
         Thresholds(move=-1)
     with pytest.raises(
-        ValueError, match=r"unknown option 'mvoe'; valid options are \[.angle., .delay., .equal., .mistake., .move."
+        ValueError,
+        match=r"unknown option 'mvoe'; valid options are \[.angle., .close_xy., .delay., .equal., .mistake., .move.",
     ):
         RuleOracle.from_options(lift, {"mvoe": 0.1})
 
@@ -268,3 +269,26 @@ def test_judge_bench_solver_solves_pick_place_can():
     assert rows[-1]["after"]["success"], rows[-1]["reason"]
     assert {r["phase"] for r in rows} >= {"approach", "grasp", "transport"}
     assert all(r["oracle"] >= 0 for r in rows), [r["reason"] for r in rows if r["oracle"] < 0]
+
+
+def test_close_xy_judges_where_the_fingers_close():
+    lift = BUILTIN_TASKS["lift"]
+
+    def at(dx, opening, grasped=False):
+        return SceneState(
+            objects={"gripper": (dx, 0.0, 0.83), "cube": (0.0, 0.0, 0.83), "goal": (0.0, 0.0, 0.9)},
+            gripper_opening=opening,
+            gripper_closed=opening < 0.07,
+            grasped=grasped,
+        )
+
+    th = Thresholds(close_xy=0.02)
+    beside = judge_transition(lift, Transition(at(0.04, 0.08), at(0.025, 0.04)), th)
+    assert beside == (-1, "grasp: closed the fingers 2.5 cm off cube's axis")
+    around = judge_transition(lift, Transition(at(0.04, 0.08), at(0.01, 0.045)), th)
+    assert around[0] == 1 and around[1].startswith("grasp: closed the fingers around cube")
+    assert judge_transition(lift, Transition(at(0.04, 0.08), at(0.005, 0.04, grasped=True)), th)[1] == "grasped cube"
+    far = judge_transition(lift, Transition(at(0.1, 0.08), at(0.09, 0.04)), th)  # beyond CLOSE_NEAR: not judged
+    assert far[1].startswith("approach:")
+    # off by default
+    assert "closed the fingers" not in judge_transition(lift, Transition(at(0.04, 0.08), at(0.025, 0.04)))[1]
