@@ -46,6 +46,12 @@ def test_rsl_rl_block_merges_over_defaults_and_passes_through():
     # rsl-rl's own name (older configs, archived runs) is Lafite's PPO subclass, merged over the defaults
     old = config_from_dict({"train": {"rsl_rl": {"algorithm": {"class_name": "PPO", "learning_rate": 1e-3}}}})
     assert old.train.rsl_rl["algorithm"] == cfg.train.rsl_rl["algorithm"]
+    # and so is the class's path before lafite_core/training/ (the archived runs' config.yaml)
+    moved = {"class_name": "lafite_core.ppo:LafitePPO", "learning_rate": 1e-3}
+    assert (
+        config_from_dict({"train": {"rsl_rl": {"algorithm": moved}}}).train.rsl_rl["algorithm"]
+        == old.train.rsl_rl["algorithm"]
+    )
 
 
 def test_overrides_and_yaml_errors(tmp_path):
