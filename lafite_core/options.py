@@ -41,6 +41,7 @@ import ast
 import dataclasses
 import functools
 import inspect
+import operator
 import textwrap
 import types
 import typing
@@ -90,7 +91,7 @@ class Wording:
     wrong_type: str = "{path}: expected {expected}, received {value!r}"
     bound: str = "{path}: must be {bound}, received {value!r}"
     choice: str = "{path}: expected one of {choices}, received {value!r}"
-    missing: str = "{where}: missing required option {key!r}"
+    missing: str = "{where}.{key}: required{about}"
     names: Mapping[type, str] = field(default_factory=dict)
     """How a type is named in ``{expected}`` (default: its Python name)."""
 
@@ -114,7 +115,7 @@ SCHEDULE = Wording(
     wrong_type="{path} must be {expected}{space}{bound}; received {value!r}",
     bound="{path} must be {expected}{space}{bound}; received {value!r}",
     choice="{path} must be one of {choices}; received {value!r}",
-    missing="{where}: {owner} missing required option {key!r}",
+    missing="{where}: {owner} missing required option {key!r}",  # (no {about}: the option's doc is in --json)
     names=_ARTICLES,
 )
 """Schedulers: ``feedback.schedule.k must be an integer >= 1; received 0``."""
@@ -173,8 +174,8 @@ def _bound_text(meta: Mapping[str, Any]) -> str:
 def _in_bounds(value: Any, meta: Mapping[str, Any]) -> bool:
     if not isinstance(value, int | float) or isinstance(value, bool):
         return True
-    checks = (("ge", value.__ge__), ("gt", value.__gt__), ("le", value.__le__), ("lt", value.__lt__))
-    return all(meta.get(k) is None or bool(test(meta[k])) for k, test in checks)
+    checks = (("ge", operator.ge), ("gt", operator.gt), ("le", operator.le), ("lt", operator.lt))
+    return all(meta.get(k) is None or bool(test(value, meta[k])) for k, test in checks)
 
 
 def check_value(
@@ -199,6 +200,11 @@ def check_value(
     return value
 
 
+def _nested(t: Any) -> type | None:
+    """The dataclass in a field's annotation (``Inner`` or ``Inner | None``), if any."""
+    return next((m for m in _members(t) if isinstance(m, type) and dataclasses.is_dataclass(m)), None)
+
+
 def _fields(cls: type) -> list[dataclasses.Field[Any]]:
     return [f for f in dataclasses.fields(cls) if f.init]
 
@@ -211,7 +217,7 @@ def parse_options(
     Unknown keys, wrong types, values out of bounds and missing required options raise
     ``ValueError`` with one line; nested dataclass fields are parsed the same way.
     """
-    if data is None:
+    if data is None:  # a factory called without options (a nested section may not be null: see below)
         data = {}
     if not isinstance(data, Mapping):
         raise ValueError(f"{where or 'the config'}: expected a mapping, received {data!r}")
@@ -229,13 +235,21 @@ def parse_options(
     for key, value in data.items():
         path = f"{where}.{key}" if where else str(key)
         t, f = hints[key], fields[key]
-        if dataclasses.is_dataclass(t):
-            kwargs[key] = parse_options(t, value, path, wording)  # type: ignore[arg-type]
+        nested = _nested(t)
+        if nested is not None and not (value is None and type(None) in _members(t)):
+            if isinstance(value, nested):
+                kwargs[key] = value
+            elif isinstance(value, Mapping):
+                kwargs[key] = parse_options(nested, value, path, wording)
+            else:
+                raise ValueError(f"{path}: expected a mapping, received {value!r}")
         else:
             kwargs[key] = check_value(path, value, t, f.metadata.get(_META), wording)
     for name, f in fields.items():
         if name not in kwargs and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise ValueError(wording.missing.format(where=where, key=name, owner=owner))
+            doc = attribute_docs(cls).get(name, "").replace("``", "").rstrip(".")  # type: ignore[arg-type]
+            about = f" ({doc[:1].lower()}{doc[1:]})" if doc else ""
+            raise ValueError(wording.missing.format(where=where, key=name, owner=owner, about=about))
     return cls(**kwargs)
 
 
@@ -244,6 +258,8 @@ def parse_split(
 ) -> tuple[Any, ...]:
     """One option set declared by several dataclasses (the oracle's thresholds and its noise):
     each key goes to the class that declares it; an unknown key names all of them as valid."""
+    if data is not None and not isinstance(data, Mapping):
+        raise ValueError(f"{where}: expected a mapping, received {data!r}")
     data = dict(data or {})
     names = [{f.name for f in _fields(c)} for c in classes]
     unknown = [k for k in data if not any(k in n for n in names)]
@@ -288,10 +304,14 @@ def attribute_docs(cls: type) -> dict[str, str]:
         if len(section) == 2:
             current = None
             for line in section[1].splitlines():
+                if line.strip() and not line.startswith(" "):
+                    break  # the next section (Example:, Note: ...)
                 name, sep, text = line.strip().partition(": ")
                 if sep and line.startswith("    ") and not line.startswith("        ") and name.isidentifier():
-                    current, docs[name] = name, docs.get(name, text.strip())
-                elif current and line.strip() and current in docs:
+                    current = None if name in docs else name  # a field's own docstring wins
+                    if current:
+                        docs[name] = text.strip()
+                elif current and line.strip():
                     docs[current] += " " + line.strip()
     return docs
 
@@ -311,17 +331,20 @@ def describe_options(cls: type | tuple[type, ...]) -> list[dict[str, Any]]:
                 default = None
             if dataclasses.is_dataclass(default):
                 default = dataclasses.asdict(default)  # type: ignore[arg-type]
+            nested = _nested(hints[f.name])
             constraint = _bound_text(meta)
             if meta.get("choices") is not None:
                 constraint = f"one of {list(meta['choices'])}"
             out.append(
                 {
                     "name": f.name,
-                    "type": _type_name(hints[f.name], OPTIONS),
+                    "type": _type_name(hints[f.name], OPTIONS)
+                    + (" or None" if type(None) in _members(hints[f.name]) else ""),
                     "default": default,
                     "required": f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING,
                     "constraint": constraint,
                     "doc": docs.get(f.name, ""),
+                    **({"options": describe_options(nested)} if nested is not None else {}),
                 }
             )
     return out
@@ -348,13 +371,17 @@ def declare_options(
 
     def wrap(factory: Any) -> Any:
         @functools.wraps(factory)
-        def make(first: Any, options: Any = None, *rest: Any, **kw: Any) -> Any:
+        def make(*args: Any, **kw: Any) -> Any:
+            by_name = "options" in kw
+            options = kw.pop("options") if by_name else (args[1] if len(args) > 1 else None)
             if isinstance(cls, tuple):
                 if not (isinstance(options, tuple) and len(options) == len(cls)):
                     options = parse_split(cls, options, where, wording)
             elif not isinstance(options, cls):
                 options = parse_options(cls, options, where, wording, owner=getattr(factory, "__name__", ""))
-            return factory(first, options, *rest, **kw)
+            if by_name or len(args) < 2:
+                return factory(*args, options=options, **kw)
+            return factory(args[0], options, *args[2:], **kw)
 
         make.options = cls  # type: ignore[attr-defined]
         return make
@@ -365,6 +392,7 @@ def declare_options(
 def declared_options(factory: Any) -> list[dict[str, Any]] | None:
     """What :func:`describe_options` says of a factory's declared options (``None``: undeclared)."""
     cls = getattr(factory, "options", None)
-    if cls is None:
-        return None
+    classes = cls if isinstance(cls, tuple) else (cls,)
+    if cls is None or not all(isinstance(c, type) and dataclasses.is_dataclass(c) for c in classes):
+        return None  # undeclared (an ``options`` attribute that is not a declaration does not count)
     return describe_options(cls)

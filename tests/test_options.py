@@ -32,7 +32,7 @@ class Opts:
     mode: str = option("text", choices=("text", "logprobs"))
     """How to read the answer."""
     name: str = option()
-    """Required."""
+    """Who asks."""
     tags: list[str] | None = None
     inner: Inner = option(default_factory=Inner)
 
@@ -45,7 +45,8 @@ class Opts:
         ({"name": "x", "rate": True}, "feedback.options.rate: expected float, received True"),
         ({"name": "x", "mode": "both"}, "feedback.options.mode: expected one of ['text', 'logprobs'], received 'both'"),
         ({"name": "x", "colour": 1}, "feedback.options: unknown option 'colour'; valid options are ['inner', 'mode'"),
-        ({}, "feedback.options: missing required option 'name'"),
+        ({}, "feedback.options.name: required (who asks)"),
+        ({"name": "x", "inner": None}, "feedback.options.inner: expected a mapping, received None"),
         ({"name": "x", "tags": "a"}, "feedback.options.tags: expected list, received 'a'"),
         ({"name": "x", "inner": {"size": 8}}, "feedback.options.inner.size: must be in [16, 2048], received 8"),
         ({"name": "x", "inner": 3}, "feedback.options.inner: expected a mapping, received 3"),
@@ -101,7 +102,17 @@ def test_description_has_types_defaults_constraints_and_docs():
     assert d["mode"]["constraint"] == "one of ['text', 'logprobs']" and d["mode"]["doc"] == "How to read the answer."
     assert d["name"]["required"] and not d["rate"]["required"]
     assert d["inner"]["default"] == {"size": 128}
-    assert d["tags"]["type"] == "list"
+    assert d["tags"]["type"] == "list or None"
+    assert d["inner"]["options"] == [
+        {
+            "name": "size",
+            "type": "int",
+            "default": 128,
+            "required": False,
+            "constraint": "in [16, 2048]",
+            "doc": "Pixels.",
+        }
+    ]
 
 
 def test_plugins_json_shows_every_shipped_sources_and_schedulers_options():
@@ -129,3 +140,22 @@ def test_plugins_json_shows_every_shipped_sources_and_schedulers_options():
     if "llm_openai" in options["sources"]:
         llm = {row["name"]: row for row in options["sources"]["llm_openai"]}
         assert llm["concurrency"]["constraint"] == ">= 1" and llm["tools"]["constraint"].startswith("one of")
+
+
+def test_declared_factories_take_options_by_keyword_and_ignore_foreign_attributes():
+    from lafite_core.feedback.schedulers import every_k
+    from lafite_core.options import declared_options
+
+    assert every_k(num_envs=4, options={"k": 2}).k == 2 and every_k(4, {"k": 3}).k == 3
+
+    class Legacy:  # a source class with an unrelated ``options`` attribute is simply undeclared
+        options = {"move": float}
+
+    assert declared_options(Legacy) is None
+
+
+def test_int_values_meet_float_bounds():
+    from lafite_core.options import check_value
+
+    with pytest.raises(ValueError, match="must be < 0.5"):
+        check_value("x", 5, int, {"lt": 0.5})

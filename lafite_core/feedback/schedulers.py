@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from lafite_core.options import SCHEDULE, declare_options, option
+from lafite_core.options import SCHEDULE, check_fields, declare_options, option
 from lafite_core.values import SceneState
 
 log = logging.getLogger("lafite.schedulers")
@@ -104,6 +104,7 @@ class EveryK(Scheduler):
     """
 
     def __init__(self, num_envs: int, k: int = 4, at_episode_end: bool = True) -> None:
+        EveryKOptions(k, at_episode_end)  # the same checks as from a config
         self.k = k
         self.at_episode_end = bool(at_episode_end)
 
@@ -126,6 +127,7 @@ class Budget(Scheduler):
     """
 
     def __init__(self, num_envs: int, budget: int, profile: str = "constant", min_gap: int = 1) -> None:
+        BudgetOptions(budget, profile, min_gap)
         self.budget = budget
         self.profile = profile
         self.min_gap = min_gap
@@ -165,6 +167,7 @@ class PhaseChange(Scheduler):
     """Ask when an env's phase changes (at most every ``min_gap`` steps), and every ``k`` steps if set."""
 
     def __init__(self, num_envs: int, k: int | None = None, min_gap: int = 1) -> None:
+        PhaseChangeOptions(k, min_gap)
         self.k = k
         self.min_gap = min_gap
         self.last: list[str | None] = [None] * num_envs
@@ -219,6 +222,7 @@ class Uncertainty(Scheduler):
         min_gap: int = 1,
         max_gap: int | None = None,
     ) -> None:
+        UncertaintyOptions(rate, signal, window, min_gap, max_gap)
         self.rate = float(rate)
         self.signal = signal
         self.window: deque[float] = deque(maxlen=window)
@@ -292,6 +296,7 @@ class WarmupThenStop(EveryK):
 
     def __init__(self, num_envs: int, stop_after: int, k: int = 4, at_episode_end: bool = True) -> None:
         super().__init__(num_envs, k, at_episode_end)
+        WarmupThenStopOptions(k=k, at_episode_end=at_episode_end, stop_after=stop_after)
         self.stop_after = stop_after
         self.num_envs = num_envs
         self.stopped = False
@@ -314,7 +319,13 @@ class WarmupThenStop(EveryK):
 
 
 @dataclass(frozen=True)
-class EveryKOptions:
+class _Checked:
+    def __post_init__(self) -> None:
+        check_fields(self, "feedback.schedule", SCHEDULE)  # built in code, held to the same bounds
+
+
+@dataclass(frozen=True)
+class EveryKOptions(_Checked):
     k: int = option(4, ge=1)
     """Ask about each env every ``k`` steps of its episode."""
     at_episode_end: bool = True
@@ -322,7 +333,7 @@ class EveryKOptions:
 
 
 @dataclass(frozen=True)
-class BudgetOptions:
+class BudgetOptions(_Checked):
     budget: int = option(ge=0)
     """Queries over the whole run (all envs together)."""
     profile: str = option("constant", choices=("constant", "decreasing", "increasing"))
@@ -332,7 +343,7 @@ class BudgetOptions:
 
 
 @dataclass(frozen=True)
-class PhaseChangeOptions:
+class PhaseChangeOptions(_Checked):
     k: int | None = option(None, ge=1)
     """Also ask every ``k`` steps within a phase (``None``: only at changes)."""
     min_gap: int = option(1, ge=1)
@@ -340,7 +351,7 @@ class PhaseChangeOptions:
 
 
 @dataclass(frozen=True)
-class UncertaintyOptions:
+class UncertaintyOptions(_Checked):
     rate: float = option(0.0625, gt=0, le=1)
     """Queries per env-step, on average and at most."""
     signal: str = option("value_change", choices=("value_change", "surprise"))
@@ -360,8 +371,8 @@ class WarmupThenStopOptions(EveryKOptions):
 
 
 def _factory(cls: type, name: str, options: type) -> Any:
-    def make(num_envs: int, opts: Any) -> Any:
-        return cls(num_envs, **asdict(opts))
+    def make(num_envs: int, options: Any) -> Any:
+        return cls(num_envs, **asdict(options))
 
     make.__name__ = make.__qualname__ = name
     make.__doc__ = f"Build :class:`{cls.__name__}` from ``feedback.schedule`` (:class:`{options.__name__}`)."

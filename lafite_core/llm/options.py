@@ -25,6 +25,7 @@ class LLMOptions:
     """``feedback.options`` of an LLM source (validated; unknown keys are errors)."""
 
     model: str = "judge"
+    """The model name the server serves (``/v1/models``)."""
     base_url: str | list[str] | None = option(None, convert=lambda v, path: _urls(v, path))
     """Server URL up to ``/v1``; default from ``OPENAI_BASE_URL``, else the backend's default. A list
     spreads the queries over several servers (least outstanding requests first; a failing one is
@@ -34,15 +35,23 @@ class LLMOptions:
     key_file: str | None = None
     """File whose content is the API key (used when the environment variable is unset)."""
     temperature: float = 0.0
+    """Sampling temperature; 0 (the default) answers deterministically and lets the cache work."""
     max_tokens: int = option(48, ge=1)
+    """Most tokens of one reply (the answer is a few words; tool rounds need more)."""
     concurrency: int = option(16, ge=1)
+    """Requests in flight at once (all queries of a step are sent together)."""
     timeout_s: float = option(30.0, ge=0)
+    """Seconds one request may take before it counts as failed (and is retried)."""
     retries: int = option(3, ge=0)
+    """Retries of a failed request (timeouts, HTTP 5xx, connection errors), with backoff."""
     backoff_s: float = option(0.5, ge=0)
+    """First wait before a retry; doubled each time up to ``max_backoff_s``."""
     max_backoff_s: float = 8.0
+    """Longest wait between retries."""
     breaker_failures: int = option(8, ge=0)
     """Consecutive failed queries that open the circuit breaker."""
     breaker_cooldown_s: float = 15.0
+    """Seconds an open circuit breaker (or a failing server of several) is left out."""
     cache: bool = True
     """Reuse responses to identical requests (only at temperature 0)."""
     cache_size: int = option(4096, ge=1)
@@ -50,6 +59,7 @@ class LLMOptions:
     tools: str = option("text", choices=("native", "text", "none"))
     """``native`` (OpenAI tool calls), ``text`` (the model writes ``distance(a, b)``) or ``none``."""
     max_tool_rounds: int = option(2, ge=0)
+    """Tool calls (``distance(a, b)``) the model may make before it must answer."""
     constrain: str = option("none", choices=("none", "grammar", "structured_outputs"))
     """Force the final answer: ``none``, ``grammar`` (llama.cpp), ``structured_outputs`` (vLLM)."""
     samples: int = option(1, ge=1)
@@ -76,7 +86,9 @@ class LLMOptions:
     max_images: int = option(8, ge=1)
     """With ``images: all``: most frames per question (the first and the latest always among them)."""
     price_prompt_per_1k: float = 0.0
+    """Price per 1,000 prompt tokens, for ``cost_usd`` in the metrics (0: not counted)."""
     price_completion_per_1k: float = 0.0
+    """Price per 1,000 completion tokens, for ``cost_usd``."""
     extra_body: dict[str, Any] = field(default_factory=dict)
     """Added to every request body (e.g. ``{"top_p": 1}``)."""
 
