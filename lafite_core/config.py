@@ -233,6 +233,8 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 def config_from_dict(data: dict[str, Any]) -> Config:
     """Validate a plain dict (as loaded from YAML) into a :class:`Config`."""
+    if not isinstance(data, dict):  # (an empty file is loaded as {} by load_config, not here)
+        raise ConfigError(f"the config: expected a mapping, received {data!r}")
     try:
         cfg = parse_options(Config, data, "", CONFIG)
     except ConfigError:
