@@ -7,9 +7,11 @@ Built on ``lafite compare``: per task, the arms ``baseline`` (``feedback.source:
 swapped in. Every finished run's small files are archived in
 ``benchmarks/results/learning_<task>/<arm>-s<seed>/`` (``--commit`` commits each one), so a rerun
 on any machine continues where the sweep stopped. Prints a markdown table and writes
-``benchmarks/results/learning.json`` (one task) or ``tasks.json`` (several): per-seed and
-mean +- std evaluation success, steps until the training success rate (over the last 100 episodes)
-first reaches 50%, mean evaluation episode length.
+``benchmarks/results/learning.json`` (Lift alone) or ``tasks.json`` (any other tasks): per-seed
+and mean +- std evaluation success, steps until the training success rate (over the last 100
+episodes) first reaches 50%, mean evaluation episode length. ``tasks.json`` keeps the tasks not
+run this time, each with the settings it was run with (``--set env.horizon=200`` for one task
+leaves the others' rows as they were).
 """
 
 from __future__ import annotations
@@ -74,14 +76,24 @@ def main() -> int:
     ap.add_argument("--commit", action="store_true", help="git-commit each finished run's archived files")
     ap.add_argument("--report", action="store_true", help="train nothing: the table of the runs finished so far")
     a = ap.parse_args()
-    per_task = {task: run_task(task, a) for task in a.tasks}
+    settings = {k: v for k, v in vars(a).items() if k not in ("out", "results", "commit", "report", "tasks")}
+    per_task = {task: {**run_task(task, a), "settings": settings} for task in a.tasks}
+    name = "learning" if a.tasks == ["lift"] else "tasks"
+    res = Path(a.results)
+    res.mkdir(parents=True, exist_ok=True)
+    if name == "tasks" and (res / "tasks.json").is_file():
+        earlier = json.loads((res / "tasks.json").read_text())
+        old_settings = earlier.get("settings", {})  # files written before tasks kept their own settings
+        kept = {t: {"settings": old_settings, **v} for t, v in earlier.get("tasks", {}).items() if t not in per_task}
+        per_task = {**kept, **per_task}
     lines = [
-        f"{a.steps} env steps, seeds {a.seeds}, {a.eval_episodes} deterministic eval episodes (teacher off)",
+        f"{a.eval_episodes} deterministic eval episodes per seed (teacher off); env steps and settings per task below",
         "",
         "| task | arm | eval success (mean ± std) | per seed | eval episode length | steps to 50% training success |",
         "|---|---|---|---|---|---|",
     ]
-    for task, arms in per_task.items():
+    for task, entry in per_task.items():
+        arms = {k: v for k, v in entry.items() if k != "settings"}
         for arm, s in arms.items():
             seeds = ", ".join(f"{r['eval_success']:.0%}" for r in s["runs"])
             reach = ", ".join(str(r["steps_to_50pct_train_success"] or "never") for r in s["runs"])
@@ -89,13 +101,14 @@ def main() -> int:
                 f"| {task} | {arm} | {s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%} | {seeds} "
                 f"| {s['eval_length_mean']:.1f} | {reach} |"
             )
+    lines.append("")
+    for task, entry in per_task.items():
+        st = entry["settings"]
+        extra = f", {' '.join(st['set'])}" if st.get("set") else ""
+        lines.append(f"- {task}: {st.get('steps')} env steps, seeds {st.get('seeds')}{extra}")
     text = "\n".join(lines) + "\n"
     print(text)
-    name = "learning" if a.tasks == ["lift"] else "tasks"
-    res = Path(a.results)
-    res.mkdir(parents=True, exist_ok=True)
-    settings = {k: v for k, v in vars(a).items() if k not in ("out", "results", "commit", "report")}
-    (res / f"{name}.json").write_text(json.dumps({"settings": settings, "tasks": per_task}, indent=2))
+    (res / f"{name}.json").write_text(json.dumps({"tasks": per_task}, indent=2))
     (res / f"{name}.md").write_text(text)
     print(f"wrote {res / (name + '.json')} and {res / (name + '.md')}", file=sys.stderr)
     return 0
