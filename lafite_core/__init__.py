@@ -7,6 +7,7 @@ Everything a plugin needs is importable from ``lafite_core`` itself (docs/api.md
 
 from typing import Any
 
+from lafite_core.envs import scenes
 from lafite_core.envs.panda_env import PandaTaskEnv, register_gym_envs
 from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec
 from lafite_core.feedback.describe import describe_transition
@@ -58,6 +59,7 @@ __all__ = [
     "parse_options",
     "parse_verdict",
     "register_gym_envs",
+    "scenes",
 ]
 
 _LAZY = {  # importing these pulls in torch / httpx: only when asked for

@@ -89,6 +89,11 @@ def _entry(name: str, obj: Any) -> list[str]:
             lines.append(f"- `{m}{inspect.signature(getattr(obj, m))}`: {_summary(getattr(obj, m))}")
         if methods:
             lines.append("")
+    elif inspect.ismodule(obj):
+        lines += [f"module `{obj.__name__}`", "", _summary(obj), ""]
+        helpers = [n for n, v in vars(obj).items() if inspect.isfunction(v) and not n.startswith("_")]
+        lines += [f"- `{name}.{n}{inspect.signature(getattr(obj, n))}`: {_summary(getattr(obj, n))}" for n in helpers]
+        lines.append("")
     elif callable(obj) and not getattr(obj, "__module__", "lafite_core").startswith("lafite_core"):
         # another library's object (pluggy's marker): its signature is that library's to change
         lines += [f"`{name}`: pluggy's marker of hook implementations (`@hookimpl`; docs/hooks.md)", ""]
