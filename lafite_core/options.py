@@ -209,6 +209,15 @@ def _fields(cls: type) -> list[dataclasses.Field[Any]]:
     return [f for f in dataclasses.fields(cls) if f.init]
 
 
+def _unknown(wording: Wording, where: str, unknown: list[Any], valid: Any, owner: str = "") -> ValueError:
+    """The one-line error for ``unknown`` keys (the first is named) where ``valid`` are allowed."""
+    key = unknown[0]
+    path = f"{where}.{key}" if where else str(key)
+    keys = sorted(map(str, unknown))
+    msg = wording.unknown.format(where=where, path=path, key=key, keys=keys, owner=owner, valid=sorted(valid))
+    return ValueError(msg)
+
+
 def parse_options(
     cls: type[T], data: Mapping[str, Any] | None, where: str, wording: Wording = OPTIONS, owner: str = ""
 ) -> T:
@@ -225,12 +234,7 @@ def parse_options(
     fields = {f.name: f for f in _fields(cls)}
     unknown = [k for k in data if k not in fields]
     if unknown:
-        key = unknown[0]
-        path = f"{where}.{key}" if where else str(key)
-        msg = wording.unknown.format(
-            where=where, path=path, key=key, keys=sorted(map(str, unknown)), owner=owner, valid=sorted(fields)
-        )
-        raise ValueError(msg)
+        raise _unknown(wording, where, unknown, fields, owner)
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         path = f"{where}.{key}" if where else str(key)
@@ -264,12 +268,7 @@ def parse_split(
     names = [{f.name for f in _fields(c)} for c in classes]
     unknown = [k for k in data if not any(k in n for n in names)]
     if unknown:
-        valid = sorted(set().union(*names))
-        raise ValueError(
-            wording.unknown.format(
-                where=where, path=f"{where}.{unknown[0]}", key=unknown[0], keys=sorted(unknown), owner="", valid=valid
-            )
-        )
+        raise _unknown(wording, where, unknown, set().union(*names))
     return tuple(
         parse_options(c, {k: v for k, v in data.items() if k in n}, where, wording) for c, n in zip(classes, names)
     )
