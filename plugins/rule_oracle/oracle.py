@@ -47,10 +47,13 @@ class Thresholds:
         close_xy: judge where the fingers close (``None``: not judged): when they close past
             :data:`CLOSING` within :data:`CLOSE_NEAR` of the object to reach without grasping
             it, -1 if the gripper is more than ``close_xy`` metres off the object's vertical
-            axis, +1 within ``0.75 * close_xy``. On Lift the fingers pinch the cube's edge or
-            miss it from ~2 cm off its axis: 27 of the 28 failed evaluation episodes of a 72%
-            policy closed 2-3 cm off it (1.5 cm in successes), and no rule said so (the grasp
-            rules fire only inside ``near``, and that policy closes from 4 cm).
+            axis, 0 otherwise; and closing the gripper without grasping is then never +1 (only
+            the grasp is). On Lift the fingers pinch the cube's edge or miss it from ~2 cm off
+            its axis: 27 of the 28 failed evaluation episodes of a 72% policy closed 2-3 cm off
+            it (1.5 cm in successes), and no rule said so (the grasp rules fire only inside
+            ``near``, and that policy closes from 4 cm). A first version paid +1 for a centred
+            closing: with the -1 for reopening that is a +1/-1 cycle, and under discounting
+            the +1 comes first, so one seed learned to close and reopen at the cube.
     """
 
     move: float = option(0.02, gt=0)
@@ -126,6 +129,8 @@ def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tup
         if db > near and reach_progress < -th.move:
             return -1, f"grasp: moved away from {task.reach}", reach_progress
         if task.grasp and b.gripper_closed and not a.gripper_closed:
+            if th.close_xy is not None:  # only the grasp pays: a paid close and reopen is a cycle
+                return 0, f"grasp: closed the gripper at {task.reach} without grasping it", 0.0
             return 1, f"grasp: closed the gripper at {task.reach}", EVENT
         if task.grasp and a.gripper_closed and not b.gripper_closed:
             return -1, f"grasp: opened the gripper at {task.reach}", -EVENT
@@ -157,9 +162,7 @@ def _closing(task: TaskSpec, tr: Transition, th: Thresholds) -> tuple[int, str, 
     off = math.hypot(g[0] - r[0], g[1] - r[1])
     if off > th.close_xy:
         return -1, f"grasp: closed the fingers {off * 100:.1f} cm off {task.reach}'s axis", -EVENT
-    if off <= 0.75 * th.close_xy:
-        return 1, f"grasp: closed the fingers around {task.reach} ({off * 100:.1f} cm off its axis)", EVENT
-    return None
+    return 0, f"grasp: closed the fingers {off * 100:.1f} cm off {task.reach}'s axis without grasping it", 0.0
 
 
 CLEARANCE = "clearance_z"

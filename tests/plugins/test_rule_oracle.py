@@ -286,7 +286,15 @@ def test_close_xy_judges_where_the_fingers_close():
     beside = judge_transition(lift, Transition(at(0.04, 0.08), at(0.025, 0.04)), th)
     assert beside == (-1, "grasp: closed the fingers 2.5 cm off cube's axis")
     around = judge_transition(lift, Transition(at(0.04, 0.08), at(0.01, 0.045)), th)
-    assert around[0] == 1 and around[1].startswith("grasp: closed the fingers around cube")
+    assert around == (0, "grasp: closed the fingers 1.0 cm off cube's axis without grasping it")
+    # inside near, a close that grasps nothing pays nothing (unjudged, it is +1), and reopening is -1:
+    # no close/reopen cycle pays
+    commanded = SceneState(objects=at(0.02, 0.08).objects, gripper_opening=0.079, gripper_closed=True)
+    inside = Transition(at(0.02, 0.08), commanded)  # the close command, fingers not yet moved
+    assert judge_transition(lift, inside, th) == (0, "grasp: closed the gripper at cube without grasping it")
+    assert judge_transition(lift, inside) == (1, "grasp: closed the gripper at cube")
+    reopen = Transition(inside.after, inside.before)
+    assert judge_transition(lift, reopen, th) == (-1, "grasp: opened the gripper at cube")
     assert judge_transition(lift, Transition(at(0.04, 0.08), at(0.005, 0.04, grasped=True)), th)[1] == "grasped cube"
     far = judge_transition(lift, Transition(at(0.1, 0.08), at(0.09, 0.04)), th)  # beyond CLOSE_NEAR: not judged
     assert far[1].startswith("approach:")
