@@ -7,7 +7,8 @@ Built on ``lafite compare``: per task, the arms ``baseline`` (``feedback.source:
 swapped in. Every finished run's small files are archived in
 ``benchmarks/results/learning_<task>/<arm>-s<seed>/`` (``--commit`` commits each one), so a rerun
 on any machine continues where the sweep stopped. Prints a markdown table and writes
-``benchmarks/results/learning.json`` (Lift alone) or ``tasks.json`` (any other tasks): per-seed
+``benchmarks/results/learning.json`` (Lift alone) or ``tasks.json`` (any other tasks), and each
+task's curves over seeds as ``learning_<task>.png``: per-seed
 and mean +- std evaluation success, steps until the training success rate (over the last 100
 episodes) first reaches 50%, mean evaluation episode length. ``tasks.json`` keeps the tasks not
 run this time, each with the settings it was run with (``--set env.horizon=200`` for one task
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -25,6 +27,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 ARMS = {"baseline": "none", "oracle": "rule_oracle"}
+TASK_ORDER = ["lift", "door", "pick_place_can", "stack", "nut_assembly_square"]
 
 
 def run_task(task: str, a: argparse.Namespace) -> dict:
@@ -44,6 +47,8 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
     cfg = out / "compare_learning.yaml"
     cfg.write_text(yaml.safe_dump(spec, sort_keys=False))
     summary = run_compare(cfg, out, results=Path(a.results) / f"learning_{task}", commit=a.commit, report=a.report)
+    if (out / "compare.png").is_file():  # the curves over seeds, next to the table
+        shutil.copyfile(out / "compare.png", Path(a.results) / f"learning_{task}.png")
     return {
         arm: {
             "runs": [
@@ -86,6 +91,8 @@ def main() -> int:
         old_settings = earlier.get("settings", {})  # files written before tasks kept their own settings
         kept = {t: {"settings": old_settings, **v} for t, v in earlier.get("tasks", {}).items() if t not in per_task}
         per_task = {**kept, **per_task}
+    order = [t for t in TASK_ORDER if t in per_task] + [t for t in per_task if t not in TASK_ORDER]
+    per_task = {t: per_task[t] for t in order}  # one row order, whichever task ran last
     lines = [
         f"{a.eval_episodes} deterministic eval episodes per seed (teacher off); env steps and settings per task below",
         "",

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import math
 import sys
 from pathlib import Path
@@ -130,7 +131,9 @@ def main() -> int:
     res.mkdir(parents=True, exist_ok=True)
     (res / "teachers.md").write_text(text)
     (res / "teachers.json").write_text(json.dumps({"steps": a.steps, "seeds": a.seeds, "arms": rows}, indent=2))
-    print(f"figure: {out / 'compare.png'}; table: {res / 'teachers.md'}", file=sys.stderr)
+    if (out / "compare.png").is_file():
+        shutil.copyfile(out / "compare.png", res / "teachers.png")
+    print(f"figure: {res / 'teachers.png'}; table: {res / 'teachers.md'}", file=sys.stderr)
     return 0
 
 
