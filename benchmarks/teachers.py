@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import math
+import shutil
 import sys
 from pathlib import Path
 
