@@ -47,19 +47,24 @@ class Thresholds:
         close_xy: judge where the fingers close (``None``: not judged): when they close past
             :data:`CLOSING` within :data:`CLOSE_NEAR` of the object to reach without grasping
             it, -1 if the gripper is more than ``close_xy`` metres off the object's vertical
-            axis, 0 otherwise; and closing the gripper without grasping is then never +1 (only
-            the grasp is). On Lift the fingers pinch the cube's edge or miss it from ~2 cm off
-            its axis: 27 of the 28 failed evaluation episodes of a 72% policy closed 2-3 cm off
-            it (1.5 cm in successes), and no rule said so (the grasp rules fire only inside
-            ``near``, and that policy closes from 4 cm). A first version paid +1 for a centred
-            closing: with the -1 for reopening that is a +1/-1 cycle, and under discounting
-            the +1 comes first, so one seed learned to close and reopen at the cube.
+            axis, +1 within ``0.75 * close_xy``. On Lift the fingers pinch the cube's edge or
+            miss it from ~2 cm off its axis: 27 of the 28 failed evaluation episodes of a 72%
+            policy closed 2-3 cm off it (1.5 cm in successes), and no rule said so (the grasp
+            rules fire only inside ``near``, and that policy closes from 4 cm).
+
+        events_once: pay each kind of good event (grasping the object, closing the gripper at
+            it, releasing it at the goal) once per episode, as the anchored reference pays each
+            bit of progress once. Unpaid, grasping and dropping the object (or closing and
+            reopening the gripper) is a +1 / -1 cycle that discounting makes pay, since the +1
+            comes first: policies learned such cycles instead of the lift (docs/results.md,
+            "Events that pay once"). Bad events (losing the grasp, reopening) always count.
     """
 
     move: float = option(0.02, gt=0)
     near: float | None = option(None, gt=0)
     angle: float = option(0.02, gt=0)
     close_xy: float | None = option(None, gt=0)
+    events_once: bool = option(False)
 
     def __post_init__(self) -> None:
         check_fields(self, "feedback.options", BOUNDS)
@@ -129,8 +134,6 @@ def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tup
         if db > near and reach_progress < -th.move:
             return -1, f"grasp: moved away from {task.reach}", reach_progress
         if task.grasp and b.gripper_closed and not a.gripper_closed:
-            if th.close_xy is not None:  # only the grasp pays: a paid close and reopen is a cycle
-                return 0, f"grasp: closed the gripper at {task.reach} without grasping it", 0.0
             return 1, f"grasp: closed the gripper at {task.reach}", EVENT
         if task.grasp and a.gripper_closed and not b.gripper_closed:
             return -1, f"grasp: opened the gripper at {task.reach}", -EVENT
@@ -162,7 +165,9 @@ def _closing(task: TaskSpec, tr: Transition, th: Thresholds) -> tuple[int, str, 
     off = math.hypot(g[0] - r[0], g[1] - r[1])
     if off > th.close_xy:
         return -1, f"grasp: closed the fingers {off * 100:.1f} cm off {task.reach}'s axis", -EVENT
-    return 0, f"grasp: closed the fingers {off * 100:.1f} cm off {task.reach}'s axis without grasping it", 0.0
+    if off <= 0.75 * th.close_xy:
+        return 1, f"grasp: closed the fingers around {task.reach} ({off * 100:.1f} cm off its axis)", EVENT
+    return None
 
 
 CLEARANCE = "clearance_z"
@@ -251,7 +256,8 @@ def _approach_reason(s: int, progress: float, target: str) -> str:
 class RuleOracle(FeedbackSource):
     """The scripted teacher: :func:`judge_transition` on every query, optionally with noise.
 
-    Options (``feedback.options``): ``move``, ``near``, ``angle`` (see :class:`Thresholds`) and
+    Options (``feedback.options``): ``move``, ``near``, ``angle``, ``close_xy``, ``events_once``
+    (see :class:`Thresholds`) and
     the simulated-teacher noise of :class:`~lafite_rule_oracle.noise.Noise` (``mistake``,
     ``skip``, ``skip_below``, ``equal``, ``myopic``, ``stochastic``, ``delay``, ``seed``).
     """
@@ -262,6 +268,8 @@ class RuleOracle(FeedbackSource):
         self.task = task
         self.thresholds = thresholds
         self.noise = noise or Noise()
+        self.paid: dict[int, tuple[int, set[str]]] = {}
+        """Per env: (the vector step its episode started at, the good events paid in it)."""
 
     @staticmethod
     @declare_options((Thresholds, Noise), wording=BOUNDS)
@@ -276,13 +284,29 @@ class RuleOracle(FeedbackSource):
             if self.noise.myopic and tr.previous is not None:
                 tr = Transition(tr.previous, tr.after, tr.actions[-1:], tr.previous)
             score, reason, progress = assess(self.task, tr, self.thresholds)
+            if self.thresholds.events_once and score == 1 and progress == EVENT and reason != "task solved":
+                score, reason, progress = self._once(q, reason)
             score, reason, info = self.noise.apply(q, score, reason, progress)
             text = {1: "good move", -1: "bad move", 0: "neutral"}[score]
             out.append(Verdict(score, text=f"{text} ({reason})", source=self.name, info=info))
         return out
 
+    def _once(self, q: Query, reason: str) -> tuple[int, str, float]:
+        """``events_once``: the first good event of its kind this episode pays, a repeat is 0."""
+        start = q.step - q.transition.after.step  # constant within one episode of one env
+        episode, paid = self.paid.get(q.env_index, (start, set()))
+        if episode != start:
+            paid = set()
+        self.paid[q.env_index] = (start, paid)
+        kind = reason.split(" (")[0]
+        if kind in paid:
+            return 0, f"{kind} again (paid once per episode)", 0.0
+        paid.add(kind)
+        return 1, reason, EVENT
+
     def state_dict(self) -> dict[str, Any]:
-        return self.noise.state_dict()
+        return {**self.noise.state_dict(), "paid": {i: [e, sorted(p)] for i, (e, p) in self.paid.items()}}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.noise.load_state_dict(state)
+        self.paid = {int(i): (int(e), set(p)) for i, (e, p) in state.get("paid", {}).items()}

@@ -9,7 +9,7 @@ from scripted import Farmer, LiftSolver, approach, retreat, toward
 
 from lafite_core.envs.tasks import BUILTIN_TASKS
 from lafite_core.feedback.sources import FeedbackSource
-from lafite_core.values import SceneState, Transition
+from lafite_core.values import Query, SceneState, Transition
 from lafite_rule_oracle import RuleOracle, Thresholds, judge_transition
 
 TASKS = sorted(BUILTIN_TASKS)
@@ -95,7 +95,7 @@ def test_thresholds_are_configurable_and_validated():
         Thresholds(move=-1)
     with pytest.raises(
         ValueError,
-        match=r"unknown option 'mvoe'; valid options are \[.angle., .close_xy., .delay., .equal., .mistake., .move.",
+        match=r"unknown option 'mvoe'; valid options are \[.angle., .close_xy., .delay., .equal., .events_once., .mistake.",
     ):
         RuleOracle.from_options(lift, {"mvoe": 0.1})
 
@@ -286,17 +286,35 @@ def test_close_xy_judges_where_the_fingers_close():
     beside = judge_transition(lift, Transition(at(0.04, 0.08), at(0.025, 0.04)), th)
     assert beside == (-1, "grasp: closed the fingers 2.5 cm off cube's axis")
     around = judge_transition(lift, Transition(at(0.04, 0.08), at(0.01, 0.045)), th)
-    assert around == (0, "grasp: closed the fingers 1.0 cm off cube's axis without grasping it")
-    # inside near, a close that grasps nothing pays nothing (unjudged, it is +1), and reopening is -1:
-    # no close/reopen cycle pays
-    commanded = SceneState(objects=at(0.02, 0.08).objects, gripper_opening=0.079, gripper_closed=True)
-    inside = Transition(at(0.02, 0.08), commanded)  # the close command, fingers not yet moved
-    assert judge_transition(lift, inside, th) == (0, "grasp: closed the gripper at cube without grasping it")
-    assert judge_transition(lift, inside) == (1, "grasp: closed the gripper at cube")
-    reopen = Transition(inside.after, inside.before)
-    assert judge_transition(lift, reopen, th) == (-1, "grasp: opened the gripper at cube")
+    assert around[0] == 1 and around[1].startswith("grasp: closed the fingers around cube")
     assert judge_transition(lift, Transition(at(0.04, 0.08), at(0.005, 0.04, grasped=True)), th)[1] == "grasped cube"
     far = judge_transition(lift, Transition(at(0.1, 0.08), at(0.09, 0.04)), th)  # beyond CLOSE_NEAR: not judged
     assert far[1].startswith("approach:")
     # off by default
     assert "closed the fingers" not in judge_transition(lift, Transition(at(0.04, 0.08), at(0.025, 0.04)))[1]
+
+
+def test_events_once_pays_each_good_event_once_per_episode():
+    lift = BUILTIN_TASKS["lift"]
+
+    def at(step, grasped):
+        objects = {"gripper": (0.0, 0.0, 0.83), "cube": (0.0, 0.0, 0.83), "goal": (0.0, 0.0, 0.93)}
+        return SceneState(objects=objects, gripper_opening=0.04, gripper_closed=True, grasped=grasped, step=step)
+
+    def ask(oracle, env, step, ep_step, grasped_before, grasped_after):
+        tr = Transition(at(ep_step - 4, grasped_before), at(ep_step, grasped_after))
+        return [(v.score, v.text) for v in oracle.judge([Query(env, step, "lift", tr, "")])][0]
+
+    once = RuleOracle.from_options(lift, {"events_once": True})
+    assert ask(once, 0, 10, 8, False, True) == (1, "good move (grasped cube)")
+    assert ask(once, 0, 14, 12, True, False) == (-1, "bad move (lost the grasp of cube)")  # bad events always count
+    assert ask(once, 0, 18, 16, False, True) == (0, "neutral (grasped cube again (paid once per episode))")
+    assert ask(once, 1, 18, 16, False, True)[0] == 1  # another env, its own episode
+    saved = once.state_dict()
+    assert ask(once, 0, 30, 4, False, True)[0] == 1  # env 0's next episode (it started at step 26)
+    resumed = RuleOracle.from_options(lift, {"events_once": True})
+    resumed.load_state_dict(saved)  # a resumed run remembers what this episode already paid
+    assert ask(resumed, 0, 22, 20, False, True)[0] == 0
+    # off by default: every grasp pays
+    plain = RuleOracle(lift)
+    assert [ask(plain, 0, s, s - 2, False, True)[0] for s in (10, 18)] == [1, 1]
