@@ -12,7 +12,9 @@ feedback:
   reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (README, "How it works")
   schedule: {name: every_k, k: 4}
   sources:                      # each teacher's options under its name: --set feedback.source=X switches cleanly
-    rule_oracle: {move: 0.02}   # 2 cm of fresh progress per +1 (docs/teachers.md, "The oracle's thresholds")
+    # 2 cm of fresh progress per +1, and each good event (grasp, close at the cube) paid once per
+    # episode (docs/teachers.md, "The oracle's thresholds")
+    rule_oracle: {move: 0.02, events_once: true}
 train:
   total_steps: 200000
   seed: 0
