@@ -12,9 +12,7 @@ feedback:
   reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (README, "How it works")
   schedule: {name: every_k, k: 4}
   sources:                      # each teacher's options under its name: --set feedback.source=X switches cleanly
-    # 2 cm of fresh progress per +1, and each good event (grasp, close at the cube) paid once per
-    # episode (docs/teachers.md, "The oracle's thresholds")
-    rule_oracle: {move: 0.02, events_once: true}
+    rule_oracle: {move: 0.02}   # 2 cm of fresh progress per +1 (docs/teachers.md, "The oracle's thresholds")
 train:
   total_steps: 200000
   seed: 0

@@ -5,7 +5,7 @@
 #   lafite compare benchmarks/sweeps/grasp_rules_lift.yaml --out benchmarks/out/grasp_rules_lift \
 #       --results benchmarks/results/grasp_rules_lift --commit
 base: ../../configs/lift_oracle.yaml
-seeds: [1, 2]
+seeds: [1, 2, 0]
 set: {train.total_steps: 200000, eval.episodes: 100}
 arms:
   # each good event (grasp, close at the cube, release) pays once per episode

@@ -8,7 +8,6 @@ env:
   horizon: 100
   control_freq: 20
   max_worker_restarts: 10
-  render: {}
 feedback:
   source: rule_oracle
   weight: 1.0
@@ -16,11 +15,8 @@ feedback:
   schedule:
     name: every_k
     k: 4
-  options: {}
-  sources:
-    rule_oracle:
-      move: 0.02
-      events_once: true
+  options:
+    move: 0.02
   prompts: {}
   weight_schedule: {}
   credit: queried_step
@@ -57,7 +53,7 @@ train:
       activation: elu
       obs_normalization: true
     algorithm:
-      class_name: lafite_core.training.ppo:LafitePPO
+      class_name: PPO
       num_learning_epochs: 5
       num_mini_batches: 4
       clip_param: 0.2
@@ -73,7 +69,3 @@ train:
 eval:
   episodes: 100
   seed: 1000000
-  video: false
-  video_episodes: 3
-  camera: frontview
-  video_size: 256

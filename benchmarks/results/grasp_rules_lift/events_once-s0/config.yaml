@@ -8,6 +8,7 @@ env:
   horizon: 100
   control_freq: 20
   max_worker_restarts: 10
+  render: {}
 feedback:
   source: rule_oracle
   weight: 1.0
@@ -15,8 +16,11 @@ feedback:
   schedule:
     name: every_k
     k: 4
-  options:
-    move: 0.02
+  options: {}
+  sources:
+    rule_oracle:
+      move: 0.02
+      events_once: true
   prompts: {}
   weight_schedule: {}
   credit: queried_step
@@ -24,7 +28,7 @@ feedback:
   max_error_rate: 1.0
 train:
   total_steps: 200000
-  seed: 2
+  seed: 0
   device: cpu
   rsl_rl:
     num_steps_per_env: 32
@@ -53,7 +57,7 @@ train:
       activation: elu
       obs_normalization: true
     algorithm:
-      class_name: PPO
+      class_name: lafite_core.training.ppo:LafitePPO
       num_learning_epochs: 5
       num_mini_batches: 4
       clip_param: 0.2
@@ -69,3 +73,7 @@ train:
 eval:
   episodes: 100
   seed: 1000000
+  video: false
+  video_episodes: 3
+  camera: frontview
+  video_size: 256
