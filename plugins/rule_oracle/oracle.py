@@ -56,8 +56,9 @@ class Thresholds:
             it, releasing it at the goal) once per episode, as the anchored reference pays each
             bit of progress once. Unpaid, grasping and dropping the object (or closing and
             reopening the gripper) is a +1 / -1 cycle that discounting makes pay, since the +1
-            comes first: policies learned such cycles instead of the lift (docs/results.md,
-            "Events that pay once"). Bad events (losing the grasp, reopening) always count.
+            comes first: policies learned such cycles instead of the lift. Bad events (losing
+            the grasp, reopening) always count. On Lift it lifted two seeds from 74% and 71% to
+            87% and 95% but left the third at 0% (docs/results.md, "Events that pay once").
     """
 
     move: float = option(0.02, gt=0)
