@@ -11,6 +11,6 @@ arms:
   # each good event (grasp, close at the cube, release) pays once per episode
   - name: events_once
     set: {feedback.sources.rule_oracle.events_once: true}
-  # and -1 for closing the fingers more than 2 cm off the cube's axis
-  - name: events_once_close_xy0.02
-    set: {feedback.sources.rule_oracle.events_once: true, feedback.sources.rule_oracle.close_xy: 0.02}
+  # -1 for closing the fingers more than 2 cm off the cube's axis (no events_once)
+  - name: close_xy0.02
+    set: {feedback.sources.rule_oracle.close_xy: 0.02}

@@ -47,10 +47,12 @@ class Thresholds:
         close_xy: judge where the fingers close (``None``: not judged): when they close past
             :data:`CLOSING` within :data:`CLOSE_NEAR` of the object to reach without grasping
             it, -1 if the gripper is more than ``close_xy`` metres off the object's vertical
-            axis, +1 within ``0.75 * close_xy``. On Lift the fingers pinch the cube's edge or
-            miss it from ~2 cm off its axis: 27 of the 28 failed evaluation episodes of a 72%
-            policy closed 2-3 cm off it (1.5 cm in successes), and no rule said so (the grasp
-            rules fire only inside ``near``, and that policy closes from 4 cm).
+            axis (otherwise the other rules judge the closing). On Lift the fingers pinch the
+            cube's edge or miss it from ~2 cm off its axis: 27 of the 28 failed evaluation
+            episodes of a 72% policy closed 2-3 cm off it (1.5 cm in successes), and no rule
+            said so (the grasp rules fire only inside ``near``, and that policy closes from
+            4 cm). A first version also paid +1 for closing within ``0.75 * close_xy``, also
+            outside ``near`` where reopening costs nothing: a cycle (docs/results.md).
 
         events_once: pay each kind of good event (grasping the object, closing the gripper at
             it, releasing it at the goal) once per episode, as the anchored reference pays each
@@ -156,7 +158,7 @@ CLOSE_NEAR = 0.06
 
 
 def _closing(task: TaskSpec, tr: Transition, th: Thresholds) -> tuple[int, str, float] | None:
-    """The ``close_xy`` rule: where the fingers closed, when they closed near the object."""
+    """The ``close_xy`` rule: closing the fingers off the object's axis, near it, is -1."""
     a, b = tr.before, tr.after
     if th.close_xy is None or not task.grasp or b.grasped:
         return None
@@ -166,8 +168,6 @@ def _closing(task: TaskSpec, tr: Transition, th: Thresholds) -> tuple[int, str, 
     off = math.hypot(g[0] - r[0], g[1] - r[1])
     if off > th.close_xy:
         return -1, f"grasp: closed the fingers {off * 100:.1f} cm off {task.reach}'s axis", -EVENT
-    if off <= 0.75 * th.close_xy:
-        return 1, f"grasp: closed the fingers around {task.reach} ({off * 100:.1f} cm off its axis)", EVENT
     return None
 
 

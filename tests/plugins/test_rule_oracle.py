@@ -285,8 +285,14 @@ def test_close_xy_judges_where_the_fingers_close():
     th = Thresholds(close_xy=0.02)
     beside = judge_transition(lift, Transition(at(0.04, 0.08), at(0.025, 0.04)), th)
     assert beside == (-1, "grasp: closed the fingers 2.5 cm off cube's axis")
+    # on the axis the other rules judge it: inside near closing is +1 (and reopening -1), outside
+    # it the approach rule (closing outside near paid +1 in a first version: reopening there is free)
     around = judge_transition(lift, Transition(at(0.04, 0.08), at(0.01, 0.045)), th)
-    assert around[0] == 1 and around[1].startswith("grasp: closed the fingers around cube")
+    assert around == judge_transition(lift, Transition(at(0.04, 0.08), at(0.01, 0.045)))
+    assert around == (1, "approach: gripper 3.0 cm closer to cube")
+    high = SceneState(objects={**at(0.0, 0.04).objects, "gripper": (0.0, 0.0, 0.875)}, gripper_opening=0.04)
+    start = SceneState(objects={**high.objects, "gripper": (0.0, 0.0, 0.88)}, gripper_opening=0.08)
+    assert judge_transition(lift, Transition(start, high), th)[1].startswith("approach:")  # 4.5 cm above: not paid
     assert judge_transition(lift, Transition(at(0.04, 0.08), at(0.005, 0.04, grasped=True)), th)[1] == "grasped cube"
     far = judge_transition(lift, Transition(at(0.1, 0.08), at(0.09, 0.04)), th)  # beyond CLOSE_NEAR: not judged
     assert far[1].startswith("approach:")
