@@ -127,6 +127,12 @@ def restore_archived(results: Path, arm: str, seed: int, expected_config: str, r
     return True
 
 
+def _finished_with(run_dir: Path, expected: str) -> bool:
+    """Whether ``run_dir`` holds a finished run (``eval.json``) of the config ``expected``."""
+    cfg = run_dir / "config.yaml"
+    return (run_dir / "eval.json").is_file() and cfg.is_file() and _same_config(cfg.read_text(), expected)
+
+
 def _same_config(archived: str, expected: str) -> bool:
     """Whether two config.yaml texts are the same run: compared after parsing, so that a key added
     later with its default (which changes nothing) does not make a finished run look different;
@@ -230,7 +236,8 @@ def run_compare(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     archive = Path(results) if results is not None else (Path(spec["results"]) if spec["results"] else None)
-    jobs = _plan_jobs(spec, out, archive, touch=not report)
+    elsewhere: dict[tuple[str, int], Path | None] = {}
+    jobs = _plan_jobs(spec, out, archive, touch=not report, elsewhere=elsewhere)
 
     def finished(job: Job) -> None:
         if archive is not None:
@@ -238,6 +245,7 @@ def run_compare(
 
     if report:
         print(f"lafite compare: --report: {len(jobs)} run(s) not finished yet, left out", file=sys.stderr)
+        elsewhere.update({(job.arm, job.seed): None for job in jobs})  # whatever their folders hold
     elif executor == "ray":
         from lafite_core.experiments.executors import run_ray
 
@@ -248,13 +256,21 @@ def run_compare(
 
     arms = [a["name"] for a in spec["arms"]]
     made = record_clips(out, arms, spec["seeds"]) if clips else None
-    return summarize(out, arms, spec["seeds"], made, finished_only=report)
+    return summarize(out, arms, spec["seeds"], made, finished_only=report, runs=elsewhere)
 
 
-def _plan_jobs(spec: dict[str, Any], out: Path, archive: Path | None, touch: bool = True) -> list[Job]:
+def _plan_jobs(
+    spec: dict[str, Any],
+    out: Path,
+    archive: Path | None,
+    touch: bool = True,
+    elsewhere: dict[tuple[str, int], Path | None] | None = None,
+) -> list[Job]:
     """The (arm, seed) runs still to train: finished ones (here or archived) are reused, interrupted
     ones resume, a finished run with another config or an unfinished one is moved aside. Without
-    ``touch`` (a report) nothing is moved: a sweep running in ``out`` is left alone."""
+    ``touch`` (a report) nothing is moved: a sweep running in ``out`` is left alone, and where
+    ``out`` holds a run finished with another config, the archived run of this config (if any)
+    is recorded in ``elsewhere`` for the report to read instead."""
     from lafite_core.config import dump_config
     from lafite_core.training.resume import RESUME_FILE, resume_config
 
@@ -263,13 +279,17 @@ def _plan_jobs(spec: dict[str, Any], out: Path, archive: Path | None, touch: boo
         for seed in spec["seeds"]:
             run_dir = out / arm["name"] / f"seed{seed}"
             expected = dump_config(load_config(spec["base"], [*arm["set"], f"train.seed={seed}"]))
-            if (
-                touch
-                and (run_dir / "eval.json").is_file()
-                and not _same_config(
-                    (run_dir / "config.yaml").read_text() if (run_dir / "config.yaml").is_file() else "", expected
-                )
-            ):
+            other = (run_dir / "eval.json").is_file() and not _finished_with(run_dir, expected)
+            if other and not touch:  # a report: the archived run of this config, if there is one
+                src = _archived(archive, arm["name"], seed) if archive is not None else None
+                if src is not None and _finished_with(src, expected):
+                    if elsewhere is not None:
+                        elsewhere[(arm["name"], seed)] = src
+                    print(f"lafite compare: {arm['name']} seed {seed}: reported from {src}", file=sys.stderr)
+                else:
+                    jobs.append(Job(arm["name"], seed, run_dir, expected))
+                continue
+            if other:
                 aside = run_dir.with_name(f"{run_dir.name}.other-config-{datetime.now():%Y%m%d-%H%M%S}")
                 run_dir.rename(aside)
                 print(

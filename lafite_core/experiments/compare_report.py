@@ -131,25 +131,41 @@ def _summary_table(summary: dict[str, Any], seeds: list[int], clips: dict[str, s
     return "\n".join(lines) + "\n"
 
 
+def _where(out: Path, arm: str, seed: int, runs: dict[tuple[str, int], Path | None] | None = None) -> Path | None:
+    """Where the run (``arm``, ``seed``) of a sweep in ``out`` is: ``runs``' entry (``None``: no
+    run), else ``out/<arm>/seed<seed>``."""
+    return (runs or {}).get((arm, seed), out / arm / f"seed{seed}")
+
+
+def _finished(d: Path | None, finished_only: bool) -> bool:
+    return d is not None and (not finished_only or (d / "eval.json").is_file())
+
+
 def summarize(
-    out: Path, arms: list[str], seeds: list[int], clips: dict[str, str] | None = None, finished_only: bool = False
+    out: Path,
+    arms: list[str],
+    seeds: list[int],
+    clips: dict[str, str] | None = None,
+    finished_only: bool = False,
+    runs: dict[tuple[str, int], Path | None] | None = None,
 ) -> dict[str, Any]:
     """Aggregate the runs' own ``eval.json`` and ``metrics.csv`` into summary.json/.md and compare.png
     (and the per-arm ``clips`` of :func:`record_clips`, when given). ``finished_only``: leave out
-    the runs without ``eval.json``, and the arms with none."""
+    the runs without ``eval.json``, and the arms with none. ``runs``: runs that are not in
+    ``out/<arm>/seed<seed>`` (a report's archived runs), by (arm, seed); ``None``: none yet."""
     summary: dict[str, Any] = {"arms": {}, "seeds": seeds}
     if finished_only:
-        arms = [a for a in arms if any((out / a / f"seed{s}" / "eval.json").is_file() for s in seeds)]
+        arms = [a for a in arms if any(_finished(_where(out, a, s, runs), True) for s in seeds)]
     if clips is not None:
         summary["clips"] = clips
     for arm in arms:
-        runs = []
+        arm_runs = []
         for seed in seeds:
-            d = out / arm / f"seed{seed}"
-            if finished_only and not (d / "eval.json").is_file():
+            d = _where(out, arm, seed, runs)
+            if d is None or not _finished(d, finished_only):
                 continue
-            runs.append(_run_summary(d, seed))
-        summary["arms"][arm] = _arm_summary(runs)
+            arm_runs.append(_run_summary(d, seed))
+        summary["arms"][arm] = _arm_summary(arm_runs)
     summary["retried"] = [
         f"{arm} seed {r['seed']} ({r['attempts']} attempts)"
         for arm, s in summary["arms"].items()
@@ -159,12 +175,19 @@ def summarize(
     table = _summary_table(summary, seeds, clips)
     write_atomic(out / "summary.json", json.dumps(summary, indent=2))
     write_atomic(out / "summary.md", table)
-    plot_compare(out, arms, seeds, out / "compare.png", finished_only)
+    plot_compare(out, arms, seeds, out / "compare.png", finished_only, runs)
     print(table)
     return summary
 
 
-def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path, finished_only: bool = False) -> None:
+def plot_compare(
+    out: Path,
+    arms: list[str],
+    seeds: list[int],
+    png: Path,
+    finished_only: bool = False,
+    runs: dict[tuple[str, int], Path | None] | None = None,
+) -> None:
     from matplotlib.figure import Figure  # no pyplot: a notebook's backend and figures are left alone
 
     from lafite_core.training.plots import WINDOW, no_episode_note, rolling_success
@@ -180,7 +203,7 @@ def plot_compare(out: Path, arms: list[str], seeds: list[int], png: Path, finish
     for i, arm in enumerate(arms):
         color = f"C{i}"
         done = "eval.json" if finished_only else "metrics.csv"
-        dirs = [out / arm / f"seed{s}" for s in seeds]
+        dirs = [d for d in (_where(out, arm, s, runs) for s in seeds) if d is not None]
         per_seed = [_metrics(d) for d in dirs if (d / done).is_file()]
         if not per_seed:
             continue

@@ -85,6 +85,28 @@ def test_report_summarises_the_finished_runs_and_touches_nothing(tmp_path):
     assert (running / "metrics.csv").read_text() == "iteration,env_steps\n0,32\n"
 
 
+def test_report_reads_the_archived_run_where_out_holds_another_configs(tmp_path):
+    # out/<arm>/seed0 finished with another config (an older horizon): a report must not count it
+    # as this sweep's run, but read the archived run of this config (or leave the seed out)
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml").replace("seeds: [0, 1]", "seeds: [0]"))
+    out, archive = tmp_path / "sweep", tmp_path / "archive"
+    compare(cfg, out, "--results", str(archive))
+    stale = out / "none" / "seed0"
+    (stale / "config.yaml").write_text((stale / "config.yaml").read_text().replace("horizon: 20", "horizon: 10"))
+    ev = json.loads((stale / "eval.json").read_text())
+    (stale / "eval.json").write_text(json.dumps({**ev, "mean_episode_length": 10.0}))
+    archived = json.loads((archive / "none-s0" / "eval.json").read_text())["mean_episode_length"]
+    proc = compare(cfg, out, "--report", "--results", str(archive))
+    assert f"none seed 0: reported from {archive / 'none-s0'}" in proc.stderr
+    runs = json.loads((out / "summary.json").read_text())["arms"]["none"]["runs"]
+    assert [r["eval_length"] for r in runs] == [archived] != [10.0]
+    assert json.loads((stale / "eval.json").read_text())["mean_episode_length"] == 10.0  # left alone
+    proc = compare(cfg, out, "--report")  # no archive: that seed is not finished
+    assert "--report: 1 run(s) not finished yet, left out" in proc.stderr
+    assert "none" not in json.loads((out / "summary.json").read_text())["arms"]
+
+
 def test_compare_clips_put_one_episode_per_arm_next_to_the_table(tmp_path):
     import imageio.v3 as iio
 
