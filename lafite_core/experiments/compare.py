@@ -120,7 +120,7 @@ def restore_archived(results: Path, arm: str, seed: int, expected_config: str, r
     src = _archived(results, arm, seed)
     if not (src / "eval.json").is_file() or not (src / "config.yaml").is_file():
         return False
-    if not _same_config((src / "config.yaml").read_text(), expected_config):
+    if not _finished_with(src, expected_config):
         print(f"lafite compare: {src} was trained with another config; not reused", file=sys.stderr)
         return False
     _copy_archived(src, run_dir)
