@@ -1,7 +1,7 @@
 # PPO tuning on Lift with the rule oracle (2 cm threshold), on the two seeds where the defaults
 # were weakest (74% and 71% evaluation success). Every arm changes Lafite's defaults (fixed
-# learning rate 3e-4, 16 envs x 32 steps, entropy 0.005, action std 1.0) in one place; the
-# `default` arm is archived in benchmarks/results/learning_lift/oracle-s<seed>.
+# learning rate 3e-4, 16 envs x 32 steps, 5 epochs x 4 minibatches, entropy 0.005, action std
+# 1.0) in one place; the `default` arm is archived in benchmarks/results/learning_lift/oracle-s<seed>.
 #   lafite compare benchmarks/sweeps/tuning_lift.yaml --out benchmarks/out/tuning_lift \
 #       --results benchmarks/results/tuning_lift --commit
 # (An earlier sweep with the 5 mm threshold is archived in benchmarks/results/tuning_lift_move5mm.)
@@ -19,3 +19,10 @@ arms:
     set: {train.rsl_rl.algorithm.learning_rate: 1.0e-3}
   - name: std0.5
     set: {train.rsl_rl.actor.distribution_cfg.init_std: 0.5}
+  # session 8: the knobs the first arms left untried
+  - name: ent0.01
+    set: {train.rsl_rl.algorithm.entropy_coef: 0.01}
+  - name: envs32
+    set: {env.num_envs: 32}
+  - name: epochs10
+    set: {train.rsl_rl.algorithm.num_learning_epochs: 10}
