@@ -61,6 +61,13 @@ class Thresholds:
             comes first: policies learned such cycles instead of the lift. Bad events (losing
             the grasp, reopening) always count. On Lift it lifted two seeds from 74% and 71% to
             87% and 95% but left the third at 0% (docs/results.md, "Events that pay once").
+        near_move: metres of progress toward the object's centre that count inside ``near``
+            (``None``: ``move``). With ``move`` 2 cm and Lift's ``near`` 3 cm, centring inside
+            ``near`` almost never pays: the only signals there are the grasp events, and a
+            policy learns to close wherever inside ``near`` it arrives, 2-3 cm off the cube's
+            axis, where the fingers pinch its edge or miss. A finer threshold there pays each
+            bit of fresh centring once (about ``near`` / ``near_move`` verdicts an episode) and
+            takes it back when the gripper leaves, the same symmetric rule as the approach.
     """
 
     move: float = option(0.02, gt=0)
@@ -68,6 +75,7 @@ class Thresholds:
     angle: float = option(0.02, gt=0)
     close_xy: float | None = option(None, gt=0)
     events_once: bool = option(False)
+    near_move: float | None = option(None, gt=0)
 
     def __post_init__(self) -> None:
         check_fields(self, "feedback.options", BOUNDS)
@@ -140,7 +148,7 @@ def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tup
             return 1, f"grasp: closed the gripper at {task.reach}", EVENT
         if task.grasp and a.gripper_closed and not b.gripper_closed:
             return -1, f"grasp: opened the gripper at {task.reach}", -EVENT
-        s = _sign(reach_progress, th.move)
+        s = _sign(reach_progress, th.near_move if th.near_move is not None else th.move)
         if s:
             word = "closer to" if s > 0 else "farther from"
             return s, f"grasp: gripper {abs(reach_progress) * 100:.1f} cm {word} {task.reach}", reach_progress
@@ -257,8 +265,8 @@ def _approach_reason(s: int, progress: float, target: str) -> str:
 class RuleOracle(FeedbackSource):
     """The scripted teacher: :func:`judge_transition` on every query, optionally with noise.
 
-    Options (``feedback.options``): ``move``, ``near``, ``angle``, ``close_xy``, ``events_once``
-    (see :class:`Thresholds`) and
+    Options (``feedback.options``): ``move``, ``near``, ``angle``, ``close_xy``, ``events_once``,
+    ``near_move`` (see :class:`Thresholds`) and
     the simulated-teacher noise of :class:`~lafite_rule_oracle.noise.Noise` (``mistake``,
     ``skip``, ``skip_below``, ``equal``, ``myopic``, ``stochastic``, ``delay``, ``seed``).
     """

@@ -72,6 +72,15 @@ def test_grasp_phase_rewards_centring_and_door_needs_the_handle_held():
     score, reason = judge_transition(lift, Transition(above, centred))
     assert score == 1 and reason == "grasp: gripper 2.3 cm closer to cube"
     assert judge_transition(lift, Transition(centred, above))[0] == -1
+    # 1 cm of centring inside near: under move (2 cm) nothing, with near_move 5 mm +1 (and -1 back)
+    nearer = _scene((0, 0, 0.845), (0, 0, 0.83))
+    assert judge_transition(lift, Transition(above, nearer)) == (0, "grasp: at cube, no change")
+    fine = Thresholds(near_move=0.005)
+    assert judge_transition(lift, Transition(above, nearer), fine) == (1, "grasp: gripper 1.0 cm closer to cube")
+    assert judge_transition(lift, Transition(nearer, above), fine) == (-1, "grasp: gripper 1.0 cm farther from cube")
+    # outside near the approach keeps move's threshold
+    far, less_far = _scene((0, 0, 0.93), (0, 0, 0.83)), _scene((0, 0, 0.92), (0, 0, 0.83))
+    assert judge_transition(lift, Transition(far, less_far), fine)[0] == 0
 
     def at_handle(closed, angle=0.0):
         objects = {"gripper": (0.0, 0.0, 1.0), "handle": (0.0, 0.0, 1.01), "door": (0.0, -0.1, 1.0)}
