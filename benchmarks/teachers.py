@@ -38,6 +38,9 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
+ENVS = 16
+"""Envs per run: the sweep started under the 16-env default and keeps it for all its runs (Lift's
+shipped configs use 32 since the PPO tuning sweep; docs/results.md)."""
 STEPS_PER_S = 670.0  # measured: PPO training with the oracle, fast physics, 16 envs, 2 cores (docs/results.md)
 
 
@@ -77,7 +80,12 @@ def main() -> int:
     spec = {
         "base": str(ROOT / "configs" / "lift_oracle.yaml"),
         "seeds": a.seeds,
-        "set": {"train.total_steps": a.steps, "eval.episodes": a.eval_episodes, "env.horizon": a.horizon},
+        "set": {
+            "train.total_steps": a.steps,
+            "eval.episodes": a.eval_episodes,
+            "env.horizon": a.horizon,
+            "env.num_envs": ENVS,
+        },
         "arms": [{"name": name, "set": table[name]} for name in chosen],
     }
     out = Path(a.out)

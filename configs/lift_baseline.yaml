@@ -2,7 +2,7 @@
 # feedback every k = 4 steps, weight 1, goal reward 100, horizon 100, 200k steps).
 task: lift
 env:
-  num_envs: 16
+  num_envs: 32                  # PPO tuning sweep: 91.5% on seeds 1-2 against 72.5% with 16 (docs/results.md)
   workers: auto
   success_reward: 100.0
   horizon: 100

@@ -1,6 +1,6 @@
 task: lift
 env:
-  num_envs: 16
+  num_envs: 32
   workers: auto
   physics: fast
   stagger: false
@@ -8,6 +8,7 @@ env:
   horizon: 100
   control_freq: 20
   max_worker_restarts: 10
+  render: {}
 feedback:
   source: rule_oracle
   weight: 1.0
@@ -15,8 +16,10 @@ feedback:
   schedule:
     name: every_k
     k: 4
-  options:
-    move: 0.02
+  options: {}
+  sources:
+    rule_oracle:
+      move: 0.02
   prompts: {}
   weight_schedule: {}
   credit: queried_step
@@ -53,7 +56,7 @@ train:
       activation: elu
       obs_normalization: true
     algorithm:
-      class_name: PPO
+      class_name: lafite_core.training.ppo:LafitePPO
       num_learning_epochs: 5
       num_mini_batches: 4
       clip_param: 0.2
@@ -69,3 +72,7 @@ train:
 eval:
   episodes: 100
   seed: 1000000
+  video: false
+  video_episodes: 3
+  camera: frontview
+  video_size: 256
