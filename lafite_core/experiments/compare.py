@@ -165,6 +165,14 @@ def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool)
     import subprocess
 
     dst = _archived(results, arm, seed)
+    paths = [dst]
+    held = dst / "config.yaml"
+    if held.is_file() and not _same_config(held.read_text(), (run_dir / "config.yaml").read_text()):
+        # the archive held another config's run (a default changed since): keep it beside the new one
+        aside = dst.with_name(f"{dst.name}.other-config-{datetime.now():%Y%m%d-%H%M%S}")
+        dst.rename(aside)
+        paths.append(aside)
+        print(f"lafite compare: {dst} held a run of another config; moved to {aside}", file=sys.stderr)
     _copy_archived(run_dir, dst)
     ev = json.loads((run_dir / "eval.json").read_text())
     line = {"arm": arm, "seed": seed, "eval_success": ev.get("success_rate"), "episodes": ev.get("episodes")}
@@ -173,7 +181,8 @@ def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool)
         msg = f"results: {results.name} {arm} seed {seed}: eval success {line['eval_success']}"
         try:
             # cwd=dst: commit in the repository that holds the results, wherever the sweep runs from
-            for cmd in (["git", "add", "--", "."], ["git", "commit", "-q", "-m", msg, "--", "."]):
+            where = [str(p.resolve()) for p in paths]
+            for cmd in (["git", "add", "-A", "--", *where], ["git", "commit", "-q", "-m", msg, "--", *where]):
                 subprocess.run(cmd, check=True, capture_output=True, timeout=60, cwd=dst)
         except (OSError, subprocess.SubprocessError) as exc:
             print(f"lafite compare: could not commit {dst}: {exc}", file=sys.stderr)

@@ -145,6 +145,11 @@ def test_compare_results_archive_continues_a_sweep_elsewhere(tmp_path):
     proc = compare(cfg, tmp_path / "third", "--results", str(archive))
     assert proc.stderr.count("trained with another config; not reused") == 2
     assert json.loads((tmp_path / "third" / "none" / "seed0" / "eval.json").read_text())["episodes"] == 3
+    # the archive now holds the new config's run; the old one is kept beside it, not overwritten
+    assert json.loads((archive / "none-s0" / "eval.json").read_text())["episodes"] == 3
+    (old_run,) = archive.glob("none-s0.other-config-*")
+    assert json.loads((old_run / "eval.json").read_text())["episodes"] == 2
+    assert proc.stderr.count("held a run of another config; moved to") == 2
     # nor is a finished run directory of the old config: it is moved aside, the archive's new run used
     proc = compare(cfg, tmp_path / "first", "--results", str(archive))
     assert proc.stderr.count("finished earlier with another config, moved to") == 2
@@ -209,3 +214,41 @@ def test_set_and_seeds_apply_to_every_arm(tmp_path):
         assert json.loads((out / arm / "seed3" / "eval.json").read_text())["episodes"] == 1
     proc = lafite("compare", str(cfg), "--set", "eval.episodes=lots", timeout=120, expect=2)
     assert "eval.episodes: expected an integer, received 'lots'" in proc.stderr
+
+
+def test_archive_run_commits_and_keeps_another_configs_run(tmp_path):
+    """``--commit`` commits each archived run; an archived run of another config is moved aside
+    and committed with it, so that neither machine nor history loses it."""
+    from lafite_core.config import config_from_dict, dump_config
+    from lafite_core.experiments.compare import archive_run
+
+    def git(*args):
+        out = subprocess.run(["git", *args], cwd=tmp_path, capture_output=True, text=True, check=True)
+        return out.stdout
+
+    git("init", "-q")
+    git("config", "user.email", "t@example.com")
+    git("config", "user.name", "t")
+
+    def finished(name, weight):
+        run = tmp_path / "runs" / name
+        run.mkdir(parents=True)
+        (run / "config.yaml").write_text(dump_config(config_from_dict({"feedback": {"weight": weight}})))
+        (run / "eval.json").write_text(json.dumps({"success_rate": weight / 2, "episodes": 2}))
+        (run / "metrics.csv").write_text("env_steps\n512\n")
+        return run
+
+    results = tmp_path / "results" / "sweep"
+    archive_run(results, "oracle", 0, finished("a", 1.0), commit=True)
+    assert git("ls-files", "results").split() == [
+        f"results/sweep/oracle-s0/{n}" for n in ("config.yaml", "eval.json", "metrics.csv", "summary.json")
+    ]
+    archive_run(results, "oracle", 0, finished("b", 1.0), commit=True)  # the same config: replaced in place
+    assert not list(results.glob("oracle-s0.other-config-*"))
+    archive_run(results, "oracle", 0, finished("c", 0.5), commit=True)
+    (aside,) = results.glob("oracle-s0.other-config-*")
+    assert json.loads((aside / "eval.json").read_text())["success_rate"] == 0.5
+    assert json.loads((results / "oracle-s0" / "eval.json").read_text())["success_rate"] == 0.25
+    assert git("status", "--porcelain") == "?? runs/\n"  # both committed
+    assert len(git("log", "--oneline").splitlines()) == 2  # the same run again changed nothing to commit
+    assert f"results/sweep/{aside.name}/eval.json" in git("ls-files").split()
