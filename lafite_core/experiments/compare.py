@@ -160,6 +160,13 @@ def _copy_archived(src: Path, dst: Path) -> None:
             write_atomic(dst / name, (src / name).read_text(encoding="utf-8"))
 
 
+def _move_aside(path: Path, why: str) -> Path:
+    """Rename ``path`` to ``<name>.<why>-<time>`` beside it (never deleted) and return the new path."""
+    aside = path.with_name(f"{path.name}.{why}-{datetime.now():%Y%m%d-%H%M%S}")
+    path.rename(aside)
+    return aside
+
+
 def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool) -> Path:
     """Copy a finished run's small files to ``results/<arm>-s<seed>/`` (and ``git commit`` them)."""
     import subprocess
@@ -169,8 +176,7 @@ def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool)
     held = dst / "config.yaml"
     if held.is_file() and not _same_config(held.read_text(), (run_dir / "config.yaml").read_text()):
         # the archive held another config's run (a default changed since): keep it beside the new one
-        aside = dst.with_name(f"{dst.name}.other-config-{datetime.now():%Y%m%d-%H%M%S}")
-        dst.rename(aside)
+        aside = _move_aside(dst, "other-config")
         paths.append(aside)
         print(f"lafite compare: {dst} held a run of another config; moved to {aside}", file=sys.stderr)
     _copy_archived(run_dir, dst)
@@ -299,8 +305,7 @@ def _plan_jobs(
                     jobs.append(Job(arm["name"], seed, run_dir, expected))
                 continue
             if other:
-                aside = run_dir.with_name(f"{run_dir.name}.other-config-{datetime.now():%Y%m%d-%H%M%S}")
-                run_dir.rename(aside)
+                aside = _move_aside(run_dir, "other-config")
                 print(
                     f"lafite compare: {arm['name']} seed {seed}: finished earlier with another config, "
                     f"moved to {aside}",
@@ -329,8 +334,7 @@ def _plan_jobs(
                     jobs.append(Job(arm["name"], seed, run_dir, expected))
                     continue
             if run_dir.exists() and touch:
-                aside = run_dir.with_name(f"{run_dir.name}.incomplete-{datetime.now():%Y%m%d-%H%M%S}")
-                run_dir.rename(aside)
+                aside = _move_aside(run_dir, "incomplete")
                 print(f"lafite compare: {arm['name']} seed {seed}: unfinished run moved to {aside}", file=sys.stderr)
             jobs.append(Job(arm["name"], seed, run_dir, expected))
     return jobs
