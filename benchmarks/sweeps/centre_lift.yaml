@@ -1,5 +1,5 @@
 # The rule oracle judging centring inside `near` with a finer threshold (`near_move`, off by
-# default; docs/results.md, "Centring inside near"), seeds 1 and 2 first (the defaults' weakest:
+# default; docs/teachers.md, "The oracle's thresholds"; not run yet), seeds 1 and 2 first (the defaults' weakest:
 # 74% and 71% with 16 envs), then 0; everything else the defaults of configs/lift_oracle.yaml (32
 # envs; the defaults arm is archived in benchmarks/results/learning_lift/oracle-s<seed>).
 #   lafite compare benchmarks/sweeps/centre_lift.yaml --out benchmarks/out/centre_lift \
