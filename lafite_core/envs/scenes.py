@@ -47,12 +47,21 @@ def lift(env: Any) -> tuple[dict, bool, dict]:
     return {"cube": cube, "goal": goal}, env._check_grasp(gripper=_gripper(env), object_geoms=env.cube), {}
 
 
+STACK_CLEARANCE = 0.03
+"""Metres above the goal (cubeA resting on cubeB) at which cubeA's bottom clears cubeB's top by 3 cm."""
+
+
 def stack(env: Any) -> tuple[dict, bool, dict]:
+    """The cubes, the goal (cubeA's centre resting on cubeB) and ``clearance_z``.
+
+    ``clearance_z`` is where cubeA is carried over cubeB: carried along the straight line from
+    the table to the goal, it met cubeB's side (the rule oracle measures the carry over it).
+    """
     a = _pos(env.sim.data.body_xpos[env.cubeA_body_id])
     b = _pos(env.sim.data.body_xpos[env.cubeB_body_id])
-    goal = (b[0], b[1], b[2] + 0.045)
+    goal = (b[0], b[1], b[2] + 0.045)  # cubeB's half-size 2.5 cm plus cubeA's 2 cm
     grasped = env._check_grasp(gripper=_gripper(env), object_geoms=env.cubeA)
-    return {"cubeA": a, "cubeB": b, "goal": goal}, grasped, {}
+    return {"cubeA": a, "cubeB": b, "goal": goal}, grasped, {"clearance_z": goal[2] + STACK_CLEARANCE}
 
 
 def door(env: Any) -> tuple[dict, bool, dict]:
@@ -106,11 +115,26 @@ def _cylinder_top(env: Any, obj: Any) -> float:
     return centre + half_height * axis_z + radius * (1.0 - axis_z**2) ** 0.5
 
 
+NUT_CLEARANCE = 0.03
+"""Metres by which the carried nut's bottom clears the square peg's top at ``clearance_z``."""
+NUT_HALF_THICKNESS = 0.01
+"""Half the thickness of robosuite's square nut (m)."""
+
+
 def nut_assembly_square(env: Any) -> tuple[dict, bool, dict]:
+    """The nut's handle and centre, the goal (the nut around the peg's foot) and ``clearance_z``.
+
+    ``clearance_z`` is where the nut's centre is carried over the peg (13 cm tall): carried
+    along the straight line from the table to the goal, it met the peg's foot (the rule oracle
+    measures the carry over the peg and down it).
+    """
     nut_obj = env.nuts[env.nut_id]
     nut = _pos(env.sim.data.body_xpos[env.obj_body_id[nut_obj.name]])
     handle = _pos(env.sim.data.site_xpos[env.sim.model.site_name2id(nut_obj.important_sites["handle"])])
     peg = env.sim.data.body_xpos[env.peg1_body_id]
     goal = (float(peg[0]), float(peg[1]), float(env.table_offset[2]) + 0.04)
+    geom = env.sim.model.body_geomadr[env.peg1_body_id]  # the peg's box
+    peg_top = float(env.sim.data.geom_xpos[geom][2] + env.sim.model.geom_size[geom][2])
     grasped = env._check_grasp(gripper=_gripper(env), object_geoms=nut_obj)
-    return {"nut_handle": handle, "nut": nut, "goal": goal}, grasped, {}
+    clearance = peg_top + NUT_HALF_THICKNESS + NUT_CLEARANCE
+    return {"nut_handle": handle, "nut": nut, "goal": goal}, grasped, {"clearance_z": clearance}

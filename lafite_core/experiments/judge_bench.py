@@ -57,6 +57,9 @@ SOLVER_OPTIONS: dict[str, dict[str, float]] = {
     # over); its grasp holds with the grip site up to ~4.5 cm above the centre; 60 steps are too
     # few for its 0.7 m carry (a brisk scripted solution takes 72-108 steps)
     "pick_place_can": {"hover": 0.09, "close_at": 0.02, "carry_speed": 1.0, "horizon": 150},
+    # at a tenth of full speed the carry over cubeB (up 5 cm, across, down) does not fit in 150
+    # steps; at full speed it takes ~80
+    "stack": {"carry_speed": 1.0, "horizon": 120},
 }
 """Per-task settings of :class:`ScriptedSolver` and of :func:`collect`'s episode length."""
 
@@ -66,7 +69,8 @@ class ScriptedSolver:
 
     ``hover``: metres above the object's centre to line up at before going down; ``close_at``:
     distance to its centre at which to close; ``carry_speed``: fraction of full speed while
-    carrying. Where the scene reports a ``clearance_z``, the object is lifted to it first.
+    carrying. Where the scene reports a ``clearance_z``, the object is lifted to it first (and,
+    for a goal below it, carried across at that height and lowered onto the goal from above).
     """
 
     def __init__(self, task: TaskSpec, hover: float = 0.04, close_at: float = 0.012, carry_speed: float = 0.1) -> None:
@@ -96,7 +100,11 @@ class ScriptedSolver:
                 if t.release and np.linalg.norm(delta) < 0.02:
                     return np.array([0.0, 0.0, 0.0, -1.0])
                 clearance = s.measures.get("clearance_z")
-                if clearance is not None and carried[2] < clearance - 0.02:  # up over the walls first
+                goal_below = clearance is not None and s.position(t.goal)[2] < clearance
+                if goal_below and np.linalg.norm(delta[:2]) > 0.005:  # over the obstacle, then down onto it
+                    up = clearance - carried[2]
+                    delta = np.array([0.0, 0.0, up]) if up > 0.01 else np.append(delta[:2], up)
+                elif clearance is not None and carried[2] < clearance - 0.02:  # up over the walls first
                     delta = np.array([0.0, 0.0, clearance - carried[2]])
                 # slowly (carry_speed), so that the carrying phase spans several judged windows
                 return np.append(np.clip(delta * 10.0, -1, 1) * self.carry_speed, 1.0)

@@ -10,8 +10,8 @@ By the phase of the reference state:
   fingers close on a Lift cube only within ~2 cm of its centre, inside ``near``).
 * lift / transport / place (holding it): +1 if the carried object got ``move`` metres closer
   to its goal, -1 if farther; losing the grasp away from the goal is -1. Where the scene reports
-  a ``clearance_z`` (PickPlaceCan's bin walls), "closer" is along the way over them
-  (:func:`carry_distance`).
+  a ``clearance_z`` (PickPlaceCan's bin walls, Stack's cubeB, the nut's peg), "closer" is along
+  the way over them (:func:`carry_distance`).
 * door (a measure instead of a goal): +1 if the door angle grew by ``angle`` radians, -1 if it
   shrank; otherwise the approach and grasp rules on the handle (the door opens only when the
   fingers hold the handle: pushing the door's edge moves nothing).
@@ -184,6 +184,12 @@ CLEARANCE = "clearance_z"
 obstacles between it and its goal (PickPlaceCan: the bin walls)."""
 
 
+GOAL_COLUMN = 0.01
+"""Metres off the goal's vertical axis within which an object carried to a goal below
+``clearance_z`` goes straight down to it (Stack: cubeA onto cubeB; NutAssemblySquare: the nut
+down the peg). Past it, over :data:`EDGE`, the way is over the clearance height."""
+
+
 def carry_distance(task: TaskSpec, scene: SceneState) -> float:
     """How far the carried object is from its goal (m).
 
@@ -192,13 +198,24 @@ def carry_distance(task: TaskSpec, scene: SceneState) -> float:
     ``|h - z| + horizontal distance + |h - goal z|``. On PickPlaceCan (goal at ``h``) lifting the
     can over the bin walls is progress at its full height; along the straight line, lifting it
     10 cm near the first wall shortened the distance by 0.5 cm, under ``move``.
+
+    Where the goal is below ``h`` (on top of an obstacle: cubeB, the peg), the object within
+    :data:`GOAL_COLUMN` of the goal's axis goes straight down to it (blended over :data:`EDGE`),
+    so that lowering it there is progress. Along the straight line from the table, cubeA met
+    cubeB's side (a scripted carry along it stuck there in 5 of 5 episodes with "no progress"),
+    and the nut met the peg's foot, 10 cm below the peg's top.
     """
     assert task.carry and task.goal
     h = scene.measures.get(CLEARANCE)
     if h is None:
         return scene.distance(task.carry, task.goal)
     c, g = scene.position(task.carry), scene.position(task.goal)
-    return abs(h - c[2]) + math.hypot(c[0] - g[0], c[1] - g[1]) + abs(h - g[2])
+    across = math.hypot(c[0] - g[0], c[1] - g[1])
+    over = abs(h - c[2]) + across + abs(h - g[2])
+    if g[2] >= h:
+        return over
+    blocked = min(1.0, max(0.0, (across - GOAL_COLUMN) / EDGE))
+    return (1.0 - blocked) * math.dist(c, g) + blocked * over
 
 
 HOVER = 0.03

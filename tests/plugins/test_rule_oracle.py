@@ -11,6 +11,7 @@ from lafite_core.envs.tasks import BUILTIN_TASKS
 from lafite_core.feedback.sources import FeedbackSource
 from lafite_core.values import Query, SceneState, Transition
 from lafite_rule_oracle import RuleOracle, Thresholds, judge_transition
+from lafite_rule_oracle.oracle import carry_distance
 
 TASKS = sorted(BUILTIN_TASKS)
 FINE = Thresholds(move=0.005)  # the rules at a threshold that the scripted half-speed motions cross every query
@@ -207,6 +208,66 @@ def test_carry_over_the_bin_walls():
         "released can at the goal",
     )
     assert judge_transition(task, Transition(lifted, _can((0.09, -0.05, 0.95), grasped=False)))[0] == -1
+
+
+def _cubes(cube_a, grasped=True):
+    """Stack: cubeB at the origin on the table (z 0.825), the goal 4.5 cm above it, clearance 3 cm over that."""
+    objects = {"gripper": (cube_a[0], cube_a[1], cube_a[2] + 0.01), "cubeA": cube_a, "cubeB": (0.0, 0.0, 0.825)}
+    objects["goal"] = (0.0, 0.0, 0.87)
+    return SceneState(objects=objects, grasped=grasped, gripper_closed=True, measures={"clearance_z": 0.90})
+
+
+def test_stack_carry_goes_over_cube_b_and_down_onto_it():
+    task = BUILTIN_TASKS["stack"]
+    held, lifted = _cubes((0.09, 0.0, 0.85)), _cubes((0.09, 0.0, 0.90))
+    # lifting cubeA 5 cm beside cubeB, up to the clearance: progress; along the straight line to
+    # the goal (9 cm across, 2 cm up) it is 0.3 cm farther, no progress: only the carry along the
+    # table, into cubeB's side, paid there
+    assert judge_transition(task, Transition(held, lifted)) == (1, "transport: cubeA 5.0 cm closer to goal")
+    straight = [replace(s, measures={}) for s in (held, lifted)]
+    assert judge_transition(task, Transition(*straight)) == (0, "transport: cubeA 0.3 cm no progress toward goal")
+    # pushed across the table against cubeB's side: the way over it is no shorter
+    assert judge_transition(task, Transition(held, _cubes((0.05, 0.0, 0.85))))[0] == 1  # 4 cm across
+    at_side = _cubes((0.045, 0.0, 0.85))
+    assert judge_transition(task, Transition(at_side, _cubes((0.045, 0.0, 0.90))))[0] == 1  # up from there
+    # across at the clearance height, then down onto cubeB within the column over it
+    over = _cubes((0.005, 0.0, 0.90))
+    assert judge_transition(task, Transition(lifted, over))[0] == 1
+    assert judge_transition(task, Transition(over, _cubes((0.005, 0.0, 0.875)))) == (
+        1,
+        "transport: cubeA 2.3 cm closer to goal",
+    )
+    # down beside cubeB, outside the column: farther along the way over it
+    assert judge_transition(task, Transition(_cubes((0.04, 0.0, 0.90)), _cubes((0.04, 0.0, 0.87))))[0] == -1
+    # no cliff at the column's edge: the way in over it shrinks step by step
+    ways = [carry_distance(task, _cubes((x / 1000, 0.0, 0.90))) for x in range(30, -1, -1)]
+    assert all(b <= a + 1e-9 for a, b in zip(ways, ways[1:])) and max(np.diff(ways)) > -0.002, ways
+    dropped = _cubes((0.005, 0.0, 0.874), grasped=False)
+    assert judge_transition(task, Transition(_cubes((0.005, 0.0, 0.875)), dropped)) == (1, "released cubeA at the goal")
+
+
+@pytest.fixture(scope="module")
+def stack_env():
+    from lafite_core.envs.panda_env import PandaTaskEnv
+
+    env = PandaTaskEnv("stack", horizon=120)
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_scripted_stack_is_good_in_every_phase(stack_env, seed):
+    """Grasp cubeA, up over cubeB, across, down onto it, release: solved, no bad verdict on the way."""
+    from lafite_core.experiments.judge_bench import SOLVER_OPTIONS, ScriptedSolver
+
+    task = BUILTIN_TASKS["stack"]
+    teacher = Recording(task)
+    options = {k: v for k, v in SOLVER_OPTIONS["stack"].items() if k != "horizon"}
+    total, solved, scores = run_policy(stack_env, ScriptedSolver(task, **options), 120, teacher, seed=seed)
+    assert solved and "task solved" in teacher.seen[-1][2], teacher.seen
+    assert min(scores) >= 0, [t for t in teacher.seen if t[1] < 0]
+    for phase in ("approach", "grasp", "transport", "place"):
+        assert any(p == phase and score == 1 for p, score, _ in teacher.seen), (phase, teacher.seen)
 
 
 class _Scripted:
