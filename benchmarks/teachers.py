@@ -12,6 +12,10 @@ Arms (all PPO with the rule oracle unless named otherwise, identical seeds):
 * ``warmup``: k = 4 for the first quarter of the run, then no teacher: a quarter of ``k4``'s
   queries, all where ``k4``'s training success is still rising (it passes 39-58% by 40-60k of
   200k steps on 3 seeds; docs/results.md, "Why uncertainty asked less and taught nothing").
+* ``warmup_k8``: k = 8 for the first half of the run, then no teacher: the same quarter of
+  ``k4``'s queries, spread over twice as long.
+* ``budget_decreasing``: ``budget``'s count on its ``decreasing`` profile (twice the mean rate at
+  the start, none at the end): early queries like ``warmup``, without its stop.
 * ``eps0.1`` ... ``eps0.4``: k = 4 with oracle ``mistake`` noise ε = 0.1, 0.2, 0.3, 0.4 (``k4`` is
   ε = 0): the error-tolerance curve.
 * ``since_last_query``: k = 4 judged against the previous query (the paper) instead of the last
@@ -53,6 +57,8 @@ def arms(steps: int, horizon: int) -> dict[str, dict]:
         "budget": {"feedback.schedule": {"name": "budget", "budget": q16}},
         "uncertainty": {"feedback.schedule": {"name": "uncertainty", "rate": round(q16 / steps, 6)}},
         "warmup": {"feedback.schedule": {"name": "warmup_then_stop", "k": 4, "stop_after": steps // 4}},
+        "warmup_k8": {"feedback.schedule": {"name": "warmup_then_stop", "k": 8, "stop_after": steps // 2}},
+        "budget_decreasing": {"feedback.schedule": {"name": "budget", "budget": q16, "profile": "decreasing"}},
         **{f"eps{e}": {"feedback.options": {"mistake": e, "seed": 1}} for e in (0.1, 0.2, 0.3, 0.4)},
         "since_last_query": {"feedback.reference": "since_last_query"},
     }
