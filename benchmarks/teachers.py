@@ -112,7 +112,15 @@ def main() -> int:
         return 0
 
     summary = run_compare(cfg_path, out, results=Path(a.results) / "teachers", commit=a.commit, report=a.report)
-    ref = summary["arms"].get("k4", {}).get("queries_mean")
+    res = Path(a.results)
+    # a subset of the arms updates its rows of the table and keeps the others' (the figure is
+    # the whole sweep's: `--report` redraws it from the archives)
+    earlier = {}
+    if a.arms and (res / "teachers.json").is_file():
+        old = json.loads((res / "teachers.json").read_text())
+        if old.get("steps") == a.steps and old.get("seeds") == a.seeds:
+            earlier = {r["arm"]: r for r in old.get("arms", [])}
+    ref = summary["arms"].get("k4", {}).get("queries_mean") or earlier.get("k4", {}).get("queries_mean")
     rows = []
     for name, s in summary["arms"].items():
         rows.append(
@@ -126,6 +134,9 @@ def main() -> int:
                 "steps_to_50pct": [r["steps_to_50pct"] for r in s["runs"]],
             }
         )
+    if earlier:
+        fresh = {r["arm"]: r for r in rows}
+        rows = [fresh.get(name) or earlier[name] for name in table if name in fresh or name in earlier]
     lines = [
         f"Lift, {a.steps} env steps, seeds {a.seeds}, {a.eval_episodes} deterministic eval episodes (teacher off)",
         "",
@@ -141,11 +152,10 @@ def main() -> int:
         )
     text = "\n".join(lines) + "\n"
     print(text)
-    res = Path(a.results)
     res.mkdir(parents=True, exist_ok=True)
     (res / "teachers.md").write_text(text)
     (res / "teachers.json").write_text(json.dumps({"steps": a.steps, "seeds": a.seeds, "arms": rows}, indent=2))
-    if (out / "compare.png").is_file():
+    if (out / "compare.png").is_file() and not earlier:
         shutil.copyfile(out / "compare.png", res / "teachers.png")
     print(f"figure: {res / 'teachers.png'}; table: {res / 'teachers.md'}", file=sys.stderr)
     return 0
