@@ -246,6 +246,33 @@ def test_stack_carry_goes_over_cube_b_and_down_onto_it():
     assert judge_transition(task, Transition(_cubes((0.005, 0.0, 0.875)), dropped)) == (1, "released cubeA at the goal")
 
 
+def test_nut_is_carried_over_the_peg_and_down_it(envs):
+    """The nut's way to the peg's foot: up over the peg's top (read from the model), across, down the peg."""
+    task, env = BUILTIN_TASKS["nut_assembly_square"], envs["nut_assembly_square"]
+    _, info = env.reset(seed=0)
+    scene = info["scene"]
+    rs = env._env
+    peg = rs.sim.model.body_geomadr[rs.peg1_body_id]
+    peg_top = rs.sim.data.geom_xpos[peg][2] + rs.sim.model.geom_size[peg][2]
+    assert scene.measures["clearance_z"] == pytest.approx(peg_top + 0.04)  # the nut's bottom 3 cm over it
+    goal, h = scene.position("goal"), scene.measures["clearance_z"]
+
+    def nut(x, y, z):
+        objects = {**scene.objects, "nut": (x, y, z), "gripper": (x + 0.05, y, z + 0.01)}
+        return replace(scene, objects=objects, grasped=True, gripper_closed=True)
+
+    table = nut(goal[0] - 0.3, goal[1], 0.83)
+    # lifting the grasped nut 10 cm, 30 cm from the peg: progress; along the straight line it is
+    # 0.7 cm farther, no progress (the straight line runs into the peg's foot)
+    assert judge_transition(task, Transition(table, nut(goal[0] - 0.3, goal[1], 0.93)))[0] == 1
+    straight = [replace(s, measures={}) for s in (table, nut(goal[0] - 0.3, goal[1], 0.93))]
+    assert judge_transition(task, Transition(*straight)) == (0, "transport: nut 0.7 cm no progress toward goal")
+    over = nut(goal[0], goal[1], h)
+    assert judge_transition(task, Transition(over, nut(goal[0], goal[1], h - 0.05)))[0] == 1  # down the peg
+    beside = nut(goal[0] - 0.04, goal[1], h)
+    assert judge_transition(task, Transition(beside, nut(goal[0] - 0.04, goal[1], h - 0.05)))[0] == -1
+
+
 @pytest.fixture(scope="module")
 def stack_env():
     from lafite_core.envs.panda_env import PandaTaskEnv
