@@ -1,0 +1,178 @@
+"""Do the rule oracle's rules pay a real solution? Scripted solutions on real physics, judged.
+
+    python benchmarks/scripted.py [--tasks stack nut_assembly_square] [--seeds 0 1 2 3 4]
+
+Per task and seed, a scripted policy solves the task, through the same feedback loop as
+training (``every_k`` k = 4, the anchored reference). Each query is judged twice: by the
+oracle, and by the oracle on the straight line (the scene's ``clearance_z`` removed, the rule
+before Stack and NutAssemblySquare got it). Prints a table (solved, verdicts per phase, bad
+verdicts) and writes ``benchmarks/results/scripted.{md,json}``.
+
+The policies: Stack and PickPlaceCan use ``lafite judge-bench``'s
+:class:`~lafite_core.experiments.judge_bench.ScriptedSolver`. NutAssemblySquare uses
+:class:`NutSolver` below: down onto the handle, close, up to ``clearance_z``, the nut's centre
+across over the peg, down it, release. Its pinch on the 2 cm handle does not hold on every
+seed, and it cannot turn the nut (the arm's action has no yaw), so it does not solve every
+seed: the table says which.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+HORIZON = {"stack": 120, "nut_assembly_square": 200, "pick_place_can": 150}
+
+
+class NutSolver:
+    """NutAssemblySquare: over the handle, down, close, up over the peg, the nut across, down the peg, open."""
+
+    def __init__(self) -> None:
+        self.stage, self.n = "above", 0
+
+    def __call__(self, s: Any) -> np.ndarray:
+        g, h, nut, goal = (np.asarray(s.position(k)) for k in ("gripper", "nut_handle", "nut", "goal"))
+        clear = s.measures["clearance_z"]
+        self.n += 1
+        if self.stage == "above":  # 5 cm over the handle, within 3 mm of its axis
+            if np.linalg.norm(g[:2] - h[:2]) > 0.003 or self.n < 5:
+                return np.append(np.clip((h + [0, 0, 0.05] - g) * 10, -1, 1), -1.0)
+            self.stage, self.n = "down", 0
+        if self.stage == "down":  # until the fingertips stop on the table
+            if g[2] > h[2] + 0.006 and self.n < 20:
+                return np.append(np.clip((h + [0, 0, -0.02] - g) * 10, -1, 1), -1.0)
+            self.stage, self.n = "close", 0
+        if self.stage == "close":
+            if self.n < 10:
+                return np.array([0.0, 0.0, 0.0, 1.0])
+            self.stage, self.n = "lift", 0
+        off = goal[:2] - nut[:2]
+        if self.stage == "lift":
+            if nut[2] < clear - 0.01:
+                return np.array([0.0, 0.0, min(1.0, (clear - nut[2]) * 10), 1.0])
+            self.stage, self.n = "across", 0
+        if self.stage == "across":  # the nut's centre (not the handle) over the peg
+            if np.linalg.norm(off) > 0.002 and self.n < 60:
+                return np.append(np.clip(np.append(off, clear - nut[2]) * 15, -1, 1), 1.0)
+            self.stage, self.n = "lower", 0
+        if self.stage == "lower":
+            if nut[2] > goal[2] + 0.005 and self.n < 40:
+                return np.append(np.clip(np.append(off * 15, -0.5), -1, 1), 1.0)
+            self.stage, self.n = "release", 0
+        return np.array([0.0, 0.0, 0.0, -1.0])
+
+
+def policy(task: Any) -> Any:
+    from lafite_core.experiments.judge_bench import SOLVER_OPTIONS, ScriptedSolver
+
+    if task.name == "nut_assembly_square":
+        return NutSolver()
+    options = {k: v for k, v in SOLVER_OPTIONS.get(task.name, {}).items() if k != "horizon"}
+    return ScriptedSolver(task, **options)
+
+
+def episode(env: Any, seed: int) -> dict[str, Any]:
+    """One scripted episode through a real feedback loop; every query judged both ways."""
+    from lafite_core.feedback.describe import describe_transition
+    from lafite_core.feedback.loop import FeedbackLoop
+    from lafite_core.feedback.schedulers import EveryK
+    from lafite_core.feedback.sources import FeedbackSource
+    from lafite_core.values import Transition
+    from lafite_rule_oracle import RuleOracle, judge_transition
+
+    task = env.task
+    seen: list[tuple[str, int, int]] = []
+
+    class Both(FeedbackSource):
+        name = "both"
+
+        def __init__(self) -> None:
+            self.oracle = RuleOracle(task)
+
+        def judge(self, queries: list) -> list:
+            out = self.oracle.judge(queries)
+            for q, v in zip(queries, out):
+                tr = q.transition
+                flat = Transition(replace(tr.before, measures={}), replace(tr.after, measures={}), tr.actions)
+                seen.append((q.phase, v.score, judge_transition(task, flat)[0]))
+            return out
+
+    loop = FeedbackLoop(task, source=Both(), scheduler=EveryK(1, 4), describe=describe_transition, num_envs=1)
+    _, info = env.reset(seed=seed)
+    scene, solver, solved = info["scene"], policy(task), False
+    loop.start([scene])
+    for step in range(env.horizon):
+        action = np.asarray(solver(scene), dtype=np.float32)
+        _, r, term, trunc, info = env.step(action)
+        scene = info["scene"]
+        loop.process(step, action[None], np.array([r]), [scene], np.array([term or trunc]), [scene])
+        solved |= bool(term)
+        if term or trunc:
+            break
+    phases = list(dict.fromkeys(p for p, _, _ in seen))
+    count = {p: Counter(s for q, s, _ in seen if q == p) for p in phases}
+    straight = {p: Counter(s for q, _, s in seen if q == p) for p in phases}
+    return {
+        "seed": seed,
+        "solved": solved,
+        "queries": len(seen),
+        "verdicts": {p: {str(k): c[k] for k in (1, 0, -1)} for p, c in count.items()},
+        "straight_line": {p: {str(k): c[k] for k in (1, 0, -1)} for p, c in straight.items()},
+        "bad": sum(1 for _, s, _ in seen if s < 0),
+        "bad_straight_line": sum(1 for _, _, s in seen if s < 0),
+    }
+
+
+def _cell(c: dict[str, int]) -> str:
+    return f"{c['1']}/{c['0']}/{c['-1']}"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", nargs="+", default=["stack", "nut_assembly_square"], choices=sorted(HORIZON))
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
+    a = ap.parse_args()
+    from lafite_core.envs.panda_env import PandaTaskEnv
+
+    rows = []
+    for name in a.tasks:
+        env = PandaTaskEnv(name, horizon=HORIZON[name])
+        try:
+            rows += [{"task": name, **episode(env, seed)} for seed in a.seeds]
+        finally:
+            env.close()
+    lines = [
+        "Scripted solutions judged by the rule oracle (every_k k=4, anchored reference); verdicts good/neutral/bad",
+        "",
+        "| task | seed | solved | queries | transport: oracle | transport: straight line "
+        "| bad verdicts: oracle | bad: straight line |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    none = {"1": 0, "0": 0, "-1": 0}
+    for r in rows:
+        lines.append(
+            f"| {r['task']} | {r['seed']} | {'yes' if r['solved'] else 'no'} | {r['queries']} "
+            f"| {_cell(r['verdicts'].get('transport', none))} | {_cell(r['straight_line'].get('transport', none))} "
+            f"| {r['bad']} | {r['bad_straight_line']} |"
+        )
+    text = "\n".join(lines) + "\n"
+    print(text)
+    res = Path(a.results)
+    res.mkdir(parents=True, exist_ok=True)
+    (res / "scripted.md").write_text(text)
+    (res / "scripted.json").write_text(json.dumps({"episodes": rows}, indent=2))
+    print(f"wrote {res / 'scripted.json'} and {res / 'scripted.md'}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
