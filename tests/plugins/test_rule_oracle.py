@@ -155,20 +155,30 @@ class CanSolver:
 
 
 @pytest.fixture(scope="module")
-def can_env():
-    """PickPlaceCan with room for a whole scripted solution (72-108 steps on seeds 0-19)."""
+def long_env():
+    """``long_env(task, horizon)``: an env with room for a whole scripted solution, made once per module.
+
+    PickPlaceCan's takes 72-108 steps on seeds 0-19 (150), Stack's ~80 (120).
+    """
     from lafite_core.envs.panda_env import PandaTaskEnv
 
-    env = PandaTaskEnv("pick_place_can", horizon=150)
-    yield env
-    env.close()
+    made = {}
+
+    def get(name, horizon):
+        if name not in made:
+            made[name] = PandaTaskEnv(name, horizon=horizon)
+        return made[name]
+
+    yield get
+    for env in made.values():
+        env.close()
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_scripted_pick_place_can_is_good_in_every_phase(can_env, seed):
+def test_scripted_pick_place_can_is_good_in_every_phase(long_env, seed):
     task = BUILTIN_TASKS["pick_place_can"]
     teacher = Recording(task)
-    total, solved, scores = run_policy(can_env, CanSolver(), 150, teacher, seed=seed)
+    total, solved, scores = run_policy(long_env("pick_place_can", 150), CanSolver(), 150, teacher, seed=seed)
     assert solved and scores[-1] == 1, (solved, teacher.seen)
     assert min(scores) >= 0, [t for t in teacher.seen if t[1] < 0]  # no bad verdict anywhere on the way
     # a query's phase is its reference state's: "place" (holding the can over the compartment) is
@@ -273,24 +283,16 @@ def test_nut_is_carried_over_the_peg_and_down_it(envs):
     assert judge_transition(task, Transition(beside, nut(goal[0] - 0.04, goal[1], h - 0.05)))[0] == -1
 
 
-@pytest.fixture(scope="module")
-def stack_env():
-    from lafite_core.envs.panda_env import PandaTaskEnv
-
-    env = PandaTaskEnv("stack", horizon=120)
-    yield env
-    env.close()
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_scripted_stack_is_good_in_every_phase(stack_env, seed):
+def test_scripted_stack_is_good_in_every_phase(long_env, seed):
     """Grasp cubeA, up over cubeB, across, down onto it, release: solved, no bad verdict on the way."""
     from lafite_core.experiments.judge_bench import SOLVER_OPTIONS, ScriptedSolver
 
     task = BUILTIN_TASKS["stack"]
     teacher = Recording(task)
     options = {k: v for k, v in SOLVER_OPTIONS["stack"].items() if k != "horizon"}
-    total, solved, scores = run_policy(stack_env, ScriptedSolver(task, **options), 120, teacher, seed=seed)
+    env = long_env("stack", 120)
+    total, solved, scores = run_policy(env, ScriptedSolver(task, **options), 120, teacher, seed=seed)
     assert solved and "task solved" in teacher.seen[-1][2], teacher.seen
     assert min(scores) >= 0, [t for t in teacher.seen if t[1] < 0]
     for phase in ("approach", "grasp", "transport", "place"):
