@@ -54,8 +54,8 @@ STACK_CLEARANCE = 0.03
 def stack(env: Any) -> tuple[dict, bool, dict]:
     """The cubes, the goal (cubeA's centre resting on cubeB) and ``clearance_z``.
 
-    ``clearance_z`` is where cubeA is carried over cubeB: carried along the straight line from
-    the table to the goal, it met cubeB's side (the rule oracle measures the carry over it).
+    ``clearance_z`` is where cubeA is carried over cubeB (the rule oracle measures the carry
+    over it): the straight line from the table to the goal runs into cubeB's side.
     """
     a = _pos(env.sim.data.body_xpos[env.cubeA_body_id])
     b = _pos(env.sim.data.body_xpos[env.cubeB_body_id])
@@ -124,9 +124,9 @@ NUT_HALF_THICKNESS = 0.01
 def nut_assembly_square(env: Any) -> tuple[dict, bool, dict]:
     """The nut's handle and centre, the goal (the nut around the peg's foot) and ``clearance_z``.
 
-    ``clearance_z`` is where the nut's centre is carried over the peg (13 cm tall): carried
-    along the straight line from the table to the goal, it met the peg's foot (the rule oracle
-    measures the carry over the peg and down it).
+    ``clearance_z`` is where the nut's centre is carried over the peg (13 cm tall; the rule
+    oracle measures the carry over the peg and down it): the straight line from the table to
+    the goal runs into the peg.
     """
     nut_obj = env.nuts[env.nut_id]
     nut = _pos(env.sim.data.body_xpos[env.obj_body_id[nut_obj.name]])

@@ -201,9 +201,10 @@ def carry_distance(task: TaskSpec, scene: SceneState) -> float:
 
     Where the goal is below ``h`` (on top of an obstacle: cubeB, the peg), the object within
     :data:`GOAL_COLUMN` of the goal's axis goes straight down to it (blended over :data:`EDGE`),
-    so that lowering it there is progress. Along the straight line from the table, cubeA met
-    cubeB's side (a scripted carry along it stuck there in 5 of 5 episodes with "no progress"),
-    and the nut met the peg's foot, 10 cm below the peg's top.
+    so that lowering it there is progress. The straight lines from the table run into cubeB's
+    side and the peg, whose top is 9 cm above the nut's goal: along them lifting cubeA 5 cm
+    beside cubeB, or the nut 10 cm, was no progress, and a scripted Stack solution's carry got
+    8 good verdicts of 36 (26 of 36 over cubeB; ``benchmarks/scripted.py``).
     """
     assert task.carry and task.goal
     h = scene.measures.get(CLEARANCE)
