@@ -29,7 +29,9 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-HORIZON = {"stack": 120, "nut_assembly_square": 200, "pick_place_can": 150}
+TASKS = ("stack", "nut_assembly_square", "pick_place_can")
+NUT_HORIZON = 200
+"""Steps of a NutAssemblySquare episode (the others': ``lafite judge-bench``'s solver options)."""
 
 
 class NutSolver:
@@ -71,12 +73,18 @@ class NutSolver:
 
 
 def policy(task: Any) -> Any:
-    from lafite_core.experiments.judge_bench import SOLVER_OPTIONS, ScriptedSolver
+    from lafite_core.experiments.judge_bench import ScriptedSolver, solver_options
 
     if task.name == "nut_assembly_square":
         return NutSolver()
-    options = {k: v for k, v in SOLVER_OPTIONS.get(task.name, {}).items() if k != "horizon"}
-    return ScriptedSolver(task, **options)
+    return ScriptedSolver(task, **solver_options(task)[0])
+
+
+def horizon(name: str) -> int:
+    from lafite_core.envs.tasks import get_task
+    from lafite_core.experiments.judge_bench import solver_options
+
+    return NUT_HORIZON if name == "nut_assembly_square" else solver_options(get_task(name))[1]
 
 
 def episode(env: Any, seed: int) -> dict[str, Any]:
@@ -137,7 +145,7 @@ def _cell(c: dict[str, int]) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tasks", nargs="+", default=["stack", "nut_assembly_square"], choices=sorted(HORIZON))
+    ap.add_argument("--tasks", nargs="+", default=["stack", "nut_assembly_square"], choices=TASKS)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     a = ap.parse_args()
@@ -145,7 +153,7 @@ def main() -> int:
 
     rows = []
     for name in a.tasks:
-        env = PandaTaskEnv(name, horizon=HORIZON[name])
+        env = PandaTaskEnv(name, horizon=horizon(name))
         try:
             rows += [{"task": name, **episode(env, seed)} for seed in a.seeds]
         finally:

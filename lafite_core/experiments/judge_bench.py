@@ -45,6 +45,7 @@ __all__ = [
     "report",
     "run_judge_bench",
     "score_source",
+    "solver_options",
     "tolerance_curve",
 ]
 
@@ -117,6 +118,15 @@ class ScriptedSolver:
         return np.append(to(r), -1.0)
 
 
+def solver_options(task: TaskSpec) -> tuple[dict[str, float], int]:
+    """The task's :class:`ScriptedSolver` keyword arguments and episode length (default 60).
+
+    From :data:`SOLVER_OPTIONS`.
+    """
+    options = dict(SOLVER_OPTIONS.get(task.name, {}))
+    return options, int(options.pop("horizon", 60))
+
+
 def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int | None = None) -> list[dict[str, Any]]:
     """Roll out scripted, perturbed and random behaviour; record every k-step window with its oracle label.
 
@@ -126,8 +136,7 @@ def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int |
     from lafite_core.feedback.describe import describe_transition
     from lafite_rule_oracle import judge_transition
 
-    options = dict(SOLVER_OPTIONS.get(task.name, {}))
-    default = int(options.pop("horizon", 60))
+    options, default = solver_options(task)
     horizon = default if horizon is None else horizon
     env = PandaTaskEnv(task, horizon=horizon)
     rng = np.random.default_rng(seed)

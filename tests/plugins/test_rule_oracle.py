@@ -286,13 +286,14 @@ def test_nut_is_carried_over_the_peg_and_down_it(envs):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_scripted_stack_is_good_in_every_phase(long_env, seed):
     """Grasp cubeA, up over cubeB, across, down onto it, release: solved, no bad verdict on the way."""
-    from lafite_core.experiments.judge_bench import SOLVER_OPTIONS, ScriptedSolver
+    from lafite_core.experiments.judge_bench import ScriptedSolver, solver_options
 
     task = BUILTIN_TASKS["stack"]
     teacher = Recording(task)
-    options = {k: v for k, v in SOLVER_OPTIONS["stack"].items() if k != "horizon"}
-    env = long_env("stack", 120)
-    total, solved, scores = run_policy(env, ScriptedSolver(task, **options), 120, teacher, seed=seed)
+    options, horizon = solver_options(task)
+    total, solved, scores = run_policy(
+        long_env("stack", horizon), ScriptedSolver(task, **options), horizon, teacher, seed=seed
+    )
     assert solved and "task solved" in teacher.seen[-1][2], teacher.seen
     assert min(scores) >= 0, [t for t in teacher.seen if t[1] < 0]
     for phase in ("approach", "grasp", "transport", "place"):
