@@ -10,6 +10,7 @@ task by name. Nothing here imports robosuite; the environment is built lazily by
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -17,6 +18,20 @@ from typing import Any
 
 from lafite_core.envs import scenes
 from lafite_core.values import SceneState
+
+CLEARANCE = "clearance_z"
+"""``SceneState.measures`` key: the height (world z, m) at which the carried object clears the
+obstacles between it and its goal (PickPlaceCan: the bin walls; Stack: cubeB; NutAssemblySquare:
+the peg). A scene that reports it makes :meth:`TaskSpec.carry_distance` the way over them."""
+
+GOAL_COLUMN = 0.01
+"""Metres off the goal's vertical axis within which an object carried to a goal below
+:data:`CLEARANCE` goes straight down to it (Stack: cubeA onto cubeB; NutAssemblySquare: the nut
+down the peg). Past it, over :data:`GOAL_EDGE`, the way is over the clearance height."""
+
+GOAL_EDGE = 0.01
+"""Metres past :data:`GOAL_COLUMN` over which the way down turns into the way over (no cliff at
+the column's edge: a jittery policy coming down the middle is not judged by its worst step)."""
 
 
 @dataclass(frozen=True)
@@ -131,6 +146,45 @@ class TaskSpec:
         assert self.carry and self.goal
         c, g = scene.position(self.carry), scene.position(self.goal)
         return abs(c[0] - g[0]) < 0.02 and abs(c[1] - g[1]) < 0.02 and abs(c[2] - g[2]) < 0.03
+
+    def carry_distance(self, scene: SceneState) -> float:
+        """How far the carried object is from its goal (m), along the way it has to go.
+
+        The straight line, unless the scene reports a :data:`CLEARANCE` height ``h``: then the
+        way over the obstacles, up (or down) to ``h``, across to above the goal and to the goal's
+        height, ``|h - z| + horizontal distance + |h - goal z|``. On PickPlaceCan (goal at ``h``)
+        lifting the can over the bin walls is progress at its full height; along the straight
+        line, lifting it 10 cm near the first wall shortened the distance by 0.5 cm.
+
+        Where the goal is below ``h`` (on top of an obstacle: cubeB, the peg), the object within
+        :data:`GOAL_COLUMN` of the goal's axis goes straight down to it (blended over
+        :data:`GOAL_EDGE`), so that lowering it there is progress. The straight lines from the
+        table run into cubeB's side and the peg, whose top is 9 cm above the nut's goal: along
+        them lifting cubeA 5 cm beside cubeB, or the nut 10 cm, was no progress, and a scripted
+        Stack solution's carry got 8 good verdicts of 36 from the rule oracle (26 of 36 over
+        cubeB; ``benchmarks/scripted.py``).
+
+        The rule oracle judges the carry by this distance, and the scene text an LLM or person
+        reads gives it (:func:`lafite_core.feedback.describe.describe_transition`).
+
+        Example:
+            >>> s = SceneState(objects={"gripper": (0, 0, 1), "cubeA": (0.1, 0, 0.85),
+            ...     "cubeB": (0, 0, 0.83), "goal": (0, 0, 0.87)}, measures={CLEARANCE: 0.90})
+            >>> round(BUILTIN_TASKS["stack"].carry_distance(s), 3)  # up 5 cm, across 10, down 3
+            0.18
+        """
+        if not (self.carry and self.goal):
+            raise ValueError(f"task {self.name!r} carries nothing to a goal (carry and goal are not set)")
+        h = scene.measures.get(CLEARANCE)
+        if h is None:
+            return scene.distance(self.carry, self.goal)
+        c, g = scene.position(self.carry), scene.position(self.goal)
+        across = math.hypot(c[0] - g[0], c[1] - g[1])
+        over = abs(h - c[2]) + across + abs(h - g[2])
+        if g[2] >= h:
+            return over
+        blocked = min(1.0, max(0.0, (across - GOAL_COLUMN) / GOAL_EDGE))
+        return (1.0 - blocked) * math.dist(c, g) + blocked * over
 
     def prompt(self, kind: str, tools_text: str = "") -> str:
         """This task's prompt ``kind`` (``"observer"`` or ``"evaluator"``), filled in.

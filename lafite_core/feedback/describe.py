@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from lafite_core.envs.tasks import TaskSpec
+from lafite_core.envs.tasks import CLEARANCE, TaskSpec
 from lafite_core.values import Transition
 
 
@@ -56,9 +56,11 @@ def describe_transition(task: TaskSpec, transition: Transition) -> str:
     ]
     da, db = a.distance("gripper", task.reach), b.distance("gripper", task.reach)
     lines.append(f"Distance gripper -> {task.reach}: {da:.3f} m -> {db:.3f} m ({_trend(da, db)}).")
+    clearance = b.measures.get(CLEARANCE)
     if task.carry and task.goal:
-        ca, cb = a.distance(task.carry, task.goal), b.distance(task.carry, task.goal)
-        lines.append(f"Distance {task.carry} -> {task.goal}: {ca:.3f} m -> {cb:.3f} m ({_trend(ca, cb)}).")
+        ca, cb = task.carry_distance(a), task.carry_distance(b)
+        way = "" if clearance is None else f" along the way over the obstacles (up to {clearance:.3f} m, across, down)"
+        lines.append(f"Distance {task.carry} -> {task.goal}{way}: {ca:.3f} m -> {cb:.3f} m ({_trend(ca, cb)}).")
         za, zb = a.position(task.carry)[2], b.position(task.carry)[2]
         height = "rose" if zb - za > 0.002 else ("fell" if za - zb > 0.002 else "kept its height")
         if height == "fell" and _settling(task, transition):
@@ -68,6 +70,8 @@ def describe_transition(task: TaskSpec, transition: Transition) -> str:
         if name not in (task.reach, task.carry, task.goal):
             lines.append(f"{name} position: {_fmt(b.position(name))}.")
     for key in sorted(b.measures):
+        if key == CLEARANCE and task.carry:
+            continue  # in the carry's distance line
         before = a.measures.get(key, b.measures[key])
         lines.append(f"{key}: {before:.3f} -> {b.measures[key]:.3f} ({_trend(before, b.measures[key], False, 0.005)}).")
     # the command and the fingers differ while the fingers move (a full close takes ~5 steps)

@@ -11,7 +11,7 @@ By the phase of the reference state:
 * lift / transport / place (holding it): +1 if the carried object got ``move`` metres closer
   to its goal, -1 if farther; losing the grasp away from the goal is -1. Where the scene reports
   a ``clearance_z`` (PickPlaceCan's bin walls, Stack's cubeB, the nut's peg), "closer" is along
-  the way over them (:func:`carry_distance`).
+  the way over them (:meth:`TaskSpec.carry_distance <lafite_core.envs.tasks.TaskSpec.carry_distance>`).
 * door (a measure instead of a goal): +1 if the door angle grew by ``angle`` radians, -1 if it
   shrank; otherwise the approach and grasp rules on the handle (the door opens only when the
   fingers hold the handle: pushing the door's edge moves nothing).
@@ -131,7 +131,7 @@ def assess(task: TaskSpec, tr: Transition, th: Thresholds = Thresholds()) -> tup
         return 1, f"grasped {task.reach}", EVENT
     if a.grasped:
         assert task.carry and task.goal
-        ca, cb = carry_distance(task, a), carry_distance(task, b)
+        ca, cb = task.carry_distance(a), task.carry_distance(b)
         s = _sign(ca - cb, th.move)
         word = {1: "closer to", -1: "farther from", 0: "no progress toward"}[s]
         return s, f"{task.phase(a)}: {task.carry} {abs(ca - cb) * 100:.1f} cm {word} {task.goal}", ca - cb
@@ -177,46 +177,6 @@ def _closing(task: TaskSpec, tr: Transition, th: Thresholds) -> tuple[int, str, 
     if off > th.close_xy:
         return -1, f"grasp: closed the fingers {off * 100:.1f} cm off {task.reach}'s axis", -EVENT
     return None
-
-
-CLEARANCE = "clearance_z"
-"""``SceneState.measures`` key: the height (world z, m) at which the carried object clears the
-obstacles between it and its goal (PickPlaceCan: the bin walls)."""
-
-
-GOAL_COLUMN = 0.01
-"""Metres off the goal's vertical axis within which an object carried to a goal below
-``clearance_z`` goes straight down to it (Stack: cubeA onto cubeB; NutAssemblySquare: the nut
-down the peg). Past it, over :data:`EDGE`, the way is over the clearance height."""
-
-
-def carry_distance(task: TaskSpec, scene: SceneState) -> float:
-    """How far the carried object is from its goal (m).
-
-    The straight line, unless the scene reports a ``clearance_z`` height: then the way over the
-    obstacles, up (or down) to that height, across to above the goal and to the goal's height,
-    ``|h - z| + horizontal distance + |h - goal z|``. On PickPlaceCan (goal at ``h``) lifting the
-    can over the bin walls is progress at its full height; along the straight line, lifting it
-    10 cm near the first wall shortened the distance by 0.5 cm, under ``move``.
-
-    Where the goal is below ``h`` (on top of an obstacle: cubeB, the peg), the object within
-    :data:`GOAL_COLUMN` of the goal's axis goes straight down to it (blended over :data:`EDGE`),
-    so that lowering it there is progress. The straight lines from the table run into cubeB's
-    side and the peg, whose top is 9 cm above the nut's goal: along them lifting cubeA 5 cm
-    beside cubeB, or the nut 10 cm, was no progress, and a scripted Stack solution's carry got
-    8 good verdicts of 36 (26 of 36 over cubeB; ``benchmarks/scripted.py``).
-    """
-    assert task.carry and task.goal
-    h = scene.measures.get(CLEARANCE)
-    if h is None:
-        return scene.distance(task.carry, task.goal)
-    c, g = scene.position(task.carry), scene.position(task.goal)
-    across = math.hypot(c[0] - g[0], c[1] - g[1])
-    over = abs(h - c[2]) + across + abs(h - g[2])
-    if g[2] >= h:
-        return over
-    blocked = min(1.0, max(0.0, (across - GOAL_COLUMN) / EDGE))
-    return (1.0 - blocked) * math.dist(c, g) + blocked * over
 
 
 HOVER = 0.03

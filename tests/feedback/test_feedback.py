@@ -145,3 +145,32 @@ def test_scene_text_tells_the_gripper_command_from_the_fingers():
     assert "Gripper command: close (was open); fingers 5.8 cm apart (closing, were 7.8 cm)." in text
     text = describe_transition(BUILTIN_TASKS["lift"], Transition(b, b))
     assert "Gripper command: close (unchanged); fingers 5.8 cm apart (still, were 5.8 cm)." in text
+
+
+def test_scene_text_gives_the_carry_along_the_way_over_the_obstacle():
+    """Stack: lifting cubeA beside cubeB toward ``clearance_z`` is progress for the oracle, and the
+    text an LLM reads says the distance to the goal decreased (along the straight line it grew)."""
+    from lafite_core.values import Transition
+    from lafite_rule_oracle.oracle import judge_transition
+
+    task = BUILTIN_TASKS["stack"]
+
+    def scene(z, step=0):
+        objects = {"gripper": (0.09, 0, z + 0.01), "cubeA": (0.09, 0, z), "cubeB": (0, 0, 0.825), "goal": (0, 0, 0.87)}
+        return SceneState(objects=objects, grasped=True, gripper_closed=True, measures={"clearance_z": 0.90}, step=step)
+
+    lifted = Transition(scene(0.87), scene(0.90, step=4))  # at the goal's height, up to the clearance
+    assert lifted.after.distance("cubeA", "goal") > lifted.before.distance("cubeA", "goal")  # straight: farther
+    text = describe_transition(task, lifted)
+    assert (
+        "Distance cubeA -> goal along the way over the obstacles (up to 0.900 m, across, down): "
+        "0.150 m -> 0.120 m (decreased by 3.0 cm)." in text
+    ), text
+    assert "clearance_z" not in text  # explained in the distance line, not a bare measure
+    assert judge_transition(task, lifted)[0] == 1
+    # no clearance reported (Lift): the straight line, as before
+    objects = {"gripper": (0, 0, 0.85), "cube": (0, 0, 0.84), "goal": (0, 0, 0.93)}
+    plain = describe_transition(
+        BUILTIN_TASKS["lift"], Transition(SceneState(objects=objects), SceneState(objects=objects))
+    )
+    assert "Distance cube -> goal: 0.090 m -> 0.090 m (unchanged)." in plain

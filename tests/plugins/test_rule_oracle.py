@@ -11,7 +11,6 @@ from lafite_core.envs.tasks import BUILTIN_TASKS
 from lafite_core.feedback.sources import FeedbackSource
 from lafite_core.values import Query, SceneState, Transition
 from lafite_rule_oracle import RuleOracle, Thresholds, judge_transition
-from lafite_rule_oracle.oracle import carry_distance
 
 TASKS = sorted(BUILTIN_TASKS)
 FINE = Thresholds(move=0.005)  # the rules at a threshold that the scripted half-speed motions cross every query
@@ -250,7 +249,7 @@ def test_stack_carry_goes_over_cube_b_and_down_onto_it():
     # down beside cubeB, outside the column: farther along the way over it
     assert judge_transition(task, Transition(_cubes((0.04, 0.0, 0.90)), _cubes((0.04, 0.0, 0.87))))[0] == -1
     # no cliff at the column's edge: the way in over it shrinks step by step
-    ways = [carry_distance(task, _cubes((x / 1000, 0.0, 0.90))) for x in range(30, -1, -1)]
+    ways = [task.carry_distance(_cubes((x / 1000, 0.0, 0.90))) for x in range(30, -1, -1)]
     assert all(b <= a + 1e-9 for a, b in zip(ways, ways[1:])) and max(np.diff(ways)) > -0.002, ways
     dropped = _cubes((0.005, 0.0, 0.874), grasped=False)
     assert judge_transition(task, Transition(_cubes((0.005, 0.0, 0.875)), dropped)) == (1, "released cubeA at the goal")
