@@ -6,7 +6,7 @@ Per task and seed, a scripted policy solves the task, through the same feedback 
 training (``every_k`` k = 4, the anchored reference). Each query is judged twice: by the
 oracle, and by the oracle on the straight line (the scene's ``clearance_z`` removed, the rule
 before Stack and NutAssemblySquare got it). Prints a table (solved, verdicts per phase, bad
-verdicts) and writes ``benchmarks/results/scripted.{md,json}``.
+verdicts, the steps each episode took) and writes ``benchmarks/results/scripted.{md,json}``.
 
 The policies: Stack and PickPlaceCan use ``lafite judge-bench``'s
 :class:`~lafite_core.experiments.judge_bench.ScriptedSolver`. NutAssemblySquare uses
@@ -35,39 +35,48 @@ NUT_HORIZON = 200
 
 
 class NutSolver:
-    """NutAssemblySquare: over the handle, down, close, up over the peg, the nut across, down the peg, open."""
+    """NutAssemblySquare: over the handle, down, close, up over the peg, the nut across, down the peg, open.
+
+    At full speed wherever it can (proportional gain :data:`GAIN`, clipped to the action's range):
+    the fastest solution we have, so that its length says how long an episode must be.
+    """
+
+    GAIN = 25.0
 
     def __init__(self) -> None:
         self.stage, self.n = "above", 0
+
+    def _to(self, delta: Any, grip: float) -> np.ndarray:
+        return np.append(np.clip(np.asarray(delta) * self.GAIN, -1, 1), grip)
 
     def __call__(self, s: Any) -> np.ndarray:
         g, h, nut, goal = (np.asarray(s.position(k)) for k in ("gripper", "nut_handle", "nut", "goal"))
         clear = s.measures["clearance_z"]
         self.n += 1
-        if self.stage == "above":  # 5 cm over the handle, within 3 mm of its axis
-            if np.linalg.norm(g[:2] - h[:2]) > 0.003 or self.n < 5:
-                return np.append(np.clip((h + [0, 0, 0.05] - g) * 10, -1, 1), -1.0)
+        if self.stage == "above":  # 3 cm over the handle, within 4 mm of its axis
+            if np.linalg.norm(g[:2] - h[:2]) > 0.004 or self.n < 3:
+                return self._to(h + [0, 0, 0.03] - g, -1.0)
             self.stage, self.n = "down", 0
         if self.stage == "down":  # until the fingertips stop on the table
             if g[2] > h[2] + 0.006 and self.n < 20:
-                return np.append(np.clip((h + [0, 0, -0.02] - g) * 10, -1, 1), -1.0)
+                return self._to(h + [0, 0, -0.02] - g, -1.0)
             self.stage, self.n = "close", 0
         if self.stage == "close":
-            if self.n < 10:
+            if self.n < 6:
                 return np.array([0.0, 0.0, 0.0, 1.0])
             self.stage, self.n = "lift", 0
         off = goal[:2] - nut[:2]
         if self.stage == "lift":
-            if nut[2] < clear - 0.01:
-                return np.array([0.0, 0.0, min(1.0, (clear - nut[2]) * 10), 1.0])
+            if nut[2] < clear - 0.03:
+                return np.array([0.0, 0.0, 1.0, 1.0])
             self.stage, self.n = "across", 0
         if self.stage == "across":  # the nut's centre (not the handle) over the peg
-            if np.linalg.norm(off) > 0.002 and self.n < 60:
-                return np.append(np.clip(np.append(off, clear - nut[2]) * 15, -1, 1), 1.0)
+            if np.linalg.norm(off) > 0.003 and self.n < 60:
+                return self._to(np.append(off, clear - nut[2]), 1.0)
             self.stage, self.n = "lower", 0
         if self.stage == "lower":
             if nut[2] > goal[2] + 0.005 and self.n < 40:
-                return np.append(np.clip(np.append(off * 15, -0.5), -1, 1), 1.0)
+                return np.append(np.clip(off * self.GAIN, -1, 1), [-1.0, 1.0])
             self.stage, self.n = "release", 0
         return np.array([0.0, 0.0, 0.0, -1.0])
 
@@ -115,7 +124,7 @@ def episode(env: Any, seed: int) -> dict[str, Any]:
 
     loop = FeedbackLoop(task, source=Both(), scheduler=EveryK(1, 4), describe=describe_transition, num_envs=1)
     _, info = env.reset(seed=seed)
-    scene, solver, solved = info["scene"], policy(task), False
+    scene, solver, solved, steps = info["scene"], policy(task), False, 0
     loop.start([scene])
     for step in range(env.horizon):
         action = np.asarray(solver(scene), dtype=np.float32)
@@ -123,6 +132,7 @@ def episode(env: Any, seed: int) -> dict[str, Any]:
         scene = info["scene"]
         loop.process(step, action[None], np.array([r]), [scene], np.array([term or trunc]), [scene])
         solved |= bool(term)
+        steps = step + 1
         if term or trunc:
             break
     phases = list(dict.fromkeys(p for p, _, _ in seen))
@@ -131,6 +141,7 @@ def episode(env: Any, seed: int) -> dict[str, Any]:
     return {
         "seed": seed,
         "solved": solved,
+        "steps": steps,
         "queries": len(seen),
         "verdicts": {p: {str(k): c[k] for k in (1, 0, -1)} for p, c in count.items()},
         "straight_line": {p: {str(k): c[k] for k in (1, 0, -1)} for p, c in straight.items()},
@@ -155,20 +166,21 @@ def main() -> int:
     for name in a.tasks:
         env = PandaTaskEnv(name, horizon=horizon(name))
         try:
-            rows += [{"task": name, **episode(env, seed)} for seed in a.seeds]
+            rows += [{"task": name, "horizon": env.horizon, **episode(env, seed)} for seed in a.seeds]
         finally:
             env.close()
     lines = [
         "Scripted solutions judged by the rule oracle (every_k k=4, anchored reference); verdicts good/neutral/bad",
         "",
-        "| task | seed | solved | queries | transport: oracle | transport: straight line "
-        "| bad verdicts: oracle | bad: straight line |",
+        "| task | seed | solved (steps of the episode's limit) | queries | transport: oracle "
+        "| transport: straight line | bad verdicts: oracle | bad: straight line |",
         "|---|---|---|---|---|---|---|---|",
     ]
     none = {"1": 0, "0": 0, "-1": 0}
     for r in rows:
         lines.append(
-            f"| {r['task']} | {r['seed']} | {'yes' if r['solved'] else 'no'} | {r['queries']} "
+            f"| {r['task']} | {r['seed']} | {'yes' if r['solved'] else 'no'} ({r['steps']} of {r['horizon']}) "
+            f"| {r['queries']} "
             f"| {_cell(r['verdicts'].get('transport', none))} | {_cell(r['straight_line'].get('transport', none))} "
             f"| {r['bad']} | {r['bad_straight_line']} |"
         )
