@@ -5,9 +5,10 @@ env:
   physics: fast
   stagger: false
   success_reward: 100.0
-  horizon: 100
+  horizon: 200
   control_freq: 20
   max_worker_restarts: 10
+  render: {}
 feedback:
   source: none
   weight: 1.0
@@ -55,7 +56,7 @@ train:
       activation: elu
       obs_normalization: true
     algorithm:
-      class_name: PPO
+      class_name: lafite_core.training.ppo:LafitePPO
       num_learning_epochs: 5
       num_mini_batches: 4
       clip_param: 0.2
