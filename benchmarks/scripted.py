@@ -6,7 +6,8 @@ Per task and seed, a scripted policy solves the task, through the same feedback 
 training (``every_k`` k = 4, the anchored reference). Each query is judged twice: by the
 oracle, and by the oracle on the straight line (the scene's ``clearance_z`` removed, the rule
 before Stack and NutAssemblySquare got it). Prints a table (solved, verdicts per phase, bad
-verdicts, the steps each episode took) and writes ``benchmarks/results/scripted.{md,json}``.
+verdicts, the steps each episode took; for the nut, the yaw the action cannot correct and the
+slack it leaves) and writes ``benchmarks/results/scripted.{md,json}``.
 
 The policies: Stack and PickPlaceCan use ``lafite judge-bench``'s
 :class:`~lafite_core.experiments.judge_bench.ScriptedSolver`. NutAssemblySquare uses
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections import Counter
 from dataclasses import replace
@@ -32,6 +34,27 @@ ROOT = Path(__file__).resolve().parents[1]
 TASKS = ("stack", "nut_assembly_square", "pick_place_can")
 NUT_HORIZON = 200
 """Steps of a NutAssemblySquare episode (the others': ``lafite judge-bench``'s solver options)."""
+
+
+PEG, HOLE = 0.032, 0.0455
+"""Metres: the square peg's side and the square nut's hole (robosuite's NutAssemblySquare)."""
+YAW_SEEDS = 200
+"""Reset seeds over which the nut's yaw and the slack it leaves are counted."""
+
+
+def nut_slack(env: Any) -> tuple[float, float]:
+    """The nut's yaw off the peg's square after a reset (degrees, 0-45) and the slack (m) per side.
+
+    The arm's 4-D action cannot turn the nut; the peg turned by θ inside the hole is
+    ``PEG * (cos θ + sin θ)`` wide, which leaves ``(HOLE - width) / 2`` on each side.
+    """
+    rs = env._env
+    nut = rs.nuts[rs.nut_id]
+    rot = rs.sim.data.body_xmat[rs.obj_body_id[nut.name]].reshape(3, 3)
+    yaw = math.degrees(math.atan2(rot[1, 0], rot[0, 0])) % 90
+    off = min(yaw, 90 - yaw)
+    rad = math.radians(off)
+    return off, (HOLE - PEG * (math.cos(rad) + math.sin(rad))) / 2
 
 
 class NutSolver:
@@ -124,6 +147,7 @@ def episode(env: Any, seed: int) -> dict[str, Any]:
 
     loop = FeedbackLoop(task, source=Both(), scheduler=EveryK(1, 4), describe=describe_transition, num_envs=1)
     _, info = env.reset(seed=seed)
+    yaw = nut_slack(env) if task.name == "nut_assembly_square" else None
     scene, solver, solved, steps = info["scene"], policy(task), False, 0
     loop.start([scene])
     for step in range(env.horizon):
@@ -142,6 +166,7 @@ def episode(env: Any, seed: int) -> dict[str, Any]:
         "seed": seed,
         "solved": solved,
         "steps": steps,
+        **({} if yaw is None else {"nut_yaw_deg": round(yaw[0], 1), "slack_mm": round(yaw[1] * 1000, 2)}),
         "queries": len(seen),
         "verdicts": {p: {str(k): c[k] for k in (1, 0, -1)} for p, c in count.items()},
         "straight_line": {p: {str(k): c[k] for k in (1, 0, -1)} for p, c in straight.items()},
@@ -184,12 +209,32 @@ def main() -> int:
             f"| {_cell(r['verdicts'].get('transport', none))} | {_cell(r['straight_line'].get('transport', none))} "
             f"| {r['bad']} | {r['bad_straight_line']} |"
         )
+    slack = {}
+    if "nut_assembly_square" in a.tasks:
+        env = PandaTaskEnv("nut_assembly_square", horizon=1)
+        try:
+            mm = []
+            for seed in range(YAW_SEEDS):
+                env.reset(seed=seed)
+                mm.append(nut_slack(env)[1] * 1000)
+        finally:
+            env.close()
+        slack = {f">={t}mm": float(np.mean(np.array(mm) >= t)) for t in (1, 2, 3, 4)}
+        nuts = [r for r in rows if "slack_mm" in r]
+        lines += [
+            "",
+            "The nut's yaw off the peg's square and the slack per side it leaves (the action cannot turn it): "
+            + ", ".join(f"seed {r['seed']} {r['nut_yaw_deg']}° {r['slack_mm']} mm" for r in nuts)
+            + f". Over reset seeds 0-{YAW_SEEDS - 1} the slack is at least "
+            + " / ".join(f"{t} mm in {slack[f'>={t}mm']:.0%}" for t in (1, 2, 3, 4))
+            + " of episodes.",
+        ]
     text = "\n".join(lines) + "\n"
     print(text)
     res = Path(a.results)
     res.mkdir(parents=True, exist_ok=True)
     (res / "scripted.md").write_text(text)
-    (res / "scripted.json").write_text(json.dumps({"episodes": rows}, indent=2))
+    (res / "scripted.json").write_text(json.dumps({"episodes": rows, "nut_slack_share": slack}, indent=2))
     print(f"wrote {res / 'scripted.json'} and {res / 'scripted.md'}", file=sys.stderr)
     return 0
 
