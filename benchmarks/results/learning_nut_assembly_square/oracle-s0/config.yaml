@@ -5,7 +5,7 @@ env:
   physics: fast
   stagger: false
   success_reward: 100.0
-  horizon: 100
+  horizon: 200
   control_freq: 20
   max_worker_restarts: 10
   render: {}
