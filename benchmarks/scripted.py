@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from lafite_core.envs.scenes import CLEARANCE
+
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = ("stack", "nut_assembly_square", "pick_place_can")
 NUT_HORIZON = 200
@@ -74,7 +76,7 @@ class NutSolver:
 
     def __call__(self, s: Any) -> np.ndarray:
         g, h, nut, goal = (np.asarray(s.position(k)) for k in ("gripper", "nut_handle", "nut", "goal"))
-        clear = s.measures["clearance_z"]
+        clear = s.measures[CLEARANCE]
         self.n += 1
         if self.stage == "above":  # 3 cm over the handle, within 4 mm of its axis
             if np.linalg.norm(g[:2] - h[:2]) > 0.004 or self.n < 3:

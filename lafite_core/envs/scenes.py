@@ -12,6 +12,11 @@ from __future__ import annotations
 
 from typing import Any
 
+CLEARANCE = "clearance_z"
+"""``SceneState.measures`` key: the height (world z, m) at which the carried object clears the
+obstacles between it and its goal (PickPlaceCan: the bin walls; Stack: cubeB; NutAssemblySquare:
+the peg). A scene that reports it makes ``TaskSpec.carry_distance`` the way over them."""
+
 
 def _pos(x: Any) -> tuple[float, float, float]:
     return (float(x[0]), float(x[1]), float(x[2]))
@@ -61,7 +66,7 @@ def stack(env: Any) -> tuple[dict, bool, dict]:
     b = _pos(env.sim.data.body_xpos[env.cubeB_body_id])
     goal = (b[0], b[1], b[2] + 0.045)  # cubeB's half-size 2.5 cm plus cubeA's 2 cm
     grasped = env._check_grasp(gripper=_gripper(env), object_geoms=env.cubeA)
-    return {"cubeA": a, "cubeB": b, "goal": goal}, grasped, {"clearance_z": goal[2] + STACK_CLEARANCE}
+    return {"cubeA": a, "cubeB": b, "goal": goal}, grasped, {CLEARANCE: goal[2] + STACK_CLEARANCE}
 
 
 def door(env: Any) -> tuple[dict, bool, dict]:
@@ -103,7 +108,7 @@ def pick_place_can(env: Any) -> tuple[dict, bool, dict]:
     # 0.3 cm above it, the can stays put); held, the site is ~3 cm below the lid
     site = float(env.sim.data.site_xpos[env.robots[0].eef_site_id["right"]][2])
     grasped = bool(env._check_grasp(gripper=_gripper(env), object_geoms=obj)) and site < top - GRASP_DEPTH
-    return {"can": can, "goal": goal}, grasped, {"clearance_z": clearance, "can_top_z": top}
+    return {"can": can, "goal": goal}, grasped, {CLEARANCE: clearance, "can_top_z": top}
 
 
 def _cylinder_top(env: Any, obj: Any) -> float:
@@ -137,4 +142,4 @@ def nut_assembly_square(env: Any) -> tuple[dict, bool, dict]:
     peg_top = float(env.sim.data.geom_xpos[geom][2] + env.sim.model.geom_size[geom][2])
     grasped = env._check_grasp(gripper=_gripper(env), object_geoms=nut_obj)
     clearance = peg_top + NUT_HALF_THICKNESS + NUT_CLEARANCE
-    return {"nut_handle": handle, "nut": nut, "goal": goal}, grasped, {"clearance_z": clearance}
+    return {"nut_handle": handle, "nut": nut, "goal": goal}, grasped, {CLEARANCE: clearance}

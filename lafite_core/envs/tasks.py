@@ -17,16 +17,12 @@ from importlib import resources
 from typing import Any
 
 from lafite_core.envs import scenes
+from lafite_core.envs.scenes import CLEARANCE
 from lafite_core.values import SceneState
-
-CLEARANCE = "clearance_z"
-"""``SceneState.measures`` key: the height (world z, m) at which the carried object clears the
-obstacles between it and its goal (PickPlaceCan: the bin walls; Stack: cubeB; NutAssemblySquare:
-the peg). A scene that reports it makes :meth:`TaskSpec.carry_distance` the way over them."""
 
 GOAL_COLUMN = 0.01
 """Metres off the goal's vertical axis within which an object carried to a goal below
-:data:`CLEARANCE` goes straight down to it (Stack: cubeA onto cubeB; NutAssemblySquare: the nut
+``clearance_z`` goes straight down to it (Stack: cubeA onto cubeB; NutAssemblySquare: the nut
 down the peg). Past it, over :data:`GOAL_EDGE`, the way is over the clearance height."""
 
 GOAL_EDGE = 0.01
@@ -150,7 +146,7 @@ class TaskSpec:
     def carry_distance(self, scene: SceneState) -> float:
         """How far the carried object is from its goal (m), along the way it has to go.
 
-        The straight line, unless the scene reports a :data:`CLEARANCE` height ``h``: then the
+        The straight line, unless the scene reports a :data:`~lafite_core.envs.scenes.CLEARANCE` height ``h``: then the
         way over the obstacles, up (or down) to ``h``, across to above the goal and to the goal's
         height, ``|h - z| + horizontal distance + |h - goal z|``. On PickPlaceCan (goal at ``h``)
         lifting the can over the bin walls is progress at its full height; along the straight

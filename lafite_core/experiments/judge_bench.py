@@ -22,6 +22,7 @@ import numpy as np
 import yaml
 
 from lafite_core.config import ConfigError, write_atomic
+from lafite_core.envs.scenes import CLEARANCE
 from lafite_core.envs.tasks import TaskSpec
 from lafite_core.experiments.judge_bench_report import (
     expected_success,
@@ -100,7 +101,7 @@ class ScriptedSolver:
                 delta = np.asarray(s.position(t.goal)) - carried
                 if t.release and np.linalg.norm(delta) < 0.02:
                     return np.array([0.0, 0.0, 0.0, -1.0])
-                clearance = s.measures.get("clearance_z")
+                clearance = s.measures.get(CLEARANCE)
                 goal_below = clearance is not None and s.position(t.goal)[2] < clearance
                 if goal_below and np.linalg.norm(delta[:2]) > 0.005:  # over the obstacle, then down onto it
                     up = clearance - carried[2]
