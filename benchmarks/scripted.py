@@ -34,10 +34,6 @@ from lafite_core.envs.scenes import CLEARANCE
 
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = ("stack", "nut_assembly_square", "pick_place_can")
-NUT_HORIZON = 200
-"""Steps of a NutAssemblySquare episode (the others': ``lafite judge-bench``'s solver options)."""
-
-
 PEG, HOLE = 0.032, 0.0455
 """Metres: the square peg's side and the square nut's hole (robosuite's NutAssemblySquare)."""
 YAW_SEEDS = 200
@@ -114,13 +110,6 @@ def policy(task: Any) -> Any:
     return ScriptedSolver(task, **solver_options(task)[0])
 
 
-def horizon(name: str) -> int:
-    from lafite_core.envs.tasks import get_task
-    from lafite_core.experiments.judge_bench import solver_options
-
-    return NUT_HORIZON if name == "nut_assembly_square" else solver_options(get_task(name))[1]
-
-
 def episode(env: Any, seed: int) -> dict[str, Any]:
     """One scripted episode through a real feedback loop; every query judged both ways."""
     from lafite_core.feedback.describe import describe_transition
@@ -191,7 +180,7 @@ def main() -> int:
 
     rows = []
     for name in a.tasks:
-        env = PandaTaskEnv(name, horizon=horizon(name))
+        env = PandaTaskEnv(name)  # the task's own horizon, as in training
         try:
             rows += [{"task": name, "horizon": env.horizon, **episode(env, seed)} for seed in a.seeds]
         finally:

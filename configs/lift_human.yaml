@@ -7,7 +7,7 @@ env:
   num_envs: 4
   workers: auto
   success_reward: 100.0
-  horizon: 100
+  # horizon: unset, the task's own (100; 200 for pick_place_can and nut_assembly_square)
 feedback:
   source: keyboard_human
   weight: 1.0

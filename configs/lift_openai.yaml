@@ -3,7 +3,7 @@
 # A local llama.cpp server:   python -m llama_cpp.server --model MODEL.gguf --model_alias judge --port 8080
 #   lafite train configs/lift_openai.yaml --set feedback.options.base_url=http://127.0.0.1:8080/v1
 task: lift
-env: {num_envs: 16, workers: auto, success_reward: 100.0, horizon: 100}
+env: {num_envs: 16, workers: auto, success_reward: 100.0}
 feedback:
   source: llm_openai
   weight: 1.0

@@ -5,7 +5,7 @@ env:
   num_envs: 32                  # PPO tuning sweep: 91.5% on seeds 1-2 against 72.5% with 16 (docs/results.md)
   workers: auto
   success_reward: 100.0
-  horizon: 100
+  # horizon: unset, the task's own (100; 200 for pick_place_can and nut_assembly_square)
 feedback:
   source: rule_oracle
   weight: 1.0

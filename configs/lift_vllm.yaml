@@ -2,7 +2,7 @@
 # Either point base_url at a running server (vllm serve MODEL --enable-prefix-caching), or let
 # Lafite start one: uncomment `serve` (the server's log goes to RUN_DIR/vllm_server.log).
 task: lift
-env: {num_envs: 16, workers: auto, success_reward: 100.0, horizon: 100}
+env: {num_envs: 16, workers: auto, success_reward: 100.0}
 feedback:
   source: llm_vllm
   weight: 1.0

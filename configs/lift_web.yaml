@@ -8,7 +8,7 @@ env:
   num_envs: 4
   workers: auto
   success_reward: 100.0
-  horizon: 100
+  # horizon: unset, the task's own (100; 200 for pick_place_can and nut_assembly_square)
   render: {camera: frontview, width: 128, height: 128}   # the clip the page plays (web_human turns rendering on)
 feedback:
   source: web_human

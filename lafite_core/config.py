@@ -106,8 +106,9 @@ class EnvConfig:
     every-k queries do not all fall on the same vector step (rsl-rl's ``init_at_random_ep_len`` idea)."""
     success_reward: float = option(100.0, ge=0)
     """Reward on the step that solves the task (the episode then terminates)."""
-    horizon: int = option(100, ge=1)
-    """Steps before an episode is truncated."""
+    horizon: int | None = option(None, ge=1)
+    """Steps before an episode is truncated; unset: the task's own (100; 200 for pick_place_can and
+    nut_assembly_square, whose scripted solutions take over 100). A loaded config always holds the number."""
     control_freq: int = option(20, ge=1)
     """Controller frequency in Hz."""
     max_worker_restarts: int = option(10, ge=0)
@@ -256,6 +257,13 @@ def config_from_dict(data: dict[str, Any]) -> Config:
                 f"feedback.sources.{name}: expected a mapping of that source's options, received {opts!r}"
             )
 
+    if cfg.env.horizon is None:
+        from lafite_core.envs.tasks import get_task
+
+        try:
+            cfg.env.horizon = get_task(cfg.task).horizon
+        except ValueError as exc:
+            raise ConfigError(f"task: {exc}") from None
     from lafite_core.envs.vector_env import resolve_workers
 
     try:

@@ -117,6 +117,23 @@ def test_shipped_configs_validate(name):
     assert cfg.env.horizon == 100 and cfg.env.success_reward == 100.0 and cfg.train.total_steps == 200_000
 
 
+def test_the_horizon_is_the_tasks_unless_the_config_sets_one(tmp_path):
+    from lafite_core.config import dump_config
+
+    # long enough for each task's scripted solution: PickPlaceCan's and the nut's take over 100 steps
+    want = {"lift": 100, "stack": 100, "door": 100, "pick_place_can": 200, "nut_assembly_square": 200}
+    for task, steps in want.items():
+        assert load_config(REPO / "configs" / "lift_oracle.yaml", [f"task={task}"]).env.horizon == steps, task
+    cfg = load_config(REPO / "configs" / "lift_oracle.yaml", ["task=nut_assembly_square", "env.horizon=150"])
+    assert cfg.env.horizon == 150
+    # a run's saved config holds the number, so it means the same if a task's default changes later
+    saved = tmp_path / "config.yaml"
+    saved.write_text(dump_config(config_from_dict({"task": "pick_place_can"})))
+    assert "horizon: 200" in saved.read_text() and load_config(saved, ["task=lift"]).env.horizon == 200
+    with pytest.raises(ConfigError, match=r"^env.horizon: must be >= 1, received 0$"):
+        config_from_dict({"task": "nut_assembly_square", "env": {"horizon": 0}})
+
+
 def test_every_shipped_config_switches_to_every_source(tmp_path, monkeypatch):
     """``--set feedback.source=X`` on any shipped config works for every registered source, given only
     what that source requires (each source's options live under ``feedback.sources.<name>``)."""

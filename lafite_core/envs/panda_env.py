@@ -69,7 +69,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
             ``pick_place_can``, ``nut_assembly_square``; or one an installed plugin registers, see
             :func:`~lafite_core.envs.tasks.get_task`) or any :class:`TaskSpec` with a ``scene`` function.
         success_reward: reward on the step that solves the task.
-        horizon: steps before truncation.
+        horizon: steps before truncation (default: the task's, :attr:`TaskSpec.horizon`).
         control_freq: controller frequency in Hz.
         physics: ``"fast"`` (default): Lafite's fast control loop, which computes robosuite 1.5.2's
             control law exactly (:mod:`lafite_core.envs.fast_physics`; a setup it cannot reproduce falls
@@ -87,7 +87,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         self,
         task: str | TaskSpec = "lift",
         success_reward: float = 100.0,
-        horizon: int = 100,
+        horizon: int | None = None,
         control_freq: int = 20,
         render_mode: str | None = None,
         physics: str = "fast",
@@ -102,6 +102,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
                 f"task {task.name!r} has no scene function: set TaskSpec.scene to a function of the robosuite env "
                 "returning (objects, grasped, measures) (see lafite_core/envs/scenes.py)"
             )
+        horizon = task.horizon if horizon is None else horizon
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1; received {horizon}")
         if physics not in PHYSICS:
@@ -248,7 +249,7 @@ def register_gym_envs(tasks: Iterable[TaskSpec] | None = None) -> None:
     train``, ``lafite plugins``, :func:`~lafite_core.envs.tasks.get_task` of a plugin's name), or by
     the plugin itself at import (``register_gym_envs([MY_TASK])``, as
     ``examples/lafite-plugin-task`` does), so ``gymnasium.make(task.env_id)`` works for them too.
-    An id already registered is left alone. ``max_episode_steps`` is the default horizon (100).
+    An id already registered is left alone. ``max_episode_steps`` is the task's horizon.
     A built-in task is registered by name; any other by its spec (it may come from a plugin
     object that no entry point loads).
     """
@@ -258,6 +259,6 @@ def register_gym_envs(tasks: Iterable[TaskSpec] | None = None) -> None:
                 id=task.env_id,
                 entry_point="lafite_core.envs.panda_env:PandaTaskEnv",
                 kwargs={"task": task.name if BUILTIN_TASKS.get(task.name) is task else task},
-                max_episode_steps=100,
+                max_episode_steps=task.horizon,
                 disable_env_checker=True,
             )

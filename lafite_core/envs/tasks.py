@@ -50,6 +50,8 @@ class TaskSpec:
         robosuite_kwargs: extra keyword arguments for ``robosuite.make``.
         near: distance (m) under which the gripper counts as at the ``reach`` object.
         settle_steps: still steps run inside ``reset`` (objects robosuite drops into place land).
+        horizon: steps an episode gets unless ``env.horizon`` says otherwise; long enough for the
+            scripted solution of ``benchmarks/scripted.py`` (PickPlaceCan and the nut need over 100).
         scene: reads the scene from the robosuite env (see :mod:`lafite_core.envs.scenes`).
         prompts: this task's own prompt templates by kind (``"observer"``, ``"evaluator"``),
             with the placeholders of :meth:`fill_prompt`; a kind not given uses the shipped
@@ -76,6 +78,8 @@ class TaskSpec:
     """Distance (m) under which the gripper counts as at the ``reach`` object."""
     settle_steps: int = 0
     """Still steps run inside ``reset`` so that objects robosuite drops into place have landed."""
+    horizon: int = 100
+    """Default episode length in steps (``env.horizon`` overrides it)."""
     scene: Callable[[Any], tuple[dict[str, Any], bool, dict[str, float]]] | None = field(default=None, compare=False)
     """Reads the scene from the robosuite env: ``(objects, grasped, measures)`` (:mod:`lafite_core.envs.scenes`)."""
     prompts: Mapping[str, str] = field(default_factory=dict, compare=False)
@@ -103,6 +107,8 @@ class TaskSpec:
             )
         if self.release and self.carry is None:
             raise ValueError(f"{where}: release needs carry and goal")
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
+            raise ValueError(f"{where}: horizon must be an integer number of steps >= 1; received {self.horizon!r}")
         unknown = sorted(set(self.prompts) - {"observer", "evaluator"})
         if unknown:
             raise ValueError(
@@ -286,6 +292,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
             goal="goal",
             release=True,
             phases=("approach", "grasp", "transport", "place"),
+            horizon=200,  # the scripted solution takes 107-123 steps
         ),
         TaskSpec(
             name="nut_assembly_square",
@@ -300,6 +307,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
             release=True,
             phases=("approach", "grasp", "transport", "place"),
             settle_steps=4,
+            horizon=200,  # the scripted solution takes 96-130 steps
         ),
     ]
 }

@@ -172,6 +172,14 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self.max_restarts = max_restarts
         self.restarts = 0
         self._env_kwargs = env_kwargs
+        task = env_kwargs.get("task", "lift")
+        if env_kwargs.get("horizon") is None:
+            from lafite_core.envs.tasks import get_task
+
+            self.horizon = (get_task(task) if isinstance(task, str) else task).horizon
+        else:
+            self.horizon = int(env_kwargs["horizon"])
+        """Steps of an episode: ``env_kwargs["horizon"]``, else the task's (``TaskSpec.horizon``)."""
         # one BLAS/OpenMP thread per worker: small matrices, and the cores are shared
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(var, "1")
@@ -230,7 +238,7 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         super().reset(seed=seed)
         if seed is not None:
             self._seed = seed
-        horizon = int(self._env_kwargs.get("horizon", 100))
+        horizon = self.horizon
         for conn, idx in zip(self._conns, self._slices):
             opts: list[dict[str, Any] | None] = []
             for i in idx:

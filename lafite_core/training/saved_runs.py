@@ -65,7 +65,7 @@ def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config
     venv = PandaVectorEnv(kwargs, n, cfg.env.workers)
     try:
         loop = FeedbackLoop(setup.task, source=None, scheduler=None, describe=lambda t, tr: "", num_envs=n, weight=0.0)
-        env = LafiteRslEnv(venv, loop, cfg.env.horizon, cfg.train.seed, cfg.train.device)
+        env = LafiteRslEnv(venv, loop, venv.horizon, cfg.train.seed, cfg.train.device)
         cfg.train.rsl_rl = dict(cfg.train.rsl_rl)
         runner = make_runner(env, cfg, None, None)
         runner.load(str(ckpt), map_location=cfg.train.device)

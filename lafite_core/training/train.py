@@ -219,7 +219,7 @@ def _build_run(
     resumed = state["infos"]["lafite"] if state else {}
     start_it = int(state["iter"]) + 1 if state else 0
     # a resumed run starts fresh episodes (the interrupted ones are gone) with new seeds
-    env = LafiteRslEnv(venv, loop, cfg.env.horizon, cfg.train.seed + 104_729 * start_it, cfg.train.device)
+    env = LafiteRslEnv(venv, loop, venv.horizon, cfg.train.seed + 104_729 * start_it, cfg.train.device)
     env.steps = int(resumed.get("vector_steps", 0))
     runner = make_runner(env, cfg, str(out), rsl_log)
     return {

@@ -65,6 +65,17 @@ def test_success_pays_reward_and_terminates(envs):
     assert term and not trunc and r == env.success_reward and scene.success and scene.grasped
 
 
+def test_each_env_runs_to_its_tasks_horizon(envs):
+    assert {n: e.horizon for n, e in envs.items()} == {n: t.horizon for n, t in BUILTIN_TASKS.items()}
+    assert envs["pick_place_can"].horizon == envs["nut_assembly_square"].horizon == 200
+    assert gym.spec("lafite/PandaNutAssemblySquare-v0").max_episode_steps == 200
+    env = envs["pick_place_can"]
+    env.reset(seed=0)
+    for step in range(1, 201):
+        _, _, term, trunc, _ = env.step(np.zeros(4, np.float32))
+        assert not term and trunc == (step == 200), step
+
+
 def test_unknown_task_lists_valid_names():
     from lafite_core.envs.panda_env import PandaTaskEnv
 
@@ -125,7 +136,7 @@ def test_plugin_task_gets_a_gym_id_and_runs():
         reg = collect_registry(pm)
         assert reg.tasks["pick_place_bread"] is task and reg.owners[("tasks", "pick_place_bread")] == "bread"
         env = gym.make(task.env_id)
-        assert env.spec.max_episode_steps == 100
+        assert env.spec.max_episode_steps == task.horizon == 200  # PickPlaceCan's, which the bread task copies
         obs, info = env.reset(seed=0)
         assert set(info["scene"].objects) == {"gripper", "bread", "goal"}
         assert env.unwrapped.physics == "fast" and env.unwrapped.physics_fallback is None
@@ -177,6 +188,7 @@ def test_task_spec_checks_its_fields():
         ({"phases": ("approach", "grasp")}, "needs at least 3 names"),
         ({"objects": ("gripper", "cube", "goal")}, "objects must name the scene's objects besides 'gripper'"),
         ({"prompts": {"judge": "x"}}, "prompts has unknown kind(s) ['judge']"),
+        ({"horizon": 0}, "horizon must be an integer number of steps >= 1; received 0"),
         ({"prompts": {"evaluator": "{task.reech}"}}, "prompts['evaluator'] has a bad placeholder (AttributeError"),
     ]
     for changes, message in bad:

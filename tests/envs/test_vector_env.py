@@ -162,6 +162,17 @@ def test_options_and_stagger_set_the_first_episodes_length(venv):
         venv.stagger = False
 
 
+def test_without_a_horizon_the_vector_env_runs_to_the_tasks():
+    env = PandaVectorEnv({"task": "nut_assembly_square"}, num_envs=2, workers=1, stagger=True)
+    try:
+        assert env.horizon == BUILTIN_TASKS["nut_assembly_square"].horizon == 200
+        env.reset(seed=0)  # staggered by the task's horizon: env 1's first episode is 200 - 100 steps
+        ends = [np.flatnonzero(env.step(np.zeros((2, 4)))[3]).tolist() for _ in range(100)]
+        assert ends[-1] == [1] and not any(ends[:-1])
+    finally:
+        env.close()
+
+
 def test_batch_infos_is_gymnasiums_add_info():
     """Lafite batches infos in one pass per key; the result equals Gymnasium's own ``_add_info``, env by env."""
     items = [
