@@ -1,6 +1,6 @@
 """Do the rule oracle's rules pay a real solution? Scripted solutions on real physics, judged.
 
-    python benchmarks/scripted.py [--tasks stack nut_assembly_square] [--seeds 0 1 2 3 4]
+    python benchmarks/scripted.py [--tasks stack nut_assembly_square pick_place_can] [--seeds 0 1 2 3 4]
 
 Per task and seed, a scripted policy solves the task, through the same feedback loop as
 training (``every_k`` k = 4, the anchored reference). Each query is judged twice: by the
@@ -172,7 +172,7 @@ def _cell(c: dict[str, int]) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tasks", nargs="+", default=["stack", "nut_assembly_square"], choices=TASKS)
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     a = ap.parse_args()
