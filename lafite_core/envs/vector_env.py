@@ -172,13 +172,13 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self.max_restarts = max_restarts
         self.restarts = 0
         self._env_kwargs = env_kwargs
-        task = env_kwargs.get("task", "lift")
-        if env_kwargs.get("horizon") is None:
+        horizon = env_kwargs.get("horizon")
+        if horizon is None:  # the task's, as PandaTaskEnv takes it
             from lafite_core.envs.tasks import get_task
 
-            self.horizon = (get_task(task) if isinstance(task, str) else task).horizon
-        else:
-            self.horizon = int(env_kwargs["horizon"])
+            task = env_kwargs.get("task", "lift")
+            horizon = (get_task(task) if isinstance(task, str) else task).horizon
+        self.horizon = int(horizon)
         """Steps of an episode: ``env_kwargs["horizon"]``, else the task's (``TaskSpec.horizon``)."""
         # one BLAS/OpenMP thread per worker: small matrices, and the cores are shared
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
