@@ -32,6 +32,7 @@ TASK_ORDER = ["lift", "door", "pick_place_can", "stack", "nut_assembly_square"]
 
 def run_task(task: str, a: argparse.Namespace) -> dict:
     from lafite_core.experiments.compare import run_compare
+    from lafite_core.experiments.compare_report import code_note
 
     spec = {
         "base": str(ROOT / "configs" / "lift_oracle.yaml"),
@@ -57,6 +58,7 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
                     "eval_success": r["eval_success"],
                     "eval_length": r["eval_length"],
                     "steps_to_50pct_train_success": r["steps_to_50pct"],
+                    "code": r["code"],
                 }
                 for r in s["runs"]
             ],
@@ -65,7 +67,7 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
             "eval_length_mean": s["eval_length_mean"],
         }
         for arm, s in summary["arms"].items()
-    }
+    } | {"code": code_note(summary)}
 
 
 def main() -> int:
@@ -100,7 +102,7 @@ def main() -> int:
         "|---|---|---|---|---|---|",
     ]
     for task, entry in per_task.items():
-        arms = {k: v for k, v in entry.items() if k != "settings"}
+        arms = {k: v for k, v in entry.items() if k not in ("settings", "code")}
         for arm, s in arms.items():
             seeds = ", ".join(f"{r['eval_success']:.0%}" for r in s["runs"])
             reach = ", ".join(str(r["steps_to_50pct_train_success"] or "never") for r in s["runs"])
@@ -112,7 +114,8 @@ def main() -> int:
     for task, entry in per_task.items():
         st = entry["settings"]
         extra = f", {' '.join(st['set'])}" if st.get("set") else ""
-        lines.append(f"- {task}: {st.get('steps')} env steps, seeds {st.get('seeds')}{extra}")
+        code = f" {entry['code']}" if entry.get("code") else ""
+        lines.append(f"- {task}: {st.get('steps')} env steps, seeds {st.get('seeds')}{extra}.{code}")
     text = "\n".join(lines) + "\n"
     print(text)
     (res / f"{name}.json").write_text(json.dumps({"tasks": per_task}, indent=2))

@@ -15,9 +15,11 @@ Each (arm, seed) is an ordinary run directory ``OUT/<arm>/seed<seed>``; a finish
 resumed, any other unfinished one is moved aside (never deleted) and rerun.
 
 Sweeps that outlive a machine: with ``results: DIR`` (or ``--results DIR``) every finished run's
-small files (``config.yaml``, ``metrics.csv``, ``eval.json``, ``wall.json``; no checkpoints) are
-copied to ``DIR/<arm>-s<seed>/`` (and committed to git with ``--commit``). A later sweep on any
-machine reuses an archived run whose ``config.yaml`` equals the one it would train.
+small files (``config.yaml``, ``metrics.csv``, ``eval.json``, ``wall.json``, ``code.json``; no
+checkpoints) are copied to ``DIR/<arm>-s<seed>/`` (and committed to git with ``--commit``). A later
+sweep on any machine reuses an archived run whose ``config.yaml`` equals the one it would train.
+Runs are matched by config, not by code: ``code.json`` records the code that finished each run
+(:func:`code_fingerprint`), and ``summary.md`` says when a table mixes runs of different code.
 Writes ``summary.json``, ``summary.md`` (a table like the paper's Table 1) and ``compare.png``
 (success, return and episode length against env steps: mean and min-max band over seeds).
 """
@@ -40,8 +42,63 @@ import yaml
 from lafite_core.config import ConfigError, load_config, write_atomic
 
 _KEYS = {"base", "seeds", "set", "arms", "parallel", "results"}
-ARCHIVED = ("config.yaml", "metrics.csv", "eval.json", "wall.json")
+ARCHIVED = ("config.yaml", "metrics.csv", "eval.json", "wall.json", "code.json")
 """A finished run's files that a results archive keeps (no checkpoints, logs or TensorBoard)."""
+
+
+SOURCE_SUFFIXES = (".py", ".txt", ".html")
+"""The files whose content :func:`code_fingerprint` hashes (code, prompt templates, the web page)."""
+VERSIONED = ("robosuite", "mujoco", "torch", "rsl-rl-lib", "gymnasium", "numpy")
+
+
+def source_hash(packages: dict[str, Path]) -> str:
+    """A 12-hex-digit hash of the packages' source (name -> package folder, or a module's file):
+    the files ending in :data:`SOURCE_SUFFIXES`, by path relative to their package, so the same
+    code hashes the same wherever it is installed; ``__pycache__`` is left out."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for name in sorted(packages):
+        root = packages[name]
+        files = [root] if root.is_file() else sorted(root.rglob("*"))
+        for f in files:
+            if f.suffix in SOURCE_SUFFIXES and f.is_file() and "__pycache__" not in f.parts:
+                rel = f.name if f == root else f.relative_to(root).as_posix()
+                digest.update(f"{name}/{rel}\0".encode() + f.read_bytes() + b"\0")
+    return digest.hexdigest()[:12]
+
+
+def code_fingerprint() -> dict[str, Any]:
+    """What code a run was trained with: ``source``, the :func:`source_hash` of ``lafite_core`` and
+    of every installed ``lafite`` plugin (``packages``), and the versions of Lafite, Python and the
+    libraries that decide the physics and the learning.
+
+    >>> fp = code_fingerprint()
+    >>> len(fp["source"]), fp["packages"][0], fp["versions"]["lafite"] == __import__("lafite_core").__version__
+    (12, 'lafite_core', True)
+    """
+    import importlib.util
+    import platform
+    from importlib.metadata import PackageNotFoundError, entry_points, version
+
+    import lafite_core
+    from lafite_core.plugins import ENTRY_POINT_GROUP
+
+    names = {ep.value.split(":")[0].split(".")[0] for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    found: dict[str, Path] = {}
+    for name in ["lafite_core", *sorted(names - {"lafite_core"})]:
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.submodule_search_locations:
+            found[name] = Path(list(spec.submodule_search_locations)[0])
+        elif spec is not None and spec.origin and Path(spec.origin).is_file():
+            found[name] = Path(spec.origin)
+    versions: dict[str, str | None] = {"lafite": lafite_core.__version__, "python": platform.python_version()}
+    for dist in VERSIONED:
+        try:
+            versions[dist] = version(dist)
+        except PackageNotFoundError:
+            versions[dist] = None
+    return {"source": source_hash(found), "packages": list(found), "versions": versions}
 
 
 def _overrides(mapping: Any, where: str) -> list[str]:
@@ -217,6 +274,7 @@ def train_job(config_text: str, out: str, progress: bool) -> dict[str, Any]:
         raise CompareInterrupted(f"{out}: stopped ({result['stopped']}); fix the teacher and rerun to resume")
     result["wall_s"] = time.perf_counter() - t0
     write_atomic(Path(out) / "wall.json", json.dumps({"wall_s": result["wall_s"]}))
+    write_atomic(Path(out) / "code.json", json.dumps(code_fingerprint(), indent=2))
     return result
 
 

@@ -66,8 +66,9 @@ def steps_to_success(rows: list[dict[str, str]], level: float = 0.5, window: int
 
 def _run_summary(d: Path, seed: int) -> dict[str, Any]:
     """One run's row of the summary, from its ``eval.json``, ``metrics.csv`` and (when there)
-    ``wall.json`` and ``ray.json``."""
+    ``wall.json``, ``ray.json`` and ``code.json``."""
     ev = json.loads((d / "eval.json").read_text())
+    code = json.loads((d / "code.json").read_text()).get("source") if (d / "code.json").exists() else None
     rows = _metrics(d)
     wall = json.loads((d / "wall.json").read_text())["wall_s"] if (d / "wall.json").exists() else None
     placed = json.loads((d / "ray.json").read_text()) if (d / "ray.json").exists() else {}
@@ -84,6 +85,7 @@ def _run_summary(d: Path, seed: int) -> dict[str, Any]:
         "wall_s": wall,
         "attempts": placed.get("attempts", 1),
         "node": placed.get("node"),
+        "code": code,
     }
 
 
@@ -120,6 +122,7 @@ def _summary_table(summary: dict[str, Any], seeds: list[int], clips: dict[str, s
         )
     if summary["retried"]:
         lines += ["", f"Retried after a lost node: {', '.join(summary['retried'])}."]
+    lines += ["", code_note(summary)]
     failed = [(arm, r) for arm, s in summary["arms"].items() for r in s["runs"] if r["first_teacher_error"]]
     if failed:
         lines.append("")
@@ -129,6 +132,25 @@ def _summary_table(summary: dict[str, Any], seeds: list[int], clips: dict[str, s
         lines += ["| " + " | ".join(clips) + " |", "|" + "---|" * len(clips)]
         lines.append("| " + " | ".join(f"![{a}]({c})" if c.endswith(".gif") else c for a, c in clips.items()) + " |")
     return "\n".join(lines) + "\n"
+
+
+def code_note(summary: dict[str, Any]) -> str:
+    """One line on the code behind a summary's runs (``code.json``'s source hash): the one hash, or
+    which runs each of several hashes trained ("unrecorded": runs from before ``code.json``).
+
+    >>> code_note({"arms": {"a": {"runs": [{"seed": 0, "code": "abc"}, {"seed": 1, "code": "abc"}]}}})
+    'Code: abc (every run).'
+    >>> code_note({"arms": {"a": {"runs": [{"seed": 0, "code": "abc"}]}, "b": {"runs": [{"seed": 0, "code": None}]}}})
+    'Runs of 2 code versions (a run is matched by its config, not its code): abc: a s0; unrecorded: b s0.'
+    """
+    by: dict[str, list[str]] = {}
+    for arm, s in summary["arms"].items():
+        for r in s["runs"]:
+            by.setdefault(r.get("code") or "unrecorded", []).append(f"{arm} s{r['seed']}")
+    if len(by) == 1:
+        return f"Code: {next(iter(by))} (every run)."
+    parts = "; ".join(f"{code}: {', '.join(runs)}" for code, runs in by.items())
+    return f"Runs of {len(by)} code versions (a run is matched by its config, not its code): {parts}."
 
 
 def _where(out: Path, arm: str, seed: int, runs: dict[tuple[str, int], Path | None] | None = None) -> Path | None:

@@ -1,13 +1,14 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
 from conftest import REPO, lafite
 
 from lafite_core.config import ConfigError
-from lafite_core.experiments.compare import load_compare
+from lafite_core.experiments.compare import SOURCE_SUFFIXES, code_fingerprint, load_compare, source_hash
 
 TINY = """
 base: {base}
@@ -132,14 +133,22 @@ def test_compare_results_archive_continues_a_sweep_elsewhere(tmp_path):
     compare(cfg, tmp_path / "first", "--results", str(archive))
     for arm in ("none", "rule_oracle"):
         kept = sorted(p.name for p in (archive / f"{arm}-s0").iterdir())
-        assert kept == ["config.yaml", "eval.json", "metrics.csv", "summary.json", "wall.json"]
+        assert kept == ["code.json", "config.yaml", "eval.json", "metrics.csv", "summary.json", "wall.json"]
     first = json.loads((tmp_path / "first" / "summary.json").read_text())
+    source = code_fingerprint()["source"]  # the code this test runs is the code that trained
+    assert {r["code"] for s in first["arms"].values() for r in s["runs"]} == {source}
+    assert f"Code: {source} (every run)." in (tmp_path / "first" / "summary.md").read_text()
     # a new machine: no run directories, only the archive
     proc = compare(cfg, tmp_path / "second", "--results", str(archive))
     assert proc.stderr.count("reused") == 2 and "[1/" not in proc.stderr
     second = json.loads((tmp_path / "second" / "summary.json").read_text())
     assert second["arms"] == first["arms"]
     assert not list((tmp_path / "second").glob("*/seed0/model_*.pt"))  # nothing was trained
+    # a run archived before code.json existed is still reused, and the table says the code is mixed
+    (archive / "none-s0" / "code.json").unlink()
+    compare(cfg, tmp_path / "mixed", "--results", str(archive))
+    note = "Runs of 2 code versions (a run is matched by its config, not its code): unrecorded: none s0; "
+    assert note + f"{source}: rule_oracle s0." in (tmp_path / "mixed" / "summary.md").read_text()
     # a changed config is not passed off as the archived run
     cfg.write_text(cfg.read_text().replace("eval.episodes: 2", "eval.episodes: 3"))
     proc = compare(cfg, tmp_path / "third", "--results", str(archive))
@@ -252,3 +261,27 @@ def test_archive_run_commits_and_keeps_another_configs_run(tmp_path):
     assert git("status", "--porcelain") == "?? runs/\n"  # both committed
     assert len(git("log", "--oneline").splitlines()) == 2  # the same run again changed nothing to commit
     assert f"results/sweep/{aside.name}/eval.json" in git("ls-files").split()
+
+
+def test_the_source_hash_follows_the_code_not_where_it_is_installed(tmp_path):
+    import shutil
+
+    import lafite_core
+
+    here = Path(lafite_core.__file__).parent
+    a, b = tmp_path / "a" / "lafite_core", tmp_path / "b" / "lafite_core"
+    for dst in (a, b):
+        shutil.copytree(here, dst, ignore=shutil.ignore_patterns("__pycache__"))
+    plugin = tmp_path / "one_module_plugin.py"
+    plugin.write_text("X = 1\n")
+    h = source_hash({"lafite_core": a, "p": plugin})
+    assert h == source_hash({"lafite_core": b, "p": plugin}) and len(h) == 12
+    (b / "__pycache__").mkdir(exist_ok=True)
+    (b / "__pycache__" / "x.py").write_text("not source")
+    (b / "notes.md").write_text("not one of " + " ".join(SOURCE_SUFFIXES))
+    assert source_hash({"lafite_core": b, "p": plugin}) == h  # caches and other files are not code
+    (b / "config.py").write_text((b / "config.py").read_text() + "\n# one comment\n")
+    assert source_hash({"lafite_core": b, "p": plugin}) != h
+    plugin.write_text("X = 2\n")
+    assert source_hash({"lafite_core": a, "p": plugin}) != h
+    assert source_hash({"lafite_core": a}) != source_hash({"lafite_core_renamed": a})
