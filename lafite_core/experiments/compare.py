@@ -18,8 +18,8 @@ Sweeps that outlive a machine: with ``results: DIR`` (or ``--results DIR``) ever
 small files (``config.yaml``, ``metrics.csv``, ``eval.json``, ``wall.json``, ``code.json``; no
 checkpoints) are copied to ``DIR/<arm>-s<seed>/`` (and committed to git with ``--commit``). A later
 sweep on any machine reuses an archived run whose ``config.yaml`` equals the one it would train.
-Runs are matched by config, not by code: ``code.json`` records the code that finished each run
-(:func:`code_fingerprint`), and ``summary.md`` says when a table mixes runs of different code.
+Runs are matched by config, not by code: ``code.json`` records the code that trained each run
+(:func:`record_code`), and ``summary.md`` says when a table mixes runs of different code.
 Writes ``summary.json``, ``summary.md`` (a table like the paper's Table 1) and ``compare.png``
 (success, return and episode length against env steps: mean and min-max band over seeds).
 """
@@ -46,37 +46,40 @@ ARCHIVED = ("config.yaml", "metrics.csv", "eval.json", "wall.json", "code.json")
 """A finished run's files that a results archive keeps (no checkpoints, logs or TensorBoard)."""
 
 
-SOURCE_SUFFIXES = (".py", ".txt", ".html")
-"""The files whose content :func:`code_fingerprint` hashes (code, prompt templates, the web page)."""
 VERSIONED = ("robosuite", "mujoco", "torch", "rsl-rl-lib", "gymnasium", "numpy")
+"""The libraries whose versions :func:`code_fingerprint` records (they decide the physics and the learning)."""
 
 
-def source_hash(packages: dict[str, Path]) -> str:
-    """A 12-hex-digit hash of the packages' source (name -> package folder, or a module's file):
-    the files ending in :data:`SOURCE_SUFFIXES`, by path relative to their package, so the same
-    code hashes the same wherever it is installed; ``__pycache__`` is left out."""
+def source_hash(root: Path) -> str:
+    """A 12-hex-digit hash of one package folder (or a module's file): every file in it but
+    ``__pycache__``, compiled ``.pyc`` / ``.pyo`` and dot-files, by path relative to ``root`` with
+    line endings normalised, so the same code hashes the same wherever (and on whatever OS) it is
+    installed; data files (a task's MJCF, a prompt) count as code."""
     import hashlib
 
     digest = hashlib.sha256()
-    for name in sorted(packages):
-        root = packages[name]
-        files = [root] if root.is_file() else sorted(root.rglob("*"))
-        for f in files:
-            if f.suffix in SOURCE_SUFFIXES and f.is_file() and "__pycache__" not in f.parts:
-                rel = f.name if f == root else f.relative_to(root).as_posix()
-                digest.update(f"{name}/{rel}\0".encode() + f.read_bytes() + b"\0")
+    files = [root] if root.is_file() else sorted(root.rglob("*"))
+    for f in files:
+        rel = Path(f.name) if f == root else f.relative_to(root)
+        skip = f.suffix in (".pyc", ".pyo") or any(part == "__pycache__" or part.startswith(".") for part in rel.parts)
+        if f.is_file() and not skip:
+            digest.update(f"{rel.as_posix()}\0".encode() + f.read_bytes().replace(b"\r\n", b"\n") + b"\0")
     return digest.hexdigest()[:12]
 
 
 def code_fingerprint() -> dict[str, Any]:
-    """What code a run was trained with: ``source``, the :func:`source_hash` of ``lafite_core`` and
-    of every installed ``lafite`` plugin (``packages``), and the versions of Lafite, Python and the
-    libraries that decide the physics and the learning.
+    """What code a run is trained with: ``packages``, the :func:`source_hash` of ``lafite_core`` and of
+    each installed ``lafite`` entry point's module or package (``"not found"`` where it cannot be
+    found); ``source``, one hash over those; and ``versions``, of Lafite, Python and :data:`VERSIONED`.
 
     >>> fp = code_fingerprint()
-    >>> len(fp["source"]), fp["packages"][0], fp["versions"]["lafite"] == __import__("lafite_core").__version__
-    (12, 'lafite_core', True)
+    >>> import lafite_core, pathlib
+    >>> fp["packages"]["lafite_core"] == source_hash(pathlib.Path(lafite_core.__file__).parent)
+    True
+    >>> len(fp["source"]), fp["versions"]["lafite"] == lafite_core.__version__
+    (12, True)
     """
+    import hashlib
     import importlib.util
     import platform
     from importlib.metadata import PackageNotFoundError, entry_points, version
@@ -84,21 +87,46 @@ def code_fingerprint() -> dict[str, Any]:
     import lafite_core
     from lafite_core.plugins import ENTRY_POINT_GROUP
 
-    names = {ep.value.split(":")[0].split(".")[0] for ep in entry_points(group=ENTRY_POINT_GROUP)}
-    found: dict[str, Path] = {}
-    for name in ["lafite_core", *sorted(names - {"lafite_core"})]:
-        spec = importlib.util.find_spec(name)
+    packages = {"lafite_core": source_hash(Path(lafite_core.__file__).parent)}
+    for module in sorted({ep.module for ep in entry_points(group=ENTRY_POINT_GROUP)} - {"lafite_core"}):
+        try:
+            spec = importlib.util.find_spec(module)
+        except (ImportError, ValueError):  # a parent package that is gone, a module without a spec
+            spec = None
         if spec is not None and spec.submodule_search_locations:
-            found[name] = Path(list(spec.submodule_search_locations)[0])
+            found = [source_hash(Path(d)) for d in spec.submodule_search_locations]  # every namespace portion
+            packages[module] = (
+                found[0] if len(found) == 1 else hashlib.sha256(" ".join(found).encode()).hexdigest()[:12]
+            )
         elif spec is not None and spec.origin and Path(spec.origin).is_file():
-            found[name] = Path(spec.origin)
+            packages[module] = source_hash(Path(spec.origin))
+        else:
+            packages[module] = "not found"
     versions: dict[str, str | None] = {"lafite": lafite_core.__version__, "python": platform.python_version()}
     for dist in VERSIONED:
         try:
             versions[dist] = version(dist)
         except PackageNotFoundError:
             versions[dist] = None
-    return {"source": source_hash(found), "packages": list(found), "versions": versions}
+    whole = hashlib.sha256("".join(f"{k}={v}\n" for k, v in sorted(packages.items())).encode()).hexdigest()[:12]
+    return {"source": whole, "packages": packages, "versions": versions}
+
+
+def record_code(out: Path) -> None:
+    """Write ``out/code.json``: the :func:`code_fingerprint` of this attempt at the run, and in
+    ``attempts`` the ``source`` of each attempt so far (a run resumed after a code change lists
+    both). Provenance never stops a training: a fingerprint that fails is recorded as ``error``."""
+    try:
+        fp: dict[str, Any] = code_fingerprint()
+    except Exception as exc:  # noqa: BLE001 - a record of what went wrong is the whole point here
+        fp = {"source": None, "error": f"{type(exc).__name__}: {exc}"}
+    attempts: list[Any] = []
+    try:
+        attempts = list(json.loads((out / "code.json").read_text()).get("attempts", []))
+    except (OSError, ValueError, AttributeError):
+        pass  # a first attempt (or an unreadable record, replaced)
+    fp["attempts"] = [*attempts, fp["source"]]
+    write_atomic(out / "code.json", json.dumps(fp, indent=2))
 
 
 def _overrides(mapping: Any, where: str) -> list[str]:
@@ -266,6 +294,8 @@ def train_job(config_text: str, out: str, progress: bool) -> dict[str, Any]:
     resume = (Path(out) / RESUME_FILE).is_file()
     if resume:
         cfg = resume_config(out, cfg)
+    Path(out).mkdir(parents=True, exist_ok=True)
+    record_code(Path(out))  # before training: the code that trains, even if the files change meanwhile
     t0 = time.perf_counter()
     result = train(cfg, out, progress=progress, resume=resume)
     if "interrupted" in result:
@@ -274,7 +304,6 @@ def train_job(config_text: str, out: str, progress: bool) -> dict[str, Any]:
         raise CompareInterrupted(f"{out}: stopped ({result['stopped']}); fix the teacher and rerun to resume")
     result["wall_s"] = time.perf_counter() - t0
     write_atomic(Path(out) / "wall.json", json.dumps({"wall_s": result["wall_s"]}))
-    write_atomic(Path(out) / "code.json", json.dumps(code_fingerprint(), indent=2))
     return result
 
 

@@ -68,7 +68,7 @@ def _run_summary(d: Path, seed: int) -> dict[str, Any]:
     """One run's row of the summary, from its ``eval.json``, ``metrics.csv`` and (when there)
     ``wall.json``, ``ray.json`` and ``code.json``."""
     ev = json.loads((d / "eval.json").read_text())
-    code = json.loads((d / "code.json").read_text()).get("source") if (d / "code.json").exists() else None
+    code = json.loads((d / "code.json").read_text()) if (d / "code.json").exists() else {}
     rows = _metrics(d)
     wall = json.loads((d / "wall.json").read_text())["wall_s"] if (d / "wall.json").exists() else None
     placed = json.loads((d / "ray.json").read_text()) if (d / "ray.json").exists() else {}
@@ -85,7 +85,8 @@ def _run_summary(d: Path, seed: int) -> dict[str, Any]:
         "wall_s": wall,
         "attempts": placed.get("attempts", 1),
         "node": placed.get("node"),
-        "code": code,
+        "code": "+".join(dict.fromkeys(str(a) for a in code.get("attempts", [code.get("source")]))) if code else None,
+        "libraries": code.get("versions"),
     }
 
 
@@ -122,7 +123,8 @@ def _summary_table(summary: dict[str, Any], seeds: list[int], clips: dict[str, s
         )
     if summary["retried"]:
         lines += ["", f"Retried after a lost node: {', '.join(summary['retried'])}."]
-    lines += ["", code_note(summary)]
+    if code_note(summary):
+        lines += ["", code_note(summary)]
     failed = [(arm, r) for arm, s in summary["arms"].items() for r in s["runs"] if r["first_teacher_error"]]
     if failed:
         lines.append("")
@@ -135,21 +137,30 @@ def _summary_table(summary: dict[str, Any], seeds: list[int], clips: dict[str, s
 
 
 def code_note(summary: dict[str, Any]) -> str:
-    """One line on the code behind a summary's runs (``code.json``'s source hash): the one hash, or
-    which runs each of several hashes trained ("unrecorded": runs from before ``code.json``).
+    """One line on the code behind a summary's runs (``code.json``): the one source hash, or which
+    runs each of several trained, with the library versions that differ ("unrecorded": runs from
+    before ``code.json``; "a+b": a run resumed after a code change). Empty without runs.
 
-    >>> code_note({"arms": {"a": {"runs": [{"seed": 0, "code": "abc"}, {"seed": 1, "code": "abc"}]}}})
+    >>> run = lambda seed, code, torch="2.13": {"seed": seed, "code": code, "libraries": {"torch": torch}}
+    >>> code_note({"arms": {"a": {"runs": [run(0, "abc"), run(1, "abc")]}}})
     'Code: abc (every run).'
-    >>> code_note({"arms": {"a": {"runs": [{"seed": 0, "code": "abc"}]}, "b": {"runs": [{"seed": 0, "code": None}]}}})
-    'Runs of 2 code versions (a run is matched by its config, not its code): abc: a s0; unrecorded: b s0.'
+    >>> code_note({"arms": {"a": {"runs": [run(0, "abc")]}, "b": {"runs": [run(0, None), run(1, "abc", "2.9")]}}})
+    'Runs of 3 code versions (...): abc (torch 2.13): a s0; unrecorded: b s0; abc (torch 2.9): b s1.'
     """
+    runs = [(arm, r) for arm, s in summary["arms"].items() for r in s["runs"]]
+    libs = [r.get("libraries") or {} for _, r in runs]
+    differ = sorted({k for a in libs for k in a if any(b.get(k) != a.get(k) for b in libs if b)})
     by: dict[str, list[str]] = {}
-    for arm, s in summary["arms"].items():
-        for r in s["runs"]:
-            by.setdefault(r.get("code") or "unrecorded", []).append(f"{arm} s{r['seed']}")
+    for (arm, r), lib in zip(runs, libs):
+        label = r.get("code") or "unrecorded"
+        if r.get("code") and differ:
+            label += " (" + ", ".join(f"{k} {lib.get(k)}" for k in differ) + ")"
+        by.setdefault(label, []).append(f"{arm} s{r['seed']}")
+    if not by:
+        return ""
     if len(by) == 1:
         return f"Code: {next(iter(by))} (every run)."
-    parts = "; ".join(f"{code}: {', '.join(runs)}" for code, runs in by.items())
+    parts = "; ".join(f"{code}: {', '.join(names)}" for code, names in by.items())
     return f"Runs of {len(by)} code versions (a run is matched by its config, not its code): {parts}."
 
 

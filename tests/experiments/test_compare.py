@@ -8,7 +8,7 @@ import yaml
 from conftest import REPO, lafite
 
 from lafite_core.config import ConfigError
-from lafite_core.experiments.compare import SOURCE_SUFFIXES, code_fingerprint, load_compare, source_hash
+from lafite_core.experiments.compare import code_fingerprint, load_compare, record_code, source_hash
 
 TINY = """
 base: {base}
@@ -272,16 +272,65 @@ def test_the_source_hash_follows_the_code_not_where_it_is_installed(tmp_path):
     a, b = tmp_path / "a" / "lafite_core", tmp_path / "b" / "lafite_core"
     for dst in (a, b):
         shutil.copytree(here, dst, ignore=shutil.ignore_patterns("__pycache__"))
-    plugin = tmp_path / "one_module_plugin.py"
-    plugin.write_text("X = 1\n")
-    h = source_hash({"lafite_core": a, "p": plugin})
-    assert h == source_hash({"lafite_core": b, "p": plugin}) and len(h) == 12
+    h = source_hash(a)
+    assert h == source_hash(b) and len(h) == 12
     (b / "__pycache__").mkdir(exist_ok=True)
-    (b / "__pycache__" / "x.py").write_text("not source")
-    (b / "notes.md").write_text("not one of " + " ".join(SOURCE_SUFFIXES))
-    assert source_hash({"lafite_core": b, "p": plugin}) == h  # caches and other files are not code
-    (b / "config.py").write_text((b / "config.py").read_text() + "\n# one comment\n")
-    assert source_hash({"lafite_core": b, "p": plugin}) != h
-    plugin.write_text("X = 2\n")
-    assert source_hash({"lafite_core": a, "p": plugin}) != h
-    assert source_hash({"lafite_core": a}) != source_hash({"lafite_core_renamed": a})
+    (b / "__pycache__" / "x.py").write_text("a cache")
+    (b / "config.cpython-311.pyc").write_bytes(b"compiled")
+    (b / ".mypy_cache").mkdir()
+    (b / ".mypy_cache" / "x.json").write_text("{}")
+    assert source_hash(b) == h  # caches and compiled files are not code
+    crlf = (b / "config.py").read_bytes().replace(b"\n", b"\r\n")
+    (b / "config.py").write_bytes(crlf)
+    assert source_hash(b) == h  # a Windows checkout of the same code
+    (b / "config.py").write_text((a / "config.py").read_text() + "\n# one comment\n")
+    assert source_hash(b) != h
+    (a / "envs" / "a_task.xml").write_text("<mujoco/>")  # data files count
+    assert source_hash(a) != h
+    module = tmp_path / "one_module_plugin.py"
+    module.write_text("X = 1\n")
+    before = source_hash(module)
+    module.write_text("X = 2\n")
+    assert source_hash(module) != before
+
+
+def test_the_fingerprint_finds_every_entry_point_plugin(tmp_path, monkeypatch):
+    """Top-level, namespace and single-module plugins are hashed; one that is gone is "not found"."""
+    from importlib.metadata import EntryPoint
+
+    for portion, name in (("p1", "one"), ("p2", "two")):
+        (tmp_path / portion / "acme" / name).mkdir(parents=True)
+        (tmp_path / portion / "acme" / name / "__init__.py").write_text(f"NAME = {name!r}\n")
+    (tmp_path / "p1" / "solo_plugin.py").write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path / "p1"))
+    monkeypatch.syspath_prepend(str(tmp_path / "p2"))
+    eps = [
+        EntryPoint("two", "acme.two:plugin", "lafite"),
+        EntryPoint("solo", "solo_plugin", "lafite"),
+        EntryPoint("gone", "no_such_pkg.sub", "lafite"),
+    ]
+    monkeypatch.setattr("importlib.metadata.entry_points", lambda group=None: [e for e in eps if e.group == group])
+    fp = code_fingerprint()
+    assert fp["packages"]["acme.two"] == source_hash(tmp_path / "p2" / "acme" / "two")
+    assert fp["packages"]["solo_plugin"] == source_hash(tmp_path / "p1" / "solo_plugin.py")
+    assert fp["packages"]["no_such_pkg.sub"] == "not found"
+    (tmp_path / "p2" / "acme" / "two" / "__init__.py").write_text("NAME = 'changed'\n")
+    assert code_fingerprint()["source"] != fp["source"]
+
+
+def test_code_json_lists_each_attempt_and_never_stops_a_run(tmp_path, monkeypatch):
+    record_code(tmp_path)
+    first = json.loads((tmp_path / "code.json").read_text())
+    assert first["attempts"] == [first["source"]] and first["source"] == code_fingerprint()["source"]
+    # resumed after a code change: both attempts' code is on record
+    monkeypatch.setattr("lafite_core.experiments.compare.code_fingerprint", lambda: {"source": "0123456789ab"})
+    record_code(tmp_path)
+    assert json.loads((tmp_path / "code.json").read_text())["attempts"] == [first["source"], "0123456789ab"]
+
+    def broken():
+        raise RuntimeError("no metadata")
+
+    monkeypatch.setattr("lafite_core.experiments.compare.code_fingerprint", broken)
+    record_code(tmp_path)  # does not raise
+    last = json.loads((tmp_path / "code.json").read_text())
+    assert last["error"] == "RuntimeError: no metadata" and last["attempts"][-1] is None

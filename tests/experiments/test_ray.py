@@ -94,7 +94,8 @@ def test_driver_only_storage_brings_every_file_back(cluster, tmp_path):
     cfg = sweep(tmp_path, seeds="[0]", arms="  - {name: rule_oracle, set: {feedback.source: rule_oracle}}")
     run_compare(cfg, tmp_path / "ray", executor="ray", ray_options={"storage": "driver", "checkpoints": True})
     run = tmp_path / "ray" / "rule_oracle" / "seed0"
-    for f in ("config.yaml", "metrics.csv", "feedback.jsonl", "eval.json", "wall.json", "curves.png", "resume.pt"):
+    small = ("config.yaml", "metrics.csv", "feedback.jsonl", "eval.json", "wall.json", "code.json", "curves.png")
+    for f in (*small, "resume.pt"):
         assert (run / f).stat().st_size > 0, f
     assert list(run.glob("model_*.pt")) and json.loads((run / "ray.json").read_text())["storage"] == "driver"
     # without --checkpoints, only the small files come back
