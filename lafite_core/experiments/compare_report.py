@@ -123,8 +123,9 @@ def _summary_table(summary: dict[str, Any], seeds: list[int], clips: dict[str, s
         )
     if summary["retried"]:
         lines += ["", f"Retried after a lost node: {', '.join(summary['retried'])}."]
-    if code_note(summary):
-        lines += ["", code_note(summary)]
+    note = code_note(summary)
+    if note:
+        lines += ["", note]
     failed = [(arm, r) for arm, s in summary["arms"].items() for r in s["runs"] if r["first_teacher_error"]]
     if failed:
         lines.append("")
