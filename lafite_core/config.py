@@ -26,6 +26,8 @@ from typing import Any
 
 import yaml
 
+from lafite_core.feedback.reference import REFERENCES
+from lafite_core.feedback.weights import CREDITS
 from lafite_core.options import CONFIG, option, parse_options
 
 
@@ -68,10 +70,6 @@ def default_rsl_rl() -> dict[str, Any]:
 
 PHYSICS = ("fast", "robosuite")
 """Valid ``env.physics`` values (see :mod:`lafite_core.envs.fast_physics`)."""
-REFERENCES = ("since_last_verdict", "since_last_query")
-"""Valid ``feedback.reference`` values."""
-CREDITS = ("queried_step", "spread")
-"""Valid ``feedback.credit`` values."""
 
 
 def _any(value: Any, path: str) -> Any:

@@ -2,16 +2,10 @@
 
 Read top to bottom: :func:`combine_rewards` is the whole reward rule; :class:`FeedbackLoop`
 decides, per step, which envs are queried (scheduler), what each query compares against
-(the *reference state*), asks the teacher, logs every answer and returns the rewards.
-
-The reference state is owned here, not by teachers:
-
-* ``since_last_verdict`` (default): the state at the last non-neutral verdict. The anchor
-  moves only when the teacher says +1 or -1, so a slow drift back is judged against the
-  same anchor as the fast move that earned the +1, and the feedback over an episode sums to
-  roughly net progress. Judging against the previous query instead can be farmed (fast in,
-  slow out): on Lift, PPO taught that way reached 0/100 evaluation successes, anchored 96/100.
-* ``since_last_query``: the paper's s_t -> s_t+k.
+(the *reference state*, :mod:`lafite_core.feedback.reference`), asks the teacher, logs every
+answer and returns the rewards. :meth:`FeedbackLoop.process` is one step, in its jobs' order:
+keep each env's actions and frames, select the envs to ask, ask them, place the credit, end
+episodes.
 
 Beyond the paper's ``r_env + w * score``: ``feedback.weight_schedule`` anneals ``w`` (e.g. to 0
 by the end of training, :class:`WeightSchedule`), and ``feedback.credit: spread`` divides a
@@ -30,12 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from lafite_core.config import CREDITS, REFERENCES
 from lafite_core.envs.tasks import TaskSpec
 from lafite_core.feedback.jsonl import FeedbackLog, read_jsonl
+from lafite_core.feedback.reference import REFERENCES, ReferenceRule, reference_rule
 from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
 from lafite_core.feedback.sources import FeedbackSource, StopTraining
-from lafite_core.feedback.weights import WeightSchedule, combine_rewards
+from lafite_core.feedback.stats import FeedbackStats, TeacherUsage
+from lafite_core.feedback.weights import CREDITS, WeightSchedule, combine_rewards
 from lafite_core.values import Query, SceneState, Transition, Verdict
 
 __all__ = [
@@ -47,6 +42,7 @@ __all__ = [
     "FeedbackLog",
     "FeedbackLoop",
     "FeedbackStats",
+    "TeacherUsage",
     "WeightSchedule",
     "combine_rewards",
     "probe_query",
@@ -75,21 +71,6 @@ def probe_query(task: TaskSpec, describe: Callable[[TaskSpec, Transition], str])
 
 
 @dataclass
-class FeedbackStats:
-    """Counters since the last :meth:`FeedbackLoop.pop_stats`."""
-
-    queries: int = 0
-    good: int = 0
-    bad: int = 0
-    neutral: int = 0
-    errors: int = 0
-    latency_sum: float = 0.0
-    extra: dict[str, float] = field(default_factory=dict)
-    servers: dict[str, list[int]] = field(default_factory=dict)
-    """Per server (a verdict's ``info["server"]``): ``[answered, failed]`` queries."""
-
-
-@dataclass
 class EnvTrack:
     """What the loop keeps about one env between its queries."""
 
@@ -112,6 +93,27 @@ class EnvTrack:
         self.actions, self.frames = [], ([] if frame is None else [frame])
         self.episode_steps = 0
 
+    def push(self, action: Sequence[float], frame: Any = None) -> None:
+        """One more step of the episode: its action and, when the envs render, its frame."""
+        self.episode_steps += 1
+        self.actions.append(tuple(round(float(a), 3) for a in action))
+        if len(self.actions) > MAX_ACTIONS_KEPT:
+            del self.actions[0]
+        if frame is not None:
+            self.frames.append(frame)
+            if len(self.frames) > MAX_FRAMES_KEPT:
+                del self.frames[1]  # keep the reference state's frame
+
+    def rebase(self, scene: SceneState) -> None:
+        """The reference state moves to ``scene``: the next motion starts there."""
+        self.anchor, self.actions, self.frames = scene, [], self.frames[-1:]
+
+    def transition(self, scene: SceneState) -> Transition:
+        """The motion from the reference state to ``scene``."""
+        before = self.anchor or scene
+        previous = self.previous or before
+        return Transition(before, scene, tuple(self.actions), previous, frames=tuple(self.frames))
+
 
 class FeedbackLoop:
     """Schedules queries, keeps each env's reference state, asks the teacher, shapes rewards.
@@ -125,7 +127,8 @@ class FeedbackLoop:
         describe: ``describe(task, transition) -> str`` (the ``describe_scene`` hook).
         num_envs: number of envs.
         weight: ``w`` in ``r = r_env + w * score``.
-        reference: ``"since_last_verdict"`` or ``"since_last_query"`` (see module docstring).
+        reference: ``"since_last_verdict"`` or ``"since_last_query"``
+            (:mod:`lafite_core.feedback.reference`), or a :class:`ReferenceRule`.
         log: where each query is recorded (``feedback.jsonl``), or ``None``.
         weight_schedule: how ``weight`` changes over the run (needs ``total_steps``).
         credit: ``queried_step`` (the paper) or ``spread``.
@@ -141,20 +144,19 @@ class FeedbackLoop:
         describe: Callable[[TaskSpec, Transition], str],
         num_envs: int,
         weight: float = 1.0,
-        reference: str = "since_last_verdict",
+        reference: str | ReferenceRule = "since_last_verdict",
         log: FeedbackLog | None = None,
         weight_schedule: WeightSchedule | None = None,
         credit: str = "queried_step",
         total_steps: int = 0,
     ) -> None:
-        if reference not in REFERENCES:
-            raise ValueError(f"feedback.reference must be one of {list(REFERENCES)}; received {reference!r}")
+        self.reference_rule = reference if isinstance(reference, ReferenceRule) else reference_rule(reference)
         if credit not in CREDITS:
             raise ValueError(f"feedback.credit must be one of {list(CREDITS)}; received {credit!r}")
         self.task, self.source, self.scheduler, self.describe, self.log = task, source, scheduler, describe, log
         self.num_envs = num_envs
         self.weight = float(weight)
-        self.reference = reference
+        self.reference = self.reference_rule.name
         self.weight_schedule = weight_schedule or WeightSchedule()
         self.credit = credit
         self.total_steps = total_steps
@@ -227,56 +229,76 @@ class FeedbackLoop:
         frame of its next episode.
         """
         for i, track in enumerate(self.envs):
-            track.episode_steps += 1
-            track.actions.append(tuple(round(float(a), 3) for a in actions[i]))
-            if len(track.actions) > MAX_ACTIONS_KEPT:
-                del track.actions[0]
-            if frames is not None and frames[i] is not None:
-                track.frames.append(frames[i])
-                if len(track.frames) > MAX_FRAMES_KEPT:
-                    del track.frames[1]  # keep the reference state's frame
+            track.push(actions[i], None if frames is None else frames[i])
         scores = np.zeros(self.num_envs, dtype=np.float32)
-        idx: list[int] = []
-        if self.source is not None and self.scheduler is not None:
-            ctx = ScheduleContext(
-                step=step,
-                episode_steps=np.array([t.episode_steps for t in self.envs], dtype=np.int64),
-                scenes=scenes,
-                done=done,
-                phases=[self.task.phase(sc) for sc in scenes],
-                total_steps=self.total_steps,
-                policy=dict(policy or {}),
-            )
-            decision = self.scheduler.select(ctx)
-            reasons: list[str] | None = None
-            if isinstance(decision, tuple):
-                decision, reasons = decision
-            ask = np.asarray(decision, dtype=bool)
-            if ask.shape != (self.num_envs,):
-                raise RuntimeError(f"scheduler returned shape {ask.shape}; expected ({self.num_envs},)")
-            if crashed is not None:
-                ask = ask & ~crashed
-            idx = [int(i) for i in np.flatnonzero(ask)]
-            if idx:
-                scores[idx] = self._ask(step, idx, scenes, reasons)
+        idx, reasons = self._select(step, scenes, done, crashed, policy)
+        if idx:
+            scores[idx] = self._ask(step, idx, scenes, reasons)
         weight = self.weight_at(step)
         self.last_feedback = np.float32(weight) * scores
-        shaped = scores
-        if self.credit == "spread":
-            shaped = np.zeros_like(scores)
-            for i in np.flatnonzero(scores):
-                track = self.envs[int(i)]
-                first = max(track.last_query_step + 1, step - track.episode_steps + 1)
-                self.credits.append((int(i), first, step, float(self.last_feedback[i])))
+        shaped = self._place_credit(step, scores)
         for i in idx:
             self.envs[i].last_query_step = step  # a neutral verdict is a query too
+        self._end_step(step, scenes, done, reset_scenes, reset_frames)
+        return combine_rewards(env_rewards, shaped, weight)
+
+    def _select(
+        self,
+        step: int,
+        scenes: list[SceneState],
+        done: np.ndarray,
+        crashed: np.ndarray | None,
+        policy: dict[str, np.ndarray] | None,
+    ) -> tuple[list[int], list[str] | None]:
+        """The envs the scheduler asks about this step (never a crashed one), and its reasons."""
+        if self.source is None or self.scheduler is None:
+            return [], None
+        ctx = ScheduleContext(
+            step=step,
+            episode_steps=np.array([t.episode_steps for t in self.envs], dtype=np.int64),
+            scenes=scenes,
+            done=done,
+            phases=[self.task.phase(sc) for sc in scenes],
+            total_steps=self.total_steps,
+            policy=dict(policy or {}),
+        )
+        decision = self.scheduler.select(ctx)
+        reasons: list[str] | None = None
+        if isinstance(decision, tuple):
+            decision, reasons = decision
+        ask = np.asarray(decision, dtype=bool)
+        if ask.shape != (self.num_envs,):
+            raise RuntimeError(f"scheduler returned shape {ask.shape}; expected ({self.num_envs},)")
+        if crashed is not None:
+            ask = ask & ~crashed
+        return [int(i) for i in np.flatnonzero(ask)], reasons
+
+    def _place_credit(self, step: int, scores: np.ndarray) -> np.ndarray:
+        """The scores credited at this step: all of them (``queried_step``), or none with the
+        weighted scores kept for :meth:`pop_credits` (``spread``)."""
+        if self.credit != "spread":
+            return scores
+        for i in np.flatnonzero(scores):
+            track = self.envs[int(i)]
+            first = max(track.last_query_step + 1, step - track.episode_steps + 1)
+            self.credits.append((int(i), first, step, float(self.last_feedback[i])))
+        return np.zeros_like(scores)
+
+    def _end_step(
+        self,
+        step: int,
+        scenes: list[SceneState],
+        done: np.ndarray,
+        reset_scenes: list[SceneState | None],
+        reset_frames: Sequence[Any] | None,
+    ) -> None:
+        """Remember this step's scenes; an env whose episode ended starts its next one."""
         for i, track in enumerate(self.envs):
             track.previous = scenes[i]
         for i in np.flatnonzero(done):
             track = self.envs[int(i)]
             track.restart(reset_scenes[int(i)], reset_frames[int(i)] if reset_frames is not None else None)
             track.last_query_step = step
-        return combine_rewards(env_rewards, shaped, weight)
 
     def pop_credits(self) -> list[tuple[int, int, int, float]]:
         """Spread verdicts since the last call: ``(env, first_step, last_step, total)`` each.
@@ -288,79 +310,71 @@ class FeedbackLoop:
         return credits
 
     def _ask(self, step: int, idx: list[int], scenes: list[SceneState], reasons: list[str] | None) -> list[int]:
-        verdicts: Sequence[Verdict | None]
+        """Ask the teacher about envs ``idx``, move their reference states by the rule, log the answers."""
         queries = []
         for i in idx:
-            track = self.envs[i]
-            before = track.anchor or scenes[i]
-            actions, previous = tuple(track.actions), track.previous or before
-            tr = Transition(before, scenes[i], actions, previous, frames=tuple(track.frames))
-            phase = self.task.phase(before)
-            queries.append(Query(i, step, self.task.name, tr, self.describe(self.task, tr), phase))
+            tr = self.envs[i].transition(scenes[i])
+            queries.append(Query(i, step, self.task.name, tr, self.describe(self.task, tr), self.task.phase(tr.before)))
         t0 = time.perf_counter()
-        assert self.source is not None
-        try:
-            verdicts = self.source.judge(queries)
-            if len(verdicts) != len(queries):
-                raise RuntimeError(f"{self.source.name} returned {len(verdicts)} verdicts for {len(queries)} queries")
-        except StopTraining:
-            raise
-        except Exception as exc:  # a failing teacher never stops training
-            log.warning("teacher %s failed: %s", self.source.name, exc)
-            err = f"{type(exc).__name__}: {exc}"
-            verdicts = [Verdict(0, source=self.source.name, error=err) for _ in queries]
-        elapsed = time.perf_counter() - t0
+        verdicts = self._judge(queries)
+        latency = (time.perf_counter() - t0) / len(queries)
         records, out = [], []
         for q, v in zip(queries, verdicts):
             if v is None:  # not asked (e.g. a person is shown one env per step)
                 out.append(0)
                 continue
-            self._count(v, elapsed / len(queries))
-            if v.score != 0 or self.reference == "since_last_query":
-                track = self.envs[q.env_index]
-                track.anchor, track.actions, track.frames = q.transition.after, [], track.frames[-1:]
+            self._count(v, latency)
+            if self.reference_rule.moves(v.score):
+                self.envs[q.env_index].rebase(q.transition.after)
             out.append(v.score)
-            records.append(
-                {
-                    "step": q.step,
-                    "env": q.env_index,
-                    "episode_step": q.transition.after.step,
-                    "phase": q.phase,
-                    "schedule_reason": reasons[q.env_index] if reasons else None,
-                    "source": v.source or self.source.name,
-                    "score": v.score,
-                    "verdict": v.label,
-                    "response": v.text,
-                    "latency_s": round(v.latency_s or elapsed / len(queries), 6),
-                    "error": v.error,
-                    "info": v.info,
-                    "scene_text": q.scene_text,
-                    "before": q.transition.before.to_dict(),
-                    "after": q.transition.after.to_dict(),
-                }
-            )
+            records.append(self._record(q, v, latency, reasons))
         if self.log is not None:
             self.log.write(records)
         return out
+
+    def _judge(self, queries: list[Query]) -> Sequence[Verdict | None]:
+        """The teacher's verdicts; a teacher that fails gives each query a 0 with its error."""
+        assert self.source is not None
+        try:
+            verdicts = self.source.judge(queries)
+            if len(verdicts) != len(queries):
+                raise RuntimeError(f"{self.source.name} returned {len(verdicts)} verdicts for {len(queries)} queries")
+            return verdicts
+        except StopTraining:
+            raise
+        except Exception as exc:  # a failing teacher never stops training
+            log.warning("teacher %s failed: %s", self.source.name, exc)
+            err = f"{type(exc).__name__}: {exc}"
+            return [Verdict(0, source=self.source.name, error=err) for _ in queries]
+
+    def _record(self, q: Query, v: Verdict, latency: float, reasons: list[str] | None) -> dict[str, Any]:
+        """One ``feedback.jsonl`` line."""
+        assert self.source is not None
+        return {
+            "step": q.step,
+            "env": q.env_index,
+            "episode_step": q.transition.after.step,
+            "phase": q.phase,
+            "schedule_reason": reasons[q.env_index] if reasons else None,
+            "source": v.source or self.source.name,
+            "score": v.score,
+            "verdict": v.label,
+            "response": v.text,
+            "latency_s": round(v.latency_s or latency, 6),
+            "error": v.error,
+            "info": v.info,
+            "scene_text": q.scene_text,
+            "before": q.transition.before.to_dict(),
+            "after": q.transition.after.to_dict(),
+        }
 
     def _count(self, v: Verdict, latency: float) -> None:
         if v.error is not None:
             self.errors_total += 1
             self.first_error = self.first_error or v.error
-        s = self.stats
-        s.queries += 1
-        s.good += v.score == 1
-        s.bad += v.score == -1
-        s.neutral += v.score == 0
-        s.errors += v.error is not None
-        s.latency_sum += v.latency_s or latency
-        server = v.info.get("server")
-        if isinstance(server, str):
-            s.servers.setdefault(server, [0, 0])[0 if v.error is None else 1] += 1
-        for key, value in v.info.items():
-            if isinstance(value, (int, float)) and not isinstance(value, bool):
-                s.extra[key] = s.extra.get(key, 0.0) + float(value)
+        self.stats.count(v, latency)
 
     def pop_stats(self) -> FeedbackStats:
+        """The counters since the last call (for one ``metrics.csv`` row)."""
         stats, self.stats = self.stats, FeedbackStats()
         return stats

@@ -13,6 +13,10 @@ from typing import Any
 
 import numpy as np
 
+CREDITS = ("queried_step", "spread")
+"""Valid ``feedback.credit`` values: credit the queried step (the paper), or spread a verdict over
+the steps since the env's previous query."""
+
 
 def combine_rewards(env_rewards: np.ndarray, scores: np.ndarray, weight: float) -> np.ndarray:
     """``r = r_env + weight * r_feedback`` (the paper's rule).
