@@ -11,8 +11,8 @@ feedback:
   weight: 1.0
   reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (README, "How it works")
   schedule: {name: every_k, k: 4}
-  sources:                      # each teacher's options under its name: --set feedback.source=X switches cleanly
-    rule_oracle: {move: 0.02}   # 2 cm of fresh progress per +1 (docs/teachers.md, "The oracle's thresholds")
+  rules: {move: 0.02}           # 2 cm of fresh progress per +1, for every teacher: the oracle judges by it,
+                                # the scene text and the LLM's prompt state it (docs/teachers.md, "The oracle's thresholds")
 train:
   total_steps: 200000
   seed: 0

@@ -27,6 +27,7 @@ from typing import Any
 import yaml
 
 from lafite_core.feedback.reference import REFERENCES
+from lafite_core.feedback.rules import RULE_KEYS, Rules
 from lafite_core.feedback.weights import CREDITS
 from lafite_core.options import CONFIG, option, parse_options
 
@@ -147,6 +148,12 @@ class FeedbackConfig:
         """The options the named source gets: its ``sources`` entry, then ``options`` over it."""
         return {**(self.sources.get(self.source) or {}), **self.options}
 
+    rules: dict[str, Any] = field(default_factory=dict)
+    """The teaching rules' thresholds over the task's own (``move``, ``near``, ``angle``, ``close_xy``,
+    ``events_once``, ``near_move``; :class:`~lafite_core.feedback.rules.Rules`): the rule oracle judges
+    by them and the scene text and the LLM's evaluator prompt state them, whichever teacher is asked.
+    Written as the rule oracle's options (``sources: {rule_oracle: {move: 0.02}}``, the older
+    spelling) they are moved here."""
     prompts: dict[str, str] = field(default_factory=dict)
     """LLM prompt files overriding the task's own: ``{observer: path, evaluator: path}``."""
     weight_schedule: dict[str, Any] = field(default_factory=dict)
@@ -255,6 +262,7 @@ def config_from_dict(data: dict[str, Any]) -> Config:
                 f"feedback.sources.{name}: expected a mapping of that source's options, received {opts!r}"
             )
 
+    _move_rules(cfg.feedback)
     if cfg.env.horizon is None:
         from lafite_core.envs.tasks import get_task
 
@@ -282,6 +290,29 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     return cfg
+
+
+def _move_rules(fb: FeedbackConfig) -> None:
+    """Rule thresholds given as the rule oracle's options (the older spelling) become ``feedback.rules``;
+    then ``feedback.rules`` is checked against :class:`~lafite_core.feedback.rules.Rules`."""
+    if not isinstance(fb.rules, dict):
+        raise ConfigError(f"feedback.rules: expected a mapping of rule thresholds, received {fb.rules!r}")
+    places = [fb.sources.get("rule_oracle")] + ([fb.options] if fb.source == "rule_oracle" else [])
+    found: dict[str, Any] = {}
+    for opts in places:
+        if isinstance(opts, dict):
+            found.update({key: opts.pop(key) for key in [k for k in opts if k in RULE_KEYS]})
+    for key, value in found.items():
+        if key in fb.rules and fb.rules[key] != value:
+            raise ConfigError(
+                f"feedback.rules.{key} is {fb.rules[key]!r} but the rule oracle's options say {value!r}; "
+                f"write it once, as feedback.rules.{key}"
+            )
+        fb.rules[key] = value
+    try:
+        parse_options(Rules, fb.rules, "feedback.rules", CONFIG)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def apply_override(data: dict[str, Any], assignment: str) -> None:

@@ -78,7 +78,7 @@ def test_overrides_and_yaml_errors(tmp_path):
         ("feedback.source=oracle", "feedback.source: unknown source 'oracle'; valid sources are ['none'"),
         ("feedback.schedule.name=sometimes", "feedback.schedule.name: unknown scheduler 'sometimes'"),
         ("feedback.schedule.k=0", "feedback.schedule.k must be an integer >= 1; received 0"),
-        ("feedback.options.move=-1", "feedback.options.move must be > 0; received -1"),
+        ("feedback.rules.move=-1", "feedback.rules.move: must be > 0, received -1"),
         ("env.num_envs=zero", "env.num_envs: expected an integer, received 'zero'"),
     ],
 )
@@ -172,3 +172,14 @@ def test_options_override_the_sources_entry_and_unknown_sources_are_named():
         check_run_config(config_from_dict({"feedback": {"sources": {"rule_orcale": {}}}}))
     with pytest.raises(ConfigError, match=r"feedback.sources.rule_oracle: expected a mapping of that source's options"):
         config_from_dict({"feedback": {"sources": {"rule_oracle": 3}}})
+
+
+def test_rule_thresholds_written_as_oracle_options_become_feedback_rules():
+    cfg = config_from_dict({"feedback": {"sources": {"rule_oracle": {"move": 0.005, "seed": 3}}}})
+    assert cfg.feedback.rules == {"move": 0.005} and cfg.feedback.sources == {"rule_oracle": {"seed": 3}}
+    cfg = config_from_dict({"feedback": {"options": {"near_move": 0.005}}})  # rule_oracle is the default source
+    assert cfg.feedback.rules == {"near_move": 0.005} and cfg.feedback.options == {}
+    with pytest.raises(ConfigError, match=r"feedback.rules.move is 0.02 but the rule oracle's options say 0.01"):
+        config_from_dict({"feedback": {"options": {"move": 0.01}, "rules": {"move": 0.02}}})
+    with pytest.raises(ConfigError, match=r"feedback.rules.mvoe: unknown key; valid keys are \['angle', 'close_xy'"):
+        config_from_dict({"feedback": {"rules": {"mvoe": 0.01}}})

@@ -247,7 +247,7 @@ BAD_INPUT = [
     (None, ["feedback.schedule.k=2.5"], "feedback.schedule.k must be an integer >= 1; received 2.5"),
     (None, ["feedback.schedule.kk=3"], "feedback.schedule: unknown option(s) ['kk'] for every_k"),
     (None, ["feedback.source=oracle"], "feedback.source: unknown source 'oracle'; valid sources are ['none'"),
-    (None, ["feedback.options.move=-1"], "feedback.options.move must be > 0; received -1"),
+    (None, ["feedback.rules.move=-1"], "feedback.rules.move: must be > 0, received -1"),
     (None, ["feedback.options.mistake=1.5"], "feedback.options.mistake must be in [0, 1]; received 1.5"),
     (None, ["feedback.options.colour=red"], "feedback.options: unknown option 'colour'; valid options are"),
     (None, ["feedback.options.near=close"], "feedback.options.near: expected float, received 'close'"),

@@ -12,12 +12,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from typing import Any
 
 from lafite_core.envs import scenes
 from lafite_core.envs.scenes import CLEARANCE
+from lafite_core.feedback.rule_text import rules_prompt
+from lafite_core.feedback.rules import Rules
+from lafite_core.options import parse_options
 from lafite_core.values import SceneState
 
 GOAL_COLUMN = 0.01
@@ -56,6 +59,9 @@ class TaskSpec:
         prompts: this task's own prompt templates by kind (``"observer"``, ``"evaluator"``),
             with the placeholders of :meth:`fill_prompt`; a kind not given uses the shipped
             generic template (``lafite_core/prompts/generic_<kind>.txt``).
+        rules: the thresholds of its teaching rules (:class:`~lafite_core.feedback.rules.Rules`):
+            the rule oracle, the scene text and the evaluator prompt all read them;
+            ``feedback.rules`` overrides them for a run (:meth:`with_rules`).
 
     An inconsistent spec (``reach`` not among ``objects``, a goal without enough phases, a
     prompt with an unknown placeholder) raises ``ValueError`` naming the field.
@@ -84,6 +90,8 @@ class TaskSpec:
     """Reads the scene from the robosuite env: ``(objects, grasped, measures)`` (:mod:`lafite_core.envs.scenes`)."""
     prompts: Mapping[str, str] = field(default_factory=dict, compare=False)
     """Prompt templates by kind (``"observer"``, ``"evaluator"``) over the generic ones."""
+    rules: Rules = field(default_factory=Rules)
+    """The teaching rules' thresholds (``feedback.rules`` overrides them)."""
 
     def __post_init__(self) -> None:
         where = f"task {self.name!r}"
@@ -118,6 +126,17 @@ class TaskSpec:
             problem = self.placeholder_error(template)
             if problem:
                 raise ValueError(f"{where}: prompts[{kind!r}] has a {problem}")
+
+    def with_rules(self, overrides: Mapping[str, Any] | None) -> TaskSpec:
+        """This task with ``overrides`` (``feedback.rules``) over its rules; bad values raise ``ValueError``.
+
+        Example:
+            >>> BUILTIN_TASKS["lift"].with_rules({"move": 0.01}).rules.move
+            0.01
+        """
+        if not overrides:
+            return self
+        return replace(self, rules=parse_options(Rules, {**asdict(self.rules), **overrides}, "feedback.rules"))
 
     def phase(self, scene: SceneState) -> str:
         """The phase ``scene`` is in, from privileged state.
@@ -208,12 +227,18 @@ class TaskSpec:
         except (KeyError, AttributeError, IndexError, ValueError) as exc:
             return (
                 f"bad placeholder ({type(exc).__name__}: {exc}); valid: {{task.reach}}, {{task.name}}, "
-                "{objects}, {phases}, {grasp_rule}, {goal_rule}, {tools} (write {{ }} for a literal brace)"
+                "{objects}, {phases}, {rules}, {grasp_rule}, {goal_rule}, {tools} (write {{ }} for a literal brace)"
             )
         return None
 
     def fill_prompt(self, template: str, tools_text: str = "") -> str:
-        """Fill ``{task.*}``, ``{objects}``, ``{phases}``, ``{grasp_rule}``, ``{goal_rule}``, ``{tools}``."""
+        """Fill ``{task.*}``, ``{objects}``, ``{phases}``, ``{rules}``, ``{grasp_rule}``, ``{goal_rule}``, ``{tools}``.
+
+        ``{rules}`` is the whole ordered rule list with this task's thresholds
+        (:func:`~lafite_core.feedback.rule_text.rules_prompt`); ``{grasp_rule}`` and ``{goal_rule}``
+        are the older one-line summaries, kept for prompt files that use them.
+        """
+
         if self.goal_measure:
             goal_rule = f"- {self.phases[-1]}: a good move increases {self.goal_measure}; decreasing it is bad."
         elif self.carry and self.goal:
@@ -235,6 +260,7 @@ class TaskSpec:
             objects=", ".join(self.objects),
             phases=", ".join(self.phases),
             goal_rule=goal_rule,
+            rules=rules_prompt(self),
             tools=tools_text,
         ).strip()
 

@@ -26,6 +26,7 @@ Writes ``summary.json``, ``summary.md`` (a table like the paper's Table 1) and `
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -223,13 +224,16 @@ def _same_config(archived: str, expected: str) -> bool:
     later with its default (which changes nothing) does not make a finished run look different;
     without a teacher (``feedback.source: none``) the teacher's options do not count either."""
     from lafite_core.config import config_from_dict, dump_config
+    from lafite_core.envs.tasks import get_task
 
     def norm(text: str) -> Any:
         cfg = config_from_dict(yaml.safe_load(text))
         # only the options the named source gets count (and, without a teacher, none)
         cfg.feedback.options, cfg.feedback.sources = cfg.feedback.source_options(), {}
+        # the rules in effect count, whether given or the task's defaults
+        cfg.feedback.rules = dataclasses.asdict(get_task(cfg.task).with_rules(cfg.feedback.rules).rules)
         if cfg.feedback.source == "none":
-            cfg.feedback.options, cfg.feedback.prompts = {}, {}
+            cfg.feedback.options, cfg.feedback.prompts, cfg.feedback.rules = {}, {}, {}
         return dump_config(cfg)
 
     try:

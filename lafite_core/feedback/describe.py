@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 from lafite_core.envs.tasks import CLEARANCE, TaskSpec
+from lafite_core.feedback.rule_text import format_facts
+from lafite_core.feedback.rules import measure
 from lafite_core.values import Transition
 
 
@@ -36,7 +38,8 @@ def _settling(task: TaskSpec, transition: Transition) -> bool:
 
 
 def describe_transition(task: TaskSpec, transition: Transition) -> str:
-    """Describe ``transition`` for a teacher: where things are and how they changed.
+    """Describe ``transition`` for a teacher: where things are and how they changed, then the
+    rule check: what the task's rules judge, in their terms (:mod:`lafite_core.feedback.rule_text`).
 
     Example:
         >>> from lafite_core.envs.tasks import BUILTIN_TASKS
@@ -90,4 +93,5 @@ def describe_transition(task: TaskSpec, transition: Transition) -> str:
         lines.append(f"{task.reach}: {now}.")
     if b.success:
         lines.append("The task is solved.")
+    lines.append(format_facts(task, measure(task, transition)))
     return "\n".join(lines)

@@ -44,7 +44,8 @@ def resolve(cfg: Config, pm: Any = None) -> Setup:
         raise ConfigError(
             f"feedback.schedule.name: unknown scheduler {name!r}; valid schedulers are {sorted(registry.schedulers)}"
         )
-    return Setup(cfg, registry.tasks[cfg.task], registry, pm)
+    # every teacher, the scene text and the prompt judge by the run's rules (feedback.rules)
+    return Setup(cfg, registry.tasks[cfg.task].with_rules(cfg.feedback.rules), registry, pm)
 
 
 def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | None:

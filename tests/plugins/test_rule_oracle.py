@@ -100,7 +100,7 @@ def test_thresholds_are_configurable_and_validated():
     a, b = _scene((0, 0, 1.0), (0, 0, 0.83)), _scene((0, 0, 0.99), (0, 0, 0.83))
     assert judge_transition(lift, Transition(a, b), Thresholds(move=0.005))[0] == 1
     assert judge_transition(lift, Transition(a, b), Thresholds(move=0.02))[0] == 0
-    with pytest.raises(ValueError, match=r"feedback.options.move must be > 0; received -1"):
+    with pytest.raises(ValueError, match=r"feedback.rules.move must be > 0; received -1"):
         Thresholds(move=-1)
     with pytest.raises(
         ValueError,

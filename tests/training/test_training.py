@@ -172,7 +172,7 @@ def test_plotting_leaves_a_notebooks_matplotlib_alone(tmp_path):
     [
         ("train.rsl_rl.algorithm.class_name=NoSuchPPO", "train.rsl_rl: rsl-rl rejected the settings"),
         ("train.rsl_rl.algorithm.learning_rat=0.001", "train.rsl_rl: rsl-rl rejected the settings: TypeError"),
-        ("feedback.options.move=far", "feedback.options.move: expected float, received 'far'"),
+        ("feedback.rules.move=far", "feedback.rules.move: expected a number, received 'far'"),
         ("feedback.schedule.k=0", "feedback.schedule"),
     ],
 )
