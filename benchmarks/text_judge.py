@@ -5,8 +5,9 @@
 Per task, over ``--seeds`` (all from ``configs/lift_oracle.yaml`` with the task swapped in, as
 ``benchmarks/learning.py`` runs the oracle):
 
-* ``oracle``: the rule oracle (privileged state). Its finished runs are taken from
-  ``benchmarks/results/learning_<task>/`` where they match, so they are not trained again.
+* ``oracle``: the rule oracle (privileged state), trained again here: runs of other code or on
+  another machine are other runs (the physics kernel is compiled for the host), and the arms of
+  one table must differ only by the teacher.
 * ``text_rules``: the same rules applied to the scene text alone, in process.
 * ``llm_http``: ``llm_openai`` exactly as ``configs/lift_openai.yaml`` ships it, apart from the URL:
   a loopback OpenAI-compatible server (:mod:`lafite_rule_oracle.text_server`) in which the same
@@ -23,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -35,7 +35,7 @@ LATENCY = {"llm_http": 0.05, "llm_http_0.5s": 0.5}
 PORTS = {"llm_http": 18451, "llm_http_0.5s": 18452}
 """Fixed loopback ports: the URL is part of a run's config, so a rerun matches its archived runs."""
 TASK_SET = {"door": {"env.num_envs": 16}}
-"""Per-task settings of the archived oracle runs (``benchmarks/learning.py``'s Door ran on 16 envs)."""
+"""Per-task settings (``benchmarks/learning.py``'s Door ran on 16 envs: 100% vs 0%)."""
 
 
 def shipped_llm_options() -> dict:
@@ -74,10 +74,6 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
     from lafite_rule_oracle.text_server import TextJudgeServer
 
     results = Path(a.results) / f"text_judge_{task}"
-    for seed in a.seeds:  # the oracle's runs of benchmarks/learning.py, where this sweep has none yet
-        src, dst = Path(a.results) / f"learning_{task}" / f"oracle-s{seed}", results / f"oracle-s{seed}"
-        if src.is_dir() and not dst.exists():
-            shutil.copytree(src, dst)
     llm = shipped_llm_options()
     servers = [
         TextJudgeServer(get_task(task), models=(llm["model"],), latency_s=LATENCY[n], port=p) for n, p in PORTS.items()

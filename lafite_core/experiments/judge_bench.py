@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -129,13 +130,11 @@ def solver_options(task: TaskSpec) -> tuple[dict[str, float], int]:
 
 
 def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int | None = None) -> list[dict[str, Any]]:
-    """Roll out scripted, perturbed and random behaviour; record every k-step window with its oracle label.
+    """Roll out scripted, perturbed and random behaviour; record every k-step window (unlabelled: :func:`label`).
 
     ``horizon``: steps per episode (default 60, or the task's in :data:`SOLVER_OPTIONS`).
     """
     from lafite_core.envs.panda_env import PandaTaskEnv
-    from lafite_core.feedback.describe import describe_transition
-    from lafite_rule_oracle import judge_transition
 
     options, default = solver_options(task)
     horizon = default if horizon is None else horizon
@@ -157,8 +156,6 @@ def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int |
                 scene = info["scene"]
                 actions.append([round(float(x), 3) for x in a])
                 if (step + 1) % k == 0 or term or trunc:
-                    tr = Transition(before, scene, tuple(tuple(x) for x in actions))
-                    score, reason = judge_transition(task, tr)
                     rows.append(
                         {
                             "task": task.name,
@@ -166,9 +163,6 @@ def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int |
                             "episode": ep,
                             "step": step + 1,
                             "phase": task.phase(before),
-                            "oracle": score,
-                            "reason": reason,
-                            "scene_text": describe_transition(task, tr),
                             "before": before.to_dict(),
                             "after": scene.to_dict(),
                             "actions": actions,
@@ -182,6 +176,32 @@ def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int |
     return rows
 
 
+def _query(i: int, r: dict[str, Any]) -> Query:
+    tr = Transition(
+        SceneState.from_dict(r["before"]), SceneState.from_dict(r["after"]), tuple(tuple(a) for a in r["actions"])
+    )
+    return Query(i, r["step"], r["task"], tr, r.get("scene_text", ""), r["phase"])
+
+
+def label(
+    task: TaskSpec, rows: list[dict[str, Any]], oracle: Any, describe: Callable[[TaskSpec, Transition], str]
+) -> list[dict[str, Any]]:
+    """``rows`` with today's scene text (``describe``: the ``describe_scene`` hook) and today's oracle
+    label (``oracle``: the registered ``rule_oracle`` source): ``scene_text``, ``oracle``, ``reason``.
+
+    A saved set is labelled again when it is loaded, so every source is scored on the questions and
+    against the labels of the code that runs now.
+    """
+    out = []
+    for i, r in enumerate(rows):
+        tr = _query(i, r).transition
+        q = Query(i, r["step"], r["task"], tr, describe(task, tr), task.phase(tr.before))
+        v = oracle.judge([q])[0]
+        reason = v.text.partition(" (")[2].removesuffix(")") or v.text
+        out.append({**r, "phase": q.phase, "oracle": v.score, "reason": reason, "scene_text": q.scene_text})
+    return out
+
+
 def _label(score: int) -> str:
     return {1: "good", -1: "bad", 0: "neutral"}[score]
 
@@ -189,23 +209,7 @@ def _label(score: int) -> str:
 def score_source(source: Any, rows: list[dict[str, Any]], batch: int = 16) -> dict[str, Any]:
     verdicts = []
     for i in range(0, len(rows), batch):
-        chunk = rows[i : i + batch]
-        queries = [
-            Query(
-                j,
-                r["step"],
-                r["task"],
-                Transition(
-                    SceneState.from_dict(r["before"]),
-                    SceneState.from_dict(r["after"]),
-                    tuple(tuple(a) for a in r["actions"]),
-                ),
-                r["scene_text"],
-                r["phase"],
-            )
-            for j, r in enumerate(chunk)
-        ]
-        verdicts.extend(source.judge(queries))
+        verdicts.extend(source.judge([_query(j, r) for j, r in enumerate(rows[i : i + batch])]))
     confusion = {o: {v: 0 for v in LABELS} for o in LABELS}
     for r, v in zip(rows, verdicts):
         confusion[_label(r["oracle"])][_label(v.score if v is not None else 0)] += 1
@@ -313,15 +317,20 @@ def run_judge_bench(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     setup = resolve(config_from_dict({"task": task_name, "feedback": {"source": "none"}}))
+    if "rule_oracle" not in setup.registry.sources:
+        raise ConfigError("judge-bench labels its transitions with the rule_oracle source, which is not registered")
     if transitions:
         rows = read_jsonl(transitions)
         if rows and rows[0]["task"] != task_name:
             raise ConfigError(f"--transitions {transitions}: recorded on task {rows[0]['task']!r}, not {task_name!r}")
     else:
         rows = collect(setup.task, episodes, seed)
-        write_atomic(out / "transitions.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
     if limit:
         rows = rows[:limit]
+    oracle = setup.registry.sources["rule_oracle"](setup.task, {}, None)
+    rows = label(setup.task, rows, oracle, lambda task, tr: setup.pm.hook.describe_scene(task=task, transition=tr))
+    if not transitions:
+        write_atomic(out / "transitions.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
     results: dict[str, Any] = {
         "task": task_name,
         "transitions": len(rows),
@@ -330,11 +339,11 @@ def run_judge_bench(
         "sources": {},
     }
     for spec in specs:
-        label, name, options = parse_source_spec(spec)
+        name_shown, name, options = parse_source_spec(spec)
         cfg = config_from_dict({"task": task_name, "feedback": {"source": name, "options": options}})
         source = make_source(resolve(cfg, setup.pm), str(out))
         try:
-            results["sources"][label] = {"source": name, **score_source(source, rows)}
+            results["sources"][name_shown] = {"source": name, **score_source(source, rows)}
         finally:
             if source is not None:
                 source.close()

@@ -362,9 +362,11 @@ def test_can_is_approached_from_above_fingers_open_and_knocking_it_over_is_bad()
 
 
 def test_judge_bench_solver_solves_pick_place_can():
-    from lafite_core.experiments.judge_bench import collect
+    from lafite_core.experiments.judge_bench import collect, label
+    from lafite_core.feedback.describe import describe_transition
 
-    rows = collect(BUILTIN_TASKS["pick_place_can"], 1, 0)  # one scripted episode
+    task = BUILTIN_TASKS["pick_place_can"]
+    rows = label(task, collect(task, 1, 0), RuleOracle(task), describe_transition)  # one scripted episode
     assert rows[-1]["after"]["success"], rows[-1]["reason"]
     assert {r["phase"] for r in rows} >= {"approach", "grasp", "transport"}
     assert all(r["oracle"] >= 0 for r in rows), [r["reason"] for r in rows if r["oracle"] < 0]

@@ -67,9 +67,9 @@ def test_text_judge_agrees_with_the_oracle_on_real_transitions(lift_transitions)
 
 @pytest.fixture(scope="module")
 def lift_transitions():
-    from lafite_core.experiments.judge_bench import collect
+    from lafite_core.experiments.judge_bench import collect, label
 
-    return collect(LIFT, 6, seed=0)
+    return label(LIFT, collect(LIFT, 6, seed=0), RuleOracle(LIFT), describe_transition)
 
 
 def test_a_run_through_http_gives_the_in_process_verdicts(tmp_path):
