@@ -174,7 +174,18 @@ def cmd_judge_bench(args: argparse.Namespace) -> int:
     from lafite_core.experiments.judge_bench import run_judge_bench
 
     out = Path(args.out) if args.out else Path("runs") / f"judge-bench-{args.task}"
-    run_judge_bench(args.task, args.source, out, args.episodes, args.seed, args.transitions, args.limit, args.tolerance)
+    run_judge_bench(
+        args.task,
+        args.source,
+        out,
+        args.episodes,
+        args.seed,
+        args.transitions,
+        args.limit,
+        args.tolerance,
+        decisive=args.decisive,
+        neutral=args.neutral,
+    )
     print(f"lafite: judge_bench.md, judge_bench.json, judge_bench.png and transitions.jsonl in {out}", file=sys.stderr)
     return 0
 
@@ -267,7 +278,19 @@ def _add_judge_bench_parser(sub: argparse._SubParsersAction[argparse.ArgumentPar
         metavar="[LABEL=]NAME[ YAML]",
         help="a teacher, e.g. rule_oracle or 'noisy=rule_oracle {mistake: 0.2}' (repeatable)",
     )
-    p.add_argument("--episodes", type=int, default=6, help="episodes collected (scripted, perturbed, random)")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=100,
+        help="episodes collected (scripted, perturbed, random, reversed; default 100)",
+    )
+    p.add_argument(
+        "--decisive",
+        type=int,
+        default=240,
+        help="decisive transitions kept, balanced by phase and verdict (default 240; 0: every transition)",
+    )
+    p.add_argument("--neutral", type=int, default=60, help="the oracle's neutral transitions kept (default 60)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--transitions", help="score on a saved transitions.jsonl instead of collecting")
     p.add_argument("--limit", type=int, help="use only the first N transitions")

@@ -52,7 +52,12 @@ __all__ = [
 ]
 
 LABELS = ("good", "bad", "neutral")
-BEHAVIOURS = ("scripted", "perturbed", "random")
+BEHAVIOURS = ("scripted", "perturbed", "random", "reversed")
+"""How an episode of the set moves: the scripted solution; it with 40% of its steps random; random;
+it with a third of its k-step windows moving backwards (bad moves of every phase: backing away from
+the object, leaving it, lowering it or carrying it away from the goal)."""
+REVERSED = 1 / 3
+"""The share of windows a ``reversed`` episode plays backwards."""
 
 
 SOLVER_OPTIONS: dict[str, dict[str, float]] = {
@@ -148,10 +153,15 @@ def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int |
             _, info = env.reset(seed=seed + ep)
             scene = before = info["scene"]
             actions: list[list[float]] = []
+            backwards = False
             for step in range(horizon):
                 a = solver(scene)
+                if step % k == 0:
+                    backwards = behaviour == "reversed" and rng.random() < REVERSED
                 if behaviour == "random" or (behaviour == "perturbed" and rng.random() < 0.4):
                     a = rng.uniform(-1, 1, 4)
+                elif backwards:
+                    a = np.concatenate([-a[:3], a[3:]])  # the motion backwards, the gripper as scripted
                 _, _, term, trunc, info = env.step(a.astype(np.float32))
                 scene = info["scene"]
                 actions.append([round(float(x), 3) for x in a])
@@ -174,6 +184,43 @@ def collect(task: TaskSpec, episodes: int, seed: int, k: int = 4, horizon: int |
     finally:
         env.close()
     return rows
+
+
+DECISIVE = 240
+"""Decisive transitions of the default set: enough that a teacher with 10% mistakes and one with 20%
+have 95% intervals that do not overlap (~0.90 +- 0.04 against ~0.80 +- 0.05)."""
+NEUTRAL = 60
+"""The oracle's neutral transitions kept beside them (how often a teacher signs what the oracle would not)."""
+EPISODES = 100
+"""Episodes collected for the default set, from which the balanced set is drawn."""
+
+
+def balance(rows: list[dict[str, Any]], decisive: int, neutral: int, seed: int) -> list[dict[str, Any]]:
+    """At most ``decisive`` decisive rows, spread evenly over (phase, verdict) cells (a cell with too
+    few gives its share to the others), and ``neutral`` neutral ones; drawn with ``seed``, in
+    collection order. ``decisive`` 0 keeps every row.
+
+    Example:
+        >>> rows = [{"phase": p, "oracle": o} for p in ("a", "b") for o in (1, 1, 1, -1, 0)]
+        >>> [(r["phase"], r["oracle"]) for r in balance(rows, 4, 1, 0)]
+        [('a', 1), ('a', -1), ('b', 1), ('b', -1), ('b', 0)]
+    """
+    if decisive <= 0:
+        return rows
+    rng = np.random.default_rng(seed)
+    cells: dict[tuple[str, int], list[int]] = {}
+    for i, r in enumerate(rows):
+        if r["oracle"] != 0:
+            cells.setdefault((r["phase"], r["oracle"]), []).append(i)
+    pools = {c: list(rng.permutation(ix)) for c, ix in sorted(cells.items())}
+    chosen: list[int] = []
+    while len(chosen) < decisive and any(pools.values()):
+        for c in pools:  # one from each cell in turn: an even spread, whatever is left
+            if pools[c] and len(chosen) < decisive:
+                chosen.append(int(pools[c].pop()))
+    neutrals = [i for i, r in enumerate(rows) if r["oracle"] == 0]
+    chosen += [int(i) for i in rng.permutation(neutrals)[:neutral]]
+    return [rows[i] for i in sorted(chosen)]
 
 
 def _query(i: int, r: dict[str, Any]) -> Query:
@@ -223,6 +270,8 @@ def score_source(source: Any, rows: list[dict[str, Any]], batch: int = 16) -> di
         "queries": n,
         # agreement on what the teacher answered: an error or an abstention never counts as agreeing
         "accuracy": own["accuracy"],
+        "accuracy_ci95": own["accuracy_ci95"],
+        "answered": own["answered"],
         "balanced_accuracy": own["balanced_accuracy"],
         "coverage": own["coverage"],
         "errors": sum(1 for v in verdicts if v is not None and v.error),
@@ -249,17 +298,34 @@ def _rate(xs: list[bool]) -> float | None:
 def _point(signed: list[tuple[dict[str, Any], int]], phases: list[str]) -> dict[str, Any]:
     """Coverage (nonzero signs / all) and accuracy (signs equal to the oracle's / nonzero), overall and per phase."""
 
-    def stats(sel: list[tuple[dict[str, Any], int]]) -> dict[str, float | None]:
+    def stats(sel: list[tuple[dict[str, Any], int]]) -> dict[str, Any]:
         answered = [(r, s) for r, s in sel if s != 0]
         good, bad = (_rate([s == r["oracle"] for r, s in answered if r["oracle"] == lab]) for lab in (1, -1))
+        agree = sum(s == r["oracle"] for r, s in answered)
         return {
             "coverage": len(answered) / len(sel) if sel else None,
             "accuracy": _rate([s == r["oracle"] for r, s in answered]),
+            "answered": len(answered),
+            "accuracy_ci95": wilson(agree, len(answered)),
             # mean of the accuracies on good and on bad moves: 50% for a teacher that always says one thing
             "balanced_accuracy": None if good is None or bad is None else (good + bad) / 2,
         }
 
     return {**stats(signed), "per_phase": {p: stats([(r, s) for r, s in signed if r["phase"] == p]) for p in phases}}
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> list[float] | None:
+    """The Wilson score interval of ``k`` successes in ``n`` (95% by default); ``None`` for ``n`` = 0.
+
+    Example:
+        >>> [round(x, 3) for x in wilson(216, 240)]
+        [0.856, 0.931]
+    """
+    if n == 0:
+        return None
+    p, z2 = k / n, z * z
+    centre, half = (p + z2 / (2 * n)) / (1 + z2 / n), z * (p * (1 - p) / n + z2 / (4 * n * n)) ** 0.5 / (1 + z2 / n)
+    return [max(0.0, centre - half), min(1.0, centre + half)]
 
 
 MARGINS = tuple(round(m, 2) for m in np.arange(0.0, 1.0, 0.05))
@@ -302,15 +368,18 @@ def run_judge_bench(
     task_name: str,
     specs: list[str],
     out: str | os.PathLike[str],
-    episodes: int = 6,
+    episodes: int = EPISODES,
     seed: int = 0,
     transitions: str | None = None,
     limit: int | None = None,
     tolerance: str | None = None,
+    decisive: int = DECISIVE,
+    neutral: int = NEUTRAL,
 ) -> dict[str, Any]:
     """Score every ``--source`` spec on the saved (or freshly collected) transitions; with
     ``tolerance`` (a ``teachers.json``), also the evaluation success each teacher's accuracy
-    implies on that error-tolerance curve."""
+    implies on that error-tolerance curve. A freshly collected set is balanced (:func:`balance`:
+    ``decisive`` and ``neutral`` transitions); a saved one is used whole."""
     from lafite_core.config import config_from_dict
     from lafite_core.training.train import make_source, resolve
 
@@ -330,6 +399,7 @@ def run_judge_bench(
     oracle = setup.registry.sources["rule_oracle"](setup.task, {}, None)
     rows = label(setup.task, rows, oracle, lambda task, tr: setup.pm.hook.describe_scene(task=task, transition=tr))
     if not transitions:
+        rows = balance(rows, decisive, neutral, seed)
         write_atomic(out / "transitions.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
     results: dict[str, Any] = {
         "task": task_name,

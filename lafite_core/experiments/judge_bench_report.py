@@ -41,6 +41,14 @@ def _pct(x: float | None) -> str:
     return "-" if x is None else f"{x:.0%}"
 
 
+def _acc(point: dict[str, Any]) -> str:
+    """Accuracy with its 95% interval and the number of answers it is over: ``90% [86-93%] (n=240)``."""
+    acc, ci, n = point.get("accuracy"), point.get("accuracy_ci95"), point.get("answered")
+    if acc is None or ci is None:
+        return _pct(acc)
+    return f"{acc:.0%} [{ci[0]:.0%}-{ci[1]:.0%}] (n={n})"
+
+
 def report(results: dict[str, Any]) -> str:
     """The markdown table: accuracy on answered decisive queries, coverage, errors, per phase, and
     for confidence-scored sources one row per ``min_margin`` in 0.0 / 0.3 / 0.6."""
@@ -49,7 +57,8 @@ def report(results: dict[str, Any]) -> str:
         f"{results['task']}: {results['transitions']} transitions (oracle labels {results['oracle_labels']}); "
         "accuracy = agreement with the oracle on the decisive queries the teacher answered, balanced = the mean "
         "of its accuracies on good and on bad moves (50% for a teacher that always gives one answer), "
-        "coverage = the fraction of those it answered; errors and abstentions never count as agreement",
+        "coverage = the fraction of those it answered; errors and abstentions never count as agreement; "
+        "[brackets]: 95% Wilson interval, n: the answers it is over",
         "",
         "| source | accuracy | balanced | coverage | errors | signs the oracle's neutrals | "
         + " | ".join(f"{p} acc / cov" for p in phases)
@@ -61,12 +70,12 @@ def report(results: dict[str, Any]) -> str:
         + ("---|" if "tolerance_curve" in results else ""),
     ]
     for label, r in results["sources"].items():
-        rows = [(label, r["accuracy"], r["balanced_accuracy"], r["coverage"], r["per_phase"])]
+        rows = [(label, r, r["balanced_accuracy"], r["coverage"], r["per_phase"])]
         if r["curve"][0]["min_margin"] is not None:
             rows = [
                 (
                     f"{label} (min_margin {p['min_margin']})",
-                    p["accuracy"],
+                    p,
                     p["balanced_accuracy"],
                     p["coverage"],
                     p["per_phase"],
@@ -74,15 +83,16 @@ def report(results: dict[str, Any]) -> str:
                 for p in r["curve"]
                 if p["min_margin"] in (0.0, 0.3, 0.6)
             ]
-        for name, acc, bal, cov, per in rows:
-            cells = " | ".join(f"{_pct(per[p]['accuracy'])} / {_pct(per[p]['coverage'])}" for p in phases)
+        for name, point, bal, cov, per in rows:
+            acc = point.get("accuracy")
+            cells = " | ".join(f"{_acc(per[p])} / {_pct(per[p]['coverage'])}" for p in phases)
             lat = f"{r['latency_p50_s']:.3f} s" if r["latency_p50_s"] is not None else "-"
             extra = ""
             if "tolerance_curve" in results:
                 exp = expected_success(acc, results["tolerance_curve"]) if acc is not None else None
                 extra = f" {_pct(exp)} |"
             lines.append(
-                f"| {name} | {_pct(acc)} | {_pct(bal)} | {_pct(cov)} | {r['errors']} "
+                f"| {name} | {_acc(point)} | {_pct(bal)} | {_pct(cov)} | {r['errors']} "
                 f"| {_pct(r['signed_on_neutral'])} | {cells} "
                 f"| {lat} | {r['tokens_per_query']:.0f} |{extra}"
             )

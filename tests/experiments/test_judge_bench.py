@@ -4,7 +4,13 @@ import sys
 
 import pytest
 
-from lafite_core.experiments.judge_bench import MARGINS, coverage_accuracy, expected_success, tolerance_curve
+from lafite_core.experiments.judge_bench import (
+    MARGINS,
+    coverage_accuracy,
+    expected_success,
+    tolerance_curve,
+    wilson,
+)
 from lafite_core.feedback.loop import read_jsonl
 from lafite_core.values import Verdict
 
@@ -24,6 +30,8 @@ def test_oracle_agrees_with_itself_noisy_oracle_by_its_error_rate(tmp_path):
         "lift",
         "--episodes",
         "6",
+        "--decisive",
+        "0",
         "--source",
         "rule_oracle",
         "--source",
@@ -37,7 +45,7 @@ def test_oracle_agrees_with_itself_noisy_oracle_by_its_error_rate(tmp_path):
     rows = read_jsonl(out / "transitions.jsonl")
     assert res["transitions"] == len(rows) >= 60
     assert set(res["phases"]) == {"approach", "grasp", "lift"}  # every phase of the task is covered
-    assert {r["behaviour"] for r in rows} == {"scripted", "perturbed", "random"}
+    assert {r["behaviour"] for r in rows} == {"scripted", "perturbed", "random", "reversed"}
     oracle, noisy, dead = res["sources"]["rule_oracle"], res["sources"]["noisy"], res["sources"]["dead"]
     assert oracle["accuracy"] == oracle["coverage"] == oracle["balanced_accuracy"] == 1.0
     assert oracle["signed_on_neutral"] == 0.0
@@ -60,7 +68,7 @@ def test_oracle_agrees_with_itself_noisy_oracle_by_its_error_rate(tmp_path):
     assert res2["transitions"] == len(rows) and res2["sources"]["rule_oracle"]["confusion"] == oracle["confusion"]
     # the fixed, seeded set is the same, byte for byte, when another process collects it
     out3 = tmp_path / "jb3"
-    bench("--task", "lift", "--episodes", "6", "--source", "rule_oracle", "--out", str(out3))
+    bench("--task", "lift", "--episodes", "6", "--decisive", "0", "--source", "rule_oracle", "--out", str(out3))
     assert (out3 / "transitions.jsonl").read_bytes() == (out / "transitions.jsonl").read_bytes()
 
 
@@ -81,7 +89,10 @@ def test_coverage_accuracy_curve_and_expected_success(tmp_path):
     assert curve[0.0]["balanced_accuracy"] == (1 / 2 + 2 / 2) / 2  # good moves: 1 of 2 right; bad: 2 of 2
     assert (curve[0.15]["coverage"], curve[0.15]["accuracy"]) == (0.75, 2 / 3)
     assert (curve[0.25]["coverage"], curve[0.25]["accuracy"]) == (0.5, 1.0)
-    assert curve[0.25]["per_phase"]["grasp"] == {"coverage": 0.0, "accuracy": None, "balanced_accuracy": None}
+    assert curve[0.25]["per_phase"]["grasp"] == {
+        "coverage": 0.0, "accuracy": None, "balanced_accuracy": None, "answered": 0, "accuracy_ci95": None,
+    }  # fmt: skip
+    assert curve[0.25]["answered"] == 2 and curve[0.25]["accuracy_ci95"] == wilson(2, 2)
     assert curve[0.95]["coverage"] == 0.0 and curve[0.95]["accuracy"] is None
     # a source without confidences is one point
     plain = [(_row(1), Verdict(1)), (_row(-1), Verdict(0)), (_row(-1), Verdict(0, error="timeout"))]
@@ -131,3 +142,24 @@ def test_real_llm_is_scored_and_recorded(llama_server, tmp_path):
     assert cov == sorted(cov, reverse=True) and cov[0] > 0  # a higher min_margin answers less
     md = (out / "judge_bench.md").read_text()
     assert "| smollm2 |" in md and "| smollm2_logprobs (min_margin 0.3) |" in md
+
+
+def test_default_set_is_balanced_and_separates_ten_from_twenty_percent_mistakes(tmp_path):
+    from collections import Counter
+
+    out = tmp_path / "jb"
+    bench(
+        "--task", "lift", "--source", "rule_oracle", "--source", "eps0.1=rule_oracle {mistake: 0.1}",
+        "--source", "eps0.2=rule_oracle {mistake: 0.2}", "--out", str(out),
+    )  # fmt: skip
+    res = json.loads((out / "judge_bench.json").read_text())
+    decisive = [r for r in read_jsonl(out / "transitions.jsonl") if r["oracle"] != 0]
+    cells = Counter((r["phase"], r["oracle"]) for r in decisive)
+    # every phase, good and bad moves where the episodes have them (Lift's short lift phase: good only)
+    assert len(decisive) == 240 and {p for p, _ in cells} == {"approach", "grasp", "lift"} and len(cells) == 5, cells
+    # collected, two thirds of the decisive moves are good approaches; balanced, no cell holds half
+    assert max(cells.values()) < 120 and sum(n for (_, v), n in cells.items() if v == -1) >= 30, cells
+    ten, twenty = res["sources"]["eps0.1"], res["sources"]["eps0.2"]
+    assert twenty["accuracy_ci95"][1] < ten["accuracy_ci95"][0], (ten, twenty)
+    assert res["sources"]["rule_oracle"]["answered"] == 240
+    assert "(n=240)" in (out / "judge_bench.md").read_text()
