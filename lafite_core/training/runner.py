@@ -32,6 +32,7 @@ from lafite_core.config import Config, ConfigError
 from lafite_core.feedback.loop import FeedbackLoop
 from lafite_core.feedback.sources import StopTraining
 from lafite_core.training.resume import RESUME_FILE, rng_state, save_checkpoint, state_of
+from lafite_core.training.rsl_rl_keys import runner_keys, unknown_keys
 
 log = logging.getLogger("lafite.training")
 
@@ -93,7 +94,13 @@ def make_runner(env: Any, cfg: Config, log_dir: str | None, log_file: IO[str] | 
 
 def check_rsl_rl(cfg: Config) -> None:
     """Let rsl-rl build ``train.rsl_rl``'s algorithm and networks for a tiny in-memory env, so a
-    mistake there is a :class:`ConfigError` before any worker starts or any file is written."""
+    mistake there is a :class:`ConfigError` before any worker starts or any file is written; a
+    runner key that rsl-rl never reads (a misspelling it would ignore) is one too."""
+    unknown = unknown_keys(cfg.train.rsl_rl)
+    if unknown:
+        raise ConfigError(
+            f"train.rsl_rl.{unknown[0]}: unknown key (rsl-rl would ignore it); valid keys are {sorted(runner_keys())}"
+        )
     import torch
     from rsl_rl.env import VecEnv
     from tensordict import TensorDict

@@ -172,6 +172,11 @@ def test_plotting_leaves_a_notebooks_matplotlib_alone(tmp_path):
     [
         ("train.rsl_rl.algorithm.class_name=NoSuchPPO", "train.rsl_rl: rsl-rl rejected the settings"),
         ("train.rsl_rl.algorithm.learning_rat=0.001", "train.rsl_rl: rsl-rl rejected the settings: TypeError"),
+        (
+            "train.rsl_rl.num_step_per_env=16",
+            "train.rsl_rl.num_step_per_env: unknown key (rsl-rl would ignore it); "
+            "valid keys are ['actor', 'algorithm', 'check_for_nan', 'critic', 'logger',",
+        ),  # fmt: skip
         ("feedback.rules.move=far", "feedback.rules.move: expected a number, received 'far'"),
         ("feedback.schedule.k=0", "feedback.schedule"),
     ],
