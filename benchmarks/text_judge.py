@@ -68,9 +68,9 @@ def arms(seed: int, first: int) -> list[dict]:
 
 
 def run_task(task: str, a: argparse.Namespace) -> dict:
-    from lafite_core.envs.tasks import get_task
     from lafite_core.experiments.compare import run_compare
     from lafite_core.experiments.compare_report import code_note
+    from lafite_core.plugins import get_task
     from lafite_rule_oracle.text_server import TextJudgeServer
 
     results = Path(a.results) / f"text_judge_{task}"

@@ -11,6 +11,7 @@ from lafite_core.envs import scenes
 from lafite_core.envs.panda_env import PandaTaskEnv, register_gym_envs
 from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec
 from lafite_core.feedback.describe import describe_transition
+from lafite_core.feedback.rules import Rules
 from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
 from lafite_core.feedback.sources import (
     FeedbackSource,
@@ -24,7 +25,7 @@ from lafite_core.feedback.tools import ToolSpec
 from lafite_core.feedback.verdicts import parse_verdict
 from lafite_core.hookspecs import hookimpl
 from lafite_core.options import declare_options, describe_options, option, parse_options
-from lafite_core.plugins import collect_registry, make_plugin_manager
+from lafite_core.plugins import collect_registry, get_task, make_plugin_manager
 from lafite_core.values import Query, SceneState, Transition, Verdict
 
 __version__ = "0.1.0"
@@ -36,6 +37,7 @@ __all__ = [
     "LafitePPO",
     "MissingExtra",
     "Query",
+    "Rules",
     "SceneState",
     "ScheduleContext",
     "Scheduler",
@@ -52,6 +54,7 @@ __all__ = [
     "declare_options",
     "describe_options",
     "describe_transition",
+    "get_task",
     "hookimpl",
     "make_llm_teacher",
     "make_plugin_manager",

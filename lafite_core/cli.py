@@ -133,7 +133,8 @@ def cmd_plugins(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from lafite_core.experiments.compare import CompareInterrupted, run_compare
+    from lafite_core.experiments.compare import run_compare
+    from lafite_core.experiments.jobs import CompareInterrupted
 
     out = Path(args.out) if args.out else Path("runs") / f"compare-{Path(args.config).stem}"
     if args.executor != "ray" and (args.address or args.cpus_per_run or args.storage != "auto"):

@@ -26,10 +26,13 @@ from typing import Any
 
 import yaml
 
+from lafite_core.envs.panda_env import PHYSICS
+from lafite_core.envs.vector_env import resolve_workers
 from lafite_core.feedback.reference import REFERENCES
 from lafite_core.feedback.rules import RULE_KEYS, Rules
-from lafite_core.feedback.weights import CREDITS
+from lafite_core.feedback.weights import CREDITS, WeightSchedule
 from lafite_core.options import CONFIG, option, parse_options
+from lafite_core.plugins import get_task
 
 
 class ConfigError(ValueError):
@@ -67,10 +70,6 @@ def default_rsl_rl() -> dict[str, Any]:
         },
         "logger": "tensorboard",
     }
-
-
-PHYSICS = ("fast", "robosuite")
-"""Valid ``env.physics`` values (see :mod:`lafite_core.envs.fast_physics`)."""
 
 
 def _any(value: Any, path: str) -> Any:
@@ -211,10 +210,20 @@ class Config:
         return dataclasses.asdict(self)
 
 
+LAFITE_PPO = "lafite_core.training.ppo:LafitePPO"
+"""``algorithm.class_name`` of Lafite's PPO subclass (:class:`lafite_core.training.ppo.LafitePPO`)."""
+PLAIN_PPO_NAMES = (
+    "PPO",
+    "rsl_rl.algorithms:PPO",
+    "rsl_rl.algorithms.PPO",
+    "rsl_rl.algorithms.ppo:PPO",
+    "lafite_core.ppo:LafitePPO",  # where LafitePPO was before lafite_core/training/ (archived runs)
+)
+"""rsl-rl's own PPO as a config may name it, and this class's earlier path: read as :data:`LAFITE_PPO`."""
+
+
 def _lafite_ppo(rsl_rl: dict[str, Any]) -> dict[str, Any]:
     """``algorithm.class_name: PPO`` (rsl-rl's own, as older configs say) read as Lafite's PPO subclass."""
-    from lafite_core.training.ppo import LAFITE_PPO, PLAIN_PPO_NAMES
-
     alg = rsl_rl.get("algorithm")
     if isinstance(alg, dict) and alg.get("class_name") in PLAIN_PPO_NAMES:
         return {**rsl_rl, "algorithm": {**alg, "class_name": LAFITE_PPO}}
@@ -264,14 +273,10 @@ def config_from_dict(data: dict[str, Any]) -> Config:
 
     _move_rules(cfg.feedback)
     if cfg.env.horizon is None:
-        from lafite_core.envs.tasks import get_task
-
         try:
             cfg.env.horizon = get_task(cfg.task).horizon
         except ValueError as exc:
             raise ConfigError(f"task: {exc}") from None
-    from lafite_core.envs.vector_env import resolve_workers
-
     try:
         resolve_workers(cfg.env.workers, cfg.env.num_envs)
     except ValueError:
@@ -283,8 +288,6 @@ def config_from_dict(data: dict[str, Any]) -> Config:
             raise ConfigError(f"env.render.camera: expected a camera name such as frontview, received {value!r}")
         if key != "camera" and (isinstance(value, bool) or not isinstance(value, int) or not 16 <= value <= 2048):
             raise ConfigError(f"env.render.{key}: expected an integer number of pixels in 16..2048, received {value!r}")
-    from lafite_core.feedback.loop import WeightSchedule
-
     try:
         WeightSchedule.from_dict(cfg.feedback.weight_schedule)
     except ValueError as exc:

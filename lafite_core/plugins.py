@@ -21,6 +21,8 @@ from typing import Any
 import pluggy
 
 from lafite_core import hookspecs
+from lafite_core.envs.panda_env import register_gym_envs
+from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec
 
 ENTRY_POINT_GROUP = "lafite"
 _CORE_PLUGINS = ("lafite_core.builtin",)
@@ -163,7 +165,23 @@ def collect_registry(pm: pluggy.PluginManager) -> Registry:
             owner = pm.get_name(impl.plugin) or "?"
             pm.trace.root.get("hook")(hook_name, {"plugin": owner})  # shown with LAFITE_TRACE_PLUGINS
             impl.function(register=collector(kind, owner))
-    from lafite_core.envs.panda_env import register_gym_envs
-
     register_gym_envs(reg.tasks.values())  # plugin tasks get gym ids too
     return reg
+
+
+def get_task(name: str) -> TaskSpec:
+    """The registered task ``name``: a built-in one, else one that an installed plugin registers.
+
+    The plugins are collected only for a name that is not built in (which also gives their
+    tasks gym ids). An unknown name raises ``ValueError`` listing the valid ones.
+
+    Example:
+        >>> get_task("lift").robosuite_env
+        'Lift'
+    """
+    if name in BUILTIN_TASKS:
+        return BUILTIN_TASKS[name]
+    tasks = collect_registry(make_plugin_manager()).tasks
+    if name not in tasks:
+        raise ValueError(f"unknown task {name!r}; valid tasks are {sorted(tasks)}")
+    return tasks[name]

@@ -163,9 +163,14 @@ def test_every_shipped_config_switches_to_every_source(tmp_path, monkeypatch):
 
 def test_options_override_the_sources_entry_and_unknown_sources_are_named():
     cfg = config_from_dict(
+        {"feedback": {"sources": {"rule_oracle": {"mistake": 0.1, "seed": 2}}, "options": {"mistake": 0.2}}}
+    )
+    assert cfg.feedback.source_options() == {"mistake": 0.2, "seed": 2}
+    # rule thresholds given both ways: options win there too, and they become feedback.rules
+    cfg = config_from_dict(
         {"feedback": {"sources": {"rule_oracle": {"move": 0.02, "near": 0.04}}, "options": {"move": 0.01}}}
     )
-    assert cfg.feedback.source_options() == {"move": 0.01, "near": 0.04}
+    assert cfg.feedback.rules == {"move": 0.01, "near": 0.04} and cfg.feedback.source_options() == {}
     from lafite_core.training.train import check_run_config
 
     with pytest.raises(ConfigError, match=r"feedback.sources.rule_orcale: unknown source; valid sources are \["):

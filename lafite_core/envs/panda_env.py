@@ -25,8 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from lafite_core.config import PHYSICS
-from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec, get_task
+from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec, builtin_task
 from lafite_core.values import SceneState
 
 log = logging.getLogger("lafite.panda_env")
@@ -61,13 +60,18 @@ def _pos(x: Any) -> tuple[float, float, float]:
     return (float(x[0]), float(x[1]), float(x[2]))
 
 
+PHYSICS = ("fast", "robosuite")
+"""Valid ``physics`` values (``env.physics``; see :mod:`lafite_core.envs.fast_physics`)."""
+
+
 class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
     """A Lafite task as a gymnasium environment (see the module docstring).
 
     Args:
-        task: the name of a registered task (built in: ``lift``, ``stack``, ``door``,
-            ``pick_place_can``, ``nut_assembly_square``; or one an installed plugin registers, see
-            :func:`~lafite_core.envs.tasks.get_task`) or any :class:`TaskSpec` with a ``scene`` function.
+        task: the name of a built-in task (``lift``, ``stack``, ``door``, ``pick_place_can``,
+            ``nut_assembly_square``) or any :class:`TaskSpec` with a ``scene`` function (a plugin's:
+            :func:`lafite_core.plugins.get_task`, or ``gymnasium.make(task.env_id)`` once the plugins
+            are collected).
         success_reward: reward on the step that solves the task.
         horizon: steps before truncation (default: the task's, :attr:`TaskSpec.horizon`).
         control_freq: controller frequency in Hz.
@@ -96,7 +100,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         height: int = 256,
     ) -> None:
         if isinstance(task, str):
-            task = get_task(task)
+            task = builtin_task(task)
         if task.scene is None:
             raise ValueError(
                 f"task {task.name!r} has no scene function: set TaskSpec.scene to a function of the robosuite env "
@@ -246,7 +250,7 @@ def register_gym_envs(tasks: Iterable[TaskSpec] | None = None) -> None:
     """Register tasks with gymnasium under their ``env_id`` (default: the built-in ones).
 
     Plugin tasks are registered when the plugins are collected (``collect_registry``: ``lafite
-    train``, ``lafite plugins``, :func:`~lafite_core.envs.tasks.get_task` of a plugin's name), or by
+    train``, ``lafite plugins``, :func:`~lafite_core.plugins.get_task` of a plugin's name), or by
     the plugin itself at import (``register_gym_envs([MY_TASK])``, as
     ``examples/lafite-plugin-task`` does), so ``gymnasium.make(task.env_id)`` works for them too.
     An id already registered is left alone. ``max_episode_steps`` is the task's horizon.

@@ -1,4 +1,4 @@
-"""Offscreen rendering on any machine: the OpenGL backend, frames, and evaluation videos.
+"""Offscreen rendering on any machine: the OpenGL backend and frames (videos: :mod:`lafite_core.training.video`).
 
 MuJoCo renders without a display through EGL or OSMesa (Debian/Ubuntu: ``libegl1``,
 ``libosmesa6``; ~50 ms for a 256x256 frame on a CPU). :func:`choose_gl` picks one before MuJoCo
@@ -11,8 +11,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -94,7 +92,7 @@ class FrameRenderer:
             self._renderer = None
 
 
-def _frame(env: Any) -> np.ndarray:
+def frame(env: Any) -> np.ndarray:
     frame = env.render()
     assert frame is not None, "the env was not built with render_mode='rgb_array'"
     return np.asarray(frame)
@@ -109,63 +107,3 @@ def overlay(frame: np.ndarray, text: str) -> np.ndarray:
     draw.rectangle((0, 0, img.width, 13), fill=(0, 0, 0))
     draw.text((3, 1), text, fill=(255, 255, 255))
     return np.asarray(img)
-
-
-def record_video(
-    policy: Callable[[Any], Any],
-    env_kwargs: dict[str, Any],
-    episodes: int,
-    seed: int,
-    path: str | os.PathLike[str],
-    camera: str = "frontview",
-    size: int = 256,
-    fps: int = 20,
-) -> dict[str, Any]:
-    """Run ``episodes`` deterministic episodes (seeded ``seed + j``, as :func:`evaluate` does) in
-    one rendering env and write them to ``path`` (``.mp4`` with ffmpeg, or ``.gif``), one frame
-    per step plus the first, with an overlay: episode, step, success."""
-    import torch
-    from tensordict import TensorDict
-
-    from lafite_core.envs.panda_env import PandaTaskEnv
-
-    path = Path(path)
-    if path.suffix.lower() not in (".mp4", ".gif"):
-        raise ValueError(f"--video {path}: expected a .mp4 or .gif file name")
-    try:
-        import imageio.v3 as iio
-    except ImportError:
-        raise RenderError(f"videos need imageio: {VIDEO_INSTALL}") from None
-    choose_gl()
-    env = PandaTaskEnv(**env_kwargs, render_mode="rgb_array", camera=camera, width=size, height=size)
-    frames, rows = [], []
-    try:
-        for j in range(episodes):
-            obs, _ = env.reset(seed=seed + j)
-            frames.append(overlay(_frame(env), f"episode {j + 1}  step 0"))
-            done, success, steps = False, False, 0
-            while not done:
-                with torch.inference_mode():
-                    td = TensorDict({"policy": torch.as_tensor(obs)[None]}, batch_size=[1])
-                    act = policy(td).clamp(-1, 1).cpu().numpy()[0]
-                obs, _, term, trunc, _ = env.step(act)
-                steps += 1
-                success |= bool(term)
-                done = bool(term or trunc)
-                label = f"episode {j + 1}  step {steps}" + ("  success" if success else "")
-                frames.append(overlay(_frame(env), label))
-            rows.append({"seed": seed + j, "success": success, "length": steps})
-    finally:
-        env.close()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    if path.suffix.lower() == ".mp4":
-        try:
-            iio.imwrite(tmp, np.stack(frames), plugin="FFMPEG", fps=fps, codec="libx264", macro_block_size=1)
-        except Exception as exc:
-            tmp.unlink(missing_ok=True)
-            raise RenderError(f"could not write {path} ({type(exc).__name__}: {exc}); {VIDEO_INSTALL}") from None
-    else:
-        iio.imwrite(tmp, np.stack(frames), duration=1000 // fps, loop=0)
-    os.replace(tmp, path)
-    return {"path": str(path), "frames": len(frames), "episodes": rows}

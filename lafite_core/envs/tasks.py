@@ -3,8 +3,8 @@
 A task names its robosuite environment, the objects a teacher can see, its phases, the
 geometry its rules refer to, how to read its scene (``scene``) and, optionally, its own prompt
 texts (``prompts``): everything the core needs is on the :class:`TaskSpec`, so a plugin's task
-(``register_tasks``) is a task like the built-in ones. :func:`get_task` finds any registered
-task by name. Nothing here imports robosuite; the environment is built lazily by
+(``register_tasks``) is a task like the built-in ones. :func:`lafite_core.plugins.get_task` finds
+any registered task by name. Nothing here imports robosuite; the environment is built lazily by
 :mod:`lafite_core.envs.panda_env`.
 """
 
@@ -339,21 +339,17 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
 }
 
 
-def get_task(name: str) -> TaskSpec:
-    """The registered task ``name``: a built-in one, else one that an installed plugin registers.
-
-    The plugins are collected only for a name that is not built in (which also gives their
-    tasks gym ids). An unknown name raises ``ValueError`` listing the valid ones.
+def builtin_task(name: str) -> TaskSpec:
+    """The built-in task ``name``; any other name raises ``ValueError`` that says where plugin tasks are
+    found (:func:`lafite_core.plugins.get_task`: this layer does not reach up to the plugins).
 
     Example:
-        >>> get_task("lift").robosuite_env
+        >>> builtin_task("lift").robosuite_env
         'Lift'
     """
-    if name in BUILTIN_TASKS:
-        return BUILTIN_TASKS[name]
-    from lafite_core.plugins import collect_registry, make_plugin_manager
-
-    tasks = collect_registry(make_plugin_manager()).tasks
-    if name not in tasks:
-        raise ValueError(f"unknown task {name!r}; valid tasks are {sorted(tasks)}")
-    return tasks[name]
+    if name not in BUILTIN_TASKS:
+        raise ValueError(
+            f"unknown built-in task {name!r} (built-in: {sorted(BUILTIN_TASKS)}); for a plugin's task pass its "
+            "TaskSpec, e.g. lafite_core.plugins.get_task(name)"
+        )
+    return BUILTIN_TASKS[name]

@@ -55,6 +55,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from lafite_core.envs.tasks import builtin_task
 from lafite_core.envs.vector_infos import StepResult, batch_infos
 
 __all__ = ["AUTO_WORKERS_ENV", "PandaVectorEnv", "StepResult", "WorkerCrashed", "batch_infos", "resolve_workers"]
@@ -174,10 +175,8 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._env_kwargs = env_kwargs
         horizon = env_kwargs.get("horizon")
         if horizon is None:  # the task's, as PandaTaskEnv takes it
-            from lafite_core.envs.tasks import get_task
-
             task = env_kwargs.get("task", "lift")
-            horizon = (get_task(task) if isinstance(task, str) else task).horizon
+            horizon = (builtin_task(task) if isinstance(task, str) else task).horizon
         self.horizon = int(horizon)
         """Steps of an episode: ``env_kwargs["horizon"]``, else the task's (``TaskSpec.horizon``)."""
         # one BLAS/OpenMP thread per worker: small matrices, and the cores are shared

@@ -30,10 +30,6 @@ import dataclasses
 import json
 import os
 import sys
-import time
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -41,93 +37,12 @@ from typing import Any
 import yaml
 
 from lafite_core.config import ConfigError, load_config, write_atomic
+from lafite_core.experiments.executors import run_ray
+from lafite_core.experiments.jobs import Job, run_local
 
 _KEYS = {"base", "seeds", "set", "arms", "parallel", "results"}
 ARCHIVED = ("config.yaml", "metrics.csv", "eval.json", "wall.json", "code.json")
 """A finished run's files that a results archive keeps (no checkpoints, logs or TensorBoard)."""
-
-
-VERSIONED = ("robosuite", "mujoco", "torch", "rsl-rl-lib", "gymnasium", "numpy")
-"""The libraries whose versions :func:`code_fingerprint` records (they decide the physics and the learning)."""
-
-
-def source_hash(root: Path) -> str:
-    """A 12-hex-digit hash of one package folder (or a module's file): every file in it but
-    ``__pycache__``, compiled ``.pyc`` / ``.pyo`` and dot-files, by path relative to ``root`` with
-    line endings normalised, so the same code hashes the same wherever (and on whatever OS) it is
-    installed; data files (a task's MJCF, a prompt) count as code."""
-    import hashlib
-
-    digest = hashlib.sha256()
-    files = [root] if root.is_file() else sorted(root.rglob("*"))
-    for f in files:
-        rel = Path(f.name) if f == root else f.relative_to(root)
-        skip = f.suffix in (".pyc", ".pyo") or any(part == "__pycache__" or part.startswith(".") for part in rel.parts)
-        if f.is_file() and not skip:
-            digest.update(f"{rel.as_posix()}\0".encode() + f.read_bytes().replace(b"\r\n", b"\n") + b"\0")
-    return digest.hexdigest()[:12]
-
-
-def code_fingerprint() -> dict[str, Any]:
-    """What code a run is trained with: ``packages``, the :func:`source_hash` of ``lafite_core`` and of
-    each installed ``lafite`` entry point's module or package (``"not found"`` where it cannot be
-    found); ``source``, one hash over those; and ``versions``, of Lafite, Python and :data:`VERSIONED`.
-
-    >>> fp = code_fingerprint()
-    >>> import lafite_core, pathlib
-    >>> fp["packages"]["lafite_core"] == source_hash(pathlib.Path(lafite_core.__file__).parent)
-    True
-    >>> len(fp["source"]), fp["versions"]["lafite"] == lafite_core.__version__
-    (12, True)
-    """
-    import hashlib
-    import importlib.util
-    import platform
-    from importlib.metadata import PackageNotFoundError, entry_points, version
-
-    import lafite_core
-    from lafite_core.plugins import ENTRY_POINT_GROUP
-
-    packages = {"lafite_core": source_hash(Path(lafite_core.__file__).parent)}
-    for module in sorted({ep.module for ep in entry_points(group=ENTRY_POINT_GROUP)} - {"lafite_core"}):
-        try:
-            spec = importlib.util.find_spec(module)
-        except (ImportError, ValueError):  # a parent package that is gone, a module without a spec
-            spec = None
-        if spec is not None and spec.submodule_search_locations:
-            found = [source_hash(Path(d)) for d in spec.submodule_search_locations]  # every namespace portion
-            packages[module] = (
-                found[0] if len(found) == 1 else hashlib.sha256(" ".join(found).encode()).hexdigest()[:12]
-            )
-        elif spec is not None and spec.origin and Path(spec.origin).is_file():
-            packages[module] = source_hash(Path(spec.origin))
-        else:
-            packages[module] = "not found"
-    versions: dict[str, str | None] = {"lafite": lafite_core.__version__, "python": platform.python_version()}
-    for dist in VERSIONED:
-        try:
-            versions[dist] = version(dist)
-        except PackageNotFoundError:
-            versions[dist] = None
-    whole = hashlib.sha256("".join(f"{k}={v}\n" for k, v in sorted(packages.items())).encode()).hexdigest()[:12]
-    return {"source": whole, "packages": packages, "versions": versions}
-
-
-def record_code(out: Path) -> None:
-    """Write ``out/code.json``: the :func:`code_fingerprint` of this attempt at the run, and in
-    ``attempts`` the ``source`` of each attempt so far (a run resumed after a code change lists
-    both). Provenance never stops a training: a fingerprint that fails is recorded as ``error``."""
-    try:
-        fp: dict[str, Any] = code_fingerprint()
-    except Exception as exc:  # noqa: BLE001 - a record of what went wrong is the whole point here
-        fp = {"source": None, "error": f"{type(exc).__name__}: {exc}"}
-    attempts: list[Any] = []
-    try:
-        attempts = list(json.loads((out / "code.json").read_text()).get("attempts", []))
-    except (OSError, ValueError, AttributeError):
-        pass  # a first attempt (or an unreadable record, replaced)
-    fp["attempts"] = [*attempts, fp["source"]]
-    write_atomic(out / "code.json", json.dumps(fp, indent=2))
 
 
 def _overrides(mapping: Any, where: str) -> list[str]:
@@ -224,7 +139,7 @@ def _same_config(archived: str, expected: str) -> bool:
     later with its default (which changes nothing) does not make a finished run look different;
     without a teacher (``feedback.source: none``) the teacher's options do not count either."""
     from lafite_core.config import config_from_dict, dump_config
-    from lafite_core.envs.tasks import get_task
+    from lafite_core.plugins import get_task
 
     def norm(text: str) -> Any:
         cfg = config_from_dict(yaml.safe_load(text))
@@ -284,33 +199,6 @@ def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool)
     return dst
 
 
-class CompareInterrupted(Exception):
-    """A run of the sweep was stopped by SIGINT / SIGTERM or its teacher's error rate (it is resumable)."""
-
-
-def train_job(config_text: str, out: str, progress: bool) -> dict[str, Any]:
-    """Train (or resume) the run ``config_text`` (a resolved config.yaml) in ``out``; writes ``wall.json``."""
-    from lafite_core.config import config_from_dict
-    from lafite_core.training.resume import RESUME_FILE, resume_config
-    from lafite_core.training.train import train
-
-    cfg = config_from_dict(yaml.safe_load(config_text))
-    resume = (Path(out) / RESUME_FILE).is_file()
-    if resume:
-        cfg = resume_config(out, cfg)
-    Path(out).mkdir(parents=True, exist_ok=True)
-    record_code(Path(out))  # before training: the code that trains, even if the files change meanwhile
-    t0 = time.perf_counter()
-    result = train(cfg, out, progress=progress, resume=resume)
-    if "interrupted" in result:
-        raise CompareInterrupted(f"{out}: interrupted by {result['interrupted']}")
-    if result.get("resumable"):
-        raise CompareInterrupted(f"{out}: stopped ({result['stopped']}); fix the teacher and rerun to resume")
-    result["wall_s"] = time.perf_counter() - t0
-    write_atomic(Path(out) / "wall.json", json.dumps({"wall_s": result["wall_s"]}))
-    return result
-
-
 def run_compare(
     path: str | os.PathLike[str],
     out: str | os.PathLike[str],
@@ -353,8 +241,6 @@ def run_compare(
         print(f"lafite compare: --report: {len(jobs)} run(s) not finished yet, left out", file=sys.stderr)
         elsewhere.update({(job.arm, job.seed): None for job in jobs})  # whatever their folders hold
     elif executor == "ray":
-        from lafite_core.experiments.executors import run_ray
-
         run_ray(jobs, out, finished, **(ray_options or {}))
     else:
         run_local(jobs, spec["parallel"], finished)
@@ -432,37 +318,3 @@ def _plan_jobs(
 
 
 EXECUTORS = ("local", "ray")
-
-
-@dataclass(frozen=True)
-class Job:
-    """One (arm, seed) run of a sweep: where it goes and its resolved ``config.yaml`` text."""
-
-    arm: str
-    seed: int
-    run_dir: Path
-    config_text: str
-
-
-def run_local(jobs: list[Job], parallel: int, finished: Callable[[Job], None]) -> None:
-    """The embedded executor: the runs in turn (with an ETA), or in ``parallel`` spawned processes."""
-    t_start = time.perf_counter()
-    if parallel == 1:
-        for k, job in enumerate(jobs):
-            eta = ""
-            if k:
-                per = (time.perf_counter() - t_start) / k
-                eta = f", ETA {per * (len(jobs) - k) / 60:.0f} min"
-            print(f"lafite compare: [{k + 1}/{len(jobs)}] {job.arm} seed {job.seed}{eta}", file=sys.stderr)
-            train_job(job.config_text, str(job.run_dir), True)
-            finished(job)
-    elif jobs:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(parallel, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(train_job, j.config_text, str(j.run_dir), False): j for j in jobs}
-            for k, fut in enumerate(futures):
-                job = futures[fut]
-                fut.result()
-                finished(job)
-                print(f"lafite compare: [{k + 1}/{len(jobs)}] {job.arm} seed {job.seed} done", file=sys.stderr)

@@ -34,7 +34,7 @@ from typing import Any
 
 from lafite_core.config import ConfigError, write_atomic
 from lafite_core.envs.vector_env import AUTO_WORKERS_ENV
-from lafite_core.experiments.compare import CompareInterrupted, Job, train_job
+from lafite_core.experiments.jobs import CompareInterrupted, Job, train_job
 
 INSTALL = 'pip install "lafite[ray]"'
 STORAGE = ("auto", "shared", "driver")

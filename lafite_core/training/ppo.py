@@ -18,17 +18,6 @@ from typing import Any
 import numpy as np
 from rsl_rl.algorithms import PPO
 
-LAFITE_PPO = "lafite_core.training.ppo:LafitePPO"
-"""``algorithm.class_name`` of :class:`LafitePPO`."""
-PLAIN_PPO_NAMES = (
-    "PPO",
-    "rsl_rl.algorithms:PPO",
-    "rsl_rl.algorithms.PPO",
-    "rsl_rl.algorithms.ppo:PPO",
-    "lafite_core.ppo:LafitePPO",  # where LafitePPO was before lafite_core/training/ (archived runs)
-)
-"""rsl-rl's own PPO as a config may name it, and this class's earlier path: read as :data:`LAFITE_PPO`."""
-
 
 class LafitePPO(PPO):
     """rsl-rl's PPO; :meth:`act`, :meth:`update` and the losses are rsl-rl's own."""

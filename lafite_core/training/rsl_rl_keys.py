@@ -43,9 +43,7 @@ def _keys_in(source: str) -> set[str]:
                 target, key = node.func.value, node.args[0].value
             else:
                 continue
-            on_self = isinstance(target, ast.Attribute) and target.attr == "cfg"
-            on_self = on_self and isinstance(target.value, ast.Name) and target.value.id == "self"
-            if isinstance(key, str) and (on_self or (bare and isinstance(target, ast.Name) and target.id == "cfg")):
+            if isinstance(key, str) and (ast.unparse(target) == "self.cfg" or (bare and ast.unparse(target) == "cfg")):
                 keys.add(key)
     return keys
 

@@ -110,7 +110,7 @@ def video_run(
     """Record ``episodes`` evaluation episodes of a run's latest checkpoint (the first ones
     ``evaluate`` runs, same seeds) to ``path`` (default ``RUN/eval.mp4``), ``size`` pixels square
     (default the run's ``eval.video_size``)."""
-    from lafite_core.envs.render import record_video
+    from lafite_core.training.video import record_video
 
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, received {episodes}")

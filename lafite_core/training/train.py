@@ -303,7 +303,7 @@ def _finish(cfg: Config, out: Path, run: dict[str, Any], evaluate_after: bool) -
         result.update(teacher)
         write_atomic(out / "eval.json", json.dumps(result, indent=2))
         if cfg.eval.video:
-            from lafite_core.envs.render import record_video
+            from lafite_core.training.video import record_video
 
             kw = cfg.eval.video_options()
             record_video(policy, kwargs, cfg.eval.video_episodes, cfg.eval.seed, out / "eval.mp4", **kw)

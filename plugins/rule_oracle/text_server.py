@@ -25,7 +25,8 @@ import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
-from lafite_core.envs.tasks import TaskSpec, get_task
+from lafite_core.envs.tasks import TaskSpec
+from lafite_core.plugins import get_task
 from lafite_rule_oracle.text_judge import answer
 
 

@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from lafite_core.feedback.human import ANSWERS
 from lafite_core.feedback.sources import StopTraining
-from lafite_web_human.common import ANSWERS
 from lafite_web_human.http_api import LONG_POLL_S, MAX_BODY, Handler, Server
 
 __all__ = [

@@ -7,15 +7,16 @@ from dataclasses import dataclass
 from typing import IO, Any
 
 from lafite_core.envs.tasks import TaskSpec
-from lafite_core.feedback.sources import FeedbackSource, StopTraining
-from lafite_core.options import declare_options, option
-from lafite_core.values import Query, Verdict
-from lafite_keyboard_human.teacher import HumanOptions, PersonAsked
-from lafite_web_human.common import (
+from lafite_core.feedback.human import (
+    HumanOptions,
+    PersonAsked,
     answer_verdict,
     asked_indices,
     timeout_verdict,
 )
+from lafite_core.feedback.sources import FeedbackSource, StopTraining
+from lafite_core.options import declare_options, option
+from lafite_core.values import Query, Verdict
 from lafite_web_human.server import PageSession, encode_png
 
 DEFAULT_PORT = 8765

@@ -79,7 +79,7 @@ def test_each_env_runs_to_its_tasks_horizon(envs):
 def test_unknown_task_lists_valid_names():
     from lafite_core.envs.panda_env import PandaTaskEnv
 
-    with pytest.raises(ValueError, match=r"unknown task 'lfit'; valid tasks are \['door', 'lift'"):
+    with pytest.raises(ValueError, match=r"unknown built-in task 'lfit' \(built-in: \['door', 'lift'"):
         PandaTaskEnv("lfit")
 
 
@@ -150,10 +150,13 @@ def test_plugin_task_gets_a_gym_id_and_runs():
 
 
 def test_a_plugin_task_by_name(monkeypatch):
-    """``get_task`` / ``PandaTaskEnv("name")`` find a plugin's task: the plugins are collected lazily."""
+    """``lafite_core.plugins.get_task`` finds a plugin's task (the plugins are collected lazily, which
+    gives it a gym id); ``PandaTaskEnv`` takes its spec, and a name only of a built-in task."""
+    import gymnasium as gym
+
     from lafite_core import hookimpl, plugins
     from lafite_core.envs.panda_env import PandaTaskEnv
-    from lafite_core.envs.tasks import get_task
+    from lafite_core.plugins import get_task
 
     task = _bread()
 
@@ -174,9 +177,12 @@ def test_a_plugin_task_by_name(monkeypatch):
     monkeypatch.setattr(plugins, "make_plugin_manager", make_plugin_manager)
     assert get_task("lift") is BUILTIN_TASKS["lift"] and not made  # built-in names need no plugins
     assert get_task("pick_place_bread") is task and len(made) == 1
+    assert gym.spec(task.env_id).kwargs["task"] == task  # gymnasium.make(task.env_id) builds it
     valid = r"valid tasks are \[.*'pick_place_bread', 'pick_place_can', 'stack'\]$"
     with pytest.raises(ValueError, match=rf"^unknown task 'bred'; {valid}"):
-        PandaTaskEnv("bred")
+        get_task("bred")
+    with pytest.raises(ValueError, match=r"unknown built-in task 'pick_place_bread' .*plugins.get_task\(name\)"):
+        PandaTaskEnv("pick_place_bread")
 
 
 def test_task_spec_checks_its_fields():

@@ -8,7 +8,8 @@ import yaml
 from conftest import REPO, lafite
 
 from lafite_core.config import ConfigError
-from lafite_core.experiments.compare import code_fingerprint, load_compare, record_code, source_hash
+from lafite_core.experiments.compare import load_compare
+from lafite_core.experiments.fingerprint import code_fingerprint, record_code, source_hash
 
 TINY = """
 base: {base}
@@ -323,14 +324,14 @@ def test_code_json_lists_each_attempt_and_never_stops_a_run(tmp_path, monkeypatc
     first = json.loads((tmp_path / "code.json").read_text())
     assert first["attempts"] == [first["source"]] and first["source"] == code_fingerprint()["source"]
     # resumed after a code change: both attempts' code is on record
-    monkeypatch.setattr("lafite_core.experiments.compare.code_fingerprint", lambda: {"source": "0123456789ab"})
+    monkeypatch.setattr("lafite_core.experiments.fingerprint.code_fingerprint", lambda: {"source": "0123456789ab"})
     record_code(tmp_path)
     assert json.loads((tmp_path / "code.json").read_text())["attempts"] == [first["source"], "0123456789ab"]
 
     def broken():
         raise RuntimeError("no metadata")
 
-    monkeypatch.setattr("lafite_core.experiments.compare.code_fingerprint", broken)
+    monkeypatch.setattr("lafite_core.experiments.fingerprint.code_fingerprint", broken)
     record_code(tmp_path)  # does not raise
     last = json.loads((tmp_path / "code.json").read_text())
     assert last["error"] == "RuntimeError: no metadata" and last["attempts"][-1] is None

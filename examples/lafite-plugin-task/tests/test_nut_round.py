@@ -57,6 +57,8 @@ def test_gym_id_and_env_by_name():
         obs, reward, term, trunc, info = env.step(np.array([0.0, 0.0, -1.0, -1.0], np.float32))
     assert info["scene"].position("gripper")[2] < s.position("gripper")[2] and not term
     env.close()
-    by_name = PandaTaskEnv("nut_assembly_round", horizon=5)  # any registered task's name
+    from lafite_core import get_task
+
+    by_name = PandaTaskEnv(get_task("nut_assembly_round"), horizon=5)  # any registered task, by its name
     assert by_name.task is NUT_ROUND
     by_name.close()

@@ -1,0 +1,138 @@
+"""What every human teacher shares: options, keys, which queries a person is asked, and how an answer
+(or its absence) becomes a verdict. ``keyboard_human`` (a terminal) and ``web_human`` (a browser)
+both build on it, so a session's ``feedback.jsonl`` reads the same whichever was used and
+``feedback.source: replay`` replays either; a third-party human teacher can use it too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from lafite_core.options import check_fields, option
+from lafite_core.values import Query, Verdict
+
+DEFAULT_KEYS = {"good": "g", "bad": "b", "skip": " ", "pause": "p", "quit": "q"}
+
+
+def key_map(keys: Any, path: str = "feedback.options.keys") -> dict[str, str]:
+    """The full key map (``keys`` over :data:`DEFAULT_KEYS`), or a one-line ``ValueError``.
+
+    Example:
+        >>> key_map({"good": "1"})["good"], key_map(None)["skip"]
+        ('1', ' ')
+        >>> key_map({"good": "b"})
+        Traceback (most recent call last):
+        ...
+        ValueError: feedback.options.keys: two actions share a key: {'good': 'b', 'bad': 'b', ...}
+    """
+    if keys is not None and not isinstance(keys, dict):
+        raise ValueError(f"{path}: expected a mapping of action to key, received {keys!r}")
+    merged = {**DEFAULT_KEYS, **(keys or {})}
+    for action, key in merged.items():
+        if action not in DEFAULT_KEYS:
+            raise ValueError(f"{path}: unknown action {action!r}; valid are {sorted(DEFAULT_KEYS)}")
+        if not isinstance(key, str) or len(key) != 1:
+            raise ValueError(f"{path}.{action}: expected one character, received {key!r}")
+    if len(set(merged.values())) != len(merged):
+        raise ValueError(f"{path}: two actions share a key: {merged}")
+    return merged
+
+
+def _keys(value: Any, path: str) -> dict[str, str] | None:
+    key_map(value, path)
+    return value
+
+
+def _envs(value: Any, path: str) -> list[int] | None:
+    if value is not None and (
+        not isinstance(value, list) or any(not isinstance(e, int) or isinstance(e, bool) or e < 0 for e in value)
+    ):
+        raise ValueError(f"{path}: expected env indices (integers >= 0), received {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class HumanOptions:
+    """``feedback.options`` of a person at the keyboard (``keyboard_human``) or in a browser (``web_human``)."""
+
+    keys: dict[str, str] | None = option(None, convert=_keys)
+    """Key per action (``good``, ``bad``, ``skip``, ``pause``, ``quit``; one character each) over
+    the defaults g, b, space, p, q."""
+    timeout_s: float = option(30.0, ge=0)
+    """Seconds to wait for an answer; then the query is neutral (0 waits forever)."""
+    envs: list[int] | None = option(None, convert=_envs)
+    """Which env indices may be asked about (default: only env 0)."""
+    max_per_step: int = option(1, ge=1)
+    """At most this many questions per step."""
+
+    def __post_init__(self) -> None:
+        check_fields(self, "feedback.options")
+
+
+class PersonAsked:
+    """What both human teachers keep of their :class:`HumanOptions`."""
+
+    def configure(self, options: HumanOptions) -> None:
+        self.keys = key_map(options.keys)
+        self.timeout_s = float(options.timeout_s)
+        self.envs = set(options.envs if options.envs is not None else [0])
+        self.max_per_step = int(options.max_per_step)
+
+    def questions(self, scheduled: int, num_envs: int, steps: int) -> int:
+        return human_questions(self.envs, self.max_per_step, scheduled, num_envs, steps)
+
+
+def human_questions(envs: set[int], max_per_step: int, scheduled: int, num_envs: int, steps: int) -> int:
+    """The share of ``scheduled`` queries about the envs a person is shown, at most ``max_per_step``
+    a step (assuming the schedule spreads its queries evenly over the envs).
+
+    Example:
+        >>> human_questions({0}, 1, scheduled=4992, num_envs=16, steps=1250)
+        312
+    """
+    shown = len([e for e in envs if 0 <= e < num_envs])
+    return min(scheduled * shown // max(num_envs, 1), max_per_step * steps)
+
+
+ANSWERS = ("good", "bad", "skip")
+"""The actions that answer a question (``pause`` and ``quit`` do not)."""
+SCORES = {"good": 1, "bad": -1, "skip": 0}
+TEXTS = {"good": "good move", "bad": "bad move", "skip": "skip"}
+
+
+def show_key(key: str) -> str:
+    """How a key is named to a person (``"space"`` for ``" "``).
+
+    Example:
+        >>> show_key(" "), show_key("g")
+        ('space', 'g')
+    """
+    return "space" if key == " " else key
+
+
+def asked_indices(queries: list[Query], envs: set[int], max_per_step: int) -> list[int]:
+    """Which of one step's queries a person is asked: those about ``envs``, at most ``max_per_step``."""
+    return [i for i, q in enumerate(queries) if q.env_index in envs][:max_per_step]
+
+
+def answer_verdict(source: str, action: str, reaction_s: float, key: str, **info: object) -> Verdict:
+    """The verdict for a person's answer (both human teachers record answers this way).
+
+    Example:
+        >>> v = answer_verdict("web_human", "bad", 1.23456, "b", via="click")
+        >>> v.score, v.text, v.info
+        (-1, 'bad move', {'reaction_s': 1.235, 'key': 'b', 'via': 'click'})
+    """
+    return Verdict(
+        SCORES[action],
+        text=TEXTS[action],
+        source=source,
+        latency_s=reaction_s,
+        info={"reaction_s": round(reaction_s, 3), "key": key, **info},
+    )
+
+
+def timeout_verdict(source: str, timeout_s: float) -> Verdict:
+    """No answer within ``timeout_s``: neutral, flagged ``info.timeout`` (summed into metrics)."""
+    return Verdict(0, text="", source=source, latency_s=timeout_s, info={"timeout": 1})
