@@ -19,7 +19,7 @@ from lafite_core.llm.options import LLMOptions
 from lafite_core.llm.protocol import TEXT_CALL
 from lafite_core.values import Query
 
-ASK = "Was the latest motion a good move or a bad move?"
+ASK = "Was the motion since the reference state a good move, a bad move, or can you not tell?"
 
 
 def system_prompt(

@@ -10,6 +10,7 @@ from PIL import Image
 
 from lafite_core.config import config_from_dict
 from lafite_core.feedback.sources import TeacherUnavailable
+from lafite_core.llm.prompts import ASK
 from lafite_core.training.train import train
 
 
@@ -48,7 +49,7 @@ def test_questions_carry_the_clip_as_png_image_parts(tmp_path, images, most):
     counts = set()
     for body in asked:
         text, *parts = body["messages"][1]["content"]
-        assert text["type"] == "text" and "Was the latest motion a good move or a bad move?" in text["text"]
+        assert text["type"] == "text" and ASK in text["text"]
         frames = [_decode(p) for p in parts]
         assert all(f.shape == (32, 32, 3) for f in frames)
         counts.add(len(frames))
