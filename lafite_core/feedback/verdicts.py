@@ -68,6 +68,29 @@ def parse_verdict(text: str) -> Verdict:
     return Verdict(decided or 0, text=text)
 
 
+def why_neutral(text: str) -> str:
+    """Which rule of :func:`parse_verdict` makes ``text`` neutral, in words (for error messages).
+
+    Example:
+        >>> why_neutral("I cannot tell.")
+        'it says neither "good move" nor "bad move"'
+        >>> why_neutral("Is it a good move?")
+        'its only verdict is a question, with no yes or no after it'
+        >>> why_neutral("A good move and a bad move.")
+        'its last verdict says both a good and a bad move, with no "but" or "Answer:" to rank them'
+    """
+    if not _scores(text):
+        return 'it says neither "good move" nor "bad move"'
+    stated = [
+        m.group(0) for m in _SENTENCE.finditer(text) if _scores(m.group(0)) and not m.group(0).rstrip().endswith("?")
+    ]
+    if not stated:
+        return "its only verdict is a question, with no yes or no after it"
+    if _sentence_score(stated[-1]) == 0:
+        return 'its last verdict says both a good and a bad move, with no "but" or "Answer:" to rank them'
+    return "its verdicts cancel out"
+
+
 def _sentence_score(sentence: str) -> int:
     """One sentence's verdict: its phrases' common sign, the clause after a "but", or 0."""
     found = _scores(sentence)

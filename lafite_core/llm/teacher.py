@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -23,7 +24,7 @@ from typing import Any
 from lafite_core.envs.tasks import TaskSpec
 from lafite_core.feedback.sources import FeedbackSource, TeacherUnavailable
 from lafite_core.feedback.tools import ToolSpec
-from lafite_core.feedback.verdicts import answer_probabilities
+from lafite_core.feedback.verdicts import answer_probabilities, why_neutral
 from lafite_core.llm.client import ChatClient, TeacherError, reply_message
 from lafite_core.llm.options import LLMOptions
 from lafite_core.llm.prompts import question_messages, system_prompt, with_test_frames, worked_examples
@@ -153,7 +154,9 @@ class LLMTeacher(FeedbackSource):
     # -- the start-up check -----------------------------------------------------------------
     def check(self, probe: Query) -> None:
         """Before training: the server answers, serves ``model`` (when it lists models), and its
-        answer to ``probe`` parses as good or bad move; else :class:`TeacherUnavailable`."""
+        answer to ``probe`` parses as good or bad move; else :class:`TeacherUnavailable`. A teacher
+        that answered and abstained by its own rule (``verdict: logprobs`` under ``min_margin``) is
+        not broken: one line says what the probe got and training starts."""
         self._run(self._check(probe))
 
     async def _check(self, probe: Query) -> None:
@@ -171,10 +174,19 @@ class LLMTeacher(FeedbackSource):
             )
         if verdict.error:
             raise TeacherUnavailable(f"{where}: a test query failed: {verdict.error}; {_FIX}")
-        if verdict.score == 0:
+        if verdict.score == 0 and "margin" in verdict.info:  # answered, and abstained by its own rule
+            i = verdict.info
+            print(
+                f"lafite: {where}: test query: abstained, P(good) {i['p_good']:.2f} vs P(bad) {i['p_bad']:.2f} "
+                f"under min_margin {self.opts.min_margin:g} (the teacher answers; training starts)",
+                file=sys.stderr,
+            )
+        elif verdict.score == 0:
+            reply = (verdict.text.strip().splitlines() or [""])[0]
             raise TeacherUnavailable(
-                f"{where}: the answer to a test query is neither good nor bad move: {verdict.text[:80]!r}; "
-                f"raise feedback.options.max_tokens, set constrain, or check the prompts {_FIX}"
+                f"{where}: the answer to a test query (a clear good move) is neither good nor bad move: "
+                f"{reply[:200]!r} ({why_neutral(verdict.text)}); check the prompts, set constrain, or raise "
+                f"feedback.options.max_tokens {_FIX}"
             )
 
     async def _check_server(self, url: str) -> None:

@@ -80,7 +80,10 @@ def test_a_model_the_server_does_not_serve(tmp_path):
 def test_an_answer_that_does_not_parse(tmp_path):
     server = FakeOpenAI(default=("reply", "I cannot tell from this."), models=["judge"])
     try:
-        with pytest.raises(TeacherUnavailable, match=r"neither good nor bad move: 'I cannot tell from this.'"):
+        with pytest.raises(
+            TeacherUnavailable,
+            match=r"neither good nor bad move: 'I cannot tell from this.' \(it says neither \"good move\" nor",
+        ):
             train(tiny({"base_url": server.base_url}), tmp_path / "run", progress=False)
         assert len(server.requests) == 1 and "Gripper" in server.requests[0]["messages"][-1]["content"]
     finally:
@@ -122,3 +125,39 @@ def test_max_error_rate_stops_resumably_and_the_run_resumes(tmp_path):
     assert [r["iteration"] for r in rows] == ["0", "1", "2", "3"] and "success_rate" in done
     assert done["teacher_errors"] == 32  # the errors before the stop are kept across the resume
     assert all(r["teacher_errors"] == "0" for r in rows[2:])
+
+
+def test_a_teacher_that_abstains_by_its_own_rule_starts(tmp_path, capfd):
+    # log-probabilities 0.6 / 0.4: a margin of 0.2, under min_margin 0.999: every answer abstains
+    lp = ("logprobs", "good move", [("good", -0.51, {"good": -0.51, "bad": -0.92})])
+    server = FakeOpenAI(default=lp, models=["judge"])
+    try:
+        options = {"base_url": server.base_url, "verdict": "logprobs", "min_margin": 0.999}
+        train(tiny(options, steps=64), tmp_path / "run", progress=False)
+    finally:
+        server.close()
+    assert "test query: abstained, P(good) 0.60 vs P(bad) 0.40 under min_margin 0.999" in capfd.readouterr().err
+    rows = [json.loads(line) for line in open(tmp_path / "run" / "feedback.jsonl")]
+    assert rows and all(r["score"] == 0 and r["error"] is None and abs(r["info"]["p_good"] - 0.6) < 0.01 for r in rows)
+
+
+def test_self_consistency_with_a_high_min_agreement_starts(tmp_path):
+    server = FakeOpenAI(default=("reply", "good move"), models=["judge"])
+    try:
+        options = {"base_url": server.base_url, "samples": 3, "temperature": 0.7, "min_agreement": 1.0}
+        train(tiny(options, steps=64), tmp_path / "run", progress=False)
+    finally:
+        server.close()
+    rows = [json.loads(line) for line in open(tmp_path / "run" / "feedback.jsonl")]
+    assert rows and all(r["info"]["agreement"] == 1.0 for r in rows)
+
+
+def test_smollm2_abstaining_by_logprobs_starts_and_records_them(llama_server, tmp_path, capfd):
+    options = {"base_url": llama_server, "verdict": "logprobs", "min_margin": 0.999, "constrain": "grammar"}
+    cfg = tiny(options, steps=32)
+    train(cfg, tmp_path / "run", progress=False)
+    err = capfd.readouterr().err
+    rows = [json.loads(line) for line in open(tmp_path / "run" / "feedback.jsonl")]
+    assert rows and all("p_good" in r["info"] and "margin" in r["info"] for r in rows)
+    assert all(r["score"] == 0 for r in rows if abs(r["info"]["margin"]) <= 0.999)
+    assert "test query: abstained" in err or all(abs(r["info"]["margin"]) > 0.999 for r in rows)
