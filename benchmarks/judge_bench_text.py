@@ -6,9 +6,10 @@ real small LLM, on the prompts and scene text that carry the oracle's rules.
 Per task, on judge-bench's default balanced set (today's oracle labels): ``rule_oracle``,
 ``text_rules`` in process, ``text_rules_http`` (``llm_openai`` against the text judge's loopback
 server, :mod:`lafite_rule_oracle.text_server`), the oracle with 10% and 20% mistakes (pinned seed),
-and on ``--llm-tasks`` SmolLM2-135M over llama.cpp (grammar-constrained, and free text) when it is
-installed (README, "Tests"). Writes ``benchmarks/results/judge_bench_text/<task>/`` and
-``benchmarks/results/judge_bench_text.{json,md}``: accuracy with its 95% interval per phase.
+and on ``--llm-tasks`` SmolLM2-135M over llama.cpp (grammar-constrained, and free text) on the
+set's first ``--llm-limit`` transitions, when it is installed (README, "Tests"). Writes
+``benchmarks/results/judge_bench_text/<task>/`` and ``benchmarks/results/judge_bench_text.{json,md}``:
+accuracy with its 95% interval per phase.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ def main() -> int:
     p.add_argument("--tasks", nargs="+", default=TASKS)
     p.add_argument("--llm-tasks", nargs="*", default=["lift"])
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--llm-limit", type=int, default=100, help="transitions the small LLM is scored on")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "judge_bench_text"))
     p.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     a = p.parse_args()
@@ -48,12 +50,17 @@ def main() -> int:
                 "oracle_eps0.1=rule_oracle {mistake: 0.1, seed: 1}",
                 "oracle_eps0.2=rule_oracle {mistake: 0.2, seed: 1}",
             ]
-            if task in a.llm_tasks and gguf is not None:
-                url = stack.enter_context(LlamaCppServer(gguf, threads=a.threads))
-                llm = f"base_url: '{url}', model: judge, tools: none, concurrency: 2, timeout_s: 300"
-                specs += [f"smollm2=llm_openai {{{llm}, constrain: grammar}}", f"smollm2_free=llm_openai {{{llm}}}"]
             out = Path(a.out) / task
             res = run_judge_bench(task, specs, out)
+            if task in a.llm_tasks and gguf is not None:  # slow: on the first --llm-limit transitions of the set
+                url = stack.enter_context(LlamaCppServer(gguf, threads=a.threads))
+                llm = f"base_url: '{url}', model: judge, tools: none, concurrency: 2, timeout_s: 300"
+                specs = [f"smollm2=llm_openai {{{llm}, constrain: grammar}}", f"smollm2_free=llm_openai {{{llm}}}"]
+                sub = run_judge_bench(
+                    task, specs, out / "llm", transitions=str(out / "transitions.jsonl"), limit=a.llm_limit
+                )
+                for name, r in sub["sources"].items():
+                    res["sources"][f"{name} (first {sub['transitions']})"] = r
         keep = Path(a.results) / "judge_bench_text" / task
         keep.mkdir(parents=True, exist_ok=True)
         for name in ("judge_bench.json", "judge_bench.md", "judge_bench.png"):
@@ -66,6 +73,11 @@ def main() -> int:
                 for k, v in res["sources"].items()
             },
         }
+    res_dir = Path(a.results)
+    earlier = res_dir / "judge_bench_text.json"
+    if earlier.is_file():  # the tasks not run this time keep their rows
+        summary = {**{t: v for t, v in json.loads(earlier.read_text()).items() if t not in summary}, **summary}
+        summary = {t: summary[t] for t in [*TASKS, *summary] if t in summary}
     lines = [
         "Agreement with the rule oracle on its decisive labels (accuracy [95% interval] (answers) / coverage), "
         "judge-bench's default balanced set per task",
@@ -86,7 +98,6 @@ def main() -> int:
             lines.append(f"| {task} | {name} | {cell(r)} | {phases} |")
     text = "\n".join(lines) + "\n"
     print(text)
-    res_dir = Path(a.results)
     (res_dir / "judge_bench_text.json").write_text(json.dumps(summary, indent=2))
     (res_dir / "judge_bench_text.md").write_text(text)
     return 0

@@ -28,7 +28,15 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise ConfigError("--resume needs --out DIR: the run directory to continue")
         out = Path(args.out)
         given = load_config(args.config or out / "config.yaml", args.set or []) if (args.config or args.set) else None
-        cfg = resume_config(out, given)
+        cfg = resume_config(out, given, "the config" if args.config else "the --set")
+        done = load_config(out / "config.yaml").train.total_steps
+        if (out / "eval.json").is_file() and cfg.train.total_steps <= done:
+            print(
+                f"lafite: {out} is a finished run ({done} env steps, evaluated: eval.json); nothing to do. "
+                f"To train it longer: lafite train --out {out} --resume --set train.total_steps=<more than {done}>",
+                file=sys.stderr,
+            )
+            return 0
     else:
         cfg = load_config(args.config, args.set or [])
         out = Path(args.out) if args.out else _default_out(args.config, cfg.feedback.source)

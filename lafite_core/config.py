@@ -162,9 +162,10 @@ class FeedbackConfig:
     check: bool = True
     """Ask the teacher one made-up query before training and stop with one line if it cannot answer
     (server down, model not served, an answer that does not parse)."""
-    max_error_rate: float = option(1.0, ge=0, le=1)
-    """Stop the run (resumably) when more than this fraction of the queries of the last
-    ``ERROR_WINDOW`` iterations failed; 1.0 never stops. Above 10% a warning is logged once."""
+    max_error_rate: float = option(0.9, ge=0, le=1)
+    """Stop the run (resumably, exit 3) when more than this fraction of the queries of the last
+    ``ERROR_WINDOW`` iterations failed: by default a teacher that failed on (nearly) every recent
+    query; 1.0 never stops. Above 10% a warning is logged once."""
 
 
 @dataclass
@@ -316,6 +317,18 @@ def _move_rules(fb: FeedbackConfig) -> None:
         parse_options(Rules, fb.rules, "feedback.rules", CONFIG)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+
+
+def flat_keys(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config dict as dotted keys: ``{"train": {"seed": 0}}`` -> ``{"train.seed": 0}``."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(flat_keys(v, key + "."))
+        else:
+            out[key] = v
+    return out
 
 
 def apply_override(data: dict[str, Any], assignment: str) -> None:

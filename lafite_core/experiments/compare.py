@@ -36,7 +36,7 @@ from typing import Any
 
 import yaml
 
-from lafite_core.config import ConfigError, load_config, write_atomic
+from lafite_core.config import ConfigError, flat_keys, load_config, write_atomic
 from lafite_core.experiments.executors import run_ray
 from lafite_core.experiments.jobs import Job, run_local
 
@@ -134,27 +134,47 @@ def _finished_with(run_dir: Path, expected: str) -> bool:
     return (run_dir / "eval.json").is_file() and cfg.is_file() and _same_config(cfg.read_text(), expected)
 
 
-def _same_config(archived: str, expected: str) -> bool:
-    """Whether two config.yaml texts are the same run: compared after parsing, so that a key added
-    later with its default (which changes nothing) does not make a finished run look different;
-    without a teacher (``feedback.source: none``) the teacher's options do not count either."""
-    from lafite_core.config import config_from_dict, dump_config
+def _normalized(text: str) -> dict[str, Any]:
+    """A config.yaml text as the run it describes: parsed (a key added later with its default
+    changes nothing), only the options the named source gets, the rules in effect, and without the
+    keys that do not change what a run learns (``feedback.check``, ``feedback.max_error_rate``);
+    without a teacher (``feedback.source: none``) the teacher's options, prompts and rules do not count."""
+    from lafite_core.config import config_from_dict
     from lafite_core.plugins import get_task
 
-    def norm(text: str) -> Any:
-        cfg = config_from_dict(yaml.safe_load(text))
-        # only the options the named source gets count (and, without a teacher, none)
-        cfg.feedback.options, cfg.feedback.sources = cfg.feedback.source_options(), {}
-        # the rules in effect count, whether given or the task's defaults
-        cfg.feedback.rules = dataclasses.asdict(get_task(cfg.task).with_rules(cfg.feedback.rules).rules)
-        if cfg.feedback.source == "none":
-            cfg.feedback.options, cfg.feedback.prompts, cfg.feedback.rules = {}, {}, {}
-        return dump_config(cfg)
+    cfg = config_from_dict(yaml.safe_load(text))
+    cfg.feedback.options, cfg.feedback.sources = cfg.feedback.source_options(), {}
+    cfg.feedback.rules = dataclasses.asdict(get_task(cfg.task).with_rules(cfg.feedback.rules).rules)
+    cfg.feedback.check, cfg.feedback.max_error_rate = True, 1.0
+    if cfg.feedback.source == "none":
+        cfg.feedback.options, cfg.feedback.prompts, cfg.feedback.rules = {}, {}, {}
+    return flat_keys(cfg.to_dict())
 
+
+def _same_config(archived: str, expected: str) -> bool:
+    """Whether two config.yaml texts are the same run (:func:`_normalized`)."""
+    return config_difference(archived, expected) is None
+
+
+def config_difference(archived: str, expected: str) -> str | None:
+    r"""How two config.yaml texts differ as runs, in words (the first differing key), or ``None``.
+
+    Example:
+        >>> a = "task: lift\nfeedback: {weight: 1.0}\n"
+        >>> config_difference(a, "task: lift\nfeedback: {weight: 0.5}\n")
+        'feedback.weight is 1.0 there, 0.5 here'
+        >>> config_difference(a, "task: lift\nfeedback: {weight: 1.0, check: false}\n") is None
+        True
+    """
     try:
-        return bool(norm(archived) == norm(expected))
-    except (ConfigError, TypeError, AttributeError):
-        return False
+        a, b = _normalized(archived), _normalized(expected)
+    except (ConfigError, TypeError, AttributeError, ValueError) as exc:
+        return f"its config does not parse ({exc})"
+    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    if not keys:
+        return None
+    more = f" (and {len(keys) - 1} more key(s))" if len(keys) > 1 else ""
+    return f"{keys[0]} is {a.get(keys[0])!r} there, {b.get(keys[0])!r} here{more}"
 
 
 def _copy_archived(src: Path, dst: Path) -> None:
@@ -238,8 +258,15 @@ def run_compare(
             archive_run(archive, job.arm, job.seed, job.run_dir, commit)
 
     if report:
-        print(f"lafite compare: --report: {len(jobs)} run(s) not finished yet, left out", file=sys.stderr)
+        print(f"lafite compare: --report: {len(jobs)} run(s) of this config not finished, left out", file=sys.stderr)
+        for job in jobs:
+            why = _why_left_out(job, archive)
+            print(f"lafite compare: --report: {job.arm} seed {job.seed}: {why}", file=sys.stderr)
         elsewhere.update({(job.arm, job.seed): None for job in jobs})  # whatever their folders hold
+        total = len(spec["arms"]) * len(spec["seeds"])
+        if jobs and len(jobs) == total and (out / "summary.json").is_file():
+            print(f"lafite compare: --report: no run matches; {out / 'summary.md'} left as it was", file=sys.stderr)
+            return dict(json.loads((out / "summary.json").read_text()))
     elif executor == "ray":
         run_ray(jobs, out, finished, **(ray_options or {}))
     else:
@@ -315,6 +342,19 @@ def _plan_jobs(
                 print(f"lafite compare: {arm['name']} seed {seed}: unfinished run moved to {aside}", file=sys.stderr)
             jobs.append(Job(arm["name"], seed, run_dir, expected))
     return jobs
+
+
+def _why_left_out(job: Job, archive: Path | None) -> str:
+    """Why a report leaves a run out: which key differs from a finished run's, or that none finished."""
+    from lafite_core.training.resume import RESUME_FILE
+
+    for where in (job.run_dir, _archived(archive, job.arm, job.seed) if archive is not None else None):
+        if where is not None and (where / "eval.json").is_file() and (where / "config.yaml").is_file():
+            diff = config_difference((where / "config.yaml").read_text(), job.config_text)
+            return f"{where} finished with another config: {diff}"
+    if (job.run_dir / RESUME_FILE).is_file():
+        return "interrupted, not finished (rerun without --report to resume it)"
+    return "not trained yet"
 
 
 EXECUTORS = ("local", "ray")

@@ -136,7 +136,7 @@ def wilson(k: int, n: int, z: float = 1.96) -> list[float] | None:
 
     Example:
         >>> [round(x, 3) for x in wilson(216, 240)]
-        [0.856, 0.931]
+        [0.856, 0.932]
     """
     if n == 0:
         return None

@@ -167,7 +167,7 @@ def balance(rows: list[dict[str, Any]], decisive: int, neutral: int, seed: int) 
     Example:
         >>> rows = [{"phase": p, "oracle": o} for p in ("a", "b") for o in (1, 1, 1, -1, 0)]
         >>> [(r["phase"], r["oracle"]) for r in balance(rows, 4, 1, 0)]
-        [('a', 1), ('a', -1), ('b', 1), ('b', -1), ('b', 0)]
+        [('a', 1), ('a', -1), ('a', 0), ('b', 1), ('b', -1)]
     """
     if decisive <= 0:
         return rows

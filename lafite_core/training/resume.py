@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from lafite_core.config import Config, ConfigError, load_config, write_atomic
+from lafite_core.config import Config, ConfigError, flat_keys, load_config, write_atomic
 
 RESUME_FILE = "resume.pt"
 """Written after every iteration: what ``--resume`` continues from."""
@@ -101,8 +101,11 @@ def trim_to_checkpoint(run_dir: Path, last_iteration: int, vector_steps: int) ->
     return moved
 
 
-def resume_config(run_dir: str | os.PathLike[str], cfg: Config | None) -> Config:
-    """The config of the run in ``run_dir``; ``cfg`` (if given) may differ only in ``train.total_steps``."""
+def resume_config(run_dir: str | os.PathLike[str], cfg: Config | None, given: str = "the config") -> Config:
+    """The config of the run in ``run_dir``; ``cfg`` (if given) may differ only in ``train.total_steps``.
+
+    ``given`` names what the user passed (``"the config"``, ``"the --set"``) in the refusal.
+    """
     run = Path(run_dir)
     if not (run / RESUME_FILE).is_file():
         what = "not a run directory" if not (run / "config.yaml").is_file() else f"no {RESUME_FILE} in it"
@@ -113,23 +116,12 @@ def resume_config(run_dir: str | os.PathLike[str], cfg: Config | None) -> Config
     saved = load_config(run / "config.yaml")
     if cfg is None:
         return saved
-    a, b = _flat(saved.to_dict()), _flat(cfg.to_dict())
+    a, b = flat_keys(saved.to_dict()), flat_keys(cfg.to_dict())
     diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k != "train.total_steps")
     if diff:
         k = diff[0]
         raise ConfigError(
             f"--resume {run}: the config differs from the run's in {diff}; e.g. {k} was {a.get(k)!r}, now "
-            f"{b.get(k)!r} (only train.total_steps may change; drop the config to use the run's own)"
+            f"{b.get(k)!r} (only train.total_steps may change; drop {given} to use the run's own)"
         )
     return cfg
-
-
-def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict) and v:
-            out.update(_flat(v, key + "."))
-        else:
-            out[key] = v
-    return out

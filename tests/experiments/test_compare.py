@@ -77,7 +77,8 @@ def test_report_summarises_the_finished_runs_and_touches_nothing(tmp_path):
     running.mkdir(parents=True)
     (running / "metrics.csv").write_text("iteration,env_steps\n0,32\n")
     proc = compare(cfg, out, "--report", "--seeds", "0", "1")
-    assert "--report: 2 run(s) not finished yet, left out" in proc.stderr
+    assert "--report: 2 run(s) of this config not finished, left out" in proc.stderr
+    assert "--report: none seed 1: not trained yet" in proc.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert {arm: [r["seed"] for r in s["runs"]] for arm, s in summary["arms"].items()} == {
         "none": [0],
@@ -105,8 +106,14 @@ def test_report_reads_the_archived_run_where_out_holds_another_configs(tmp_path)
     assert [r["eval_length"] for r in runs] == [archived] != [10.0]
     assert json.loads((stale / "eval.json").read_text())["mean_episode_length"] == 10.0  # left alone
     proc = compare(cfg, out, "--report")  # no archive: that seed is not finished
-    assert "--report: 1 run(s) not finished yet, left out" in proc.stderr
+    assert "--report: 1 run(s) of this config not finished, left out" in proc.stderr
+    assert f"none seed 0: {stale} finished with another config: env.horizon is 10 there, 20 here" in proc.stderr
     assert "none" not in json.loads((out / "summary.json").read_text())["arms"]
+    # a --set that matches no finished run leaves the summary alone and says why
+    before = {f: (out / f).read_bytes() for f in ("summary.json", "summary.md")}
+    proc = compare(cfg, out, "--report", "--set", "feedback.weight=0.5")
+    assert "no run matches; " in proc.stderr and "feedback.weight is 1.0 there, 0.5 here" in proc.stderr
+    assert {f: (out / f).read_bytes() for f in before} == before
 
 
 def test_compare_clips_put_one_episode_per_arm_next_to_the_table(tmp_path):

@@ -93,7 +93,7 @@ def test_an_answer_that_does_not_parse(tmp_path):
 def test_opting_out_trains_and_reports_every_error(tmp_path, caplog):
     out = tmp_path / "run"
     with caplog.at_level(logging.WARNING, logger="lafite.training"):
-        result = train(tiny({"base_url": DEAD, **FAST_FAIL}, check=False), out, progress=False)
+        result = train(tiny({"base_url": DEAD, **FAST_FAIL}, check=False, max_error_rate=1.0), out, progress=False)
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     queries = sum(int(r["queries"]) for r in rows)
     assert queries == 32 and result["teacher_errors"] == queries
@@ -161,3 +161,10 @@ def test_smollm2_abstaining_by_logprobs_starts_and_records_them(llama_server, tm
     assert rows and all("p_good" in r["info"] and "margin" in r["info"] for r in rows)
     assert all(r["score"] == 0 for r in rows if abs(r["info"]["margin"]) <= 0.999)
     assert "test query: abstained" in err or all(abs(r["info"]["margin"]) > 0.999 for r in rows)
+
+
+def test_by_default_a_teacher_that_fails_every_query_stops_the_run(tmp_path):
+    out = tmp_path / "run"
+    result = train(tiny({"base_url": DEAD, **FAST_FAIL}, steps=256, check=False), out, progress=False)
+    assert result["resumable"] and "exceeds feedback.max_error_rate 0.9" in result["stopped"]
+    assert not (out / "eval.json").exists()  # it never looks like a finished teacher run

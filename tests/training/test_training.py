@@ -82,6 +82,15 @@ def test_lafite_eval_loads_checkpoint(oracle_run):
     assert "that is the training's own eval.json" in refused.stderr
 
 
+def test_resuming_a_finished_run_says_so_and_writes_nothing(oracle_run):
+    before = {p.name: p.stat().st_mtime_ns for p in oracle_run.iterdir()}
+    proc = lafite("train", "--out", str(oracle_run), "--resume")
+    assert "is a finished run" in proc.stderr and "--resume --set train.total_steps=<more than" in proc.stderr
+    assert {p.name: p.stat().st_mtime_ns for p in oracle_run.iterdir()} == before
+    proc = lafite("train", "--out", str(oracle_run), "--resume", "--set", "feedback.weight=0.5", expect=2)
+    assert "only train.total_steps may change; drop the --set to use the run's own" in proc.stderr
+
+
 def test_baseline_has_no_queries(tmp_path):
     out = tmp_path / "baseline"
     lafite(
