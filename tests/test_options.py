@@ -125,7 +125,7 @@ def test_plugins_json_shows_every_shipped_sources_and_schedulers_options():
     for name in shipped & set(options["sources"]):
         assert options["sources"][name], f"{name} declares no options"
     oracle = {row["name"]: row for row in options["sources"]["rule_oracle"]}
-    assert oracle["move"]["default"] == 0.02 and oracle["move"]["constraint"] == "> 0"
+    assert "move" not in oracle  # a rule threshold: feedback.rules, which every teacher reads
     assert oracle["mistake"]["constraint"] == "in [0, 1]" and oracle["mistake"]["doc"]
     assert {"every_k", "budget", "phase_change", "uncertainty", "warmup_then_stop"} <= set(options["schedulers"])
     every_k = {row["name"]: row for row in options["schedulers"]["every_k"]}

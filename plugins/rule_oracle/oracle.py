@@ -82,8 +82,6 @@ class RuleOracle(FeedbackSource):
         rules = {key: given[key] for key in given if key in RULE_KEYS}
         return RuleOracle(task.with_rules(rules), noise=noise)
 
-    from_options.options = (Rules, Noise)  # type: ignore[attr-defined]  # what `lafite plugins --json` shows
-
     def judge(self, queries: list[Query]) -> list[Verdict]:
         out = []
         for q in queries:
@@ -117,3 +115,7 @@ class RuleOracle(FeedbackSource):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.noise.load_state_dict(state)
         self.paid = {int(i): (int(e), set(p)) for i, (e, p) in state.get("paid", {}).items()}
+
+
+# what `lafite plugins --json` lists: the noise (the thresholds are feedback.rules, for every teacher)
+RuleOracle.from_options.options = Noise  # type: ignore[attr-defined]
