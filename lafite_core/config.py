@@ -331,6 +331,17 @@ def flat_keys(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def differing_keys(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """The dotted keys whose values differ between two nested config dicts, sorted.
+
+    Example:
+        >>> differing_keys({"train": {"seed": 0, "total_steps": 8}}, {"train": {"seed": 1, "total_steps": 8}})
+        ['train.seed']
+    """
+    fa, fb = flat_keys(a), flat_keys(b)
+    return sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
+
+
 def apply_override(data: dict[str, Any], assignment: str) -> None:
     """Apply ``KEY=VALUE`` (dotted key, YAML value) to a raw config dict in place.
 

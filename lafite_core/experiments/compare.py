@@ -36,7 +36,7 @@ from typing import Any
 
 import yaml
 
-from lafite_core.config import ConfigError, flat_keys, load_config, write_atomic
+from lafite_core.config import ConfigError, differing_keys, flat_keys, load_config, write_atomic
 from lafite_core.experiments.executors import run_ray
 from lafite_core.experiments.jobs import Job, run_local
 
@@ -170,7 +170,7 @@ def config_difference(archived: str, expected: str) -> str | None:
         a, b = _normalized(archived), _normalized(expected)
     except (ConfigError, TypeError, AttributeError, ValueError) as exc:
         return f"its config does not parse ({exc})"
-    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    keys = differing_keys(a, b)
     if not keys:
         return None
     more = f" (and {len(keys) - 1} more key(s))" if len(keys) > 1 else ""

@@ -156,7 +156,6 @@ class FeedbackLoop:
         self.task, self.source, self.scheduler, self.describe, self.log = task, source, scheduler, describe, log
         self.num_envs = num_envs
         self.weight = float(weight)
-        self.reference = self.reference_rule.name
         self.weight_schedule = weight_schedule or WeightSchedule()
         self.credit = credit
         self.total_steps = total_steps

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from lafite_core.config import Config, ConfigError, flat_keys, load_config, write_atomic
+from lafite_core.config import Config, ConfigError, differing_keys, flat_keys, load_config, write_atomic
 
 RESUME_FILE = "resume.pt"
 """Written after every iteration: what ``--resume`` continues from."""
@@ -117,7 +117,7 @@ def resume_config(run_dir: str | os.PathLike[str], cfg: Config | None, given: st
     if cfg is None:
         return saved
     a, b = flat_keys(saved.to_dict()), flat_keys(cfg.to_dict())
-    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k != "train.total_steps")
+    diff = [k for k in differing_keys(saved.to_dict(), cfg.to_dict()) if k != "train.total_steps"]
     if diff:
         k = diff[0]
         raise ConfigError(
