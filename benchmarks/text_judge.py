@@ -70,14 +70,11 @@ def arms(seed: int, first: int) -> list[dict]:
 def run_task(task: str, a: argparse.Namespace) -> dict:
     from lafite_core.experiments.compare import run_compare
     from lafite_core.experiments.compare_report import code_note
-    from lafite_core.plugins import get_task
     from lafite_rule_oracle.text_server import TextJudgeServer
 
     results = Path(a.results) / f"text_judge_{task}"
     llm = shipped_llm_options()
-    servers = [
-        TextJudgeServer(get_task(task), models=(llm["model"],), latency_s=LATENCY[n], port=p) for n, p in PORTS.items()
-    ]
+    servers = [TextJudgeServer(task, models=(llm["model"],), latency_s=LATENCY[n], port=p) for n, p in PORTS.items()]
     runs: dict[str, list[dict]] = {}
     try:
         for seed in a.seeds:
