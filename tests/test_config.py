@@ -79,6 +79,8 @@ def test_overrides_and_yaml_errors(tmp_path):
         ("feedback.schedule.name=sometimes", "feedback.schedule.name: unknown scheduler 'sometimes'"),
         ("feedback.schedule.k=0", "feedback.schedule.k must be an integer >= 1; received 0"),
         ("feedback.rules.move=-1", "feedback.rules.move: must be > 0, received -1"),
+        ("feedback.sources.rule_oracle.mistake=2", "feedback.sources.rule_oracle.mistake must be in [0, 1]"),
+        ("feedback.options.mistake=2", "feedback.options.mistake must be in [0, 1]"),
         ("env.num_envs=zero", "env.num_envs: expected an integer, received 'zero'"),
     ],
 )

@@ -7,6 +7,7 @@ judge-bench`` and ``lafite eval`` use them too.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,7 +65,23 @@ def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | No
     try:
         return setup.registry.sources[fb.source](setup.task, fb.source_options(), ctx)
     except (TypeError, ValueError) as exc:
-        raise ConfigError(str(exc).splitlines()[0]) from None
+        raise ConfigError(_where_set(str(exc).splitlines()[0], fb)) from None
+
+
+def _where_set(message: str, fb: Any) -> str:
+    """A source's option error names ``feedback.options.KEY``; say ``feedback.sources.SOURCE.KEY``
+    where that is where the key was written.
+
+    Example:
+        >>> from types import SimpleNamespace
+        >>> fb = SimpleNamespace(source="mine", options={}, sources={"mine": {"move": -1}})
+        >>> _where_set("feedback.options.move: must be > 0", fb)
+        'feedback.sources.mine.move: must be > 0'
+    """
+    m = re.match(r"feedback\.options\.(\w+)", message)
+    if m and m.group(1) not in fb.options and m.group(1) in (fb.sources.get(fb.source) or {}):
+        return f"feedback.sources.{fb.source}.{m.group(1)}" + message[m.end() :]
+    return message
 
 
 def make_scheduler(setup: Setup) -> Any:
