@@ -7,6 +7,7 @@ use these; the training's own files are never overwritten.
 from __future__ import annotations
 
 import contextlib
+import copy
 import glob
 import json
 import os
@@ -55,7 +56,10 @@ def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config
     if ckpt is None:
         raise ConfigError(f"{run}: no checkpoint model_<iteration>.pt found")
     cfg = load_config(run / "config.yaml")
-    setup = resolve(cfg, pm)
+    # evaluation runs with the teacher off: its plugin need not be installed here
+    teacherless = copy.deepcopy(cfg)
+    teacherless.feedback.source = "none"
+    setup = resolve(teacherless, pm)
     kwargs = env_kwargs(cfg, setup.task)
     n = min(cfg.env.num_envs, 16)
 

@@ -82,6 +82,17 @@ def test_lafite_eval_loads_checkpoint(oracle_run):
     assert "that is the training's own eval.json" in refused.stderr
 
 
+def test_eval_needs_no_teacher_plugin(oracle_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(oracle_run, run)
+    cfg = (run / "config.yaml").read_text().replace("source: rule_oracle", "source: my_uninstalled_teacher")
+    (run / "config.yaml").write_text(cfg)
+    proc = lafite("eval", str(run), "--episodes", "1")
+    assert json.loads(proc.stdout)["source"] == "my_uninstalled_teacher"
+
+
 def test_resuming_a_finished_run_says_so_and_writes_nothing(oracle_run):
     before = {p.name: p.stat().st_mtime_ns for p in oracle_run.iterdir()}
     proc = lafite("train", "--out", str(oracle_run), "--resume")
