@@ -11,6 +11,7 @@ from lafite_core.envs import scenes
 from lafite_core.envs.panda_env import PandaTaskEnv, register_gym_envs
 from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec
 from lafite_core.feedback.describe import describe_transition
+from lafite_core.feedback.model import FeedbackModel, transition_features
 from lafite_core.feedback.rules import Rules
 from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
 from lafite_core.feedback.sources import (
@@ -32,6 +33,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BUILTIN_TASKS",
+    "FeedbackModel",
     "FeedbackSource",
     "LLMOptions",
     "LafitePPO",
@@ -63,6 +65,7 @@ __all__ = [
     "parse_verdict",
     "register_gym_envs",
     "scenes",
+    "transition_features",
 ]
 
 _LAZY = {  # importing these pulls in torch / httpx: only when asked for

@@ -1,4 +1,5 @@
-"""The core's own hook implementations: tasks, replay, the distance tool, every_k, default describer and parser."""
+"""The core's own hook implementations: tasks, replay, the distance tool, every_k, the ensemble model, the
+default describer and parser."""
 
 from __future__ import annotations
 
@@ -30,6 +31,14 @@ def register_tools(register):
 @hookimpl
 def register_schedulers(register):
     from lafite_core.feedback.schedulers import BUILTIN
+
+    for name, factory in BUILTIN.items():
+        register(name, factory)
+
+
+@hookimpl
+def register_feedback_models(register):
+    from lafite_core.feedback.model import BUILTIN
 
     for name, factory in BUILTIN.items():
         register(name, factory)

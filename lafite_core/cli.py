@@ -116,9 +116,11 @@ def plugins_report() -> dict:
         "gym_ids": {name: registry.tasks[name].env_id for name in sorted(registry.tasks)},
         "tools": sorted(registry.tools),
         "schedulers": sorted(registry.schedulers),
-        "options": {  # each source's and scheduler's declared options (None: not declared)
+        "models": sorted(registry.models),
+        "options": {  # each source's, scheduler's and model's declared options (None: not declared)
             "sources": {n: declared_options(f) for n, f in sorted(registry.sources.items())},
             "schedulers": {n: declared_options(f) for n, f in sorted(registry.schedulers.items())},
+            "models": {n: declared_options(f) for n, f in sorted(registry.models.items())},
         },
     }
 

@@ -159,6 +159,12 @@ class FeedbackConfig:
     """Anneal ``weight``: ``{final: 0.0, start: 0.5, end: 1.0, shape: linear|cosine}`` (fractions of training)."""
     credit: str = option("queried_step", choices=CREDITS)
     """Where a verdict's reward goes: ``queried_step`` (the paper) or ``spread`` over the steps since the last query."""
+    model: dict[str, Any] = field(default_factory=dict)
+    """A feedback model that learns the teacher's verdicts and answers the scheduled queries the
+    teacher is not asked: ``{budget: 1000}`` asks the teacher 1,000 questions, where the model is
+    least sure (:class:`~lafite_core.feedback.asking.AskOptions`, and the model's own options, e.g.
+    :class:`~lafite_core.feedback.model.EnsembleOptions`). Empty (the default): the teacher gets
+    every query."""
     check: bool = True
     """Ask the teacher one made-up query before training and stop with one line if it cannot answer
     (server down, model not served, an answer that does not parse)."""
@@ -273,6 +279,13 @@ def config_from_dict(data: dict[str, Any]) -> Config:
             )
 
     _move_rules(cfg.feedback)
+    if cfg.feedback.model:
+        from lafite_core.feedback.asking import ASK_KEYS, AskOptions
+
+        try:
+            parse_options(AskOptions, {k: v for k, v in cfg.feedback.model.items() if k in ASK_KEYS}, "feedback.model")
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
     if cfg.env.horizon is None:
         try:
             cfg.env.horizon = get_task(cfg.task).horizon

@@ -31,6 +31,11 @@ def register_schedulers(register):
     """Register query schedules: ``register(name, factory)``; ``factory(num_envs, options) -> Scheduler``."""
 
 
+@hookspec
+def register_feedback_models(register):
+    """Register feedback models: ``register(name, factory)``; ``factory(task, options, seed) -> FeedbackModel``."""
+
+
 @hookspec(firstresult=True)
 def describe_scene(task, transition):
     """Return the text a teacher reads for ``transition`` on ``task`` (a ``TaskSpec``).

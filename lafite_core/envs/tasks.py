@@ -11,7 +11,7 @@ any registered task by name. Nothing here imports robosuite; the environment is 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from typing import Any
@@ -21,7 +21,7 @@ from lafite_core.envs.scenes import CLEARANCE
 from lafite_core.feedback.rule_text import rules_prompt
 from lafite_core.feedback.rules import Rules
 from lafite_core.options import parse_options
-from lafite_core.values import SceneState
+from lafite_core.values import SceneState, Transition
 
 GOAL_COLUMN = 0.01
 """Metres off the goal's vertical axis within which an object carried to a goal below
@@ -62,6 +62,8 @@ class TaskSpec:
         rules: the thresholds of its teaching rules (:class:`~lafite_core.feedback.rules.Rules`):
             the rule oracle, the scene text and the evaluator prompt all read them;
             ``feedback.rules`` overrides them for a run (:meth:`with_rules`).
+        features: what a feedback model (``feedback.model``) reads of a motion, when not the
+            built-in :func:`~lafite_core.feedback.model.transition_features`.
 
     An inconsistent spec (``reach`` not among ``objects``, a goal without enough phases, a
     prompt with an unknown placeholder) raises ``ValueError`` naming the field.
@@ -92,6 +94,8 @@ class TaskSpec:
     """Prompt templates by kind (``"observer"``, ``"evaluator"``) over the generic ones."""
     rules: Rules = field(default_factory=Rules)
     """The teaching rules' thresholds (``feedback.rules`` overrides them)."""
+    features: Callable[[TaskSpec, Transition], Sequence[float]] | None = field(default=None, compare=False)
+    """A feedback model's input for a motion (``None``: :func:`~lafite_core.feedback.model.transition_features`)."""
 
     def __post_init__(self) -> None:
         where = f"task {self.name!r}"

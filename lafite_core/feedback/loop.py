@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.asking import ModelAsker
 from lafite_core.feedback.jsonl import FeedbackLog, read_jsonl
 from lafite_core.feedback.reference import REFERENCES, ReferenceRule, reference_rule
 from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
@@ -133,6 +134,8 @@ class FeedbackLoop:
         weight_schedule: how ``weight`` changes over the run (needs ``total_steps``).
         credit: ``queried_step`` (the paper) or ``spread``.
         total_steps: planned vector-env steps of the run (schedulers and weight schedule use it).
+        model: a feedback model that chooses which scheduled queries the teacher gets and answers
+            the others (``feedback.model``, :mod:`lafite_core.feedback.asking`), or ``None``.
     """
 
     def __init__(
@@ -149,6 +152,7 @@ class FeedbackLoop:
         weight_schedule: WeightSchedule | None = None,
         credit: str = "queried_step",
         total_steps: int = 0,
+        model: ModelAsker | None = None,
     ) -> None:
         self.reference_rule = reference if isinstance(reference, ReferenceRule) else reference_rule(reference)
         if credit not in CREDITS:
@@ -159,6 +163,8 @@ class FeedbackLoop:
         self.weight_schedule = weight_schedule or WeightSchedule()
         self.credit = credit
         self.total_steps = total_steps
+        self.model = model if source is not None else None
+        self._latency = 0.0
         self.envs = [EnvTrack() for _ in range(num_envs)]
         """One :class:`EnvTrack` per env."""
         self.last_feedback = np.zeros(num_envs, dtype=np.float32)
@@ -178,6 +184,7 @@ class FeedbackLoop:
         scheduler: Scheduler | None,
         describe: Callable[[TaskSpec, Transition], str],
         log: FeedbackLog | None = None,
+        model: ModelAsker | None = None,
     ) -> FeedbackLoop:
         """The loop a :class:`~lafite_core.config.Config` asks for (``feedback.*``, ``env.num_envs``)."""
         fb = cfg.feedback
@@ -192,6 +199,7 @@ class FeedbackLoop:
             log=log,
             weight_schedule=WeightSchedule.from_dict(fb.weight_schedule),
             credit=fb.credit,
+            model=model,
         )
 
     def start(self, scenes: list[SceneState], frames: Sequence[Any] | None = None) -> None:
@@ -309,31 +317,48 @@ class FeedbackLoop:
         return credits
 
     def _ask(self, step: int, idx: list[int], scenes: list[SceneState], reasons: list[str] | None) -> list[int]:
-        """Ask the teacher about envs ``idx``, move their reference states by the rule, log the answers."""
-        queries = []
-        for i in idx:
-            tr = self.envs[i].transition(scenes[i])
-            queries.append(Query(i, step, self.task.name, tr, self.describe(self.task, tr), self.task.phase(tr.before)))
-        t0 = time.perf_counter()
-        verdicts = self._judge(queries)
-        latency = (time.perf_counter() - t0) / len(queries)
-        records, out = [], []
-        for q, v in zip(queries, verdicts):
-            if v is None:  # not asked (e.g. a person is shown one env per step)
-                out.append(0)
+        """Ask about envs ``idx`` (the teacher, or for the queries it is not asked the feedback
+        model), move their reference states by the rule, log the teacher's answers."""
+        transitions = [self.envs[i].transition(scenes[i]) for i in idx]
+        out = [0] * len(idx)
+        if self.model is None:
+            chosen, x = list(range(len(idx))), None
+        else:
+            x = self.model.features(transitions)
+            predicted, unsure = self.model.predict(x)
+            out = [int(s) for s in predicted]
+            chosen = self.model.choose((step + 1) / self.total_steps if self.total_steps else 0.0, unsure)
+        queries = [self._query(idx[j], step, transitions[j]) for j in chosen]
+        verdicts = self._judge(queries) if queries else []
+        latency = self._latency / len(queries) if queries else 0.0
+        records, by_teacher = [], set()
+        for j, q, v in zip(chosen, queries, verdicts):
+            if v is None:  # not asked (e.g. a person is shown one env per step): the model's verdict stays
                 continue
+            by_teacher.add(j)
             self._count(v, latency)
-            if self.reference_rule.moves(v.score):
-                self.envs[q.env_index].rebase(q.transition.after)
-            out.append(v.score)
+            out[j] = v.score
+            if self.model is not None and x is not None:
+                self.model.asked(x[j], v)
             records.append(self._record(q, v, latency, reasons))
+        if self.model is not None:
+            self.model.answered([s for j, s in enumerate(out) if j not in by_teacher])
+        for j, i in enumerate(idx):
+            if (j in by_teacher or self.model is not None) and self.reference_rule.moves(out[j]):
+                self.envs[i].rebase(transitions[j].after)
         if self.log is not None:
             self.log.write(records)
+        if self.model is not None:
+            self.model.end_round()
         return out
+
+    def _query(self, env: int, step: int, tr: Transition) -> Query:
+        return Query(env, step, self.task.name, tr, self.describe(self.task, tr), self.task.phase(tr.before))
 
     def _judge(self, queries: list[Query]) -> Sequence[Verdict | None]:
         """The teacher's verdicts; a teacher that fails gives each query a 0 with its error."""
         assert self.source is not None
+        t0 = time.perf_counter()
         try:
             verdicts = self.source.judge(queries)
             if len(verdicts) != len(queries):
@@ -345,6 +370,8 @@ class FeedbackLoop:
             log.warning("teacher %s failed: %s", self.source.name, exc)
             err = f"{type(exc).__name__}: {exc}"
             return [Verdict(0, source=self.source.name, error=err) for _ in queries]
+        finally:
+            self._latency = time.perf_counter() - t0
 
     def _record(self, q: Query, v: Verdict, latency: float, reasons: list[str] | None) -> dict[str, Any]:
         """One ``feedback.jsonl`` line."""

@@ -25,6 +25,8 @@ class Setup:
     task: TaskSpec
     registry: Registry
     pm: Any
+    model: Any = None
+    """The run's feedback model (:func:`make_model`), once built."""
 
 
 def resolve(cfg: Config, pm: Any = None) -> Setup:
@@ -92,6 +94,19 @@ def make_scheduler(setup: Setup) -> Any:
         raise ConfigError(str(exc).splitlines()[0]) from None
 
 
+def make_model(setup: Setup) -> Any:
+    """The feedback model ``feedback.model`` asks for (``None``: none, or no teacher to learn from)."""
+    from lafite_core.feedback.asking import make_asker
+
+    cfg = setup.cfg
+    if not cfg.feedback.model or cfg.feedback.source == "none":
+        return None
+    try:
+        return make_asker(setup.task, cfg.feedback.model, setup.registry.models, cfg.train.seed)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc).splitlines()[0]) from None
+
+
 def check_run_config(cfg: Config, pm: Any = None) -> None:
     """Everything ``lafite train`` checks before it starts workers: names, source and scheduler options.
 
@@ -108,6 +123,7 @@ def check_run_config(cfg: Config, pm: Any = None) -> None:
     try:
         if source is not None:
             make_scheduler(setup)
+            make_model(setup)
     finally:
         if source is not None:
             source.close()

@@ -72,6 +72,15 @@ METRICS_FIELDS = [
     "collect_s",
     "learn_s",
     "server_counts",
+    "model_answers",
+    "model_questions",
+    "model_verdicts",
+    "model_good",
+    "model_bad",
+    "model_neutral",
+    "model_accuracy",
+    "model_train_s",
+    "model_predict_s",
 ]
 """The columns of ``metrics.csv``, one row per PPO iteration (docs/results.md explains them)."""
 
@@ -285,6 +294,7 @@ class LafiteRunner(OnPolicyRunner):
             "learn_s": round(learn, 4),
             "wall_s": self.wall_before + time.perf_counter() - self.t_start,
             "worker_restarts": self.restarts_before + self.parts["venv"].restarts,
+            **(self.loop.model.metrics() if self.loop.model is not None else {}),
         }
 
     def checkpoint(self, it: int, row: dict[str, Any]) -> None:
@@ -307,6 +317,7 @@ class LafiteRunner(OnPolicyRunner):
             "rng": rng_state(),
             "scheduler": state_of(self.parts["scheduler"]),
             "source": state_of(self.parts["source"]),
+            "model": state_of(self.loop.model),
             "last_row": row,
             "teacher_errors": self.loop.errors_total,
             "first_teacher_error": self.loop.first_error,

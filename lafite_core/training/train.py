@@ -35,7 +35,15 @@ from lafite_core.training.resume import (
     state_of,
     trim_to_checkpoint,
 )
-from lafite_core.training.run_setup import Setup, check_run_config, env_kwargs, make_scheduler, make_source, resolve
+from lafite_core.training.run_setup import (
+    Setup,
+    check_run_config,
+    env_kwargs,
+    make_model,
+    make_scheduler,
+    make_source,
+    resolve,
+)
 from lafite_core.training.runner import METRICS_FIELDS, check_rsl_rl, make_runner
 
 __all__ = [
@@ -175,6 +183,7 @@ def _build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.Exi
     try:
         source = make_source(setup, str(out))
         scheduler = make_scheduler(setup) if source is not None else None
+        setup.model = make_model(setup)
     except ConfigError:
         if created:  # a config mistake leaves no run directory behind
             with contextlib.suppress(OSError):
@@ -200,7 +209,7 @@ def _build_run(
     fb_log = FeedbackLog(out / "feedback.jsonl")
     files.callback(fb_log.close)
     loop = FeedbackLoop.from_config(
-        cfg, setup.task, source, scheduler, lambda task, tr: describe(task=task, transition=tr), fb_log
+        cfg, setup.task, source, scheduler, lambda task, tr: describe(task=task, transition=tr), fb_log, setup.model
     )
     kwargs = env_kwargs(cfg, setup.task, source)
     venv = PandaVectorEnv(
@@ -244,13 +253,17 @@ def _plan(run: dict[str, Any], state: dict[str, Any] | None, progress: bool) -> 
             file=sys.stderr,
         )
     if progress and not state and source is not None:
-        _say_questions(cfg, source, scheduler, iterations * steps)
+        _say_questions(cfg, source, scheduler, iterations * steps, loop.model)
     if state:
         resumed = run["resumed"]
         runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
         set_rng_state(resumed["rng"])
         load_state(scheduler, resumed.get("scheduler", {}))
         load_state(source, resumed.get("source", {}))
+        try:
+            load_state(loop.model, resumed.get("model", {}))
+        except ValueError as exc:
+            raise ConfigError(f"--resume {out}: {exc}") from None
         loop.errors_total = int(resumed.get("teacher_errors", 0))
         loop.first_error = resumed.get("first_teacher_error")
         return iterations, int(state["iter"]) + 1
@@ -258,7 +271,7 @@ def _plan(run: dict[str, Any], state: dict[str, Any] | None, progress: bool) -> 
     # iteration can be resumed too, and the resumed run replays the fresh one
     runner.current_learning_iteration = -1
     start = {"vector_steps": 0, "wall_s": 0.0, "worker_restarts": 0, "rng": rng_state(), "last_row": {}}
-    start.update(scheduler=state_of(scheduler), source=state_of(source), teacher_errors=0)
+    start.update(scheduler=state_of(scheduler), source=state_of(source), model=state_of(loop.model), teacher_errors=0)
     save_checkpoint(runner, out / RESUME_FILE, {"lafite": start})
     return iterations, 0
 
@@ -313,9 +326,14 @@ def _finish(cfg: Config, out: Path, run: dict[str, Any], evaluate_after: bool) -
     return result
 
 
-def _say_questions(cfg: Config, source: FeedbackSource, scheduler: Any, steps: int) -> None:
+def _say_questions(cfg: Config, source: FeedbackSource, scheduler: Any, steps: int, model: Any = None) -> None:
     """Before training: about how many questions the teacher will be asked (a person's time)."""
     expected = getattr(scheduler, "expected_queries", lambda *a: None)(cfg.env.num_envs, steps, cfg.env.horizon)
+    if model is not None:
+        from lafite_core.feedback.asking import say_model
+
+        say_model(model, expected)
+        expected = model.options.budget if expected is None else min(expected, model.options.budget)
     if expected is None:
         return
     asked = source.questions(expected, cfg.env.num_envs, steps)

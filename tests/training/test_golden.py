@@ -28,7 +28,7 @@ from lafite_core.feedback.loop import read_jsonl
 from lafite_core.training.train import train
 
 GOLDEN = Path(__file__).parents[1] / "golden"
-TIMING = {"steps_per_s", "wall_s", "collect_s", "learn_s", "mean_latency_s"}
+TIMING = {"steps_per_s", "wall_s", "collect_s", "learn_s", "mean_latency_s", "model_train_s", "model_predict_s"}
 BASE = {
     "env": {"num_envs": 2, "workers": 1, "horizon": 12},
     "train": {"seed": 3, "total_steps": 64, "rsl_rl": {"num_steps_per_env": 16, "save_interval": 1}},

@@ -127,18 +127,21 @@ def test_refuses_to_overwrite_a_run(oracle_run):
     assert proc.returncode == 2 and "already holds a run" in proc.stderr
 
 
-TIMING = {"steps_per_s", "wall_s", "collect_s", "learn_s", "mean_latency_s"}
+TIMING = {"steps_per_s", "wall_s", "collect_s", "learn_s", "mean_latency_s", "model_train_s", "model_predict_s"}
 
 
 def test_same_seed_same_run(tmp_path):
-    """Same config and seed in fresh processes: the same metrics, feedback records and evaluation.
+    """Same config and seed in fresh processes: the same metrics, feedback records and evaluation,
+    with a feedback model choosing the questions (the golden test pins the runs without one).
 
     Holds because a seeded reset fixes the whole robosuite world (object sizes included) in every
-    worker, and torch, NumPy and the teacher are seeded from ``train.seed``.
+    worker, torch, NumPy and the teacher are seeded from ``train.seed``, and the model has its own
+    generators and retrains on answer counts, never on the clock.
     """
     first_run, again = tmp_path / "first", tmp_path / "again"
+    model = ["feedback.model={budget: 60, warmup: 10, retrain_every: 10}"]
     for out in (first_run, again):
-        lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--out", str(out))
+        lafite("train", "configs/lift_oracle.yaml", *sets(TINY + model), "--out", str(out))
 
     def metrics(run):
         return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(open(run / "metrics.csv"))]
@@ -148,6 +151,9 @@ def test_same_seed_same_run(tmp_path):
 
     assert metrics(again) == metrics(first_run)
     assert feedback(again) == feedback(first_run)
+    rows = metrics(first_run)
+    assert len(feedback(first_run)) == int(rows[-1]["model_questions"]) == 60  # the budget, all of it
+    assert float(rows[-1]["model_verdicts"]) > 0 and int(rows[-1]["model_answers"]) == 60
     first, second = (json.loads((run / "eval.json").read_text()) for run in (first_run, again))
     assert second["per_episode"] == first["per_episode"]
 

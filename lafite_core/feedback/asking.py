@@ -1,0 +1,302 @@
+"""Ask the teacher a few questions and let a model answer the rest (``feedback.model``).
+
+``feedback.schedule`` still says when a query exists (every_k k = 4: one per env every 4 steps,
+~50,000 in a 200k-step Lift run). With ``feedback.model`` set, :class:`ModelAsker` decides which
+of the queries that exist now go to the teacher: ``budget`` of them over the run, paced by
+``profile`` (as the ``budget`` schedule paces its queries), spent where the model is least sure
+(``choose``). The model (:mod:`lafite_core.feedback.model`), trained online on the teacher's
+answers, gives the verdict of every other query: its class of highest probability when that
+probability reaches ``confidence``, else neutral. Its verdicts move the reference state as a
+teacher's would.
+
+What counts:
+
+* **budget**: questions the teacher was asked and returned a verdict for (a failed query spends
+  its question too; a query the teacher declines, e.g. a person shown one env per step, does not).
+* **answers**: the verdicts the model trains on: failed queries and a person's timeouts are not
+  answers. Before each answer trains it, the model's prediction of it is scored (prequential
+  accuracy, in ``metrics.csv``).
+* Until ``warmup`` answers the questions are chosen at random and the model's verdict is
+  neutral; it retrains each time the answers grew by ``retrain_every`` (or by ``retrain_growth``
+  of them, when more), counted in answers, never in time, so a seed gives one run.
+
+``init_from`` starts the model from the answers recorded in other runs' ``feedback.jsonl``
+(a person's earlier session serves later ablations); they do not spend this run's budget.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from lafite_core.feedback.jsonl import read_jsonl
+from lafite_core.feedback.model import CLASSES, FeedbackModel, transition_features
+from lafite_core.options import check_fields, option
+from lafite_core.values import SceneState, Transition, Verdict
+
+if TYPE_CHECKING:
+    from lafite_core.envs.tasks import TaskSpec
+
+log = logging.getLogger("lafite.model")
+
+PROFILES = ("constant", "decreasing", "increasing")
+CHOICES = ("disagreement", "least_confident", "random")
+
+
+def _paths(value: Any, path: str) -> tuple[str, ...]:
+    items = [value] if isinstance(value, str) else value
+    if not isinstance(items, (list, tuple)) or not all(isinstance(v, str) for v in items):
+        raise ValueError(f"{path}: expected a path or a list of paths (feedback.jsonl or run dirs), received {value!r}")
+    return tuple(items)
+
+
+@dataclass(frozen=True)
+class AskOptions:
+    """``feedback.model``'s keys that say which questions the teacher gets (the rest are the model's own)."""
+
+    budget: int = option(ge=0)
+    """Questions the teacher is asked over the whole run (all envs together)."""
+    name: str = "ensemble"
+    """A registered feedback model (``lafite plugins``)."""
+    profile: str = option("constant", choices=PROFILES)
+    """Their rate over training (as the ``budget`` schedule's)."""
+    choose: str = option("disagreement", choices=CHOICES)
+    """Which of the queries that exist now go to the teacher: where the members disagree most
+    (the variance of their probabilities), where the prediction is least confident, or at random
+    (the control arm)."""
+    confidence: float = option(0.5, ge=0, le=1)
+    """The model's verdict is neutral when its top probability is below this."""
+    warmup: int = option(50, ge=0)
+    """Answers chosen at random before the model answers anything."""
+    retrain_every: int = option(20, ge=1)
+    """Retrain after this many new answers ..."""
+    retrain_growth: float = option(0.1, ge=0)
+    """... or this fraction of the answers so far, whichever is more."""
+    window: int = option(200, ge=1)
+    """Recent answers the prequential accuracy in ``metrics.csv`` is taken over."""
+    init_from: tuple[str, ...] = option(default_factory=tuple, convert=_paths)
+    """Runs (or their ``feedback.jsonl``) whose recorded answers the model starts from."""
+
+    def __post_init__(self) -> None:
+        check_fields(self, "feedback.model")
+
+
+ASK_KEYS = tuple(AskOptions.__dataclass_fields__)
+"""The keys of ``feedback.model`` that :class:`AskOptions` reads; the model's factory gets the others."""
+
+
+@dataclass
+class ModelStats:
+    """The model's counters since the last ``metrics.csv`` row."""
+
+    verdicts: list[int] = field(default_factory=lambda: [0, 0, 0])
+    """Its verdicts on the queries it answered: bad, neutral, good."""
+    train_s: float = 0.0
+    """Seconds spent fitting."""
+    predict_s: float = 0.0
+    """Seconds spent computing features and predicting."""
+
+
+class ModelAsker:
+    """Chooses the teacher's questions among the scheduled queries and answers the others."""
+
+    def __init__(self, task: TaskSpec, model: FeedbackModel, options: AskOptions, seed: int = 0) -> None:
+        self.task, self.model, self.options = task, model, options
+        self.features_of = task.features or transition_features
+        self.rng = np.random.default_rng(int(seed) + 7_919)
+        self.x: list[list[float]] = []
+        self.y: list[int] = []
+        self.spent = 0
+        """Questions asked of the teacher so far (the budget used)."""
+        self.fitted_at = 0
+        """Answers at the last fit (0: never fitted)."""
+        self.recent: deque[bool] = deque(maxlen=options.window)
+        """Whether the model predicted each recent answer (before training on it)."""
+        self.stats = ModelStats()
+        self.started = False
+        self.n_reused = 0
+        for path in options.init_from:
+            self._reuse(path)
+        if self.x:
+            self._fit()
+
+    # -- features and predictions -----------------------------------------------------------------
+    def features(self, transitions: list[Transition]) -> np.ndarray:
+        t0 = time.perf_counter()
+        x = np.asarray([self.features_of(self.task, tr) for tr in transitions], dtype=np.float32)
+        self.stats.predict_s += time.perf_counter() - t0
+        return x
+
+    def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per row: the model's verdict (-1, 0, +1) and how unsure it is (higher: ask the teacher)."""
+        t0 = time.perf_counter()
+        scores, unsure = self._predict(x)
+        if len(self.y) < self.options.warmup or not self.fitted_at:
+            scores = np.zeros(len(x), dtype=np.int64)  # it has not learned enough to answer
+        self.stats.predict_s += time.perf_counter() - t0
+        return scores, unsure
+
+    def _predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        probs = self.model.predict(x)
+        mean = probs.mean(axis=0)
+        top = mean.argmax(axis=1)
+        conf = mean[np.arange(len(x)), top]
+        scores = np.where(conf >= self.options.confidence, np.asarray(CLASSES)[top], 0).astype(np.int64)
+        if self.options.choose == "disagreement" and probs.shape[0] > 1:
+            return scores, probs.var(axis=0).sum(axis=1)
+        return scores, 1.0 - conf
+
+    # -- choosing the teacher's questions ------------------------------------------------------------
+    def target(self, f: float) -> float:
+        f = min(max(f, 0.0), 1.0)
+        shape = {"constant": f, "decreasing": 1 - (1 - f) ** 2, "increasing": f * f}[self.options.profile]
+        return self.options.budget * shape
+
+    def choose(self, progress: float, unsure: np.ndarray) -> list[int]:
+        """Positions of the candidates the teacher is asked now, the most unsure first."""
+        allowance = min(int(self.target(progress)) - self.spent, self.options.budget - self.spent, len(unsure))
+        if allowance <= 0:
+            return []
+        if self.options.choose == "random" or len(self.y) < self.options.warmup:
+            return sorted(int(i) for i in self.rng.choice(len(unsure), size=allowance, replace=False))
+        order = np.argsort(-unsure, kind="stable")
+        return [int(i) for i in order[:allowance]]
+
+    # -- answers -----------------------------------------------------------------------------------------
+    def asked(self, x: np.ndarray, verdict: Verdict) -> None:
+        """The teacher returned ``verdict`` for a question with features ``x``: spend it, learn from it."""
+        self.spent += 1
+        if verdict.error is not None or verdict.info.get("timeout"):
+            return  # not an answer
+        predicted = int(self._predict(x[None])[0][0]) if self.fitted_at else 0
+        self.recent.append(predicted == verdict.score)
+        self.x.append([float(v) for v in x])
+        self.y.append(CLASSES.index(verdict.score))
+
+    def answered(self, scores: list[int]) -> None:
+        """The model's own verdicts this round (counted in ``metrics.csv``)."""
+        for s in scores:
+            self.stats.verdicts[CLASSES.index(s)] += 1
+
+    def end_round(self) -> None:
+        """Retrain when the answers grew enough since the last fit."""
+        n = len(self.y)
+        grown = n - self.fitted_at
+        if n and grown >= max(self.options.retrain_every, self.options.retrain_growth * self.fitted_at):
+            self._fit()
+        if not self.started and n >= self.options.warmup and self.fitted_at:
+            self.started = True
+            acc = f"{np.mean(self.recent):.0%}" if self.recent else "-"
+            msg = f"feedback model {self.model.name}: answering from now on ({n} answers; prequential accuracy {acc})"
+            log.info(msg)
+
+    def _fit(self) -> None:
+        t0 = time.perf_counter()
+        self.model.fit(np.asarray(self.x, dtype=np.float32), np.asarray(self.y, dtype=np.int64))
+        self.fitted_at = len(self.y)
+        self.stats.train_s += time.perf_counter() - t0
+
+    def _reuse(self, path: str) -> None:
+        p = Path(path).expanduser()
+        if p.is_dir():
+            p = p / "feedback.jsonl"
+        if not p.is_file():
+            raise ValueError(
+                f"feedback.model.init_from: {str(p)!r} not found; give a feedback.jsonl or its run directory"
+            )
+        for row in read_jsonl(p):
+            info = row.get("info") or {}
+            if row.get("error") is not None or info.get("timeout") or row.get("score") not in CLASSES:
+                continue  # not an answer
+            tr = Transition(SceneState.from_dict(row["before"]), SceneState.from_dict(row["after"]))
+            try:
+                x = self.features_of(self.task, tr)
+            except KeyError as exc:
+                raise ValueError(
+                    f"feedback.model.init_from: {p} records another task's scenes ({exc.args[0]}); "
+                    f"give runs of task {self.task.name!r}"
+                ) from None
+            self.x.append([float(v) for v in x])
+            self.y.append(CLASSES.index(int(row["score"])))
+            self.n_reused += 1
+
+    # -- records and resume ----------------------------------------------------------------------------
+    def metrics(self) -> dict[str, Any]:
+        """This row's ``model_*`` columns (then the counters start again)."""
+        stats, self.stats = self.stats, ModelStats()
+        total = sum(stats.verdicts)
+        share = [round(v / total, 4) if total else "" for v in stats.verdicts]
+        return {
+            "model_answers": len(self.y),
+            "model_questions": self.spent,
+            "model_verdicts": total,
+            "model_good": share[2],
+            "model_bad": share[0],
+            "model_neutral": share[1],
+            "model_accuracy": round(float(np.mean(self.recent)), 4) if self.recent else "",
+            "model_train_s": round(stats.train_s, 4),
+            "model_predict_s": round(stats.predict_s, 4),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "x": np.asarray(self.x, dtype=np.float32),
+            "y": np.asarray(self.y, dtype=np.int64),
+            "spent": self.spent,
+            "fitted_at": self.fitted_at,
+            "recent": list(self.recent),
+            "started": self.started,
+            "rng": self.rng.bit_generator.state,
+            "model": self.model.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        try:
+            self.x = [[float(v) for v in row] for row in state["x"]]
+            self.y = [int(v) for v in state["y"]]
+            if len(self.x) != len(self.y):
+                raise ValueError(f"{len(self.x)} feature rows for {len(self.y)} answers")
+            self.spent, self.fitted_at = int(state["spent"]), int(state["fitted_at"])
+            self.recent = deque((bool(v) for v in state["recent"]), maxlen=self.options.window)
+            self.started = bool(state["started"])
+            self.rng.bit_generator.state = state["rng"]
+            self.model.load_state_dict(state["model"])
+        except Exception as exc:
+            raise ValueError(
+                f"resume.pt: the feedback model's state does not load ({type(exc).__name__}: {exc}); "
+                "the run's other files are untouched: resume with the config it was trained with, "
+                "or start a new run"
+            ) from None
+
+
+def make_asker(task: TaskSpec, spec: dict[str, Any], models: dict[str, Any], seed: int) -> ModelAsker | None:
+    """The :class:`ModelAsker` ``feedback.model`` asks for (``None`` when it is empty: no model)."""
+    if not spec:
+        return None
+    from lafite_core.options import parse_options
+
+    ask = parse_options(AskOptions, {k: v for k, v in spec.items() if k in ASK_KEYS}, "feedback.model")
+    if ask.name not in models:
+        raise ValueError(f"feedback.model.name: unknown feedback model {ask.name!r}; valid models are {sorted(models)}")
+    own = {k: v for k, v in spec.items() if k not in ASK_KEYS}
+    model = models[ask.name](task, own, seed)
+    return ModelAsker(task, model, ask, seed)
+
+
+def say_model(asker: ModelAsker, expected: int | None, file: Any = sys.stderr) -> None:
+    """Before training: how many of the scheduled queries the teacher gets and the model answers."""
+    o = asker.options
+    reused = f"; it starts from {asker.n_reused} recorded answers" if asker.n_reused else ""
+    of = f" of about {expected:,} scheduled" if expected else ""
+    print(
+        f"lafite: feedback model {o.name}: the teacher is asked {o.budget:,} questions{of} ({o.profile}, "
+        f"chosen by {o.choose}); the model answers the others{reused}",
+        file=file,
+    )

@@ -1,0 +1,167 @@
+"""The feedback model (``feedback.model``): it learns a known rule, spends exactly its budget where it
+is unsure, answers the other queries through the loop, and its bad inputs get one clear line."""
+
+import numpy as np
+import pytest
+
+from lafite_core import FeedbackSource, SceneState, Transition, Verdict
+from lafite_core.envs.tasks import BUILTIN_TASKS
+from lafite_core.feedback.asking import AskOptions, ModelAsker, make_asker
+from lafite_core.feedback.describe import describe_transition
+from lafite_core.feedback.loop import FeedbackLoop
+from lafite_core.feedback.model import BUILTIN, FeedbackModel, transition_features
+from lafite_core.feedback.rules import decide, measure
+from lafite_core.feedback.schedulers import EveryK
+
+LIFT = BUILTIN_TASKS["lift"]
+CUBE = (0.0, 0.0, 0.83)
+
+
+def scene(g, step=0):
+    return SceneState(
+        objects={"gripper": tuple(g), "cube": CUBE, "goal": (0.0, 0.0, 0.9)}, gripper_opening=0.08, step=step
+    )
+
+
+def approach_motions(n, seed):
+    """Random gripper motions far from the cube, labelled by the rule oracle's rules (2 cm)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        start = np.array(CUBE) + rng.uniform([-0.2, -0.2, 0.06], [0.2, 0.2, 0.3])
+        end = start + rng.uniform(-0.05, 0.05, 3)
+        tr = Transition(scene(start), scene(end, step=4))
+        out.append((tr, decide(LIFT, measure(LIFT, tr))[0]))
+    return out
+
+
+def test_the_ensemble_learns_the_approach_rule_from_synthetic_motions():
+    train, test = approach_motions(600, 0), approach_motions(400, 1)
+    model = BUILTIN["ensemble"](LIFT, {"steps": 400, "lr": 3e-3})
+    x = np.asarray([transition_features(LIFT, tr) for tr, _ in train], dtype=np.float32)
+    model.fit(x, np.asarray([s + 1 for _, s in train]))
+    xt = np.asarray([transition_features(LIFT, tr) for tr, _ in test], dtype=np.float32)
+    predicted = model.predict(xt).mean(axis=0).argmax(axis=1) - 1
+    truth = np.asarray([s for _, s in test])
+    assert {-1, 0, 1} <= set(truth.tolist())
+    per_class = [float(np.mean(predicted[truth == c] == c)) for c in (-1, 0, 1)]
+    assert np.mean(predicted == truth) >= 0.9 and min(per_class) >= 0.75, per_class
+
+
+class Members(FeedbackModel):
+    """Two members that agree except on the envs listed in ``disputed`` (by the gripper's x)."""
+
+    name = "members"
+
+    def __init__(self, disputed):
+        self.disputed = set(disputed)
+        self.fits = 0
+
+    def fit(self, x, y):
+        self.fits += 1
+
+    def predict(self, x):
+        a = np.tile([0.1, 0.1, 0.8], (len(x), 1))
+        b = a.copy()
+        b[np.isin(np.rint(x[:, 0]).astype(int), list(self.disputed))] = [0.8, 0.1, 0.1]
+        return np.stack([a, b])
+
+
+class Recorder(FeedbackSource):
+    name = "recorder"
+
+    def __init__(self):
+        self.seen = []
+
+    def judge(self, queries):
+        self.seen.extend(queries)
+        return [Verdict(1, text="good", source=self.name) for _ in queries]
+
+
+def features_by_env(task, tr):
+    return [tr.after.position("gripper")[0] * 10, *transition_features(task, tr)]
+
+
+def run_loop(asker, source, steps=60, envs=4):
+    """Envs whose gripper sits at x = env / 10 and creeps down; every_k k = 2."""
+    loop = FeedbackLoop(
+        LIFT, source=source, scheduler=EveryK(envs, k=2), describe=describe_transition, num_envs=envs,
+        total_steps=steps, model=asker,
+    )  # fmt: skip
+    zs = lambda t: [scene((e / 10, 0.0, 1.0 - 0.005 * t), step=t) for e in range(envs)]  # noqa: E731
+    loop.start(zs(0))
+    out = []
+    for t in range(steps):
+        r = loop.process(t, np.zeros((envs, 4)), np.zeros(envs), zs(t + 1), np.zeros(envs, bool), [None] * envs)
+        out.append(r)
+    return loop, np.asarray(out)
+
+
+def test_disagreement_spends_exactly_the_budget_on_the_disputed_env_and_the_model_answers_the_rest():
+    from dataclasses import replace
+
+    task = replace(LIFT, features=features_by_env)
+    asker = ModelAsker(task, Members(disputed={2}), AskOptions(budget=12, warmup=0, retrain_every=1), seed=0)
+    src = Recorder()
+    loop, rewards = run_loop(asker, src)
+    assert len(src.seen) == 12 and asker.spent == 12
+    assert {q.env_index for q in src.seen} == {2}  # the only env the members disagree on
+    row = asker.metrics()
+    assert row["model_answers"] == 12 and row["model_verdicts"] == 30 * 4 - 12
+    assert row["model_good"] > 0  # the model said "good" (its members agree on 0.8) where not asked
+    # env 2: +1 only where the teacher answered (the members' mean is under `confidence` there);
+    # the other envs: +1 from the model after its first answer
+    assert (rewards[:, 2] > 0).sum() == 12
+    assert (rewards[:, [0, 1, 3]] > 0).sum() == 30 * 3 - 3 * 3  # not in the 3 rounds up to its first answer
+
+
+def test_random_choice_under_the_same_budget_is_the_control_arm():
+    from dataclasses import replace
+
+    task = replace(LIFT, features=features_by_env)
+    asker = ModelAsker(task, Members(disputed={2}), AskOptions(budget=12, choose="random", warmup=0), seed=0)
+    src = Recorder()
+    run_loop(asker, src)
+    assert len(src.seen) == 12 and len({q.env_index for q in src.seen}) > 1
+
+
+def test_before_warmup_the_model_says_neutral_and_failed_answers_do_not_train_it():
+    class Failing(FeedbackSource):
+        name = "failing"
+
+        def judge(self, queries):
+            return [Verdict(0, source=self.name, error="TimeoutError: slow") for _ in queries]
+
+    asker = make_asker(LIFT, {"budget": 8, "warmup": 4}, BUILTIN, seed=0)
+    loop, rewards = run_loop(asker, Failing())
+    assert asker.spent == 8 and asker.y == [] and asker.fitted_at == 0
+    assert not rewards.any() and loop.errors_total == 8
+    assert asker.metrics()["model_neutral"] == 1.0
+
+
+def test_resume_state_round_trips_and_a_corrupted_one_is_one_line():
+    train = approach_motions(80, 2)
+    a = make_asker(LIFT, {"budget": 10, "steps": 20}, BUILTIN, seed=5)
+    for tr, s in train:
+        a.asked(np.asarray(transition_features(LIFT, tr), dtype=np.float32), Verdict(s))
+    a.end_round()
+    b = make_asker(LIFT, {"budget": 10, "steps": 20}, BUILTIN, seed=5)
+    b.load_state_dict(a.state_dict())
+    x = np.asarray([transition_features(LIFT, tr) for tr, _ in approach_motions(20, 3)], dtype=np.float32)
+    assert np.array_equal(a.model.predict(x), b.model.predict(x)) and b.spent == a.spent == 80
+    a.end_round(), b.end_round()  # the same next fit from the same generator state
+    broken = a.state_dict()
+    broken["model"]["params"] = broken["model"]["params"][:2]
+    with pytest.raises(ValueError, match="feedback model's state does not load .*untouched"):
+        b.load_state_dict(broken)
+
+
+def test_bad_model_options_name_the_key(tmp_path):
+    with pytest.raises(ValueError, match=r"unknown feedback model 'forest'; valid models are \['ensemble'\]"):
+        make_asker(LIFT, {"budget": 10, "name": "forest"}, BUILTIN, seed=0)
+    with pytest.raises(ValueError, match=r"feedback.model: unknown option 'member'"):
+        make_asker(LIFT, {"budget": 10, "member": 3}, BUILTIN, seed=0)
+    with pytest.raises(ValueError, match=r"feedback.model.budget: required"):
+        make_asker(LIFT, {"warmup": 3}, BUILTIN, seed=0)
+    with pytest.raises(ValueError, match=r"init_from: .*not found; give a feedback.jsonl or its run directory"):
+        make_asker(LIFT, {"budget": 10, "init_from": str(tmp_path / "nope")}, BUILTIN, seed=0)
