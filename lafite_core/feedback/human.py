@@ -44,12 +44,21 @@ def _keys(value: Any, path: str) -> dict[str, str] | None:
     return value
 
 
-def _envs(value: Any, path: str) -> list[int] | None:
+def _envs(value: Any, path: str) -> list[int] | str | None:
+    if value == "all":
+        return value
     if value is not None and (
         not isinstance(value, list) or any(not isinstance(e, int) or isinstance(e, bool) or e < 0 for e in value)
     ):
-        raise ValueError(f"{path}: expected env indices (integers >= 0), received {value!r}")
+        raise ValueError(f"{path}: expected env indices (integers >= 0) or 'all', received {value!r}")
     return value
+
+
+class AllEnvs:
+    """``envs: all``: a person may be asked about any env (with a feedback model choosing which)."""
+
+    def __contains__(self, env: object) -> bool:
+        return isinstance(env, int) and env >= 0
 
 
 @dataclass(frozen=True)
@@ -61,8 +70,9 @@ class HumanOptions:
     the defaults g, b, space, p, q."""
     timeout_s: float = option(30.0, ge=0)
     """Seconds to wait for an answer; then the query is neutral (0 waits forever)."""
-    envs: list[int] | None = option(None, convert=_envs)
-    """Which env indices may be asked about (default: only env 0)."""
+    envs: list[int] | str | None = option(None, convert=_envs)
+    """Which env indices may be asked about (default: only env 0; ``all``: any, e.g. where a
+    feedback model chooses the questions)."""
     max_per_step: int = option(1, ge=1)
     """At most this many questions per step."""
 
@@ -76,14 +86,16 @@ class PersonAsked:
     def configure(self, options: HumanOptions) -> None:
         self.keys = key_map(options.keys)
         self.timeout_s = float(options.timeout_s)
-        self.envs = set(options.envs if options.envs is not None else [0])
+        self.envs: set[int] | AllEnvs = (
+            AllEnvs() if options.envs == "all" else set(options.envs if isinstance(options.envs, list) else [0])
+        )
         self.max_per_step = int(options.max_per_step)
 
     def questions(self, scheduled: int, num_envs: int, steps: int) -> int:
         return human_questions(self.envs, self.max_per_step, scheduled, num_envs, steps)
 
 
-def human_questions(envs: set[int], max_per_step: int, scheduled: int, num_envs: int, steps: int) -> int:
+def human_questions(envs: set[int] | AllEnvs, max_per_step: int, scheduled: int, num_envs: int, steps: int) -> int:
     """The share of ``scheduled`` queries about the envs a person is shown, at most ``max_per_step``
     a step (assuming the schedule spreads its queries evenly over the envs).
 
@@ -91,7 +103,7 @@ def human_questions(envs: set[int], max_per_step: int, scheduled: int, num_envs:
         >>> human_questions({0}, 1, scheduled=4992, num_envs=16, steps=1250)
         312
     """
-    shown = len([e for e in envs if 0 <= e < num_envs])
+    shown = num_envs if isinstance(envs, AllEnvs) else len([e for e in envs if 0 <= e < num_envs])
     return min(scheduled * shown // max(num_envs, 1), max_per_step * steps)
 
 
@@ -111,7 +123,7 @@ def show_key(key: str) -> str:
     return "space" if key == " " else key
 
 
-def asked_indices(queries: list[Query], envs: set[int], max_per_step: int) -> list[int]:
+def asked_indices(queries: list[Query], envs: set[int] | AllEnvs, max_per_step: int) -> list[int]:
     """Which of one step's queries a person is asked: those about ``envs``, at most ``max_per_step``."""
     return [i for i, q in enumerate(queries) if q.env_index in envs][:max_per_step]
 

@@ -1,0 +1,129 @@
+"""How many teacher answers does Lift need? A feedback model against the same budget alone.
+
+    python benchmarks/label_efficiency.py [--arms model_1000 budget_1000 ...] [--seeds 0 1 2] [--commit] [--report]
+
+Every arm is ``configs/lift_oracle.yaml`` (rule oracle, every_k k = 4, 32 envs, 200k env steps)
+with one change:
+
+* ``model_<n>``: ``feedback.model: {budget: n}``: the teacher answers ``n`` of the ~50,000
+  scheduled queries, chosen where the ensemble disagrees; the model answers the others.
+* ``budget_<n>``: the same ``n`` answers alone (``feedback.schedule: {name: budget, budget: n}``,
+  no model): the control without a model.
+* ``random_<n>``: the model, with the ``n`` questions chosen at random (``choose: random``).
+* ``noisy_<n>`` / ``stochastic_<n>`` / ``text_<n>``: the model learning from the noisy oracle
+  (``mistake: 0.2``), from B-Pref's stochastic teacher (``rationality: 10``) or from the text-only
+  judge (``text_rules``).
+* ``every_k``: the reference, the oracle asked every query (~50,000 answers).
+
+Each finished run's small files go to ``benchmarks/results/label_efficiency_lift/`` (committed
+with ``--commit``), so the sweep continues where it stopped, on any machine. Prints a markdown
+table (eval success mean ± std with the per-seed values, answers) and writes
+``benchmarks/results/label_efficiency.json`` (per arm and seed: ``eval_success``, ``answers``)
+and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+TEACHERS = {
+    "model": {},
+    "random": {"feedback.model.choose": "random"},
+    "noisy": {"feedback.sources": {"rule_oracle": {"mistake": 0.2}}},
+    "stochastic": {"feedback.sources": {"rule_oracle": {"rationality": 10.0}}},
+    "text": {"feedback.source": "text_rules"},
+}
+
+
+def arm_set(name: str) -> dict:
+    """The ``--set`` overrides of arm ``name`` (``model_1000``, ``budget_200``, ``every_k`` ...)."""
+    if name == "every_k":
+        return {}
+    m = re.fullmatch(r"([a-z]+)_(\d+)", name)
+    if not m or (m.group(1) not in TEACHERS and m.group(1) != "budget"):
+        raise SystemExit(f"unknown arm {name!r}: use every_k, budget_<n> or one of {sorted(TEACHERS)} + _<n>")
+    kind, n = m.group(1), int(m.group(2))
+    if kind == "budget":
+        return {"feedback.schedule": {"name": "budget", "budget": n}}
+    model: dict = {"budget": n}
+    extra = dict(TEACHERS[kind])
+    if "feedback.model.choose" in extra:
+        model["choose"] = extra.pop("feedback.model.choose")
+    return {"feedback.model": model, **extra}
+
+
+def run(a: argparse.Namespace) -> dict:
+    from lafite_core.experiments.compare import run_compare
+    from lafite_core.experiments.compare_report import code_note
+
+    results = Path(a.results) / "label_efficiency_lift"
+    runs: dict[str, list[dict]] = {}
+    notes = set()
+    for seed in a.seeds:
+        spec = {
+            "base": str(ROOT / "configs" / "lift_oracle.yaml"),
+            "seeds": [seed],
+            "set": {"train.total_steps": a.steps, "eval.episodes": a.eval_episodes},
+            "arms": [{"name": arm, "set": arm_set(arm)} for arm in a.arms],
+        }
+        out = Path(a.out) / f"s{seed}"
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "compare.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
+        summary = run_compare(out / "compare.yaml", out, results=results, commit=a.commit, report=a.report)
+        notes.add(code_note(summary))
+        for arm, s in summary["arms"].items():
+            for r in s["runs"]:
+                runs.setdefault(arm, []).append({**r, "answers": r.get("queries")})
+    return {"arms": runs, "code": sorted(n for n in notes if n)}
+
+
+def table(entry: dict, a: argparse.Namespace) -> str:
+    import numpy as np
+
+    lines = [
+        f"Lift, {a.steps} env steps, {a.eval_episodes} deterministic eval episodes per seed (teacher off)",
+        "",
+        "| arm | teacher answers (mean) | eval success (mean ± std) | per seed |",
+        "|---|---|---|---|",
+    ]
+    for arm, rs in entry["arms"].items():
+        succ = [r["eval_success"] for r in rs]
+        seeds = ", ".join(f"s{r['seed']} {r['eval_success']:.0%}" for r in rs)
+        answers = np.mean([r["answers"] or 0 for r in rs])
+        lines.append(f"| {arm} | {answers:,.0f} | {np.mean(succ):.1%} ± {np.std(succ):.1%} | {seeds} |")
+    lines.append("")
+    lines += [f"- {n}" for n in entry["code"]]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--arms", nargs="+", default=["model_1000", "model_200", "budget_1000", "random_1000"])
+    ap.add_argument("--steps", type=int, default=200_000)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--eval-episodes", type=int, default=100)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "label_efficiency"))
+    ap.add_argument("--results", default=str(RESULTS))
+    ap.add_argument("--commit", action="store_true", help="git-commit each finished run's archived files")
+    ap.add_argument("--report", action="store_true", help="train nothing: the table of the runs finished so far")
+    a = ap.parse_args()
+    entry = run(a)
+    text = table(entry, a)
+    print(text)
+    res = Path(a.results)
+    name = "label_efficiency" if a.seeds == [0, 1, 2] else f"label_efficiency_tuning_s{'_'.join(map(str, a.seeds))}"
+    (res / f"{name}.json").write_text(json.dumps({**entry, "seeds": a.seeds, "steps": a.steps}, indent=2))
+    (res / f"{name}.md").write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
