@@ -196,6 +196,8 @@ def cmd_judge_bench(args: argparse.Namespace) -> int:
         args.tolerance,
         decisive=args.decisive,
         neutral=args.neutral,
+        model=args.model,
+        model_answers=tuple(args.model_answers or ()),
     )
     print(f"lafite: judge_bench.md, judge_bench.json, judge_bench.png and transitions.jsonl in {out}", file=sys.stderr)
     return 0
@@ -309,6 +311,18 @@ def _add_judge_bench_parser(sub: argparse._SubParsersAction[argparse.ArgumentPar
         "--tolerance",
         help="teachers.json of benchmarks/teachers.py: also report the eval success each accuracy implies "
         "on its error-tolerance curve (arms k4, eps0.1, ...)",
+    )
+    p.add_argument(
+        "--model",
+        metavar="NAME[ YAML]",
+        help="also the learning curve of this feedback model (e.g. ensemble) on each teacher's answers",
+    )
+    p.add_argument(
+        "--model-answers",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="answer counts of the model's curve (default 50 100 200 500 1000 2000)",
     )
     p.add_argument("--out", help="output directory (default runs/judge-bench-<task>)")
     p.set_defaults(func=cmd_judge_bench)

@@ -192,11 +192,15 @@ def run_judge_bench(
     tolerance: str | None = None,
     decisive: int = DECISIVE,
     neutral: int = NEUTRAL,
+    model: str | None = None,
+    model_answers: tuple[int, ...] = (),
 ) -> dict[str, Any]:
     """Score every ``--source`` spec on the saved (or freshly collected) transitions; with
     ``tolerance`` (a ``teachers.json``), also the evaluation success each teacher's accuracy
     implies on that error-tolerance curve. A freshly collected set is balanced (:func:`balance`:
-    ``decisive`` and ``neutral`` transitions); a saved one is used whole."""
+    ``decisive`` and ``neutral`` transitions); a saved one is used whole. With ``model`` (a
+    feedback model spec, ``NAME[ YAML options]``), also that model's learning curve on each
+    teacher's answers (:mod:`lafite_core.experiments.judge_bench_model`)."""
     from lafite_core.config import config_from_dict
     from lafite_core.training.train import make_source, resolve
 
@@ -225,12 +229,18 @@ def run_judge_bench(
         "phases": sorted({r["phase"] for r in rows}),
         "sources": {},
     }
+    make_model = _model_factory(setup, model, seed) if model else None
     for spec in specs:
         name_shown, name, options = parse_source_spec(spec)
         cfg = config_from_dict({"task": task_name, "feedback": {"source": name, "options": options}})
         source = make_source(resolve(cfg, setup.pm), str(out))
         try:
             results["sources"][name_shown] = {"source": name, **score_source(source, rows)}
+            if make_model is not None:
+                from lafite_core.experiments.judge_bench_model import ANSWERS, model_curve
+
+                curve = model_curve(setup.task, source, rows, make_model, model_answers or ANSWERS, seed)
+                results["sources"][name_shown]["model_curve"] = curve
         finally:
             if source is not None:
                 source.close()
@@ -240,8 +250,29 @@ def run_judge_bench(
         for r in results["sources"].values():
             r["expected_success"] = expected_success(r["accuracy"], curve) if r["accuracy"] is not None else None
     table = report(results)
+    if make_model is not None:
+        from lafite_core.experiments.judge_bench_model import curve_report
+
+        results["model"] = model
+        table += curve_report(results)
     write_atomic(out / "judge_bench.json", json.dumps(results, indent=2))
     write_atomic(out / "judge_bench.md", table)
     plot_coverage_accuracy(results, out / "judge_bench.png")
     print(table)
     return results
+
+
+def _model_factory(setup: Any, spec: str, seed: int) -> Any:
+    """``--model NAME[ YAML options]``: a function that builds a fresh, untrained model."""
+    name, _, text = spec.strip().partition(" ")
+    options = yaml.safe_load(text) if text.strip() else {}
+    if name not in setup.registry.models:
+        raise ConfigError(f"--model: unknown feedback model {name!r}; valid models are {sorted(setup.registry.models)}")
+    if not isinstance(options, dict):
+        raise ConfigError(f"--model {spec!r}: expected NAME or 'NAME {{option: value}}', received options {options!r}")
+    factory = setup.registry.models[name]
+    try:
+        factory(setup.task, options, seed)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"--model: {str(exc).splitlines()[0]}") from None
+    return lambda: factory(setup.task, options, seed)

@@ -59,13 +59,20 @@ def test_oracle_agrees_with_itself_noisy_oracle_by_its_error_rate(tmp_path):
     assert c["good"]["bad"] + c["bad"]["good"] > 0 and c["neutral"]["good"] == c["neutral"]["bad"] == 0
     for f in ("judge_bench.md", "judge_bench.png"):
         assert (out / f).stat().st_size > 0
-    # the saved set scores another source on exactly the same questions
+    # the saved set scores another source on exactly the same questions; --model: a feedback model's
+    # learning curve on the oracle's answers about other transitions
     out2 = tmp_path / "jb2"
     bench(
-        "--task", "lift", "--transitions", str(out / "transitions.jsonl"), "--source", "rule_oracle", "--out", str(out2)
-    )
+        "--task", "lift", "--transitions", str(out / "transitions.jsonl"), "--source", "rule_oracle", "--out", str(out2),
+        "--model", "ensemble {members: 3}", "--model-answers", "20", "400",
+    )  # fmt: skip
     res2 = json.loads((out2 / "judge_bench.json").read_text())
     assert res2["transitions"] == len(rows) and res2["sources"]["rule_oracle"]["confusion"] == oracle["confusion"]
+    few, many = res2["sources"]["rule_oracle"]["model_curve"]
+    assert (few["answers"], many["answers"]) == (20, 400)
+    assert sum(p["answers"] for p in many["per_phase"].values()) == 400
+    assert many["accuracy"] >= 0.75 and many["accuracy"] > few["accuracy"], (few, many)
+    assert "| rule_oracle | 400 |" in (out2 / "judge_bench.md").read_text()
     # the fixed, seeded set is the same, byte for byte, when another process collects it
     out3 = tmp_path / "jb3"
     bench("--task", "lift", "--episodes", "6", "--decisive", "0", "--source", "rule_oracle", "--out", str(out3))
