@@ -239,8 +239,8 @@ def run_judge_bench(
             if make_model is not None:
                 from lafite_core.experiments.judge_bench_model import ANSWERS, model_curve
 
-                curve = model_curve(setup.task, source, rows, make_model, model_answers or ANSWERS, seed)
-                results["sources"][name_shown]["model_curve"] = curve
+                learned = model_curve(setup.task, source, rows, make_model, model_answers or ANSWERS, seed)
+                results["sources"][name_shown]["model_curve"] = learned
         finally:
             if source is not None:
                 source.close()

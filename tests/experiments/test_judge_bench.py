@@ -63,8 +63,8 @@ def test_oracle_agrees_with_itself_noisy_oracle_by_its_error_rate(tmp_path):
     # learning curve on the oracle's answers about other transitions
     out2 = tmp_path / "jb2"
     bench(
-        "--task", "lift", "--transitions", str(out / "transitions.jsonl"), "--source", "rule_oracle", "--out", str(out2),
-        "--model", "ensemble {members: 3}", "--model-answers", "20", "400",
+        "--task", "lift", "--transitions", str(out / "transitions.jsonl"), "--source", "rule_oracle",
+        "--out", str(out2), "--model", "ensemble {members: 3}", "--model-answers", "20", "400",
     )  # fmt: skip
     res2 = json.loads((out2 / "judge_bench.json").read_text())
     assert res2["transitions"] == len(rows) and res2["sources"]["rule_oracle"]["confusion"] == oracle["confusion"]
