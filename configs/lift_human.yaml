@@ -1,6 +1,6 @@
 # PPO on Panda Lift with you at the keyboard as teacher: the same task, envs, schedule, scene text and logging as the LLM and oracle configs.
 # Keys: g good, b bad, space skip, p pause, q quit (checkpoint, then stop). One question at a time.
-# You answer 200 of the ~50,000 queries every_k k=4 schedules, more of them early; a feedback model learns your
+# You answer 200 of the ~50,000 queries every_k k=4 schedules, spread over the run; a feedback model learns your
 # verdicts and answers the others (docs/teachers.md, "A few answers"). The run says the number before it starts:
 # about 200 x a few seconds of your time, spread over the run's ~10 minutes of training.
 task: lift
@@ -14,7 +14,8 @@ feedback:
   weight: 1.0
   reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (README, "How it works")
   schedule: {name: every_k, k: 4}    # when a query exists; the model decides which go to you
-  model: {name: ensemble, budget: 200, profile: decreasing, choose: disagreement}
+  model: {name: ensemble, budget: 200, choose: disagreement}   # = benchmarks/label_efficiency.py arm model_200
+  rules: {move: 0.02}           # the rules the scene text states (and the oracle judges by, in a person's place)
   sources:
     keyboard_human: {timeout_s: 30.0, envs: all, max_per_step: 1, keys: {good: g, bad: b, skip: " "}}
 train:

@@ -1,8 +1,9 @@
 # PPO on Panda Lift with you in a browser as teacher: the page shows each question's clip (the camera's view of the
 # motion since the reference state), the same scene text an LLM gets, and your tally. Open the URL printed at start
 # (http://127.0.0.1:8765/, this machine only). Keys: g good, b bad, space skip, p pause, q quit (checkpoint, then stop).
-# A budget schedule asks 200 questions over the run, more of them early (about 15 minutes of your time), not one every
-# 4 steps; the rest of the setup is the keyboard and oracle configs' (compare them on the same seed).
+# You answer 200 of the queries every_k k=4 schedules (about 15 minutes of your time); a feedback model learns your
+# verdicts and answers the others (docs/teachers.md, "A few answers"). The web teacher renders every env, so this
+# config stays small (4 envs, 20k steps): configs/lift_human.yaml is the one sized for learning.
 task: lift
 env:
   num_envs: 4
@@ -14,9 +15,10 @@ feedback:
   source: web_human
   weight: 1.0
   reference: since_last_verdict   # anchored: the paper's since_last_query can be farmed (README, "How it works")
-  schedule: {name: budget, budget: 200, profile: decreasing}
+  schedule: {name: every_k, k: 4}    # when a query exists; a feedback model picks the 200 you answer and answers the rest
+  model: {name: ensemble, budget: 200, choose: disagreement}
   sources:
-    web_human: {port: 8765, timeout_s: 30.0, envs: [0, 1, 2, 3], max_per_step: 1, keys: {good: g, bad: b, skip: " "}}
+    web_human: {port: 8765, timeout_s: 30.0, envs: all, max_per_step: 1, keys: {good: g, bad: b, skip: " "}}
 train:
   total_steps: 20000
   seed: 0

@@ -54,12 +54,16 @@ def envs():
         env.close()
 
 
-def run_policy(env, policy, steps, source, reference="since_last_verdict", seed=0, k=4):
-    """Drive ``env`` with ``policy(scene)`` through a real FeedbackLoop; return (feedback sum, solved, verdicts)."""
+def run_policy(env, policy, steps, source, reference="since_last_verdict", seed=0, k=4, model=None):
+    """Drive ``env`` with ``policy(scene)`` through a real FeedbackLoop; return (feedback sum, solved, verdicts).
+
+    ``model``: a feedback model (:class:`~lafite_core.feedback.asking.ModelAsker`) between the loop
+    and ``source``, its budget paced as if the run were over (the teacher gets what is left of it)."""
     task = env.task
     loop = FeedbackLoop(
-        task, source=source, scheduler=EveryK(1, k), reference=reference, describe=describe_transition, num_envs=1
-    )
+        task, source=source, scheduler=EveryK(1, k), reference=reference, describe=describe_transition, num_envs=1,
+        model=model, total_steps=1 if model is not None else 0,
+    )  # fmt: skip
     _, info = env.reset(seed=seed)
     scene = info["scene"]
     loop.start([scene])

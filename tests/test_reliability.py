@@ -62,8 +62,9 @@ def assert_complete(out: Path, iterations: int, steps_per_iter: int = 16) -> Non
 
 
 def test_kill9_mid_run_then_resume_gives_every_iteration_once(tmp_path):
+    """With a feedback model: its answers, weights and budget survive in resume.pt."""
     out = tmp_path / "run"
-    proc = start_train(out, 16 * 12)
+    proc = start_train(out, 16 * 12, ["feedback.model={budget: 30, warmup: 4, retrain_every: 4, steps: 20}"])
     wait_rows(out, 4, proc)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
@@ -77,6 +78,10 @@ def test_kill9_mid_run_then_resume_gives_every_iteration_once(tmp_path):
 
     state = torch.load(out / RESUME_FILE, weights_only=False)
     assert state["iter"] == 11 and state["infos"]["lafite"]["vector_steps"] == 12 * 8
+    # the budget was spent once, across the kill: every question answered is in feedback.jsonl
+    last = metrics(out)[-1]
+    assert int(last["model_questions"]) == int(last["model_answers"]) == 30 == len(read_jsonl(out / "feedback.jsonl"))
+    assert len(state["infos"]["lafite"]["model"]["y"]) == 30
 
 
 def test_a_run_killed_in_its_first_iteration_resumes_too(tmp_path):

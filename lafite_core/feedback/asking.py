@@ -290,7 +290,7 @@ def make_asker(task: TaskSpec, spec: dict[str, Any], models: dict[str, Any], see
     return ModelAsker(task, model, ask, seed)
 
 
-def say_model(asker: ModelAsker, expected: int | None, file: Any = sys.stderr) -> None:
+def say_model(asker: ModelAsker, expected: int | None, file: Any = None) -> None:
     """Before training: how many of the scheduled queries the teacher gets and the model answers."""
     o = asker.options
     reused = f"; it starts from {asker.n_reused} recorded answers" if asker.n_reused else ""
@@ -298,5 +298,5 @@ def say_model(asker: ModelAsker, expected: int | None, file: Any = sys.stderr) -
     print(
         f"lafite: feedback model {o.name}: the teacher is asked {o.budget:,} questions{of} ({o.profile}, "
         f"chosen by {o.choose}); the model answers the others{reused}",
-        file=file,
+        file=file or sys.stderr,
     )

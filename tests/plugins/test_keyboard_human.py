@@ -18,6 +18,7 @@ HUMAN = [
     "feedback.source=keyboard_human",
     "feedback.options={timeout_s: 1.5, envs: [0], max_per_step: 1}",
     "feedback.schedule={name: every_k, k: 4}",
+    "feedback.model={}",  # every scheduled query about env 0 goes to the person
     "env.num_envs=2",
     "env.workers=1",
     "env.horizon=20",
@@ -28,15 +29,16 @@ HUMAN = [
 PROMPT = b"[g] good move"
 
 
-def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_path):
-    out = tmp_path / "human"
+def person(out, script, overrides=HUMAN):
+    """Run ``lafite train configs/lift_human.yaml`` in a pty, typing ``script[i]`` at the i-th
+    prompt (``None``: type nothing, let it time out); return (exit status, what the terminal showed)."""
     args = [
         sys.executable,
         "-m",
         "lafite_core.cli",
         "train",
         "configs/lift_human.yaml",
-        *sets(HUMAN),
+        *sets(overrides),
         "--no-progress",
         "--out",
         str(out),
@@ -44,8 +46,6 @@ def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_pat
     pid, fd = pty.fork()
     if pid == 0:  # the child: lafite with the pty as its terminal
         os.execvp(args[0], args)
-    # what the person types at each prompt; None: type nothing (the prompt times out)
-    script = [b"xg", b"b", b" ", None, b"q"]
     buf, prompts, deadline = b"", 0, time.time() + 240
     while time.time() < deadline:
         ready, _, _ = select.select([fd], [], [], 0.2)
@@ -66,7 +66,13 @@ def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_pat
                     os.write(fd, bytes([k]))
                     time.sleep(0.1)
     _, status = os.waitpid(pid, 0)
-    text = buf.decode(errors="replace")
+    return status, buf.decode(errors="replace")
+
+
+def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_path):
+    out = tmp_path / "human"
+    # what the person types at each prompt; None: type nothing (the prompt times out)
+    status, text = person(out, [b"xg", b"b", b" ", None, b"q"])
     assert os.WEXITSTATUS(status) == 0, text[-2000:]
     assert "key 'x' ignored" in text
     assert "no answer in 1.5 s: neutral" in text
@@ -88,6 +94,24 @@ def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_pat
     assert sum(int(m["queries"]) for m in metrics) == 4
     assert (out / "model_1.pt").exists()
     assert not (out / "eval.json").exists()
+
+
+def test_a_person_teaches_through_the_feedback_model(tmp_path):
+    """lift_human.yaml's way: the model picks the questions (any env), the person answers them, the
+    model answers the rest."""
+    out = tmp_path / "human_model"
+    model = HUMAN[:1] + [
+        "feedback.options={timeout_s: 20, envs: all, max_per_step: 1}",
+        HUMAN[2],
+        "feedback.model={budget: 3000, warmup: 2, retrain_every: 1, steps: 20}",
+    ] + HUMAN[4:]  # fmt: skip
+    status, text = person(out, [b"g", b"b", b"g", b"q"], model)
+    assert os.WEXITSTATUS(status) == 0, text[-2000:]
+    rows = read_jsonl(out / "feedback.jsonl")
+    assert [r["score"] for r in rows] == [1, -1, 1] and all(r["source"] == "keyboard_human" for r in rows)
+    metrics = list(csv.DictReader(open(out / "metrics.csv")))
+    assert int(metrics[-1]["model_answers"]) == 3
+    assert sum(int(m["model_verdicts"]) for m in metrics) > 0  # it answered the queries the person was not asked
 
 
 def test_without_a_terminal_it_fails_at_start():

@@ -39,6 +39,33 @@ def test_farming_pays_nothing_under_default_reference(envs, name):
     assert paper > farmed
 
 
+@pytest.mark.parametrize("name", ["lift", "door"])
+def test_farming_pays_nothing_when_a_feedback_model_answers(envs, name):
+    """A model taught by the oracle answers every query of the farmer: its verdicts move the
+    anchored reference as the oracle's would, so farming pays it nothing either."""
+    from dataclasses import replace as replace_options
+
+    from lafite_core.feedback.asking import make_asker
+    from lafite_core.feedback.model import BUILTIN
+
+    env, task = envs[name], BUILTIN_TASKS[name]
+    oracle = RuleOracle(task, FINE)
+    model = make_asker(task, {"budget": 10**6, "warmup": 0, "retrain_every": 5, "steps": 300}, BUILTIN, seed=0)
+    for seed in range(3):  # the oracle answers every query of straight approaches and retreats
+        for speed in (0.5, 0.25):
+            run_policy(env, lambda s, v=speed: approach(task, s, v), 24, oracle, seed=seed, model=model)
+            run_policy(env, lambda s, v=speed: retreat(task, s, v), 24, oracle, seed=seed, model=model)
+    model.options = replace_options(model.options, budget=model.spent)  # from here on only the model answers
+    model.end_round()
+    model.metrics()
+    farmed, _, asked = run_policy(env, Farmer(task), 96, oracle, model=model)
+    verdicts = model.metrics()
+    assert not asked and verdicts["model_verdicts"] == 24 and verdicts["model_neutral"] < 1.0, verdicts
+    assert farmed <= 0, f"the model's verdicts paid {farmed} for farming"
+    honest, _, _ = run_policy(env, lambda s: approach(task, s, 0.5), 24, oracle, model=model)
+    assert honest >= 3, f"the model paid a straight approach only {honest}"
+
+
 def test_scripted_solver_earns_positive_feedback_on_lift(envs):
     total, solved, scores = run_policy(envs["lift"], LiftSolver(), 100, RuleOracle(BUILTIN_TASKS["lift"]))
     assert solved and total >= 4 and scores[-1] == 1, (total, solved, scores)

@@ -466,6 +466,7 @@ def test_the_page_in_a_real_browser(teacher, clip, browser):
 RUN = [
     "feedback.options={port: 0, timeout_s: 4.0, envs: [0], max_per_step: 1}",
     "feedback.schedule={name: every_k, k: 4}",
+    "feedback.model={}",  # every scheduled query about env 0 goes to the page
     "env.num_envs=2",
     "env.workers=1",
     "env.horizon=20",

@@ -154,6 +154,14 @@ def test_same_seed_same_run(tmp_path):
     rows = metrics(first_run)
     assert len(feedback(first_run)) == int(rows[-1]["model_questions"]) == 60  # the budget, all of it
     assert float(rows[-1]["model_verdicts"]) > 0 and int(rows[-1]["model_answers"]) == 60
+    # replay keeps working when the model chooses the questions: the same questions, answers and model
+    replayed = tmp_path / "replayed"
+    replay = ["feedback.source=replay", f"feedback.options={{path: {first_run}}}"]
+    lafite("train", "configs/lift_oracle.yaml", *sets(TINY + model + replay), "--out", str(replayed))
+    key = lambda r: (r["env"], r["step"], r["score"])  # noqa: E731
+    assert [key(r) for r in feedback(replayed)] == [key(r) for r in feedback(first_run)]
+    model_columns = [k for k in rows[0] if k.startswith("model_")]
+    assert [[r[k] for k in model_columns] for r in metrics(replayed)] == [[r[k] for k in model_columns] for r in rows]
     first, second = (json.loads((run / "eval.json").read_text()) for run in (first_run, again))
     assert second["per_episode"] == first["per_episode"]
 
@@ -224,6 +232,8 @@ def test_the_run_says_how_many_questions_it_will_ask(tmp_path):
 
 def test_a_person_is_told_the_share_they_answer(capsys):
     from lafite_core.config import config_from_dict
+    from lafite_core.envs.tasks import BUILTIN_TASKS
+    from lafite_core.feedback.human import AllEnvs
     from lafite_core.feedback.schedulers import EveryK
     from lafite_core.training.train import _say_questions
     from lafite_keyboard_human.teacher import KeyboardTeacher
@@ -235,6 +245,17 @@ def test_a_person_is_told_the_share_they_answer(capsys):
     err = capsys.readouterr().err
     assert "keyboard_human will be asked about 312 questions (every_k k=4 over 1,250 steps of 16 envs;" in err
     assert "it answers about 312 of 4,992 scheduled)" in err
+    # lift_human.yaml: a feedback model chooses 200 of every env's queries, the model answers the rest
+    from lafite_core.feedback.asking import make_asker
+    from lafite_core.feedback.model import BUILTIN
+
+    model = make_asker(BUILTIN_TASKS["lift"], {"budget": 200, "profile": "decreasing"}, BUILTIN, seed=0)
+    person.envs = AllEnvs()
+    cfg = config_from_dict({"feedback": {"source": "keyboard_human"}, "env": {"num_envs": 32}})
+    _say_questions(cfg, person, EveryK(32, 4), steps=6272, model=model)
+    err = capsys.readouterr().err
+    assert "the teacher is asked 200 questions of about 50,176 scheduled (decreasing, chosen by disagreement)" in err
+    assert "keyboard_human will be asked about 200 questions" in err
 
 
 def test_no_evaluation_episodes_is_said_not_crashed(tmp_path):
