@@ -28,6 +28,10 @@ from lafite_core.values import SceneState, Transition
 if TYPE_CHECKING:
     from lafite_core.envs.tasks import TaskSpec
 
+MIN_SCALE = 0.01
+"""The smallest spread a feature is standardised by (a flag that was always 0 among the answers)."""
+MAX_Z = 5.0
+"""Standardised features are clipped to this many spreads."""
 CLASSES = (-1, 0, 1)
 """The verdict of each column of a model's probabilities: bad, neutral, good."""
 
@@ -155,6 +159,13 @@ class EnsembleModel(FeedbackModel):
             self.params += [w.requires_grad_(), torch.zeros(k, 1, fan_out, requires_grad=True)]
         self.optim = torch.optim.Adam(self.params, lr=self.options.lr, weight_decay=self.options.weight_decay)
 
+    def _inputs(self, x: np.ndarray) -> Any:
+        """Standardised features, clipped to +-:data:`MAX_Z` (a value never seen among the answers)."""
+        import torch
+
+        z = np.clip((x - self.mean) / self.scale, -MAX_Z, MAX_Z)
+        return torch.as_tensor(z, dtype=torch.float32)
+
     def _logits(self, xs: Any) -> Any:
         """``xs`` (members, n, features) -> logits (members, n, 3)."""
         import torch
@@ -176,9 +187,11 @@ class EnsembleModel(FeedbackModel):
 
         if not self.params:
             self._build(x.shape[1])
-            self.mean = x.mean(axis=0)
-            self.scale = x.std(axis=0) + 1e-3
-        xs = torch.as_tensor((x - self.mean) / self.scale, dtype=torch.float32)
+        # standardised on all the answers so far, again at each fit: the first answers (a random
+        # policy far from the cube) hold constant grasp and lift features, whose later values a
+        # scale taken from them would blow up
+        self.mean, self.scale = x.mean(axis=0), np.maximum(x.std(axis=0), MIN_SCALE)
+        xs = self._inputs(x)
         ys = torch.as_tensor(y, dtype=torch.long)
         n, k = len(xs), self.options.members
         boot = torch.randint(0, n, (k, n), generator=self.generator)  # each member's answers
@@ -197,7 +210,7 @@ class EnsembleModel(FeedbackModel):
         if not self.params:
             return np.full((1, len(x), 3), 1.0 / 3, dtype=np.float32)
         with torch.no_grad():
-            xs = torch.as_tensor((x - self.mean) / self.scale, dtype=torch.float32)
+            xs = self._inputs(x)
             return torch.softmax(self._logits(xs.expand(self.options.members, -1, -1)), dim=-1).numpy()
 
     def state_dict(self) -> dict[str, Any]:
