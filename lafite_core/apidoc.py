@@ -126,6 +126,13 @@ def render() -> str:
     out += ["", "### `metrics.csv` (one row per PPO iteration)", "", "Columns, in order: "]
     out[-1] += ", ".join(f"`{c}`" for c in METRICS_FIELDS) + "."
     out += ["Counts (episodes, queries, tokens ...) are since the previous row; `env_steps` and `wall_s` are totals."]
+    out += [
+        "With `feedback.model`, `queries` ... `neutral` count the teacher's answers only, and the `model_*` columns "
+        "(empty without a model) hold: `model_answers` and `model_questions` (totals: answers it trained on, "
+        "questions the teacher was asked), `model_verdicts` (queries it answered in this row) and the shares of "
+        "them it called good / bad / neutral, `model_accuracy` (prequential: its prediction of each of the last "
+        "`window` answers before training on it), `model_train_s` and `model_predict_s` (seconds in this row)."
+    ]
     out += ["", "### `eval.json` (after training; `lafite eval` writes `eval-<checkpoint>-<N>ep.json`)", ""]
     out += ["| field | meaning |", "|---|---|"] + [f"| `{k}` | {v} |" for k, v in EVAL_FIELDS.items()]
     return "\n".join(out).rstrip() + "\n"
