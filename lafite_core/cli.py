@@ -44,7 +44,9 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise ConfigError(
                 f"--out {out}: already holds a run (metrics.csv); continue it with --resume or choose another directory"
             )
-    result = train(cfg, out, progress=not args.no_progress, resume=args.resume)
+    from lafite_core.experiments.fingerprint import record_code
+
+    result = train(cfg, out, progress=not args.no_progress, resume=args.resume, on_start=record_code)
     last = result.get("final_metrics", {}).get("iteration", "none")
     if "interrupted" in result:
         how = (

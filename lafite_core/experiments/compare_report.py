@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from lafite_core.config import write_atomic
 
@@ -72,6 +73,7 @@ def _run_summary(d: Path, seed: int) -> dict[str, Any]:
     rows = _metrics(d)
     wall = json.loads((d / "wall.json").read_text())["wall_s"] if (d / "wall.json").exists() else None
     placed = json.loads((d / "ray.json").read_text()) if (d / "ray.json").exists() else {}
+    config = yaml.safe_load((d / "config.yaml").read_text()) if (d / "config.yaml").exists() else {}
     return {
         "seed": seed,
         "eval_success": ev["success_rate"],
@@ -82,6 +84,8 @@ def _run_summary(d: Path, seed: int) -> dict[str, Any]:
         "first_teacher_error": ev.get("first_teacher_error"),
         "tokens": sum(int(r.get("prompt_tokens") or 0) + int(r.get("completion_tokens") or 0) for r in rows),
         "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
+        "num_envs": (config.get("env") or {}).get("num_envs"),
+        "eval_episodes": ev.get("episodes"),
         "wall_s": wall,
         "attempts": placed.get("attempts", 1),
         "node": placed.get("node"),
@@ -93,6 +97,7 @@ def _run_summary(d: Path, seed: int) -> dict[str, Any]:
 def _arm_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """An arm's entry: its runs and their means and totals."""
     succ = [r["eval_success"] for r in runs]
+    walls = [r["wall_s"] for r in runs if r["wall_s"]]
     return {
         "runs": runs,
         "eval_success_mean": float(np.mean(succ)),
@@ -102,16 +107,30 @@ def _arm_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "teacher_errors": int(sum(r["teacher_errors"] for r in runs)),
         "tokens": int(sum(r["tokens"] for r in runs)),
         "wall_s": float(sum(r["wall_s"] or 0 for r in runs)),
+        "wall_s_mean": float(np.mean(walls)) if walls else None,
     }
+
+
+def _values(runs: list[dict[str, Any]], key: str) -> str:
+    """One value, or the distinct ones (``"?"`` for runs that do not record it)."""
+    seen = sorted({str(r.get(key) if r.get(key) is not None else "?") for r in runs})
+    return seen[0] if len(seen) == 1 else "/".join(seen)
+
+
+def _minutes(seconds: float | None) -> str:
+    return "-" if not seconds else f"{seconds / 60:.1f} min"
 
 
 def _summary_table(summary: dict[str, Any], seeds: list[int], clips: dict[str, str] | None) -> str:
     """``summary.md``: one row per arm, then the retried runs, the first teacher errors and the clips."""
+    runs = [r for s in summary["arms"].values() for r in s["runs"]]
+    steps, envs, episodes = (_values(runs, k) for k in ("env_steps", "num_envs", "eval_episodes"))
     lines = [
-        f"seeds {seeds}; evaluation: deterministic, teacher off",
+        f"seeds {seeds}; {steps} env steps per run on {envs} envs; evaluation: {episodes} deterministic "
+        "episodes per run, teacher off; queries, errors and tokens are per arm over its seeds, wall time per run",
         "",
         "| arm | eval success (mean ± std) | episode length | steps to 50% training success | queries / run "
-        "| teacher errors | tokens | wall time |",
+        "| teacher errors | tokens | wall time / run |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for arm, s in summary["arms"].items():
@@ -119,7 +138,7 @@ def _summary_table(summary: dict[str, Any], seeds: list[int], clips: dict[str, s
         lines.append(
             f"| {arm} | {s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%} | {s['eval_length_mean']:.1f} "
             f"| {reach} | {s['queries_mean']:.0f} | {s['teacher_errors']} | {s['tokens']} "
-            f"| {s['wall_s'] / 60:.1f} min |"
+            f"| {_minutes(s.get('wall_s_mean'))} |"
         )
     if summary["retried"]:
         lines += ["", f"Retried after a lost node: {', '.join(summary['retried'])}."]
@@ -270,6 +289,10 @@ def plot_compare(
         ax.set_title(title)
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
+        if key == "success_rate":
+            from matplotlib.ticker import PercentFormatter
+
+            ax.yaxis.set_major_formatter(PercentFormatter(1.0))
     legend_ax = next((ax for ax, (key, _) in zip(axes, keys) if drawn[key]), None)
     if legend_ax is not None:
         legend_ax.legend()

@@ -35,9 +35,9 @@ def train_job(config_text: str, out: str, progress: bool) -> dict[str, Any]:
     if resume:
         cfg = resume_config(out, cfg)
     Path(out).mkdir(parents=True, exist_ok=True)
-    record_code(Path(out))  # before training: the code that trains, even if the files change meanwhile
     t0 = time.perf_counter()
-    result = train(cfg, out, progress=progress, resume=resume)
+    # code.json before the first step: the code that trains, even if the files change meanwhile
+    result = train(cfg, out, progress=progress, resume=resume, on_start=record_code)
     if "interrupted" in result:
         raise CompareInterrupted(f"{out}: interrupted by {result['interrupted']}")
     if result.get("resumable"):

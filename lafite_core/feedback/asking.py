@@ -6,8 +6,8 @@ of the queries that exist now go to the teacher: ``budget`` of them over the run
 ``profile`` (as the ``budget`` schedule paces its queries), spent where the model is least sure
 (``choose``). The model (:mod:`lafite_core.feedback.model`), trained online on the teacher's
 answers, gives the verdict of every other query: its class of highest probability when that
-probability reaches ``confidence``, else neutral. Its verdicts move the reference state as a
-teacher's would.
+probability reaches ``confidence`` and every member of the ensemble agrees (``agree``), else
+neutral. Its verdicts move the reference state as a teacher's would.
 
 What counts:
 
@@ -73,6 +73,9 @@ class AskOptions:
     (the control arm)."""
     confidence: float = option(0.5, ge=0, le=1)
     """The model's verdict is neutral when its top probability is below this."""
+    agree: bool = True
+    """... or when a member of the ensemble would give another verdict (few answers: an
+    overconfident fit far from them is where members part)."""
     warmup: int = option(50, ge=0)
     """Answers chosen at random before the model answers anything."""
     retrain_every: int = option(20, ge=1)
@@ -148,7 +151,10 @@ class ModelAsker:
         mean = probs.mean(axis=0)
         top = mean.argmax(axis=1)
         conf = mean[np.arange(len(x)), top]
-        scores = np.where(conf >= self.options.confidence, np.asarray(CLASSES)[top], 0).astype(np.int64)
+        sure = conf >= self.options.confidence
+        if self.options.agree:
+            sure &= (probs.argmax(axis=2) == top).all(axis=0)
+        scores = np.where(sure, np.asarray(CLASSES)[top], 0).astype(np.int64)
         if self.options.choose == "disagreement" and probs.shape[0] > 1:
             return scores, probs.var(axis=0).sum(axis=1)
         return scores, 1.0 - conf

@@ -124,7 +124,7 @@ class EnsembleOptions:
     """Answers per step."""
     lr: float = option(3e-3, gt=0)
     """Adam's learning rate."""
-    weight_decay: float = option(1e-4, ge=0)
+    weight_decay: float = option(1e-2, ge=0)
     """Adam's L2 penalty."""
 
     def __post_init__(self) -> None:

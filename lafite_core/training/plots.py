@@ -86,6 +86,9 @@ def plot_run(metrics_csv: str | os.PathLike[str], out_png: str | os.PathLike[str
         ax.set_xlabel("env steps")
         ax.set_title(label)
         ax.grid(alpha=0.3)
+    from matplotlib.ticker import PercentFormatter
+
+    axes[0].yaxis.set_major_formatter(PercentFormatter(1.0))  # percentages, as every other output prints them
     if counts and counts[-1] < WINDOW:
         axes[0].annotate(f"{counts[-1]} episodes so far", (0.02, 0.92), xycoords="axes fraction", fontsize=8)
     if title:

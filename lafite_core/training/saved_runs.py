@@ -112,13 +112,16 @@ def video_run(
     size: int | None = None,
 ) -> dict[str, Any]:
     """Record ``episodes`` evaluation episodes of a run's latest checkpoint (the first ones
-    ``evaluate`` runs, same seeds) to ``path`` (default ``RUN/eval.mp4``), ``size`` pixels square
+    ``evaluate`` runs, same seeds) to ``path`` (default ``RUN/eval.mp4``; a bare file name goes into
+    ``RUN/`` too, a path with a directory is used as given), ``size`` pixels square
     (default the run's ``eval.video_size``)."""
     from lafite_core.training.video import record_video
 
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, received {episodes}")
     out = Path(path) if path else Path(run_dir) / "eval.mp4"
+    if path and out.parent == Path("."):  # a bare file name: beside the run's other outputs
+        out = Path(run_dir) / out
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise ConfigError(f"--video {out}: expected a .mp4 or .gif file name")
     cfg, setup, policy, ckpt = load_policy(run_dir, pm)

@@ -17,7 +17,7 @@ import random
 import signal
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -106,8 +106,12 @@ def train(
     progress: bool = True,
     evaluate_after: bool = True,
     resume: bool = False,
+    on_start: Callable[[Path], None] | None = None,
 ) -> dict[str, Any]:
     """Train one run into ``out_dir`` and return its ``eval.json`` content (or the last metrics row).
+
+    ``on_start(out_dir)`` is called once the config is checked and ``config.yaml`` written, before
+    the first step (``lafite train`` and ``lafite compare`` record ``code.json`` there).
 
     The phases: build (teacher, its start-up check, scheduler, feedback loop, envs, runner), learn
     (:class:`~lafite_core.training.runner.LafiteRunner`), finish (evaluation, ``eval.json``, plots).
@@ -127,12 +131,20 @@ def train(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small networks, cores busy with env workers; the caller's setting comes back
     try:
-        return _train(cfg, Path(out_dir), pm, progress, evaluate_after, resume)
+        return _train(cfg, Path(out_dir), pm, progress, evaluate_after, resume, on_start)
     finally:
         torch.set_num_threads(threads)
 
 
-def _train(cfg: Config, out: Path, pm: Any, progress: bool, evaluate_after: bool, resume: bool) -> dict[str, Any]:
+def _train(
+    cfg: Config,
+    out: Path,
+    pm: Any,
+    progress: bool,
+    evaluate_after: bool,
+    resume: bool,
+    on_start: Callable[[Path], None] | None = None,
+) -> dict[str, Any]:
     setup = resolve(cfg, pm)
     check_rsl_rl(cfg)
     created = not out.exists()
@@ -142,6 +154,8 @@ def _train(cfg: Config, out: Path, pm: Any, progress: bool, evaluate_after: bool
         source, scheduler = _build_teacher(setup, out, created, files)
         if not resume:
             write_atomic(out / "config.yaml", dump_config(cfg))
+        if on_start is not None:
+            on_start(out)
         if progress:
             verb = "resuming" if resume else "training"
             print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)

@@ -84,9 +84,8 @@ def test_eval_video_decodes_to_one_frame_per_step(tmp_path):
     assert f"{frames.shape[0]} frames" in line and "2 episodes" in line
     assert frames.shape[1:] == (256, 256, 3) and 2 * 2 <= frames.shape[0] <= 2 * 13
     assert not (run / "eval.mp4").exists() and json.loads((run / "eval.json").read_text())["episodes"] == 1
-    gif = tmp_path / "clip.gif"
-    video(gif, "--episodes", "1")
-    assert imageio.imread(gif, index=None).shape[0] >= 2
+    video("clip.gif", "--episodes", "1")  # a bare file name: into the run's directory, whatever the cwd
+    assert imageio.imread(run / "clip.gif", index=None).shape[0] >= 2
     bad = video(tmp_path / "clip.avi", expect=2)
     assert "expected a .mp4 or .gif file name" in bad.stderr
 

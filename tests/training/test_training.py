@@ -31,8 +31,10 @@ def oracle_run(tmp_path_factory):
 
 def test_run_directory_has_every_file(oracle_run):
     names = {p.name for p in oracle_run.iterdir()}
-    for f in ("config.yaml", "metrics.csv", "feedback.jsonl", "eval.json", "curves.png"):
+    for f in ("config.yaml", "metrics.csv", "feedback.jsonl", "eval.json", "curves.png", "code.json", "resume.pt"):
         assert f in names, f"{f} missing from {sorted(names)}"
+    code = json.loads((oracle_run / "code.json").read_text())  # a plain `lafite train` run records its code too
+    assert len(code["attempts"]) == 1 and code["source"] == code["attempts"][0] and "torch" in code["versions"]
     assert any(n.startswith("model_") and n.endswith(".pt") for n in names)
     assert any(n.startswith("events.out.tfevents") for n in names)
     cfg = yaml.safe_load((oracle_run / "config.yaml").read_text())
