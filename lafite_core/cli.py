@@ -59,7 +59,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     errors = result.get("teacher_errors") or 0
     teacher = f"; teacher errors: {errors} (first: {result['first_teacher_error']})" if errors else ""
     if "stopped" in result:
-        how = f"resume with: lafite train --out {out} --resume" if result.get("resumable") else f"logs in {out}"
+        from lafite_core.training.resume import RESUME_FILE
+
+        resumable = result.get("resumable") or (out / RESUME_FILE).is_file()  # a person's quit saves one too
+        how = f"resume with: lafite train --out {out} --resume" if resumable else f"logs in {out}"
         print(f"lafite: stopped ({result['stopped']}) after iteration {last}; {how}", file=sys.stderr)
         return 3 if result.get("resumable") else 0
     if "success_rate" in result and not result.get("episodes"):

@@ -5,13 +5,16 @@ session can be replayed for free, for ablations. The replay asks only what the r
 a query about an env the recorded teacher never answered (a person is shown env 0 only), or about
 an env at a step where the recorded teacher answered about another one (``max_per_step``), is
 not asked. A query the recording should have answered but did not (the rerun diverged) is
-neutral, counted as ``replay_misses`` and reported when the run ends.
+neutral, counted as ``replay_misses`` and reported when the run ends. A recording whose run was
+interrupted and resumed (its ``code.json`` lists more than one attempt) can be matched only up
+to the interruption (the resumed run started fresh episodes): the replay says so before training.
 
 Options: ``path`` (a ``feedback.jsonl`` or the run directory holding it).
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import sys
 from dataclasses import dataclass
@@ -45,6 +48,23 @@ class ReplaySource(FeedbackSource):
         self.steps = {step for _, step in self.recorded}
         self.asked = 0
         self.misses = 0
+        self._warn_if_resumed(p.parent)
+
+    @staticmethod
+    def _warn_if_resumed(run: Path) -> None:
+        """Say before training when the recording cannot be matched to its end: its run was resumed."""
+        try:
+            attempts = len(json.loads((run / "code.json").read_text()).get("attempts", []))
+        except (OSError, ValueError, AttributeError):
+            return
+        if attempts > 1:
+            msg = (
+                f"replay: {run} was interrupted and resumed ({attempts} attempts in its code.json); a resumed run "
+                "starts fresh episodes, so a rerun asks its questions only up to the first interruption, and the "
+                "recorded answers after it will be missed (counted as replay_misses)"
+            )
+            log.warning(msg)
+            print(f"lafite: {msg}", file=sys.stderr)
 
     def judge(self, queries: list[Query]) -> list[Verdict | None]:
         out: list[Verdict | None] = []

@@ -274,6 +274,8 @@ def _plan(run: dict[str, Any], state: dict[str, Any] | None, progress: bool) -> 
         set_rng_state(resumed["rng"])
         load_state(scheduler, resumed.get("scheduler", {}))
         load_state(source, resumed.get("source", {}))
+        if progress and source is not None:
+            _say_answered(cfg, out, source, scheduler, iterations * steps, loop.model)
         try:
             load_state(loop.model, resumed.get("model", {}))
         except ValueError as exc:
@@ -338,6 +340,19 @@ def _finish(cfg: Config, out: Path, run: dict[str, Any], evaluate_after: bool) -
 
     plot_run(out / "metrics.csv", out / "curves.png", title=f"{cfg.task} / {cfg.feedback.source}")
     return result
+
+
+def _say_answered(cfg: Config, out: Path, source: FeedbackSource, scheduler: Any, steps: int, model: Any) -> None:
+    """On ``--resume``: the questions answered before the interruption and about how many are left."""
+    from lafite_core.feedback.loop import read_jsonl
+
+    done = len(read_jsonl(out / "feedback.jsonl")) if (out / "feedback.jsonl").is_file() else 0
+    expected = getattr(scheduler, "expected_queries", lambda *a: None)(cfg.env.num_envs, steps, cfg.env.horizon)
+    if model is not None:
+        expected = model.options.budget if expected is None else min(expected, model.options.budget)
+    total = source.questions(expected, cfg.env.num_envs, steps) if expected is not None else None
+    left = f"; about {max(0, total - done):,} of {total:,} to go" if total is not None else ""
+    print(f"lafite: {cfg.feedback.source} answered {done:,} questions before the interruption{left}", file=sys.stderr)
 
 
 def _say_questions(cfg: Config, source: FeedbackSource, scheduler: Any, steps: int, model: Any = None) -> None:

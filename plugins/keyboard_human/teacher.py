@@ -63,6 +63,13 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
         self.fd = fd
         self.tally = {"good": 0, "bad": 0, "skip": 0, "timeout": 0}
 
+    def state_dict(self) -> dict[str, Any]:
+        """The tally, so that a resumed session goes on counting from where it stopped."""
+        return {"tally": dict(self.tally)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.tally.update({k: int(v) for k, v in state.get("tally", {}).items() if k in self.tally})
+
     def _say(self, text: str) -> None:
         self.out.write(text + "\n")
         self.out.flush()

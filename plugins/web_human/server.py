@@ -213,6 +213,13 @@ class PageSession:
         self.httpd.server_close()
 
     # ---- the page's side ----
+    def restore_tally(self, tally: dict[str, Any]) -> None:
+        """A resumed session's counts (from ``resume.pt``)."""
+        with self.cond:
+            self.tally.update({k: int(v) for k, v in tally.items() if k in self.tally})
+            self.version += 1
+            self.cond.notify_all()
+
     def snapshot(self) -> dict[str, Any]:
         with self.cond:
             return self._snapshot()

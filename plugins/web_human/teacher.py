@@ -72,6 +72,13 @@ class WebTeacher(PersonAsked, FeedbackSource):
         """Answers so far: ``good``, ``bad``, ``skip``, ``timeout``."""
         return self.session.snapshot()["tally"]
 
+    def state_dict(self) -> dict[str, Any]:
+        """The tally, so that a resumed session goes on counting from where it stopped."""
+        return {"tally": self.tally}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.session.restore_tally(state.get("tally", {}))
+
     def _say(self, text: str) -> None:
         self.out.write(text + "\n")
         self.out.flush()

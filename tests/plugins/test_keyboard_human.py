@@ -29,20 +29,15 @@ HUMAN = [
 PROMPT = b"[g] good move"
 
 
-def person(out, script, overrides=HUMAN):
+def person(out, script, overrides=HUMAN, resume=False):
     """Run ``lafite train configs/lift_human.yaml`` in a pty, typing ``script[i]`` at the i-th
-    prompt (``None``: type nothing, let it time out); return (exit status, what the terminal showed)."""
-    args = [
-        sys.executable,
-        "-m",
-        "lafite_core.cli",
-        "train",
-        "configs/lift_human.yaml",
-        *sets(overrides),
-        "--no-progress",
-        "--out",
-        str(out),
-    ]
+    prompt (``None``: type nothing, let it time out); return (exit status, what the terminal showed).
+    ``resume``: ``lafite train --out OUT --resume`` instead (with its progress lines)."""
+    args = [sys.executable, "-m", "lafite_core.cli", "train"]
+    if resume:
+        args += ["--out", str(out), "--resume"]
+    else:
+        args += ["configs/lift_human.yaml", *sets(overrides), "--no-progress", "--out", str(out)]
     pid, fd = pty.fork()
     if pid == 0:  # the child: lafite with the pty as its terminal
         os.execvp(args[0], args)
@@ -112,6 +107,24 @@ def test_a_person_teaches_through_the_feedback_model(tmp_path):
     metrics = list(csv.DictReader(open(out / "metrics.csv")))
     assert int(metrics[-1]["model_answers"]) == 3
     assert sum(int(m["model_verdicts"]) for m in metrics) > 0  # it answered the queries the person was not asked
+
+
+def test_a_quit_session_resumes_with_its_tally_and_says_what_is_left(tmp_path):
+    out = tmp_path / "human"
+    status, text = person(out, [b"g", b"b", b"q"])
+    assert os.WEXITSTATUS(status) == 0 and f"resume with: lafite train --out {out} --resume" in text, text[-1500:]
+    status, text = person(out, [b"g", b"q"], resume=True)
+    assert os.WEXITSTATUS(status) == 0, text[-2000:]
+    assert "keyboard_human answered 2 questions before the interruption; about " in text
+    assert "so far: 1 good, 1 bad, 0 skipped, 0 timed out" in text  # the tally goes on from the first session
+    assert [r["score"] for r in read_jsonl(out / "feedback.jsonl")] == [1, -1, 1]
+    # a replay of the resumed recording says before training that it cannot match it to its end
+    proc = lafite(
+        "train", "configs/lift_human.yaml", *sets([*HUMAN[2:], "train.total_steps=64"]),
+        "--set", "feedback.source=replay", "--set", f"feedback.options={{path: {out}}}",
+        "--no-progress", "--out", str(tmp_path / "replayed"),
+    )  # fmt: skip
+    assert "was interrupted and resumed (2 attempts in its code.json)" in proc.stderr
 
 
 def test_without_a_terminal_it_fails_at_start():
