@@ -66,6 +66,12 @@ class FeedbackSource(ABC):
     vision-language model): training then renders every env's camera (``env.render``, default
     ``frontview`` at 128 x 128) and each query's :attr:`Transition.frames` holds the clip of the
     motion. Rendering costs time, so text-only teachers leave it ``False``."""
+    owns_terminal: bool = False
+    """Set to ``True`` by a teacher that talks to a person in this terminal (``keyboard_human``):
+    ``lafite train`` then draws no progress bar over its questions (the teacher shows the progress)."""
+    planned_questions: int | None = None
+    """About how many questions this run will ask (set by ``lafite train`` before the first query,
+    when the schedule can say; a person's screen shows "question n of about N")."""
 
     @abstractmethod
     def judge(self, queries: list[Query]) -> Sequence[Verdict | None]: ...

@@ -162,7 +162,8 @@ def _train(
         seed_everything(cfg.train.seed)
         run = _build_run(setup, out, source, scheduler, state, files)
         iterations, start_it = _plan(run, state, progress)
-        bar = _progress_bar(run, iterations, start_it, files) if progress else None
+        # a person answering in this terminal gets a clean screen: no bar over the questions
+        bar = _progress_bar(run, iterations, start_it, files) if progress and not _owns_terminal(source) else None
         with _stop_on_signals() as flag:
             run["runner"].attach(
                 cfg, out, run["loop"], run["writer"], run["metrics_fh"], run["rsl_log"],
@@ -266,16 +267,16 @@ def _plan(run: dict[str, Any], state: dict[str, Any] | None, progress: bool) -> 
             f"{steps_per_iter} env steps ({cfg.env.num_envs} envs x {steps}) = {iterations * steps_per_iter} env steps",
             file=sys.stderr,
         )
-    if progress and not state and source is not None:
-        _say_questions(cfg, source, scheduler, iterations * steps, loop.model)
+    if not state and source is not None:
+        _say_questions(cfg, source, scheduler, iterations * steps, loop.model, say=progress)
     if state:
         resumed = run["resumed"]
         runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
         set_rng_state(resumed["rng"])
         load_state(scheduler, resumed.get("scheduler", {}))
         load_state(source, resumed.get("source", {}))
-        if progress and source is not None:
-            _say_answered(cfg, out, source, scheduler, iterations * steps, loop.model)
+        if source is not None:
+            _say_answered(cfg, out, source, scheduler, iterations * steps, loop.model, say=progress)
         try:
             load_state(loop.model, resumed.get("model", {}))
         except ValueError as exc:
@@ -342,7 +343,13 @@ def _finish(cfg: Config, out: Path, run: dict[str, Any], evaluate_after: bool) -
     return result
 
 
-def _say_answered(cfg: Config, out: Path, source: FeedbackSource, scheduler: Any, steps: int, model: Any) -> None:
+def _owns_terminal(source: Any) -> bool:
+    return bool(getattr(source, "owns_terminal", False))
+
+
+def _say_answered(
+    cfg: Config, out: Path, source: FeedbackSource, scheduler: Any, steps: int, model: Any, say: bool
+) -> None:
     """On ``--resume``: the questions answered before the interruption and about how many are left."""
     from lafite_core.feedback.loop import read_jsonl
 
@@ -351,23 +358,33 @@ def _say_answered(cfg: Config, out: Path, source: FeedbackSource, scheduler: Any
     if model is not None:
         expected = model.options.budget if expected is None else min(expected, model.options.budget)
     total = source.questions(expected, cfg.env.num_envs, steps) if expected is not None else None
+    source.planned_questions = total
     left = f"; about {max(0, total - done):,} of {total:,} to go" if total is not None else ""
-    print(f"lafite: {cfg.feedback.source} answered {done:,} questions before the interruption{left}", file=sys.stderr)
+    if say:
+        print(
+            f"lafite: {cfg.feedback.source} answered {done:,} questions before the interruption{left}", file=sys.stderr
+        )
 
 
-def _say_questions(cfg: Config, source: FeedbackSource, scheduler: Any, steps: int, model: Any = None) -> None:
-    """Before training: about how many questions the teacher will be asked (a person's time)."""
+def _say_questions(
+    cfg: Config, source: FeedbackSource, scheduler: Any, steps: int, model: Any = None, say: bool = True
+) -> None:
+    """Before training: about how many questions the teacher will be asked (a person's time); the
+    number goes to ``source.planned_questions`` (a person's screen shows it), said when ``say``."""
     expected = getattr(scheduler, "expected_queries", lambda *a: None)(cfg.env.num_envs, steps, cfg.env.horizon)
-    if model is not None:
+    if model is not None and say:
         from lafite_core.feedback.asking import say_model
 
         say_model(model, expected)
+    if model is not None:
         expected = model.options.budget if expected is None else min(expected, model.options.budget)
     if expected is None:
         return
     asked = source.questions(expected, cfg.env.num_envs, steps)
+    source.planned_questions = asked
     sched = ", ".join(f"{k}={v}" for k, v in cfg.feedback.schedule.items() if k != "name")
     line = f"lafite: {cfg.feedback.source} will be asked about {asked:,} questions ({cfg.feedback.schedule['name']}"
     line += f"{' ' + sched if sched else ''} over {steps:,} steps of {cfg.env.num_envs} envs"
     line += f"; it answers about {asked:,} of {expected:,} scheduled)" if asked != expected else ")"
-    print(line, file=sys.stderr)
+    if say:
+        print(line, file=sys.stderr)

@@ -37,6 +37,7 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
     """
 
     name = "keyboard_human"
+    owns_terminal = True
 
     def __init__(
         self,
@@ -99,8 +100,10 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
         k = self.keys
         label = {k["good"]: "good", k["bad"]: "bad", k["skip"]: "skip"}
         t = self.tally
+        n = sum(t.values()) + 1
+        of = f" of about {self.planned_questions:,}" if self.planned_questions else ""
         self._say(
-            f"\n--- {self.task.name} | env {q.env_index} | episode step {q.transition.after.step} "
+            f"\n--- {self.task.name} | question {n}{of} | env {q.env_index} | episode step {q.transition.after.step} "
             f"(run step {q.step + 1}) | "
             f"so far: {t['good']} good, {t['bad']} bad, {t['skip']} skipped, {t['timeout']} timed out ---\n"
             f"{q.scene_text}\n"

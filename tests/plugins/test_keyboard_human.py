@@ -117,6 +117,7 @@ def test_a_quit_session_resumes_with_its_tally_and_says_what_is_left(tmp_path):
     assert os.WEXITSTATUS(status) == 0, text[-2000:]
     assert "keyboard_human answered 2 questions before the interruption; about " in text
     assert "so far: 1 good, 1 bad, 0 skipped, 0 timed out" in text  # the tally goes on from the first session
+    assert "| question 3 of about " in text and "step/s" not in text  # no progress bar over the questions
     assert [r["score"] for r in read_jsonl(out / "feedback.jsonl")] == [1, -1, 1]
     # a replay of the resumed recording says before training that it cannot match it to its end
     proc = lafite(
