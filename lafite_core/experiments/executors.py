@@ -157,6 +157,8 @@ def run_ray(
         ray.init(address=address, log_to_driver=False, ignore_reinit_error=True)
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
+    need = max(cpus_per_run or _default_cpus(job.config_text) for job in jobs)
+    _check_fits(ray, need, cpus_per_run)
     here = ray.get_runtime_context().get_node_id()
     monitor = _monitor_class(ray).options(scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=False)).remote()
     probe = uuid.uuid4().hex
@@ -186,7 +188,8 @@ def run_ray(
                 done += 1
             if time.monotonic() - last > progress_s or not pending:
                 last = time.monotonic()
-                _print_progress(ray.get(monitor.snapshot.remote()), refs, pending, done, failed)
+                waiting = _waiting_for(ray, need)
+                _print_progress(ray.get(monitor.snapshot.remote()), refs, pending, done, failed, waiting)
     except KeyboardInterrupt:
         for ref in pending:
             ray.cancel(ref, force=True)
@@ -225,8 +228,36 @@ def _default_cpus(config_text: str) -> int:
     return min(int(workers), int(env["num_envs"])) + 1
 
 
+def _check_fits(ray: Any, need: int, cpus_per_run: int | None) -> None:
+    """Stop with one line when no node of the cluster has the CPUs one run asks for: Ray would
+    keep such a task pending forever."""
+    nodes = [n for n in ray.nodes() if n.get("Alive")]
+    largest = max((float(n.get("Resources", {}).get("CPU", 0)) for n in nodes), default=0.0)
+    if need > largest:
+        how = "--cpus-per-run" if cpus_per_run else "env.workers + 1 (the env workers and the learner)"
+        raise ConfigError(
+            f"each run asks Ray for {need} CPUs ({how}), but the largest of the cluster's {len(nodes)} node(s) has "
+            f"{largest:g}; pass --cpus-per-run {max(1, int(largest))} (runs then share the node's CPUs), or "
+            f"--set env.workers={max(1, int(largest) - 1)}"
+        )
+
+
+def _waiting_for(ray: Any, need: int) -> str:
+    """Why runs may be pending: the free CPUs of the roomiest node are fewer than one run asks for."""
+    try:
+        free = max((float(v) for k, v in ray.available_resources().items() if k == "CPU"), default=0.0)
+    except Exception:  # noqa: BLE001 - a progress line never stops the sweep
+        return ""
+    return f"pending runs wait for {need} free CPUs ({free:g} free now)" if free < need else ""
+
+
 def _print_progress(
-    runs: dict[str, dict[str, Any]], refs: dict[Any, Job], pending: list[Any], done: int, failed: dict[Job, str]
+    runs: dict[str, dict[str, Any]],
+    refs: dict[Any, Job],
+    pending: list[Any],
+    done: int,
+    failed: dict[Job, str],
+    waiting: str = "",
 ) -> None:
     retried = sum(1 for r in runs.values() if r.get("attempts", 1) > 1)
     parts = []
@@ -241,4 +272,6 @@ def _print_progress(
             eta = f", ETA {(r['t'] - r['t0']) / steps * (total - steps) / 60:.0f} min"
         parts.append(f"{job.arm}/s{job.seed} on {r['nodes'][-1][:8]}: {steps}/{total}{eta}")
     status = f"lafite compare [ray]: {done} finished, {len(pending)} to go, {retried} retried, {len(failed)} failed"
+    if waiting and len(parts) < len(pending):
+        parts.append(waiting)
     print(status + ("; " + "; ".join(parts) if parts else ""), file=sys.stderr)

@@ -88,6 +88,12 @@ def test_the_cli_connects_to_a_cluster_by_address(cluster, tmp_path):
     assert json.loads((run / "ray.json").read_text())["node"] in {n.node_id for n in cluster[1]}
     bad = lafite("compare", str(cfg), "--cpus-per-run", "2", timeout=120, expect=2)
     assert "--address, --cpus-per-run and --storage need --executor ray" in bad.stderr
+    # a run no node can hold (2 env workers + the learner = 3 CPUs, nodes of 2) stops before it is submitted
+    big = lafite(*args, "--seeds", "5", "--set", "env.workers=2", "--out", str(tmp_path / "big"), timeout=120, expect=2)
+    assert (
+        "each run asks Ray for 3 CPUs (env.workers + 1" in big.stderr and "the largest of the cluster's" in big.stderr
+    )
+    assert "has 2; pass --cpus-per-run 2" in big.stderr and "Traceback" not in big.stderr
 
 
 def test_driver_only_storage_brings_every_file_back(cluster, tmp_path):
