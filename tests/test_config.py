@@ -190,3 +190,24 @@ def test_rule_thresholds_written_as_oracle_options_become_feedback_rules():
         config_from_dict({"feedback": {"options": {"move": 0.01}, "rules": {"move": 0.02}}})
     with pytest.raises(ConfigError, match=r"feedback.rules.mvoe: unknown key; valid keys are \['angle', 'close_xy'"):
         config_from_dict({"feedback": {"rules": {"mvoe": 0.01}}})
+
+
+def test_the_shipped_few_answers_and_human_configs_are_the_benchmark_arms():
+    """configs/lift_few_answers.yaml is benchmarks/label_efficiency.py's model_1000 arm and
+    configs/lift_human.yaml, with the oracle in the person's place, its model_200 arm: the oracle
+    config with one feedback.model block, the same once the model's defaults are filled in."""
+    from lafite_core.config import dump_config, load_config
+    from lafite_core.feedback.asking import AskOptions
+    from lafite_core.options import parse_options
+
+    def arm(path, *sets):
+        cfg = load_config(path, list(sets))
+        model = parse_options(AskOptions, cfg.feedback.model, "feedback.model") if cfg.feedback.model else None
+        cfg.feedback.model, cfg.feedback.sources = {}, {}
+        return model, dump_config(cfg)
+
+    oracle = arm("configs/lift_oracle.yaml")[1]
+    few, few_cfg = arm("configs/lift_few_answers.yaml")
+    person, person_cfg = arm("configs/lift_human.yaml", "feedback.source=rule_oracle")
+    assert few == AskOptions(budget=1000) and few_cfg == oracle
+    assert person == AskOptions(budget=200) and person_cfg == oracle

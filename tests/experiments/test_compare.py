@@ -54,6 +54,9 @@ def test_compare_two_arms_two_seeds_and_resume(tmp_path):
             assert r["eval_success"] == ev["success_rate"] and r["eval_length"] == ev["mean_episode_length"]
             assert ev["train_seed"] == r["seed"]
         assert f"| {arm} |" in table
+    # the table says what every run was: steps, envs, evaluation episodes; wall time per run
+    assert "seeds [0, 1]; 64 env steps per run on 2 envs; evaluation: 2 deterministic episodes per run" in table
+    assert "| wall time / run |" in table
     assert summary["arms"]["none"]["queries_mean"] == 0
     assert summary["arms"]["rule_oracle"]["queries_mean"] == 16  # 2 envs x 32 steps / k=4
     # identical setups: the teacher is the only difference
