@@ -304,7 +304,7 @@ def test_options_are_checked_with_one_line_errors():
         "port": (70000, "feedback.options.port: must be in [0, 65535], received 70000"),
         "timeout_s": (-1, "feedback.options.timeout_s: must be >= 0, received -1"),
         "max_per_step": (0, "feedback.options.max_per_step: must be >= 1, received 0"),
-        "envs": ([-1], "feedback.options.envs: expected env indices (integers >= 0), received [-1]"),
+        "envs": ([-1], "feedback.options.envs: expected env indices (integers >= 0) or 'all', received [-1]"),
         "fps": (0, "feedback.options.fps: must be in (0, 60], received 0"),
         "keys": ({"good": "gg"}, "feedback.options.keys.good: expected one character, received 'gg'"),
     }
