@@ -347,6 +347,25 @@ def _owns_terminal(source: Any) -> bool:
     return bool(getattr(source, "owns_terminal", False))
 
 
+def _expected_queries(cfg: Config, scheduler: Any, steps: int) -> int | None:
+    """What the schedule says it will ask (a plugin's scheduler may not say: ``None``)."""
+    return getattr(scheduler, "expected_queries", lambda *a: None)(cfg.env.num_envs, steps, cfg.env.horizon)
+
+
+def _planned(
+    cfg: Config, source: FeedbackSource, scheduler: Any, steps: int, model: Any
+) -> tuple[int | None, int | None]:
+    """The queries the schedule makes (capped by the feedback model's budget) and the questions the
+    teacher answers of them (``None`` where the schedule cannot say); the latter goes to
+    ``source.planned_questions``."""
+    expected = _expected_queries(cfg, scheduler, steps)
+    if model is not None:
+        expected = model.options.budget if expected is None else min(expected, model.options.budget)
+    asked = source.questions(expected, cfg.env.num_envs, steps) if expected is not None else None
+    source.planned_questions = asked
+    return expected, asked
+
+
 def _say_answered(
     cfg: Config, out: Path, source: FeedbackSource, scheduler: Any, steps: int, model: Any, say: bool
 ) -> None:
@@ -354,11 +373,7 @@ def _say_answered(
     from lafite_core.feedback.loop import read_jsonl
 
     done = len(read_jsonl(out / "feedback.jsonl")) if (out / "feedback.jsonl").is_file() else 0
-    expected = getattr(scheduler, "expected_queries", lambda *a: None)(cfg.env.num_envs, steps, cfg.env.horizon)
-    if model is not None:
-        expected = model.options.budget if expected is None else min(expected, model.options.budget)
-    total = source.questions(expected, cfg.env.num_envs, steps) if expected is not None else None
-    source.planned_questions = total
+    _, total = _planned(cfg, source, scheduler, steps, model)
     left = f"; about {max(0, total - done):,} of {total:,} to go" if total is not None else ""
     if say:
         print(
@@ -371,17 +386,13 @@ def _say_questions(
 ) -> None:
     """Before training: about how many questions the teacher will be asked (a person's time); the
     number goes to ``source.planned_questions`` (a person's screen shows it), said when ``say``."""
-    expected = getattr(scheduler, "expected_queries", lambda *a: None)(cfg.env.num_envs, steps, cfg.env.horizon)
     if model is not None and say:
         from lafite_core.feedback.asking import say_model
 
-        say_model(model, expected)
-    if model is not None:
-        expected = model.options.budget if expected is None else min(expected, model.options.budget)
-    if expected is None:
+        say_model(model, _expected_queries(cfg, scheduler, steps))
+    expected, asked = _planned(cfg, source, scheduler, steps, model)
+    if expected is None or asked is None:
         return
-    asked = source.questions(expected, cfg.env.num_envs, steps)
-    source.planned_questions = asked
     sched = ", ".join(f"{k}={v}" for k, v in cfg.feedback.schedule.items() if k != "name")
     line = f"lafite: {cfg.feedback.source} will be asked about {asked:,} questions ({cfg.feedback.schedule['name']}"
     line += f"{' ' + sched if sched else ''} over {steps:,} steps of {cfg.env.num_envs} envs"
