@@ -164,7 +164,6 @@ class FeedbackLoop:
         self.credit = credit
         self.total_steps = total_steps
         self.model = model if source is not None else None
-        self._latency = 0.0
         self.envs = [EnvTrack() for _ in range(num_envs)]
         """One :class:`EnvTrack` per env."""
         self.last_feedback = np.zeros(num_envs, dtype=np.float32)
@@ -329,8 +328,9 @@ class FeedbackLoop:
             out = [int(s) for s in predicted]
             chosen = self.model.choose((step + 1) / self.total_steps if self.total_steps else 0.0, unsure)
         queries = [self._query(idx[j], step, transitions[j]) for j in chosen]
+        t0 = time.perf_counter()
         verdicts = self._judge(queries) if queries else []
-        latency = self._latency / len(queries) if queries else 0.0
+        latency = (time.perf_counter() - t0) / len(queries) if queries else 0.0
         records, by_teacher = [], set()
         for j, q, v in zip(chosen, queries, verdicts):
             if v is None:  # not asked (e.g. a person is shown one env per step): the model's verdict stays
@@ -358,7 +358,6 @@ class FeedbackLoop:
     def _judge(self, queries: list[Query]) -> Sequence[Verdict | None]:
         """The teacher's verdicts; a teacher that fails gives each query a 0 with its error."""
         assert self.source is not None
-        t0 = time.perf_counter()
         try:
             verdicts = self.source.judge(queries)
             if len(verdicts) != len(queries):
@@ -370,8 +369,6 @@ class FeedbackLoop:
             log.warning("teacher %s failed: %s", self.source.name, exc)
             err = f"{type(exc).__name__}: {exc}"
             return [Verdict(0, source=self.source.name, error=err) for _ in queries]
-        finally:
-            self._latency = time.perf_counter() - t0
 
     def _record(self, q: Query, v: Verdict, latency: float, reasons: list[str] | None) -> dict[str, Any]:
         """One ``feedback.jsonl`` line."""
