@@ -14,6 +14,8 @@ with one change:
   (``mistake: 0.2``), from B-Pref's stochastic teacher (``rationality: 10``) or from the text-only
   judge (``text_rules``).
 * ``every_k``: the reference, the oracle asked every query (~50,000 answers).
+* a suffix ``_<variant>`` (e.g. ``model_200_early``) adds the :data:`VARIANTS` settings of
+  ``feedback.model`` to a model arm: how its few answers are spread over the run.
 
 Each finished run's small files go to ``benchmarks/results/label_efficiency_lift/`` (committed
 with ``--commit``), so the sweep continues where it stopped, on any machine. Prints a markdown
@@ -42,18 +44,29 @@ TEACHERS = {
     "text": {"feedback.source": "text_rules"},
 }
 
+VARIANTS = {
+    "early": {"profile": "decreasing", "warmup": 20},
+    "eager": {"profile": "decreasing", "warmup": 20, "agree": False},
+    "dense": {"profile": "decreasing", "warmup": 10, "retrain_every": 5},
+}
+"""Named ``feedback.model`` settings an arm's suffix adds (``model_200_early``)."""
+
 
 def arm_set(name: str) -> dict:
     """The ``--set`` overrides of arm ``name`` (``model_1000``, ``budget_200``, ``every_k`` ...)."""
     if name == "every_k":
         return {}
-    m = re.fullmatch(r"([a-z]+)_(\d+)", name)
-    if not m or (m.group(1) not in TEACHERS and m.group(1) != "budget"):
-        raise SystemExit(f"unknown arm {name!r}: use every_k, budget_<n> or one of {sorted(TEACHERS)} + _<n>")
+    m = re.fullmatch(r"([a-z]+)_(\d+)(?:_([a-z]+))?", name)
+    kinds_ok = m and (m.group(1) in TEACHERS or (m.group(1) == "budget" and not m.group(3)))
+    if not m or not kinds_ok or (m.group(3) and m.group(3) not in VARIANTS):
+        raise SystemExit(
+            f"unknown arm {name!r}: use every_k, budget_<n> or one of {sorted(TEACHERS)} + _<n>, "
+            f"optionally + _<variant> of {sorted(VARIANTS)}"
+        )
     kind, n = m.group(1), int(m.group(2))
     if kind == "budget":
         return {"feedback.schedule": {"name": "budget", "budget": n}}
-    model: dict = {"budget": n}
+    model: dict = {"budget": n, **VARIANTS.get(m.group(3) or "", {})}
     extra = dict(TEACHERS[kind])
     if "feedback.model.choose" in extra:
         model["choose"] = extra.pop("feedback.model.choose")
