@@ -25,7 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec, builtin_task
+from lafite_core.envs.tasks import BUILTIN_TASKS, SceneFn, TaskSpec, builtin_task
 from lafite_core.values import SceneState
 
 log = logging.getLogger("lafite.panda_env")
@@ -64,6 +64,55 @@ PHYSICS = ("fast", "robosuite")
 """Valid ``physics`` values (``env.physics``; see :mod:`lafite_core.envs.fast_physics`)."""
 
 
+def _checked_options(
+    task: str | TaskSpec, horizon: int | None, physics: str, render_mode: str | None
+) -> tuple[TaskSpec, SceneFn, int]:
+    """:class:`PandaTaskEnv`'s options checked: the task's spec, its scene function and the horizon
+    (default: the task's)."""
+    if isinstance(task, str):
+        task = builtin_task(task)
+    if task.scene is None:
+        raise ValueError(
+            f"task {task.name!r} has no scene function: set TaskSpec.scene to a function of the robosuite env "
+            "returning (objects, grasped, measures) (see lafite_core/envs/scenes.py)"
+        )
+    horizon = task.horizon if horizon is None else horizon
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1; received {horizon}")
+    if physics not in PHYSICS:
+        raise ValueError(f"physics must be one of {list(PHYSICS)}; received {physics!r}")
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"render_mode must be None or 'rgb_array'; received {render_mode!r}")
+    return task, task.scene, horizon
+
+
+def _frame_renderer(camera: str, width: int, height: int) -> Any:
+    """The offscreen renderer of ``render_mode="rgb_array"``."""
+    from lafite_core.envs.render import FrameRenderer, choose_gl
+
+    choose_gl()  # before robosuite imports mujoco in this process
+    return FrameRenderer(camera, width, height)
+
+
+def _make_robosuite_env(task: TaskSpec, control_freq: int, horizon: int) -> Any:
+    """The task's robosuite env on the Panda, with Lafite's controller and no renderer of its own."""
+    robosuite = import_robosuite()
+    return robosuite.make(
+        task.robosuite_env,
+        robots="Panda",
+        has_renderer=False,
+        has_offscreen_renderer=False,
+        use_camera_obs=False,
+        reward_shaping=False,
+        control_freq=control_freq,
+        horizon=horizon,
+        ignore_done=True,
+        hard_reset=False,
+        controller_configs=_controller_config(robosuite),
+        **task.robosuite_kwargs,
+    )
+
+
 class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
     """A Lafite task as a gymnasium environment (see the module docstring).
 
@@ -99,18 +148,7 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         width: int = 256,
         height: int = 256,
     ) -> None:
-        if isinstance(task, str):
-            task = builtin_task(task)
-        if task.scene is None:
-            raise ValueError(
-                f"task {task.name!r} has no scene function: set TaskSpec.scene to a function of the robosuite env "
-                "returning (objects, grasped, measures) (see lafite_core/envs/scenes.py)"
-            )
-        horizon = task.horizon if horizon is None else horizon
-        if horizon < 1:
-            raise ValueError(f"horizon must be >= 1; received {horizon}")
-        if physics not in PHYSICS:
-            raise ValueError(f"physics must be one of {list(PHYSICS)}; received {physics!r}")
+        task, self._scene_fn, horizon = _checked_options(task, horizon, physics, render_mode)
         self.physics = physics
         self.physics_fallback: str | None = None
         """Why ``physics="fast"`` fell back to stock robosuite stepping (``None``: it did not)."""
@@ -118,31 +156,10 @@ class PandaTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         self.task = task
         self.success_reward = float(success_reward)
         self.horizon = int(horizon)
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array'; received {render_mode!r}")
         self.render_mode = render_mode
-        self._frames: Any = None
-        if render_mode == "rgb_array":
-            from lafite_core.envs.render import FrameRenderer, choose_gl
-
-            choose_gl()  # before robosuite imports mujoco in this process
-            self._frames = FrameRenderer(camera, width, height)
-        robosuite = import_robosuite()
-        self._env = robosuite.make(
-            task.robosuite_env,
-            robots="Panda",
-            has_renderer=False,
-            has_offscreen_renderer=False,
-            use_camera_obs=False,
-            reward_shaping=False,
-            control_freq=control_freq,
-            horizon=self.horizon,
-            ignore_done=True,
-            hard_reset=False,
-            controller_configs=_controller_config(robosuite),
-            **task.robosuite_kwargs,
-        )
-        self._scene_fn = task.scene
+        # the renderer first: it picks the GL backend before robosuite imports mujoco in this process
+        self._frames: Any = _frame_renderer(camera, width, height) if render_mode == "rgb_array" else None
+        self._env = _make_robosuite_env(task, control_freq, self.horizon)
         self._steps = 0
         self._episode_steps = self.horizon
         self._gripper_cmd = -1.0

@@ -23,6 +23,9 @@ from lafite_core.feedback.rules import Rules
 from lafite_core.options import parse_options
 from lafite_core.values import SceneState, Transition
 
+SceneFn = Callable[[Any], tuple[dict[str, Any], bool, dict[str, float]]]
+"""A task's :attr:`TaskSpec.scene`: the robosuite env to ``(objects, grasped, measures)``."""
+
 GOAL_COLUMN = 0.01
 """Metres off the goal's vertical axis within which an object carried to a goal below
 ``clearance_z`` goes straight down to it (Stack: cubeA onto cubeB; NutAssemblySquare: the nut
@@ -88,7 +91,7 @@ class TaskSpec:
     """Still steps run inside ``reset`` so that objects robosuite drops into place have landed."""
     horizon: int = 100
     """Default episode length in steps (``env.horizon`` overrides it)."""
-    scene: Callable[[Any], tuple[dict[str, Any], bool, dict[str, float]]] | None = field(default=None, compare=False)
+    scene: SceneFn | None = field(default=None, compare=False)
     """Reads the scene from the robosuite env: ``(objects, grasped, measures)`` (:mod:`lafite_core.envs.scenes`)."""
     prompts: Mapping[str, str] = field(default_factory=dict, compare=False)
     """Prompt templates by kind (``"observer"``, ``"evaluator"``) over the generic ones."""

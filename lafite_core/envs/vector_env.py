@@ -47,8 +47,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
-import signal
-import traceback
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -56,62 +55,16 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from lafite_core.envs.tasks import builtin_task
-from lafite_core.envs.vector_infos import StepResult, batch_infos
+from lafite_core.envs.vector_infos import StepResult
+from lafite_core.envs.vector_worker import EnvStep, ResetBatch, run_worker
 
-__all__ = ["AUTO_WORKERS_ENV", "PandaVectorEnv", "StepResult", "WorkerCrashed", "batch_infos", "resolve_workers"]
+__all__ = ["AUTO_WORKERS_ENV", "PandaVectorEnv", "StepResult", "WorkerCrashed", "resolve_workers"]
 
 log = logging.getLogger("lafite.vector_env")
 
 
 class WorkerCrashed(RuntimeError):
     """Env workers crashed more often than allowed (``env.max_worker_restarts``)."""
-
-
-def _worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    # Ctrl-C reaches the whole process group: the main process decides how to stop
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from lafite_core.envs.panda_env import PandaTaskEnv
-
-    try:
-        envs = [PandaTaskEnv(**env_kwargs) for _ in indices]
-        conn.send(("ready", (envs[0].observation_space, envs[0].action_space)))
-        render = envs[0].render_mode == "rgb_array"
-        while True:
-            cmd, payload = conn.recv()
-            if cmd == "reset":
-                obs, infos = [], []
-                seeds, options = payload
-                for env, seed, opts in zip(envs, seeds, options):
-                    o, info = env.reset(seed=seed, options=opts)
-                    obs.append(o)
-                    infos.append(info)
-                frames = [env.render() for env in envs] if render else None
-                conn.send(("ok", (np.stack(obs), infos, frames)))
-            elif cmd == "step":
-                out = []
-                for env, action in zip(envs, payload):
-                    o, r, term, trunc, info = env.step(action)
-                    frame = env.render() if render else None  # the final frame of an ending episode
-                    final_obs = reset_info = reset_frame = None
-                    if term or trunc:
-                        final_obs = o
-                        o, reset_info = env.reset()
-                        reset_frame = env.render() if render else None
-                    out.append((o, r, term, trunc, info, reset_info, frame, reset_frame, final_obs))
-                conn.send(("ok", out))
-            elif cmd == "close":
-                for env in envs:
-                    env.close()
-                conn.send(("ok", None))
-                return
-    except (KeyboardInterrupt, EOFError, BrokenPipeError):
-        return
-    except Exception:
-        try:
-            conn.send(("error", traceback.format_exc()))
-        except (BrokenPipeError, OSError):
-            pass
 
 
 AUTO_WORKERS_ENV = "LAFITE_AUTO_WORKERS"
@@ -208,7 +161,7 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
 
     def _spawn(self, idx: list[int]) -> tuple[Any, Any]:
         parent, child = self._ctx.Pipe()
-        proc = self._ctx.Process(target=_worker, args=(child, self._env_kwargs, idx), daemon=True)
+        proc = self._ctx.Process(target=run_worker, args=(child, self._env_kwargs, idx), daemon=True)
         proc.start()
         child.close()
         return parent, proc
@@ -248,15 +201,24 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             conn.send(("reset", ([None if seed is None else seed + i for i in idx], opts)))
         obs, infos, frames = [], [], []  # type: list[np.ndarray], list[dict[str, Any]], list[np.ndarray | None]
         for conn in self._conns:
-            o, info, f = self._recv(conn)
-            obs.append(o)
-            infos.extend(info)
-            frames.extend(f or [None] * len(info))
+            reply: ResetBatch = self._recv(conn)
+            obs.append(reply.obs)
+            infos.extend(reply.infos)
+            frames.extend(reply.frames or [None] * len(reply.infos))
         batch = np.concatenate(obs)
         self._last_obs, self._last_infos = list(batch.copy()), list(infos)  # a caller may change obs in place
         self.frames = frames if self.renders else None
         self._shown = list(frames)
-        return batch, batch_infos([self._with_frame(info, f) for info, f in zip(infos, frames)])
+        return batch, self._batch_infos([self._with_frame(info, f) for info, f in zip(infos, frames)])
+
+    def _batch_infos(self, items: Sequence[dict[str, Any] | None]) -> dict[str, Any]:
+        """Per-env infos (``None``: none from that env) as one dict of arrays with ``_key`` masks, by
+        Gymnasium's own :meth:`VectorEnv._add_info <gymnasium.vector.VectorEnv._add_info>`."""
+        infos: dict[str, Any] = {}
+        for i, info in enumerate(items):
+            if info is not None:
+                infos = self._add_info(infos, info, i)
+        return infos
 
     def _with_frame(self, info: dict[str, Any], frame: np.ndarray | None, **extra: Any) -> dict[str, Any]:
         out = {**info, **extra}
@@ -273,7 +235,7 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                 conn.send(("step", actions[idx]))
             except (BrokenPipeError, OSError) as exc:
                 failed[w] = f"{type(exc).__name__} sending to the worker"
-        rows: list[tuple] = []
+        rows: list[EnvStep] = []
         crashed = np.zeros(self.num_envs, dtype=bool)
         for w, (conn, idx) in enumerate(zip(self._conns, self._slices)):
             if w not in failed:
@@ -288,29 +250,30 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                     failed[w] = str(payload).strip().splitlines()[-1]
             rows.extend(self._restart(w, failed[w]))
             crashed[idx] = True
-        obs = np.stack([r[0] for r in rows])
-        rewards = np.array([r[1] for r in rows], dtype=np.float32)
-        terminated = np.array([r[2] for r in rows], dtype=bool)
-        truncated = np.array([r[3] for r in rows], dtype=bool)
+        obs = np.stack([r.obs for r in rows])
+        rewards = np.array([r.reward for r in rows], dtype=np.float32)
+        terminated = np.array([r.terminated for r in rows], dtype=bool)
+        truncated = np.array([r.truncated for r in rows], dtype=bool)
         now: list[dict[str, Any]] = []
         final: list[dict[str, Any] | None] = []
         final_obs = np.full(self.num_envs, None, dtype=object)
-        for i, (o, _, _, _, info, reset_info, frame, reset_frame, last_obs) in enumerate(rows):
-            current = info if reset_info is None else reset_info
-            shown = frame if reset_info is None else reset_frame
+        for i, r in enumerate(rows):
+            ended = r.reset_info is not None
+            current = r.info if r.reset_info is None else r.reset_info
+            shown = r.reset_frame if ended else r.frame
             now.append(self._with_frame(current, shown, crashed=bool(crashed[i])))
-            final.append(None if reset_info is None else self._with_frame(info, frame))
-            if reset_info is not None:
-                final_obs[i] = last_obs
-            self._last_obs[i], self._last_infos[i], self._shown[i] = o, current, shown
-        infos = batch_infos(now)
+            final.append(self._with_frame(r.info, r.frame) if ended else None)
+            if ended:
+                final_obs[i] = r.final_obs
+            self._last_obs[i], self._last_infos[i], self._shown[i] = r.obs, current, shown
+        infos = self._batch_infos(now)
         done = terminated | truncated
         if done.any():
             infos["final_obs"], infos["_final_obs"] = final_obs, done.copy()
-            infos["final_info"], infos["_final_info"] = batch_infos(final), done.copy()
+            infos["final_info"], infos["_final_info"] = self._batch_infos(final), done.copy()
         return obs, rewards, terminated, truncated, infos
 
-    def _restart(self, w: int, reason: str) -> list[tuple]:
+    def _restart(self, w: int, reason: str) -> list[EnvStep]:
         """Replace worker ``w``; its envs start new episodes, reported as truncated this step."""
         self.restarts += 1
         idx = self._slices[w]
@@ -329,14 +292,25 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._conns[w], self._procs[w] = conn, proc
         self._recv(conn)
         conn.send(("reset", ([self._seed + 7919 * self.restarts + i for i in idx], [None] * len(idx))))
-        obs, infos, frames = self._recv(conn)
+        reply: ResetBatch = self._recv(conn)
         rows = []
         for k, i in enumerate(idx):
-            last_info = self._last_infos[i] or infos[k]
-            last_obs = self._last_obs[i] if self._last_obs[i] is not None else obs[k]
-            frame = frames[k] if frames else None
-            # (obs, reward, terminated, truncated, final info, reset info, final frame, reset frame, final obs)
-            rows.append((obs[k], 0.0, False, True, last_info, infos[k], None, frame, last_obs))
+            last_info = self._last_infos[i] or reply.infos[k]
+            last_obs = self._last_obs[i] if self._last_obs[i] is not None else reply.obs[k]
+            frame = reply.frames[k] if reply.frames else None
+            rows.append(
+                EnvStep(
+                    obs=reply.obs[k],
+                    reward=0.0,
+                    terminated=False,
+                    truncated=True,
+                    info=last_info,
+                    reset_info=reply.infos[k],
+                    frame=None,
+                    reset_frame=frame,
+                    final_obs=last_obs,
+                )
+            )
         return rows
 
     def render(self) -> tuple[np.ndarray, ...] | None:

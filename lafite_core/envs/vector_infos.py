@@ -1,52 +1,14 @@
-"""Gymnasium's dict-of-arrays ``infos`` for :class:`~lafite_core.envs.vector_env.PandaVectorEnv`, and
-:class:`StepResult`, the per-env view of one step that the feedback loop reads."""
+""":class:`StepResult`: one step of :class:`~lafite_core.envs.vector_env.PandaVectorEnv`, its Gymnasium
+dict-of-arrays ``infos`` read back as the per-env lists that the feedback loop reads."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from lafite_core.values import SceneState
-
-
-def batch_infos(items: Sequence[dict[str, Any] | None]) -> dict[str, Any]:
-    """Per-env info dicts as Gymnasium's vector ``infos``: one array per key and a ``_key`` mask.
-
-    Numbers and bools become arrays of their type, arrays are stacked, anything else is an
-    object array, and a dict value is batched the same way (as ``gymnasium.vector.VectorEnv._add_info``
-    does, in one pass per key).
-
-    Example:
-        >>> infos = batch_infos([{"a": 1}, None, {"a": 3, "b": "x"}])
-        >>> infos["a"].tolist(), infos["_a"].tolist(), infos["b"].tolist()
-        ([1, 0, 3], [True, False, True], [None, None, 'x'])
-    """
-    n = len(items)
-    out: dict[str, Any] = {}
-    for key in dict.fromkeys(k for d in items if d for k in d):
-        idx = [i for i, d in enumerate(items) if d is not None and key in d]
-        first = items[idx[0]][key]  # type: ignore[index]
-        array: Any
-        if isinstance(first, dict):
-            array = batch_infos([d.get(key) if d is not None else None for d in items])
-        elif type(first) in (int, float, bool) or isinstance(first, np.number):
-            array = np.zeros(n, dtype=type(first))
-            array[idx] = [items[i][key] for i in idx]  # type: ignore[index]
-        elif isinstance(first, np.ndarray):
-            array = np.zeros((n, *first.shape), dtype=first.dtype)
-            for i in idx:
-                array[i] = items[i][key]  # type: ignore[index]
-        else:
-            array = np.full(n, None, dtype=object)
-            for i in idx:
-                array[i] = items[i][key]  # type: ignore[index]
-        mask = np.zeros(n, dtype=bool)
-        mask[idx] = True
-        out[key], out[f"_{key}"] = array, mask
-    return out
 
 
 @dataclass

@@ -18,7 +18,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
 
 from lafite_core.envs.panda_env import PandaTaskEnv
 from lafite_core.envs.tasks import BUILTIN_TASKS
-from lafite_core.envs.vector_env import PandaVectorEnv, StepResult, batch_infos
+from lafite_core.envs.vector_env import PandaVectorEnv, StepResult
 
 HORIZON = 5
 N = 2
@@ -173,26 +173,14 @@ def test_without_a_horizon_the_vector_env_runs_to_the_tasks():
         env.close()
 
 
-def test_batch_infos_is_gymnasiums_add_info():
-    """Lafite batches infos in one pass per key; the result equals Gymnasium's own ``_add_info``, env by env."""
-    items = [
-        {"scene": "a", "success": True, "frame": np.ones((2, 2), np.uint8), "final_info": {"x": 1.5}},
-        None,
-        {"scene": "c", "success": False, "n": 3, "final_info": {"x": 2.5, "y": "z"}},
-    ]
-    ref: dict = {}
-    vec = VectorEnv()
-    vec.num_envs = len(items)
-    for i, item in enumerate(items):
-        if item is not None:
-            ref = vec._add_info(ref, item, i)
-
-    def same(a: dict, b: dict) -> None:
-        assert list(a) == list(b)
-        for k in a:
-            if isinstance(a[k], dict):
-                same(a[k], b[k])
-            else:
-                assert a[k].dtype == b[k].dtype and a[k].tolist() == b[k].tolist(), k
-
-    same(batch_infos(items), ref)
+def test_envs_without_an_info_are_masked_out(venv):
+    """Infos are batched by Gymnasium's own ``VectorEnv._add_info``: an env without one (``None``, as in
+    ``final_info`` for an episode that goes on) is masked out, nested dicts included."""
+    frame = np.ones((2, 2), np.uint8)
+    infos = venv._batch_infos([None, {"scene": "c", "success": True, "frame": frame, "final_info": {"x": 2.5}}])
+    assert list(infos) == ["scene", "_scene", "success", "_success", "frame", "_frame", "final_info", "_final_info"]
+    assert infos["scene"].tolist() == [None, "c"] and infos["_scene"].tolist() == [False, True]
+    assert infos["success"].dtype == bool and infos["success"].tolist() == [False, True]
+    assert infos["frame"].shape == (2, 2, 2) and infos["frame"].tolist() == [[[0, 0], [0, 0]], [[1, 1], [1, 1]]]
+    assert infos["final_info"]["x"].tolist() == [0.0, 2.5] and infos["final_info"]["_x"].tolist() == [False, True]
+    assert venv._batch_infos([None, None]) == {}
