@@ -47,30 +47,31 @@ def cmd_train(args: argparse.Namespace) -> int:
     from lafite_core.experiments.fingerprint import record_code
 
     result = train(cfg, out, progress=not args.no_progress, resume=args.resume, on_start=record_code)
-    last = result.get("final_metrics", {}).get("iteration", "none")
-    if "interrupted" in result:
+    last = result.final_metrics.get("iteration", "none")
+    if result.outcome == "interrupted":
         how = (
             f"resume with: lafite train --out {out} --resume"
-            if result["resumable"]
+            if result.resumable
             else "no iteration had finished, so there is nothing to resume; start it again"
         )
-        print(f"lafite: interrupted by {result['interrupted']} after iteration {last}; {how}", file=sys.stderr)
-        return 143 if result["interrupted"] == "SIGTERM" else 130
-    errors = result.get("teacher_errors") or 0
-    teacher = f"; teacher errors: {errors} (first: {result['first_teacher_error']})" if errors else ""
-    if "stopped" in result:
+        print(f"lafite: interrupted by {result.reason} after iteration {last}; {how}", file=sys.stderr)
+        return 143 if result.reason == "SIGTERM" else 130
+    errors = result.teacher_errors
+    teacher = f"; teacher errors: {errors} (first: {result.first_teacher_error})" if errors else ""
+    if result.outcome in ("stopped", "failing"):
         from lafite_core.training.resume import RESUME_FILE
 
-        resumable = result.get("resumable") or (out / RESUME_FILE).is_file()  # a person's quit saves one too
+        resumable = result.resumable or (out / RESUME_FILE).is_file()  # a person's quit saves one too
         how = f"resume with: lafite train --out {out} --resume" if resumable else f"logs in {out}"
-        print(f"lafite: stopped ({result['stopped']}) after iteration {last}; {how}", file=sys.stderr)
-        return 3 if result.get("resumable") else 0
-    if "success_rate" in result and not result.get("episodes"):
+        print(f"lafite: stopped ({result.reason}) after iteration {last}; {how}", file=sys.stderr)
+        return 3 if result.resumable else 0
+    ev = result.eval
+    if ev is not None and not ev.get("episodes"):
         print(f"lafite: trained; no evaluation (eval.episodes: 0){teacher}; results in {out}", file=sys.stderr)
-    elif "success_rate" in result:
+    elif ev is not None:
         print(
-            f"lafite: eval success {result['success_rate']:.1%} over {result['episodes']} episodes, "
-            f"mean length {result['mean_episode_length']:.1f}{teacher}; results in {out}",
+            f"lafite: eval success {ev['success_rate']:.1%} over {ev['episodes']} episodes, "
+            f"mean length {ev['mean_episode_length']:.1f}{teacher}; results in {out}",
             file=sys.stderr,
         )
     return 0

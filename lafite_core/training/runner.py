@@ -17,22 +17,20 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import csv
 import logging
 import os
 import sys
 import time
-from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 from rsl_rl.runners import OnPolicyRunner
 
 from lafite_core.config import Config, ConfigError
-from lafite_core.feedback.loop import FeedbackLoop
 from lafite_core.feedback.sources import StopTraining
 from lafite_core.training.resume import RESUME_FILE, rng_state, save_checkpoint, state_of
 from lafite_core.training.rsl_rl_keys import runner_keys, unknown_keys
+from lafite_core.training.run import Run
 
 log = logging.getLogger("lafite.training")
 
@@ -139,30 +137,18 @@ class LafiteRunner(OnPolicyRunner):
 
     current_learning_iteration: int
 
-    def attach(
-        self,
-        cfg: Config,
-        out: Path,
-        loop: FeedbackLoop,
-        metrics: csv.DictWriter,
-        metrics_file: IO[str],
-        rsl_log: IO[str],
-        parts: dict[str, Any],
-        resumed: dict[str, Any],
-        progress: Any = None,
-        stop_flag: dict[str, str] | None = None,
-    ) -> None:
-        """The run this runner trains.
+    def attach(self, run: Run, progress: Any = None, stop_flag: dict[str, str] | None = None) -> None:
+        """The run this runner trains (:class:`~lafite_core.training.run.Run`: its files, loop, teacher).
 
         Args:
-            parts: ``scheduler``, ``source`` and ``venv`` (their state goes into checkpoints).
-            resumed: what ``resume.pt`` held (``wall_s``, ``worker_restarts``, ``last_row``), or ``{}``.
             progress: a tqdm bar, or ``None``.
             stop_flag: set by the signal handler; checked after every step.
         """
-        self.run_cfg, self.out, self.loop = cfg, out, loop
-        self.metrics, self.metrics_file, self.rsl_log = metrics, metrics_file, rsl_log
-        self.parts, self.bar, self.stop_flag = parts, progress, stop_flag if stop_flag is not None else {}
+        self.run = run
+        self.run_cfg, self.out, self.loop = run.cfg, run.out, run.loop
+        self.metrics, self.metrics_file, self.rsl_log = run.metrics, run.metrics_file, run.rsl_log
+        self.bar, self.stop_flag = progress, stop_flag if stop_flag is not None else {}
+        resumed = run.resumed
         self.wall_before = float(resumed.get("wall_s", 0.0))
         self.restarts_before = int(resumed.get("worker_restarts", 0))
         self.last_row: dict[str, Any] = dict(resumed.get("last_row", {}))
@@ -293,7 +279,7 @@ class LafiteRunner(OnPolicyRunner):
             "collect_s": round(collect, 4),
             "learn_s": round(learn, 4),
             "wall_s": self.wall_before + time.perf_counter() - self.t_start,
-            "worker_restarts": self.restarts_before + self.parts["venv"].restarts,
+            "worker_restarts": self.restarts_before + self.run.venv.restarts,
             **(self.loop.model.metrics() if self.loop.model is not None else {}),
         }
 
@@ -315,8 +301,8 @@ class LafiteRunner(OnPolicyRunner):
             "wall_s": row["wall_s"],
             "worker_restarts": row["worker_restarts"],
             "rng": rng_state(),
-            "scheduler": state_of(self.parts["scheduler"]),
-            "source": state_of(self.parts["source"]),
+            "scheduler": state_of(self.run.scheduler),
+            "source": state_of(self.run.source),
             "model": state_of(self.loop.model),
             "last_row": row,
             "teacher_errors": self.loop.errors_total,

@@ -18,6 +18,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ import numpy as np
 
 from lafite_core.config import Config, ConfigError, dump_config, write_atomic
 from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, probe_query
-from lafite_core.feedback.sources import FeedbackSource
+from lafite_core.training.questions import say_answered, say_questions
 from lafite_core.training.resume import (
     RESUME_FILE,
     load_state,
@@ -35,6 +36,7 @@ from lafite_core.training.resume import (
     state_of,
     trim_to_checkpoint,
 )
+from lafite_core.training.run import Run, RunResult
 from lafite_core.training.run_setup import (
     Setup,
     check_run_config,
@@ -47,6 +49,8 @@ from lafite_core.training.run_setup import (
 from lafite_core.training.runner import METRICS_FIELDS, check_rsl_rl, make_runner
 
 __all__ = [
+    "Run",
+    "RunResult",
     "Setup",
     "check_run_config",
     "env_kwargs",
@@ -107,8 +111,8 @@ def train(
     evaluate_after: bool = True,
     resume: bool = False,
     on_start: Callable[[Path], None] | None = None,
-) -> dict[str, Any]:
-    """Train one run into ``out_dir`` and return its ``eval.json`` content (or the last metrics row).
+) -> RunResult:
+    """Train one run into ``out_dir``; how it ended and its evaluation (:class:`RunResult`).
 
     ``on_start(out_dir)`` is called once the config is checked and ``config.yaml`` written, before
     the first step (``lafite train`` and ``lafite compare`` record ``code.json`` there).
@@ -118,12 +122,13 @@ def train(
 
     With ``resume=True`` the run in ``out_dir`` continues from its ``resume.pt`` (written after
     every iteration): PPO state, iteration, RNG, scheduler and teacher state. SIGINT / SIGTERM
-    stop after the current step; the result then holds ``interrupted`` (the signal's name).
+    stop after the current step; the result's ``outcome`` is then ``interrupted`` and its ``reason``
+    the signal's name.
 
     Example:
         >>> from lafite_core.config import config_from_dict
         >>> cfg = config_from_dict({"train": {"total_steps": 2048}})  # doctest: +SKIP
-        >>> train(cfg, "runs/demo")["success_rate"]                 # doctest: +SKIP
+        >>> train(cfg, "runs/demo").success_rate                    # doctest: +SKIP
     """
     _quiet_imports()
     import torch
@@ -144,7 +149,7 @@ def _train(
     evaluate_after: bool,
     resume: bool,
     on_start: Callable[[Path], None] | None = None,
-) -> dict[str, Any]:
+) -> RunResult:
     setup = resolve(cfg, pm)
     check_rsl_rl(cfg)
     created = not out.exists()
@@ -165,12 +170,9 @@ def _train(
         # a person answering in this terminal gets a clean screen: no bar over the questions
         bar = _progress_bar(run, iterations, start_it, files) if progress and not _owns_terminal(source) else None
         with _stop_on_signals() as flag:
-            run["runner"].attach(
-                cfg, out, run["loop"], run["writer"], run["metrics_fh"], run["rsl_log"],
-                {"scheduler": scheduler, "source": source, "venv": run["venv"]}, run["resumed"], bar, flag,
-            )  # fmt: skip
-            run["runner"].current_learning_iteration = start_it
-            run["runner"].learn(max(0, iterations - start_it))
+            run.runner.attach(run, bar, flag)
+            run.runner.current_learning_iteration = start_it
+            run.runner.learn(max(0, iterations - start_it))
         files.pop_all().close()  # the envs and the teacher are done before the evaluation starts
     return _finish(cfg, out, run, evaluate_after)
 
@@ -214,7 +216,7 @@ def _build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.Exi
 
 def _build_run(
     setup: Setup, out: Path, source: Any, scheduler: Any, state: dict[str, Any] | None, files: contextlib.ExitStack
-) -> dict[str, Any]:
+) -> Run:
     """Feedback log and loop, vector env, metrics file, rsl-rl env adapter and runner (closed with ``files``)."""
     from lafite_core.envs.vector_env import PandaVectorEnv
     from lafite_core.training.rsl_env import LafiteRslEnv
@@ -246,18 +248,14 @@ def _build_run(
     env = LafiteRslEnv(venv, loop, venv.horizon, cfg.train.seed + 104_729 * start_it, cfg.train.device)
     env.steps = int(resumed.get("vector_steps", 0))
     runner = make_runner(env, cfg, str(out), rsl_log)
-    return {
-        "cfg": cfg, "source": source, "scheduler": scheduler, "loop": loop, "venv": venv, "kwargs": kwargs,
-        "env": env, "runner": runner, "writer": writer, "metrics_fh": metrics_fh, "rsl_log": rsl_log,
-        "resumed": resumed, "out": out,
-    }  # fmt: skip
+    return Run(cfg, out, source, scheduler, loop, venv, kwargs, env, runner, writer, metrics_fh, rsl_log, resumed)
 
 
-def _plan(run: dict[str, Any], state: dict[str, Any] | None, progress: bool) -> tuple[int, int]:
+def _plan(run: Run, state: dict[str, Any] | None, progress: bool) -> tuple[int, int]:
     """Iterations of the run and the first one; restores a resumed run's state, or checkpoints the
     fresh one before its first rollout. Says the rounding and the question count at start."""
-    cfg, runner, loop, source, scheduler = run["cfg"], run["runner"], run["loop"], run["source"], run["scheduler"]
-    out, steps = run["out"], runner.cfg["num_steps_per_env"]
+    cfg, runner, loop, source, scheduler = run.cfg, run.runner, run.loop, run.source, run.scheduler
+    out, steps = run.out, runner.cfg["num_steps_per_env"]
     steps_per_iter = cfg.env.num_envs * steps
     iterations = max(1, math.ceil(cfg.train.total_steps / steps_per_iter))
     loop.total_steps = iterations * steps
@@ -268,15 +266,15 @@ def _plan(run: dict[str, Any], state: dict[str, Any] | None, progress: bool) -> 
             file=sys.stderr,
         )
     if not state and source is not None:
-        _say_questions(cfg, source, scheduler, iterations * steps, loop.model, say=progress)
+        say_questions(cfg, source, scheduler, iterations * steps, loop.model, say=progress)
     if state:
-        resumed = run["resumed"]
+        resumed = run.resumed
         runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
         set_rng_state(resumed["rng"])
         load_state(scheduler, resumed.get("scheduler", {}))
         load_state(source, resumed.get("source", {}))
         if source is not None:
-            _say_answered(cfg, out, source, scheduler, iterations * steps, loop.model, say=progress)
+            say_answered(cfg, out, source, scheduler, iterations * steps, loop.model, say=progress)
         try:
             load_state(loop.model, resumed.get("model", {}))
         except ValueError as exc:
@@ -293,10 +291,10 @@ def _plan(run: dict[str, Any], state: dict[str, Any] | None, progress: bool) -> 
     return iterations, 0
 
 
-def _progress_bar(run: dict[str, Any], iterations: int, start_it: int, files: contextlib.ExitStack) -> Any:
+def _progress_bar(run: Run, iterations: int, start_it: int, files: contextlib.ExitStack) -> Any:
     from tqdm import tqdm
 
-    per_iter = run["cfg"].env.num_envs * run["runner"].cfg["num_steps_per_env"]
+    per_iter = run.cfg.env.num_envs * run.runner.cfg["num_steps_per_env"]
     bar = tqdm(
         total=iterations * per_iter,
         initial=min(start_it, iterations) * per_iter,
@@ -309,29 +307,29 @@ def _progress_bar(run: dict[str, Any], iterations: int, start_it: int, files: co
     return bar
 
 
-def _finish(cfg: Config, out: Path, run: dict[str, Any], evaluate_after: bool) -> dict[str, Any]:
+def _finish(cfg: Config, out: Path, run: Run, evaluate_after: bool) -> RunResult:
     """The result: why it stopped early, or the evaluation (``eval.json``, optionally ``eval.mp4``); plots."""
     from lafite_core.training.evaluation import evaluate
 
-    runner, loop, kwargs = run["runner"], run["loop"], run["kwargs"]
+    runner, loop = run.runner, run.loop
     last_row, outcome = runner.last_row, runner.outcome
-    result: dict[str, Any] = {"final_metrics": last_row}
-    teacher = {"teacher_errors": loop.errors_total, "first_teacher_error": loop.first_error}
+    result = RunResult("trained", last_row, teacher_errors=loop.errors_total, first_teacher_error=loop.first_error)
     if "failing" in outcome:
-        return {**result, **teacher, "stopped": outcome["failing"], "resumable": True}
+        return replace(result, outcome="failing", reason=outcome["failing"], resumable=True)
     if "interrupted" in outcome:
-        result["interrupted"] = outcome["interrupted"]
-        result["resumable"] = (out / RESUME_FILE).is_file()
-        return result
+        resumable = (out / RESUME_FILE).is_file()
+        return replace(result, outcome="interrupted", reason=outcome["interrupted"], resumable=resumable)
     if "stopped" in outcome:
-        result["stopped"] = outcome["stopped"]
+        result = replace(result, outcome="stopped", reason=outcome["stopped"])
     elif evaluate_after:
         policy = runner.get_inference_policy(device=cfg.train.device)
+        kwargs = run.env_kwargs
         ev = evaluate(policy, kwargs, cfg.eval.episodes, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
-        result = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
-        result["train_env_steps"] = last_row.get("env_steps")
-        result.update(teacher)
-        write_atomic(out / "eval.json", json.dumps(result, indent=2))
+        ev = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
+        ev["train_env_steps"] = last_row.get("env_steps")
+        ev.update(teacher_errors=loop.errors_total, first_teacher_error=loop.first_error)
+        write_atomic(out / "eval.json", json.dumps(ev, indent=2))
+        result = replace(result, outcome="evaluated", eval=ev)
         if cfg.eval.video:
             from lafite_core.training.video import record_video
 
@@ -345,57 +343,3 @@ def _finish(cfg: Config, out: Path, run: dict[str, Any], evaluate_after: bool) -
 
 def _owns_terminal(source: Any) -> bool:
     return bool(getattr(source, "owns_terminal", False))
-
-
-def _expected_queries(cfg: Config, scheduler: Any, steps: int) -> int | None:
-    """What the schedule says it will ask (a plugin's scheduler may not say: ``None``)."""
-    return getattr(scheduler, "expected_queries", lambda *a: None)(cfg.env.num_envs, steps, cfg.env.horizon)
-
-
-def _planned(
-    cfg: Config, source: FeedbackSource, scheduler: Any, steps: int, model: Any
-) -> tuple[int | None, int | None]:
-    """The queries the schedule makes (capped by the feedback model's budget) and the questions the
-    teacher answers of them (``None`` where the schedule cannot say); the latter goes to
-    ``source.planned_questions``."""
-    expected = _expected_queries(cfg, scheduler, steps)
-    if model is not None:
-        expected = model.options.budget if expected is None else min(expected, model.options.budget)
-    asked = source.questions(expected, cfg.env.num_envs, steps) if expected is not None else None
-    source.planned_questions = asked
-    return expected, asked
-
-
-def _say_answered(
-    cfg: Config, out: Path, source: FeedbackSource, scheduler: Any, steps: int, model: Any, say: bool
-) -> None:
-    """On ``--resume``: the questions answered before the interruption and about how many are left."""
-    from lafite_core.feedback.loop import read_jsonl
-
-    done = len(read_jsonl(out / "feedback.jsonl")) if (out / "feedback.jsonl").is_file() else 0
-    _, total = _planned(cfg, source, scheduler, steps, model)
-    left = f"; about {max(0, total - done):,} of {total:,} to go" if total is not None else ""
-    if say:
-        print(
-            f"lafite: {cfg.feedback.source} answered {done:,} questions before the interruption{left}", file=sys.stderr
-        )
-
-
-def _say_questions(
-    cfg: Config, source: FeedbackSource, scheduler: Any, steps: int, model: Any = None, say: bool = True
-) -> None:
-    """Before training: about how many questions the teacher will be asked (a person's time); the
-    number goes to ``source.planned_questions`` (a person's screen shows it), said when ``say``."""
-    if model is not None and say:
-        from lafite_core.feedback.asking import say_model
-
-        say_model(model, _expected_queries(cfg, scheduler, steps))
-    expected, asked = _planned(cfg, source, scheduler, steps, model)
-    if expected is None or asked is None:
-        return
-    sched = ", ".join(f"{k}={v}" for k, v in cfg.feedback.schedule.items() if k != "name")
-    line = f"lafite: {cfg.feedback.source} will be asked about {asked:,} questions ({cfg.feedback.schedule['name']}"
-    line += f"{' ' + sched if sched else ''} over {steps:,} steps of {cfg.env.num_envs} envs"
-    line += f"; it answers about {asked:,} of {expected:,} scheduled)" if asked != expected else ")"
-    if say:
-        print(line, file=sys.stderr)

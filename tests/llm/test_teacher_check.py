@@ -96,10 +96,10 @@ def test_opting_out_trains_and_reports_every_error(tmp_path, caplog):
         result = train(tiny({"base_url": DEAD, **FAST_FAIL}, check=False, max_error_rate=1.0), out, progress=False)
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     queries = sum(int(r["queries"]) for r in rows)
-    assert queries == 32 and result["teacher_errors"] == queries
-    assert "connection failed" in result["first_teacher_error"]
+    assert queries == 32 and result.teacher_errors == queries
+    assert "connection failed" in result.first_teacher_error
     ev = json.loads((out / "eval.json").read_text())
-    assert ev["teacher_errors"] == queries and ev["first_teacher_error"] == result["first_teacher_error"]
+    assert ev["teacher_errors"] == queries and ev["first_teacher_error"] == result.first_teacher_error
     warnings = [r.getMessage() for r in caplog.records if "queries failed" in r.getMessage()]
     assert len(warnings) == 1 and "32 of the last 32 queries failed" in warnings[0]
 
@@ -111,8 +111,8 @@ def test_max_error_rate_stops_resumably_and_the_run_resumes(tmp_path):
     out = tmp_path / "run"
     cfg = tiny({"base_url": url, **FAST_FAIL}, steps=256, check=False, max_error_rate=0.5)
     result = train(cfg, out, progress=False)
-    assert result["resumable"] and "exceeds feedback.max_error_rate 0.5" in result["stopped"]
-    assert "connection failed" in result["stopped"]
+    assert result.outcome == "failing" and result.resumable and "exceeds feedback.max_error_rate 0.5" in result.reason
+    assert "connection failed" in result.reason
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert [r["iteration"] for r in rows] == ["0", "1"]  # stopped once 32 >= 20 queries had all failed
     assert (out / RESUME_FILE).is_file() and not (out / "eval.json").exists()
@@ -122,8 +122,8 @@ def test_max_error_rate_stops_resumably_and_the_run_resumes(tmp_path):
     finally:
         server.close()
     rows = list(csv.DictReader(open(out / "metrics.csv")))
-    assert [r["iteration"] for r in rows] == ["0", "1", "2", "3"] and "success_rate" in done
-    assert done["teacher_errors"] == 32  # the errors before the stop are kept across the resume
+    assert [r["iteration"] for r in rows] == ["0", "1", "2", "3"] and done.outcome == "evaluated"
+    assert done.teacher_errors == 32  # the errors before the stop are kept across the resume
     assert all(r["teacher_errors"] == "0" for r in rows[2:])
 
 
@@ -166,5 +166,5 @@ def test_smollm2_abstaining_by_logprobs_starts_and_records_them(llama_server, tm
 def test_by_default_a_teacher_that_fails_every_query_stops_the_run(tmp_path):
     out = tmp_path / "run"
     result = train(tiny({"base_url": DEAD, **FAST_FAIL}, steps=256, check=False), out, progress=False)
-    assert result["resumable"] and "exceeds feedback.max_error_rate 0.9" in result["stopped"]
+    assert result.outcome == "failing" and result.resumable and "exceeds feedback.max_error_rate 0.9" in result.reason
     assert not (out / "eval.json").exists()  # it never looks like a finished teacher run

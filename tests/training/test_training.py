@@ -237,13 +237,13 @@ def test_a_person_is_told_the_share_they_answer(capsys):
     from lafite_core.envs.tasks import BUILTIN_TASKS
     from lafite_core.feedback.human import AllEnvs
     from lafite_core.feedback.schedulers import EveryK
-    from lafite_core.training.train import _say_questions
+    from lafite_core.training.questions import say_questions
     from lafite_keyboard_human.teacher import KeyboardTeacher
 
     cfg = config_from_dict({"feedback": {"source": "keyboard_human"}, "train": {"total_steps": 20_000}})
     person = KeyboardTeacher.__new__(KeyboardTeacher)  # no terminal in a test: only the counting is used
     person.envs, person.max_per_step = {0}, 1
-    _say_questions(cfg, person, EveryK(16, 4), steps=1250)
+    say_questions(cfg, person, EveryK(16, 4), steps=1250)
     err = capsys.readouterr().err
     assert "keyboard_human will be asked about 312 questions (every_k k=4 over 1,250 steps of 16 envs;" in err
     assert "it answers about 312 of 4,992 scheduled)" in err
@@ -254,7 +254,7 @@ def test_a_person_is_told_the_share_they_answer(capsys):
     model = make_asker(BUILTIN_TASKS["lift"], {"budget": 200, "profile": "decreasing"}, BUILTIN, seed=0)
     person.envs = AllEnvs()
     cfg = config_from_dict({"feedback": {"source": "keyboard_human"}, "env": {"num_envs": 32}})
-    _say_questions(cfg, person, EveryK(32, 4), steps=6272, model=model)
+    say_questions(cfg, person, EveryK(32, 4), steps=6272, model=model)
     err = capsys.readouterr().err
     assert "the teacher is asked 200 questions of about 50,176 scheduled (decreasing, chosen by disagreement)" in err
     assert "keyboard_human will be asked about 200 questions" in err

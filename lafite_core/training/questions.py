@@ -1,0 +1,66 @@
+"""What a run says about its teacher's questions: about how many it will be asked before training
+(a person's time), and on ``--resume`` how many it answered before the interruption. The numbers
+also go to ``source.planned_questions``, which a person's screen shows ("question n of about N")."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+from lafite_core.config import Config
+from lafite_core.feedback.sources import FeedbackSource
+
+
+def _expected_queries(cfg: Config, scheduler: Any, steps: int) -> int | None:
+    """What the schedule says it will ask (a plugin's scheduler may not say: ``None``)."""
+    return getattr(scheduler, "expected_queries", lambda *a: None)(cfg.env.num_envs, steps, cfg.env.horizon)
+
+
+def _planned(
+    cfg: Config, source: FeedbackSource, scheduler: Any, steps: int, model: Any
+) -> tuple[int | None, int | None]:
+    """The queries the schedule makes (capped by the feedback model's budget) and the questions the
+    teacher answers of them (``None`` where the schedule cannot say); the latter goes to
+    ``source.planned_questions``."""
+    expected = _expected_queries(cfg, scheduler, steps)
+    if model is not None:
+        expected = model.options.budget if expected is None else min(expected, model.options.budget)
+    asked = source.questions(expected, cfg.env.num_envs, steps) if expected is not None else None
+    source.planned_questions = asked
+    return expected, asked
+
+
+def say_answered(
+    cfg: Config, out: Path, source: FeedbackSource, scheduler: Any, steps: int, model: Any, say: bool
+) -> None:
+    """On ``--resume``: the questions answered before the interruption and about how many are left."""
+    from lafite_core.feedback.loop import read_jsonl
+
+    done = len(read_jsonl(out / "feedback.jsonl")) if (out / "feedback.jsonl").is_file() else 0
+    _, total = _planned(cfg, source, scheduler, steps, model)
+    left = f"; about {max(0, total - done):,} of {total:,} to go" if total is not None else ""
+    if say:
+        print(
+            f"lafite: {cfg.feedback.source} answered {done:,} questions before the interruption{left}", file=sys.stderr
+        )
+
+
+def say_questions(
+    cfg: Config, source: FeedbackSource, scheduler: Any, steps: int, model: Any = None, say: bool = True
+) -> None:
+    """Before training: about how many questions the teacher will be asked (a person's time); the
+    number goes to ``source.planned_questions`` (a person's screen shows it), said when ``say``."""
+    if model is not None and say:
+        from lafite_core.feedback.asking import say_model
+
+        say_model(model, _expected_queries(cfg, scheduler, steps))
+    expected, asked = _planned(cfg, source, scheduler, steps, model)
+    if expected is None or asked is None:
+        return
+    sched = ", ".join(f"{k}={v}" for k, v in cfg.feedback.schedule.items() if k != "name")
+    line = f"lafite: {cfg.feedback.source} will be asked about {asked:,} questions ({cfg.feedback.schedule['name']}"
+    line += f"{' ' + sched if sched else ''} over {steps:,} steps of {cfg.env.num_envs} envs"
+    line += f"; it answers about {asked:,} of {expected:,} scheduled)" if asked != expected else ")"
+    if say:
+        print(line, file=sys.stderr)
