@@ -10,9 +10,12 @@ A compare config names a base config, the seeds and the arms; each arm is a set 
       - {name: rule_oracle, set: {feedback.source: rule_oracle}}
     parallel: 1                               # (arm, seed) runs in parallel processes
 
+:func:`load_compare` reads it into a :class:`~lafite_core.experiments.compare_spec.CompareSpec`.
 Each (arm, seed) is an ordinary run directory ``OUT/<arm>/seed<seed>``; a finished one
 (``eval.json`` present) is reused, an interrupted one (``resume.pt`` present, same config) is
-resumed, any other unfinished one is moved aside (never deleted) and rerun.
+resumed, any other unfinished one is moved aside (never deleted) and rerun: :func:`plan_runs`
+decides (reading only), :func:`carry_out` does it. The runs train on an executor named in
+:data:`lafite_core.experiments.executors.EXECUTORS`.
 
 Sweeps that outlive a machine: with ``results: DIR`` (or ``--results DIR``) every finished run's
 small files (``config.yaml``, ``metrics.csv``, ``eval.json``, ``wall.json``, ``code.json``; no
@@ -32,84 +35,17 @@ import os
 import sys
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
-from lafite_core.config import ConfigError, differing_keys, flat_keys, load_config, write_atomic
-from lafite_core.experiments.executors import run_ray
-from lafite_core.experiments.jobs import Job, run_local
+from lafite_core.config import Config, ConfigError, differing_keys, flat_keys, load_config, write_atomic
+from lafite_core.experiments.compare_spec import CompareSpec, load_compare, run_overrides
+from lafite_core.experiments.executors import EXECUTORS
+from lafite_core.experiments.jobs import Job
 
-_KEYS = {"base", "seeds", "set", "arms", "parallel", "results"}
 ARCHIVED = ("config.yaml", "metrics.csv", "eval.json", "wall.json", "code.json")
 """A finished run's files that a results archive keeps (no checkpoints, logs or TensorBoard)."""
-
-
-def _overrides(mapping: Any, where: str) -> list[str]:
-    if mapping is None:
-        return []
-    if not isinstance(mapping, dict):
-        raise ConfigError(f"{where}: expected a mapping of KEY: VALUE overrides, received {mapping!r}")
-    return [
-        f"{k}={yaml.safe_dump(v, default_flow_style=True).strip().removesuffix('...').strip()}"
-        for k, v in mapping.items()
-    ]
-
-
-def load_compare(
-    path: str | os.PathLike[str], overrides: list[str] | None = None, seeds: list[int] | None = None
-) -> dict[str, Any]:
-    """Read and validate a compare config; every (arm, seed) config is validated up front.
-
-    ``overrides`` (``KEY=VALUE``, as ``lafite train --set``) apply to every arm after its own
-    overrides; ``seeds`` replace the config's seeds."""
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"compare config {str(p)!r} not found")
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8")) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    unknown = set(data) - _KEYS
-    if unknown:
-        raise ConfigError(f"{sorted(unknown)[0]}: unknown key; valid keys are {sorted(_KEYS)}")
-    seeds = list(seeds) if seeds else data.get("seeds", [0])
-    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) for s in seeds):
-        raise ConfigError(f"seeds: expected a list of integers, received {seeds!r}")
-    arms = data.get("arms")
-    if not isinstance(arms, list) or not arms:
-        raise ConfigError(f"arms: expected a list of {{name, set}} mappings, received {arms!r}")
-    base = data.get("base")
-    base_path = None
-    if base is not None:
-        cand = Path(base) if Path(base).is_absolute() else p.parent / base
-        base_path = str(cand if cand.is_file() else Path(base))
-    common = _overrides(data.get("set"), "set")
-    from lafite_core.plugins import make_plugin_manager
-    from lafite_core.training.train import resolve
-
-    pm = make_plugin_manager()
-    parsed, names = [], set()
-    for i, arm in enumerate(arms):
-        if not isinstance(arm, dict) or not isinstance(arm.get("name"), str):
-            raise ConfigError(f"arms[{i}]: expected {{name: ..., set: {{...}}}}, received {arm!r}")
-        extra = set(arm) - {"name", "set"}
-        if extra:
-            raise ConfigError(f"arms[{i}].{sorted(extra)[0]}: unknown key; valid keys are ['name', 'set']")
-        if arm["name"] in names or "/" in arm["name"]:
-            raise ConfigError(f"arms[{i}].name: {arm['name']!r} is repeated or contains '/'")
-        names.add(arm["name"])
-        sets = common + _overrides(arm.get("set"), f"arms[{i}].set") + list(overrides or [])
-        for seed in seeds:
-            resolve(load_config(base_path, [*sets, f"train.seed={seed}"]), pm)  # fail now, not an hour in
-        parsed.append({"name": arm["name"], "set": sets})
-    parallel = data.get("parallel", 1)
-    if not isinstance(parallel, int) or parallel < 1:
-        raise ConfigError(f"parallel: expected an integer >= 1, received {parallel!r}")
-    results = data.get("results")
-    if results is not None and not isinstance(results, str):
-        raise ConfigError(f"results: expected a directory path, received {results!r}")
-    return {"base": base_path, "seeds": seeds, "arms": parsed, "parallel": parallel, "results": results}
 
 
 def _archived(results: Path, arm: str, seed: int) -> Path:
@@ -239,17 +175,17 @@ def run_compare(
     the seeds it has (a sweep still in progress).
 
     ``overrides`` (``--set``) apply to every arm, after the config's own; ``seeds`` replace its
-    seeds. ``executor`` is ``local`` (this machine: in turn, or ``parallel`` processes) or ``ray``
+    seeds. ``executor`` names one of :data:`lafite_core.experiments.executors.EXECUTORS`: ``local``
+    (this machine: in turn, or ``parallel`` processes) or ``ray``
     (:func:`lafite_core.experiments.executors.run_ray` with ``ray_options``: address, cpus_per_run,
     max_retries, storage, checkpoints).
     """
-
     if executor not in EXECUTORS:
         raise ConfigError(f"--executor: expected one of {list(EXECUTORS)}, received {executor!r}")
     spec = load_compare(path, overrides or [], seeds)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    archive = Path(results) if results is not None else (Path(spec["results"]) if spec["results"] else None)
+    archive = Path(results) if results is not None else (Path(spec.results) if spec.results else None)
     elsewhere: dict[tuple[str, int], Path | None] = {}
     jobs = _plan_jobs(spec, out, archive, touch=not report, elsewhere=elsewhere)
 
@@ -263,23 +199,127 @@ def run_compare(
             why = _why_left_out(job, archive)
             print(f"lafite compare: --report: {job.arm} seed {job.seed}: {why}", file=sys.stderr)
         elsewhere.update({(job.arm, job.seed): None for job in jobs})  # whatever their folders hold
-        total = len(spec["arms"]) * len(spec["seeds"])
+        total = len(spec.arms) * len(spec.seeds)
         if jobs and len(jobs) == total and (out / "summary.json").is_file():
             print(f"lafite compare: --report: no run matches; {out / 'summary.md'} left as it was", file=sys.stderr)
             return dict(json.loads((out / "summary.json").read_text()))
-    elif executor == "ray":
-        run_ray(jobs, out, finished, **(ray_options or {}))
     else:
-        run_local(jobs, spec["parallel"], finished)
+        EXECUTORS[executor](jobs, out, finished, spec.parallel, ray_options or {})
     from lafite_core.experiments.compare_report import record_clips, summarize
 
-    arms = [a["name"] for a in spec["arms"]]
-    made = record_clips(out, arms, spec["seeds"]) if clips else None
-    return summarize(out, arms, spec["seeds"], made, finished_only=report, runs=elsewhere)
+    arms = [a.name for a in spec.arms]
+    made = record_clips(out, arms, spec.seeds) if clips else None
+    return summarize(out, arms, spec.seeds, made, finished_only=report, runs=elsewhere)
+
+
+OTHER_CONFIG, INCOMPLETE = "other-config", "incomplete"
+"""Why a run directory is moved aside (``<name>.<why>-<time>``, never deleted)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Planned:
+    """What a sweep does with one (arm, seed) run: decided by :func:`plan_runs`, done by :func:`carry_out`."""
+
+    action: Literal["reuse", "restore", "resume", "train", "reported"]
+    """``reuse``: it finished here with this config; ``restore``: copy the archived run (``source``)
+    here; ``resume``: train on from its ``resume.pt``; ``train``: from the start (a report leaves it
+    out); ``reported`` (a report): read the archived run (``source``) of this config instead of the
+    one here, finished with another config."""
+    job: Job
+    aside: str | None = None
+    """First move ``job.run_dir`` aside (:data:`OTHER_CONFIG`: finished with another config;
+    :data:`INCOMPLETE`: unfinished and not resumable)."""
+    source: Path | None = None
+    """The archived run that ``restore`` copies and ``reported`` reads."""
+    note: str | None = None
+    """Said before the action: an archived run of another config, a run that does not resume."""
+
+
+def plan_runs(spec: CompareSpec, out: Path, archive: Path | None, touch: bool = True) -> list[Planned]:
+    """What to do with each (arm, seed) run of ``spec`` in ``out``, from what ``out`` and ``archive``
+    hold (read only). ``touch``: a sweep (``False``: a report, which moves nothing)."""
+    from lafite_core.config import dump_config
+
+    plan = []
+    for arm in spec.arms:
+        for seed in spec.seeds:
+            cfg = load_config(spec.base, run_overrides(arm, seed))
+            job = Job(arm.name, seed, out / arm.name / f"seed{seed}", dump_config(cfg))
+            src = _archived(archive, arm.name, seed) if archive is not None else None
+            plan.append(_classify(job, src, cfg, touch))
+    return plan
+
+
+def _classify(job: Job, src: Path | None, cfg: Config, touch: bool) -> Planned:
+    """One run's :class:`Planned`; ``src``: its archived run, if there is an archive; ``cfg``: its
+    config (``job.config_text`` parsed: what a ``resume.pt`` must have been trained with)."""
+    from lafite_core.training.resume import RESUME_FILE, resume_config
+
+    run_dir, expected = job.run_dir, job.config_text
+    other = (run_dir / "eval.json").is_file() and not _finished_with(run_dir, expected)
+    if other and not touch:  # a report: the archived run of this config, if there is one
+        if src is not None and _finished_with(src, expected):
+            return Planned("reported", job, source=src)
+        return Planned("train", job)
+    aside = OTHER_CONFIG if other else None
+    here = run_dir.exists() and not other  # a run of another config is moved aside first
+    finished, resumable = (here and (run_dir / name).is_file() for name in ("eval.json", RESUME_FILE))
+    note = None
+    if src is not None and not finished and not resumable:
+        if _finished_with(src, expected):
+            return Planned("restore", job, aside, src)
+        if (src / "eval.json").is_file() and (src / "config.yaml").is_file():
+            note = f"{src} was trained with another config; not reused"
+    if finished:
+        return Planned("reuse", job)
+    if resumable:
+        try:
+            resume_config(run_dir, cfg)
+        except ConfigError as exc:
+            note = f"{job.arm} seed {job.seed}: not resumable ({exc})"
+        else:
+            return Planned("resume", job)
+    return Planned("train", job, INCOMPLETE if here and touch else aside, note=note)
+
+
+def carry_out(
+    plan: list[Planned], archive: Path | None, elsewhere: dict[tuple[str, int], Path | None] | None = None
+) -> list[Job]:
+    """Do what ``plan`` says (move aside, restore from ``archive``), one line each on stderr; the
+    runs to train (a report's: those it leaves out). ``elsewhere`` gets the runs reported from the archive."""
+    jobs = []
+    for p in plan:
+        who = f"{p.job.arm} seed {p.job.seed}"
+        if p.aside == OTHER_CONFIG:
+            _say(f"{who}: finished earlier with another config, moved to {_move_aside(p.job.run_dir, p.aside)}")
+        if p.note:
+            _say(p.note)
+        if p.aside == INCOMPLETE:
+            _say(f"{who}: unfinished run moved to {_move_aside(p.job.run_dir, p.aside)}")
+        if p.action in ("restore", "reported"):
+            assert p.source is not None  # (both name the archived run)
+            if p.action == "restore":
+                _copy_archived(p.source, p.job.run_dir)
+                _say(f"{who}: finished earlier ({archive}), reused")
+            else:
+                if elsewhere is not None:
+                    elsewhere[(p.job.arm, p.job.seed)] = p.source
+                _say(f"{who}: reported from {p.source}")
+        elif p.action == "reuse":
+            _say(f"{who}: finished earlier, reused")
+        else:
+            if p.action == "resume":
+                _say(f"{who}: interrupted earlier, resuming")
+            jobs.append(p.job)
+    return jobs
+
+
+def _say(line: str) -> None:
+    print(f"lafite compare: {line}", file=sys.stderr)
 
 
 def _plan_jobs(
-    spec: dict[str, Any],
+    spec: CompareSpec,
     out: Path,
     archive: Path | None,
     touch: bool = True,
@@ -290,58 +330,7 @@ def _plan_jobs(
     ``touch`` (a report) nothing is moved: a sweep running in ``out`` is left alone, and where
     ``out`` holds a run finished with another config, the archived run of this config (if any)
     is recorded in ``elsewhere`` for the report to read instead."""
-    from lafite_core.config import dump_config
-    from lafite_core.training.resume import RESUME_FILE, resume_config
-
-    jobs = []
-    for arm in spec["arms"]:
-        for seed in spec["seeds"]:
-            run_dir = out / arm["name"] / f"seed{seed}"
-            expected = dump_config(load_config(spec["base"], [*arm["set"], f"train.seed={seed}"]))
-            other = (run_dir / "eval.json").is_file() and not _finished_with(run_dir, expected)
-            if other and not touch:  # a report: the archived run of this config, if there is one
-                src = _archived(archive, arm["name"], seed) if archive is not None else None
-                if src is not None and _finished_with(src, expected):
-                    if elsewhere is not None:
-                        elsewhere[(arm["name"], seed)] = src
-                    print(f"lafite compare: {arm['name']} seed {seed}: reported from {src}", file=sys.stderr)
-                else:
-                    jobs.append(Job(arm["name"], seed, run_dir, expected))
-                continue
-            if other:
-                aside = _move_aside(run_dir, "other-config")
-                print(
-                    f"lafite compare: {arm['name']} seed {seed}: finished earlier with another config, "
-                    f"moved to {aside}",
-                    file=sys.stderr,
-                )
-            if (
-                archive is not None
-                and not (run_dir / "eval.json").is_file()
-                and not (run_dir / RESUME_FILE).is_file()
-                and restore_archived(archive, arm["name"], seed, expected, run_dir)
-            ):
-                print(
-                    f"lafite compare: {arm['name']} seed {seed}: finished earlier ({archive}), reused", file=sys.stderr
-                )
-                continue
-            if (run_dir / "eval.json").is_file():
-                print(f"lafite compare: {arm['name']} seed {seed}: finished earlier, reused", file=sys.stderr)
-                continue
-            if (run_dir / RESUME_FILE).is_file():
-                try:
-                    resume_config(run_dir, load_config(spec["base"], [*arm["set"], f"train.seed={seed}"]))
-                except ConfigError as exc:
-                    print(f"lafite compare: {arm['name']} seed {seed}: not resumable ({exc})", file=sys.stderr)
-                else:
-                    print(f"lafite compare: {arm['name']} seed {seed}: interrupted earlier, resuming", file=sys.stderr)
-                    jobs.append(Job(arm["name"], seed, run_dir, expected))
-                    continue
-            if run_dir.exists() and touch:
-                aside = _move_aside(run_dir, "incomplete")
-                print(f"lafite compare: {arm['name']} seed {seed}: unfinished run moved to {aside}", file=sys.stderr)
-            jobs.append(Job(arm["name"], seed, run_dir, expected))
-    return jobs
+    return carry_out(plan_runs(spec, out, archive, touch), archive, elsewhere)
 
 
 def _why_left_out(job: Job, archive: Path | None) -> str:
@@ -355,6 +344,3 @@ def _why_left_out(job: Job, archive: Path | None) -> str:
     if (job.run_dir / RESUME_FILE).is_file():
         return "interrupted, not finished (rerun without --report to resume it)"
     return "not trained yet"
-
-
-EXECUTORS = ("local", "ray")

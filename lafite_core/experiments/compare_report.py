@@ -241,9 +241,11 @@ def plot_compare(
     finished_only: bool = False,
     runs: dict[tuple[str, int], Path | None] | None = None,
 ) -> None:
+    """``compare.png``: training success, env return and episode length against env steps; per arm
+    the mean and the min-max band over its seeds (``finished_only``: the runs with ``eval.json``)."""
     from matplotlib.figure import Figure  # no pyplot: a notebook's backend and figures are left alone
 
-    from lafite_core.training.plots import WINDOW, no_episode_note, rolling_success
+    from lafite_core.training.plots import WINDOW
 
     fig = Figure(figsize=(13, 3.6))
     axes = fig.subplots(1, 3)
@@ -254,7 +256,6 @@ def plot_compare(
     ]
     drawn = {key: False for key, _ in keys}
     for i, arm in enumerate(arms):
-        color = f"C{i}"
         done = "eval.json" if finished_only else "metrics.csv"
         dirs = [d for d in (_where(out, arm, s, runs) for s in seeds) if d is not None]
         per_seed = [_metrics(d) for d in dirs if (d / done).is_file()]
@@ -262,27 +263,44 @@ def plot_compare(
             continue
         steps = np.array([int(r["env_steps"]) for r in max(per_seed, key=len)])
         for ax, (key, _title) in zip(axes, keys):
-            curves = []
-            for rows in per_seed:
-                points: list[float | None]
-                if key == "success_rate":
-                    at = dict(zip(*rolling_success(rows)[:2]))
-                    points = [at.get(int(r["env_steps"])) for r in rows]
-                else:
-                    points = [float(r[key]) if r[key] != "" else None for r in rows]
-                vals, last = [], np.nan
-                for v in points[: len(steps)]:
-                    last = v if v is not None else last  # carry the last value over iterations
-                    vals.append(last)
-                curves.append(vals + [np.nan] * (len(steps) - len(vals)))  # a shorter run: a gap
-            arr = np.array(curves, dtype=float)
+            arr = _curves(per_seed, key, steps)
             if np.isnan(arr).all():
                 continue
             drawn[key] = True
             with warnings.catch_warnings():  # iterations before any episode ended are all-NaN: a gap in the plot
                 warnings.simplefilter("ignore", RuntimeWarning)
-                ax.plot(steps, np.nanmean(arr, 0), color=color, label=arm)
-                ax.fill_between(steps, np.nanmin(arr, 0), np.nanmax(arr, 0), color=color, alpha=0.2)
+                ax.plot(steps, np.nanmean(arr, 0), color=f"C{i}", label=arm)
+                ax.fill_between(steps, np.nanmin(arr, 0), np.nanmax(arr, 0), color=f"C{i}", alpha=0.2)
+    _finish_plot(fig, axes, keys, drawn, png)
+
+
+def _curves(per_seed: list[list[dict[str, str]]], key: str, steps: np.ndarray) -> np.ndarray:
+    """One row per seed: ``key`` of its ``metrics.csv`` rows at ``steps`` (the last value carried
+    over iterations without one; NaN past the end of a shorter run)."""
+    from lafite_core.training.plots import rolling_success
+
+    curves = []
+    for rows in per_seed:
+        points: list[float | None]
+        if key == "success_rate":
+            at = dict(zip(*rolling_success(rows)[:2]))
+            points = [at.get(int(r["env_steps"])) for r in rows]
+        else:
+            points = [float(r[key]) if r[key] != "" else None for r in rows]
+        vals, last = [], np.nan
+        for v in points[: len(steps)]:
+            last = v if v is not None else last  # carry the last value over iterations
+            vals.append(last)
+        curves.append(vals + [np.nan] * (len(steps) - len(vals)))  # a shorter run: a gap
+    return np.array(curves, dtype=float)
+
+
+def _finish_plot(fig: Any, axes: Any, keys: list[tuple[str, str]], drawn: dict[str, bool], png: Path) -> None:
+    """Titles, axes and the legend (on the first panel with a curve), then ``png`` written atomically."""
+    from matplotlib.ticker import PercentFormatter
+
+    from lafite_core.training.plots import no_episode_note
+
     for ax, (key, title) in zip(axes, keys):
         if not drawn[key]:
             no_episode_note(ax)
@@ -290,8 +308,6 @@ def plot_compare(
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
         if key == "success_rate":
-            from matplotlib.ticker import PercentFormatter
-
             ax.yaxis.set_major_formatter(PercentFormatter(1.0))
     legend_ax = next((ax for ax, (key, _) in zip(axes, keys) if drawn[key]), None)
     if legend_ax is not None:

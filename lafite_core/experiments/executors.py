@@ -1,4 +1,6 @@
-"""``lafite compare --executor ray``: a sweep's (arm, seed) runs as Ray tasks on a cluster.
+"""Where a sweep's (arm, seed) runs execute: :data:`EXECUTORS` by name (``lafite compare --executor``),
+each an :data:`Executor`. ``local`` is the embedded one (:func:`lafite_core.experiments.jobs.run_local`);
+``ray`` runs them as Ray tasks on a cluster (:func:`run_ray`).
 
 Each run is one Ray task asking for ``cpus_per_run`` CPUs (its env workers plus the learner;
 ``env.workers: auto`` then means that many minus one), so Ray packs runs onto nodes. Results land
@@ -20,6 +22,8 @@ Ctrl-C cancels the Ray tasks; finished runs stay reusable, as with the local exe
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
 import shutil
@@ -34,7 +38,7 @@ from typing import Any
 
 from lafite_core.config import ConfigError, write_atomic
 from lafite_core.envs.vector_env import AUTO_WORKERS_ENV
-from lafite_core.experiments.jobs import CompareInterrupted, Job, train_job
+from lafite_core.experiments.jobs import CompareInterrupted, Job, run_local, train_job
 
 INSTALL = 'pip install "lafite[ray]"'
 STORAGE = ("auto", "shared", "driver")
@@ -78,16 +82,23 @@ def _monitor_class(ray: Any) -> Any:
     return Monitor
 
 
+def env_steps(metrics: Path) -> int | None:
+    """The ``env_steps`` column (found by its header) of the last row of a run's ``metrics.csv``;
+    ``None`` while there is no such row (no file yet, only the header, or a row half written)."""
+    try:
+        text = metrics.read_text(encoding="utf-8")
+    except OSError:
+        return None
+    rows = list(csv.DictReader(io.StringIO(text)))
+    steps = rows[-1].get("env_steps") if rows else None
+    return int(steps) if steps and steps.isdigit() else None
+
+
 def _report(run_dir: Path, key: str, total: int, monitor: Any, stop: threading.Event) -> None:
     while not stop.wait(2.0):
-        try:
-            lines = (run_dir / "metrics.csv").read_text(encoding="utf-8").splitlines()
-        except OSError:
-            continue
-        if len(lines) > 1:
-            steps = lines[-1].split(",")[1]
-            if steps.isdigit():
-                monitor.progress.remote(key, int(steps), total)
+        steps = env_steps(run_dir / "metrics.csv")
+        if steps is not None:
+            monitor.progress.remote(key, steps, total)
 
 
 def _task(
@@ -144,25 +155,54 @@ def run_ray(
     ``address``: ``auto``, ``ray://host:10001`` or ``host:6379``; ``None`` starts a local Ray
     (or uses the one this process is already connected to).
     """
+    _check_options(storage, cpus_per_run, max_retries)
+    if not jobs:
+        return
+    ray = import_ray()
+    if not ray.is_initialized():
+        ray.init(address=address, log_to_driver=False, ignore_reinit_error=True)
+    need = max(cpus_per_run or _default_cpus(job.config_text) for job in jobs)
+    _check_fits(ray, need, cpus_per_run)
+    monitor = _start_monitor(ray)
+    probe = uuid.uuid4().hex
+    write_atomic(out / PROBE, probe)
+    refs = _submit(ray, jobs, monitor, probe, storage, checkpoints, cpus_per_run, max_retries)
+    failed = _collect(ray, refs, monitor, finished, need, progress_s)
+    if failed:
+        names = ", ".join(f"{j.arm} seed {j.seed}" for j in failed)
+        raise SweepFailed(
+            f"{len(failed)} run(s) failed after their retries: {names}; first error: {next(iter(failed.values()))}"
+        )
+
+
+def _check_options(storage: str, cpus_per_run: int | None, max_retries: int) -> None:
     if storage not in STORAGE:
         raise ConfigError(f"--storage: expected one of {list(STORAGE)}, received {storage!r}")
     if cpus_per_run is not None and cpus_per_run < 1:
         raise ConfigError(f"--cpus-per-run: must be >= 1, received {cpus_per_run}")
     if max_retries < 0:
         raise ConfigError(f"--max-retries: must be >= 0, received {max_retries}")
-    if not jobs:
-        return
-    ray = import_ray()
-    if not ray.is_initialized():
-        ray.init(address=address, log_to_driver=False, ignore_reinit_error=True)
+
+
+def _start_monitor(ray: Any) -> Any:
+    """The :func:`_monitor_class` actor, pinned to the driver's node."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    need = max(cpus_per_run or _default_cpus(job.config_text) for job in jobs)
-    _check_fits(ray, need, cpus_per_run)
     here = ray.get_runtime_context().get_node_id()
-    monitor = _monitor_class(ray).options(scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=False)).remote()
-    probe = uuid.uuid4().hex
-    write_atomic(out / PROBE, probe)
+    return _monitor_class(ray).options(scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=False)).remote()
+
+
+def _submit(
+    ray: Any,
+    jobs: list[Job],
+    monitor: Any,
+    probe: str,
+    storage: str,
+    checkpoints: bool,
+    cpus_per_run: int | None,
+    max_retries: int,
+) -> dict[Any, Job]:
+    """One Ray task (:func:`_task`) per job; its object ref -> the job."""
     remote = ray.remote(_task)
     refs: dict[Any, Job] = {}
     for job in jobs:
@@ -171,6 +211,15 @@ def run_ray(
             f"{job.arm}/seed{job.seed}", job.config_text, str(job.run_dir), probe, storage, checkpoints, cpus, monitor
         )
         refs[ref] = job
+    return refs
+
+
+def _collect(
+    ray: Any, refs: dict[Any, Job], monitor: Any, finished: Callable[[Job], None], need: int, progress_s: float
+) -> dict[Job, str]:
+    """Wait for every task: land each finished run (:func:`_land`, then ``finished(job)``), print
+    the progress every ``progress_s`` seconds; the runs that failed for good, with their errors.
+    Ctrl-C cancels the tasks still pending."""
     pending, failed, done, last = list(refs), {}, 0, 0.0
     try:
         while pending:
@@ -194,11 +243,7 @@ def run_ray(
         for ref in pending:
             ray.cancel(ref, force=True)
         raise CompareInterrupted("interrupted; the Ray tasks were cancelled, finished runs are kept") from None
-    if failed:
-        names = ", ".join(f"{j.arm} seed {j.seed}" for j in failed)
-        raise SweepFailed(
-            f"{len(failed)} run(s) failed after their retries: {names}; first error: {next(iter(failed.values()))}"
-        )
+    return failed
 
 
 def _land(ray: Any, res: dict[str, Any], job: Job, monitor: Any) -> None:
@@ -275,3 +320,24 @@ def _print_progress(
     if waiting and len(parts) < len(pending):
         parts.append(waiting)
     print(status + ("; " + "; ".join(parts) if parts else ""), file=sys.stderr)
+
+
+Executor = Callable[[list[Job], Path, Callable[[Job], None], int, dict[str, Any]], None]
+"""``executor(jobs, out, finished, parallel, options)``: train every job into its ``run_dir`` (the
+sweep directory ``out``) and call ``finished(job)`` as each one's files are there. ``parallel``
+is the compare config's; ``options`` are the executor's own (``run_compare``'s ``ray_options``)."""
+
+
+def _local(jobs: list[Job], out: Path, finished: Callable[[Job], None], parallel: int, options: dict[str, Any]) -> None:
+    """:func:`run_local`: in turn, or in ``parallel`` processes (it has no options of its own)."""
+    run_local(jobs, parallel, finished)
+
+
+def _ray(jobs: list[Job], out: Path, finished: Callable[[Job], None], parallel: int, options: dict[str, Any]) -> None:
+    """:func:`run_ray` with ``options`` (address, cpus_per_run, max_retries, storage, checkpoints);
+    Ray places the runs itself (``parallel`` is the local executor's)."""
+    run_ray(jobs, out, finished, **options)
+
+
+EXECUTORS: dict[str, Executor] = {"local": _local, "ray": _ray}
+"""The executors by name (``lafite compare --executor NAME``)."""

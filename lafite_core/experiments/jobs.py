@@ -25,7 +25,10 @@ class CompareInterrupted(Exception):
 
 
 def train_job(config_text: str, out: str, progress: bool) -> dict[str, Any]:
-    """Train (or resume) the run ``config_text`` (a resolved config.yaml) in ``out``; writes ``wall.json``."""
+    """Train (or resume) the run ``config_text`` (a resolved config.yaml) in ``out``; writes ``wall.json``.
+
+    Returns ``eval.json``'s content and ``wall_s``; a run that did not finish raises
+    :class:`CompareInterrupted` (it resumes when the sweep runs again)."""
     from lafite_core.config import config_from_dict
     from lafite_core.training.resume import RESUME_FILE, resume_config
     from lafite_core.training.train import train
@@ -38,13 +41,13 @@ def train_job(config_text: str, out: str, progress: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     # code.json before the first step: the code that trains, even if the files change meanwhile
     result = train(cfg, out, progress=progress, resume=resume, on_start=record_code)
-    if "interrupted" in result:
-        raise CompareInterrupted(f"{out}: interrupted by {result['interrupted']}")
-    if result.get("resumable"):
-        raise CompareInterrupted(f"{out}: stopped ({result['stopped']}); fix the teacher and rerun to resume")
-    result["wall_s"] = time.perf_counter() - t0
-    write_atomic(Path(out) / "wall.json", json.dumps({"wall_s": result["wall_s"]}))
-    return result
+    if result.outcome == "interrupted":
+        raise CompareInterrupted(f"{out}: interrupted by {result.reason}")
+    if result.resumable:
+        raise CompareInterrupted(f"{out}: stopped ({result.reason}); fix the teacher and rerun to resume")
+    wall_s = time.perf_counter() - t0
+    write_atomic(Path(out) / "wall.json", json.dumps({"wall_s": wall_s}))
+    return {**(result.eval or {}), "wall_s": wall_s}
 
 
 @dataclass(frozen=True)

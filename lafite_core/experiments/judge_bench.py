@@ -202,13 +202,43 @@ def run_judge_bench(
     feedback model spec, ``NAME[ YAML options]``), also that model's learning curve on each
     teacher's answers (:mod:`lafite_core.experiments.judge_bench_model`)."""
     from lafite_core.config import config_from_dict
-    from lafite_core.training.train import make_source, resolve
+    from lafite_core.training.train import resolve
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     setup = resolve(config_from_dict({"task": task_name, "feedback": {"source": "none"}}))
     if "rule_oracle" not in setup.registry.sources:
         raise ConfigError("judge-bench labels its transitions with the rule_oracle source, which is not registered")
+    rows = _bench_rows(setup, task_name, out, episodes, seed, transitions, limit, decisive, neutral)
+    results: dict[str, Any] = {
+        "task": task_name,
+        "transitions": len(rows),
+        "oracle_labels": {lab: sum(_label(r["oracle"]) == lab for r in rows) for lab in LABELS},
+        "phases": sorted({r["phase"] for r in rows}),
+        "sources": {},
+    }
+    make_model = _model_factory(setup, model, seed) if model else None
+    for spec in specs:
+        name_shown, scored = _score_spec(setup, task_name, spec, rows, out, make_model, model_answers, seed)
+        results["sources"][name_shown] = scored
+    _write_results(results, out, tolerance, model)
+    return results
+
+
+def _bench_rows(
+    setup: Any,
+    task_name: str,
+    out: Path,
+    episodes: int,
+    seed: int,
+    transitions: str | None,
+    limit: int | None,
+    decisive: int,
+    neutral: int,
+) -> list[dict[str, Any]]:
+    """The transitions scored: the saved ones (``transitions``) or freshly collected, balanced and
+    saved to ``out/transitions.jsonl``; labelled by the registered ``rule_oracle`` source on the
+    scene text of the ``describe_scene`` hook."""
     if transitions:
         rows = read_jsonl(transitions)
         if rows and rows[0]["task"] != task_name:
@@ -222,35 +252,49 @@ def run_judge_bench(
     if not transitions:
         rows = balance(rows, decisive, neutral, seed)
         write_atomic(out / "transitions.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
-    results: dict[str, Any] = {
-        "task": task_name,
-        "transitions": len(rows),
-        "oracle_labels": {lab: sum(_label(r["oracle"]) == lab for r in rows) for lab in LABELS},
-        "phases": sorted({r["phase"] for r in rows}),
-        "sources": {},
-    }
-    make_model = _model_factory(setup, model, seed) if model else None
-    for spec in specs:
-        name_shown, name, options = parse_source_spec(spec)
-        cfg = config_from_dict({"task": task_name, "feedback": {"source": name, "options": options}})
-        source = make_source(resolve(cfg, setup.pm), str(out))
-        try:
-            results["sources"][name_shown] = {"source": name, **score_source(source, rows)}
-            if make_model is not None:
-                from lafite_core.experiments.judge_bench_model import ANSWERS, model_curve
+    return rows
 
-                learned = model_curve(setup.task, source, rows, make_model, model_answers or ANSWERS, seed)
-                results["sources"][name_shown]["model_curve"] = learned
-        finally:
-            if source is not None:
-                source.close()
+
+def _score_spec(
+    setup: Any,
+    task_name: str,
+    spec: str,
+    rows: list[dict[str, Any]],
+    out: Path,
+    make_model: Any,
+    model_answers: tuple[int, ...],
+    seed: int,
+) -> tuple[str, dict[str, Any]]:
+    """One ``--source`` spec's label and its scores on ``rows`` (with ``make_model``, also the
+    learning curve of that model on its answers); the source is closed after."""
+    from lafite_core.config import config_from_dict
+    from lafite_core.training.train import make_source, resolve
+
+    name_shown, name, options = parse_source_spec(spec)
+    cfg = config_from_dict({"task": task_name, "feedback": {"source": name, "options": options}})
+    source = make_source(resolve(cfg, setup.pm), str(out))
+    try:
+        scored = {"source": name, **score_source(source, rows)}
+        if make_model is not None:
+            from lafite_core.experiments.judge_bench_model import ANSWERS, model_curve
+
+            scored["model_curve"] = model_curve(setup.task, source, rows, make_model, model_answers or ANSWERS, seed)
+    finally:
+        if source is not None:
+            source.close()
+    return name_shown, scored
+
+
+def _write_results(results: dict[str, Any], out: Path, tolerance: str | None, model: str | None) -> None:
+    """With ``tolerance``, each source's expected success; then ``judge_bench.json``, ``.md``
+    (printed too) and ``.png`` in ``out``."""
     curve = tolerance_curve(tolerance) if tolerance else []
     if curve:
         results["tolerance_curve"] = curve
         for r in results["sources"].values():
             r["expected_success"] = expected_success(r["accuracy"], curve) if r["accuracy"] is not None else None
     table = report(results)
-    if make_model is not None:
+    if model:
         from lafite_core.experiments.judge_bench_model import curve_report
 
         results["model"] = model
@@ -259,7 +303,6 @@ def run_judge_bench(
     write_atomic(out / "judge_bench.md", table)
     plot_coverage_accuracy(results, out / "judge_bench.png")
     print(table)
-    return results
 
 
 def _model_factory(setup: Any, spec: str, seed: int) -> Any:

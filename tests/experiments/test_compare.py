@@ -186,6 +186,12 @@ def test_compare_results_archive_continues_a_sweep_elsewhere(tmp_path):
         ("seeds: [a]\narms: [{name: a}]", "seeds: expected a list of integers"),
         ("arm: []", "arm: unknown key"),
         ("arms: [{name: a}, {name: a}]", "arms[1].name: 'a' is repeated"),
+        ("seeds: [0]", "arms: expected a list of {name, set} mappings, received None"),
+        ("arms: [{name: a, x: 1}]", "arms[0].x: unknown key; valid keys are ['name', 'set']"),
+        ("arms: [{name: 3}]", "arms[0]: expected {name: ..., set: {...}}, received {'name': 3}"),
+        ("set: 3\narms: [{name: a}]", "set: expected a mapping of KEY: VALUE overrides, received 3"),
+        ("parallel: 0\narms: [{name: a}]", "parallel: expected an integer >= 1, received 0"),
+        ("results: 3\narms: [{name: a}]", "results: expected a directory path, received 3"),
     ],
 )
 def test_compare_config_errors(tmp_path, text, message):
@@ -198,7 +204,7 @@ def test_compare_config_errors(tmp_path, text, message):
 def test_shipped_compare_configs_validate():
     for name in ("compare_lift", "compare_lift_llm"):
         spec = load_compare(REPO / "configs" / f"{name}.yaml")
-        assert spec["seeds"] == [0, 1, 2] and spec["arms"][0]["name"] == "none"
+        assert spec.seeds == [0, 1, 2] and spec.arms[0].name == "none"
 
 
 def test_an_archived_config_without_a_later_default_key_is_the_same_run():
@@ -345,3 +351,83 @@ def test_code_json_lists_each_attempt_and_never_stops_a_run(tmp_path, monkeypatc
     record_code(tmp_path)  # does not raise
     last = json.loads((tmp_path / "code.json").read_text())
     assert last["error"] == "RuntimeError: no metadata" and last["attempts"][-1] is None
+
+
+def _tree(root):
+    return sorted((str(p.relative_to(root)), p.read_text() if p.is_file() else None) for p in root.rglob("*"))
+
+
+def test_the_plan_reads_only_and_carrying_it_out_says_each_action(tmp_path, capsys):
+    """plan_runs decides from the disk without touching it; carry_out moves, restores and says so."""
+    from lafite_core.config import dump_config, load_config
+    from lafite_core.experiments.compare import carry_out, plan_runs
+    from lafite_core.experiments.compare_spec import run_overrides
+
+    cfg = tmp_path / "compare.yaml"
+    cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml"))
+    spec = load_compare(cfg)
+    out, archive = tmp_path / "sweep", tmp_path / "archive"
+    text = {(a.name, s): dump_config(load_config(spec.base, run_overrides(a, s))) for a in spec.arms for s in (0, 1)}
+
+    def run(where, arm, seed, *files, config=None):
+        where.mkdir(parents=True)
+        (where / "config.yaml").write_text(config or text[(arm, seed)])
+        for name in files:
+            (where / name).write_text("{}")
+
+    run(out / "none" / "seed0", "none", 0, "eval.json")  # finished: reused
+    run(out / "none" / "seed1", "none", 1, "metrics.csv")  # unfinished, no resume.pt: moved aside, trained
+    other = text[("rule_oracle", 0)].replace("horizon: 20", "horizon: 10")
+    run(out / "rule_oracle" / "seed0", "rule_oracle", 0, "eval.json", config=other)  # another config's
+    run(archive / "rule_oracle-s0", "rule_oracle", 0, "eval.json")  # ... and the archive holds this one's
+    run(out / "rule_oracle" / "seed1", "rule_oracle", 1, "resume.pt")  # interrupted: resumed
+    before = _tree(tmp_path)
+    plan = plan_runs(spec, out, archive)
+    assert _tree(tmp_path) == before
+    assert [(p.job.arm, p.job.seed, p.action, p.aside) for p in plan] == [
+        ("none", 0, "reuse", None),
+        ("none", 1, "train", "incomplete"),
+        ("rule_oracle", 0, "restore", "other-config"),
+        ("rule_oracle", 1, "resume", None),
+    ]
+    assert plan[2].source == archive / "rule_oracle-s0"
+    report = plan_runs(spec, out, archive, touch=False)
+    # a report moves nothing: it reads the archived run of this config instead of the other one here
+    assert [(p.action, p.aside) for p in report] == [
+        ("reuse", None),
+        ("train", None),
+        ("reported", None),
+        ("resume", None),
+    ]
+    jobs = carry_out(plan, archive)
+    assert [(j.arm, j.seed) for j in jobs] == [("none", 1), ("rule_oracle", 1)]
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == "lafite compare: none seed 0: finished earlier, reused"
+    assert err[1].startswith(
+        f"lafite compare: none seed 1: unfinished run moved to {out / 'none' / 'seed1'}.incomplete-"
+    )
+    assert err[2].startswith("lafite compare: rule_oracle seed 0: finished earlier with another config, moved to ")
+    assert err[3:] == [
+        f"lafite compare: rule_oracle seed 0: finished earlier ({archive}), reused",
+        "lafite compare: rule_oracle seed 1: interrupted earlier, resuming",
+    ]
+    assert not (out / "none" / "seed1").exists() and len(list((out / "none").glob("seed1.incomplete-*"))) == 1
+    assert (out / "rule_oracle" / "seed0" / "config.yaml").read_text() == text[("rule_oracle", 0)]
+    assert len(list((out / "rule_oracle").glob("seed0.other-config-*"))) == 1
+
+
+def test_executors_by_name_and_progress_by_column_name(tmp_path):
+    from lafite_core.experiments.compare import run_compare
+    from lafite_core.experiments.executors import EXECUTORS, env_steps
+
+    assert list(EXECUTORS) == ["local", "ray"]
+    with pytest.raises(ConfigError, match=r"--executor: expected one of \['local', 'ray'\], received 'slurm'"):
+        run_compare(tmp_path / "none.yaml", tmp_path / "out", executor="slurm")
+    metrics = tmp_path / "metrics.csv"
+    assert env_steps(metrics) is None  # not written yet
+    metrics.write_text("env_steps,iteration\n")
+    assert env_steps(metrics) is None
+    metrics.write_text("iteration,queries,env_steps\n0,4,32\n1,4,64\n2,")  # a row half written
+    assert env_steps(metrics) is None
+    metrics.write_text("iteration,queries,env_steps\n0,4,32\n1,4,64\n")
+    assert env_steps(metrics) == 64
