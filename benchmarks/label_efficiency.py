@@ -48,6 +48,7 @@ VARIANTS = {
     "early": {"profile": "decreasing", "warmup": 20},
     "eager": {"profile": "decreasing", "warmup": 20, "agree": False},
     "dense": {"profile": "decreasing", "warmup": 10, "retrain_every": 5},
+    "phase": {"balance": "phase"},
 }
 """Named ``feedback.model`` settings an arm's suffix adds (``model_200_early``)."""
 

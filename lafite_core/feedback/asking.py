@@ -48,6 +48,7 @@ log = logging.getLogger("lafite.model")
 
 PROFILES = ("constant", "decreasing", "increasing")
 CHOICES = ("disagreement", "least_confident", "random")
+BALANCES = ("none", "phase")
 
 
 def _paths(value: Any, path: str) -> tuple[str, ...]:
@@ -71,6 +72,10 @@ class AskOptions:
     """Which of the queries that exist now go to the teacher: where the members disagree most
     (the variance of their probabilities), where the prediction is least confident, or at random
     (the control arm)."""
+    balance: str = option("none", choices=BALANCES)
+    """``phase``: among the queries that exist now, those of the task phase with the fewest answers
+    so far go first (then by ``choose``), so the first motions of a phase the policy just reached
+    are answered, not only more of the phase it has long been in."""
     confidence: float = option(0.5, ge=0, le=1)
     """The model's verdict is neutral when its top probability is below this."""
     agree: bool = True
@@ -116,6 +121,8 @@ class ModelAsker:
         self.rng = np.random.default_rng(int(seed) + 7_919)
         self.x: list[list[float]] = []
         self.y: list[int] = []
+        self.phases: dict[str, int] = {}
+        """Answers per task phase (of the reference state)."""
         self.spent = 0
         """Questions asked of the teacher so far (the budget used)."""
         self.fitted_at = 0
@@ -165,22 +172,27 @@ class ModelAsker:
         shape = {"constant": f, "decreasing": 1 - (1 - f) ** 2, "increasing": f * f}[self.options.profile]
         return self.options.budget * shape
 
-    def choose(self, progress: float, unsure: np.ndarray) -> list[int]:
-        """Positions of the candidates the teacher is asked now, the most unsure first."""
+    def choose(self, progress: float, unsure: np.ndarray, phases: list[str] | None = None) -> list[int]:
+        """Positions of the candidates the teacher is asked now, the most unsure first (with
+        ``balance: phase``, those of the phase with the fewest answers before all others)."""
         allowance = min(int(self.target(progress)) - self.spent, self.options.budget - self.spent, len(unsure))
         if allowance <= 0:
             return []
         if self.options.choose == "random" or len(self.y) < self.options.warmup:
             return sorted(int(i) for i in self.rng.choice(len(unsure), size=allowance, replace=False))
         order = np.argsort(-unsure, kind="stable")
+        if self.options.balance == "phase" and phases is not None:
+            order = np.asarray(sorted(order, key=lambda i: self.phases.get(phases[i], 0)), dtype=np.int64)
         return [int(i) for i in order[:allowance]]
 
     # -- answers -----------------------------------------------------------------------------------------
-    def asked(self, x: np.ndarray, verdict: Verdict) -> None:
-        """The teacher returned ``verdict`` for a question with features ``x``: spend it, learn from it."""
+    def asked(self, x: np.ndarray, verdict: Verdict, phase: str = "") -> None:
+        """The teacher returned ``verdict`` for a question with features ``x`` (in task phase
+        ``phase``): spend it, learn from it."""
         self.spent += 1
         if verdict.error is not None or verdict.info.get("timeout"):
             return  # not an answer
+        self.phases[phase] = self.phases.get(phase, 0) + 1
         predicted = int(self._predict(x[None])[0][0]) if self.fitted_at else 0
         self.recent.append(predicted == verdict.score)
         self.x.append([float(v) for v in x])
@@ -231,6 +243,8 @@ class ModelAsker:
                 ) from None
             self.x.append([float(v) for v in x])
             self.y.append(CLASSES.index(int(row["score"])))
+            phase = str(row.get("phase", ""))
+            self.phases[phase] = self.phases.get(phase, 0) + 1
             self.n_reused += 1
 
     # -- records and resume ----------------------------------------------------------------------------
@@ -256,6 +270,7 @@ class ModelAsker:
             "x": np.asarray(self.x, dtype=np.float32),
             "y": np.asarray(self.y, dtype=np.int64),
             "spent": self.spent,
+            "phases": dict(self.phases),
             "fitted_at": self.fitted_at,
             "recent": list(self.recent),
             "started": self.started,
@@ -270,6 +285,7 @@ class ModelAsker:
             if len(self.x) != len(self.y):
                 raise ValueError(f"{len(self.x)} feature rows for {len(self.y)} answers")
             self.spent, self.fitted_at = int(state["spent"]), int(state["fitted_at"])
+            self.phases = {str(k): int(v) for k, v in state.get("phases", {}).items()}  # older runs: none
             self.recent = deque((bool(v) for v in state["recent"]), maxlen=self.options.window)
             self.started = bool(state["started"])
             self.rng.bit_generator.state = state["rng"]

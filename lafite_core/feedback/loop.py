@@ -19,7 +19,6 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -31,6 +30,7 @@ from lafite_core.feedback.reference import REFERENCES, ReferenceRule, reference_
 from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
 from lafite_core.feedback.sources import FeedbackSource, StopTraining
 from lafite_core.feedback.stats import FeedbackStats, TeacherUsage
+from lafite_core.feedback.track import MAX_ACTIONS_KEPT, MAX_FRAMES_KEPT, EnvTrack, probe_query
 from lafite_core.feedback.weights import CREDITS, WeightSchedule, combine_rewards
 from lafite_core.values import Query, SceneState, Transition, Verdict
 
@@ -51,69 +51,6 @@ __all__ = [
 ]
 
 log = logging.getLogger("lafite.feedback")
-
-MAX_ACTIONS_KEPT = 32
-MAX_FRAMES_KEPT = 32
-"""Frames kept per env for :attr:`Transition.frames`: the reference state's and the latest ones."""
-
-
-def probe_query(task: TaskSpec, describe: Callable[[TaskSpec, Transition], str]) -> Query:
-    """A made-up query for :meth:`FeedbackSource.check`: the gripper, open, moves 5 cm straight
-    down toward the task's ``reach`` object (a good move on every built-in task)."""
-    objects = {name: (0.1 * i, 0.1 * i, 0.83) for i, name in enumerate(task.objects)}
-    objects[task.reach] = (0.0, 0.0, 0.83)
-    measures = {task.goal_measure: 0.0} if task.goal_measure else {}
-    before = SceneState(objects={"gripper": (0.0, 0.0, 1.03), **objects}, gripper_opening=0.078, measures=measures)
-    after = SceneState(
-        objects={"gripper": (0.0, 0.0, 0.98), **objects}, gripper_opening=0.078, measures=measures, step=4
-    )
-    tr = Transition(before, after, tuple((0.0, 0.0, -1.0, -1.0) for _ in range(4)), before)
-    return Query(0, 3, task.name, tr, describe(task, tr), task.phase(before))
-
-
-@dataclass
-class EnvTrack:
-    """What the loop keeps about one env between its queries."""
-
-    anchor: SceneState | None = None
-    """The reference state the next query's motion starts from (``feedback.reference``)."""
-    previous: SceneState | None = None
-    """The scene one step ago (``Transition.previous``)."""
-    actions: list[tuple[float, ...]] = field(default_factory=list)
-    """Actions since the reference state (the latest :data:`MAX_ACTIONS_KEPT`)."""
-    frames: list[Any] = field(default_factory=list)
-    """Camera frames since the reference state, when the envs render (:data:`MAX_FRAMES_KEPT`)."""
-    episode_steps: int = 0
-    """Steps of the current episode, this one included."""
-    last_query_step: int = -1
-    """Vector step of the last query (or of the episode's start)."""
-
-    def restart(self, scene: SceneState | None, frame: Any = None) -> None:
-        """A new episode (or the run's start) from ``scene``."""
-        self.anchor = self.previous = scene
-        self.actions, self.frames = [], ([] if frame is None else [frame])
-        self.episode_steps = 0
-
-    def push(self, action: Sequence[float], frame: Any = None) -> None:
-        """One more step of the episode: its action and, when the envs render, its frame."""
-        self.episode_steps += 1
-        self.actions.append(tuple(round(float(a), 3) for a in action))
-        if len(self.actions) > MAX_ACTIONS_KEPT:
-            del self.actions[0]
-        if frame is not None:
-            self.frames.append(frame)
-            if len(self.frames) > MAX_FRAMES_KEPT:
-                del self.frames[1]  # keep the reference state's frame
-
-    def rebase(self, scene: SceneState) -> None:
-        """The reference state moves to ``scene``: the next motion starts there."""
-        self.anchor, self.actions, self.frames = scene, [], self.frames[-1:]
-
-    def transition(self, scene: SceneState) -> Transition:
-        """The motion from the reference state to ``scene``."""
-        before = self.anchor or scene
-        previous = self.previous or before
-        return Transition(before, scene, tuple(self.actions), previous, frames=tuple(self.frames))
 
 
 class FeedbackLoop:
@@ -326,7 +263,9 @@ class FeedbackLoop:
             x = self.model.features(transitions)
             predicted, unsure = self.model.predict(x)
             out = [int(s) for s in predicted]
-            chosen = self.model.choose((step + 1) / self.total_steps if self.total_steps else 0.0, unsure)
+            balance = self.model.options.balance != "none"
+            phases = [self.task.phase(tr.before) for tr in transitions] if balance else None
+            chosen = self.model.choose((step + 1) / self.total_steps if self.total_steps else 0.0, unsure, phases)
         queries = [self._query(idx[j], step, transitions[j]) for j in chosen]
         t0 = time.perf_counter()
         verdicts = self._judge(queries) if queries else []
@@ -339,7 +278,7 @@ class FeedbackLoop:
             self._count(v, latency)
             out[j] = v.score
             if self.model is not None and x is not None:
-                self.model.asked(x[j], v)
+                self.model.asked(x[j], v, q.phase)
             records.append(self._record(q, v, latency, reasons))
         if self.model is not None:
             self.model.answered([s for j, s in enumerate(out) if j not in by_teacher])

@@ -125,6 +125,24 @@ def test_random_choice_under_the_same_budget_is_the_control_arm():
     assert len(src.seen) == 12 and len({q.env_index for q in src.seen}) > 1
 
 
+def test_balance_phase_asks_about_the_phase_with_the_fewest_answers_first():
+    asker = make_asker(LIFT, {"budget": 6, "warmup": 0, "balance": "phase", "steps": 5}, BUILTIN, seed=0)
+    for _ in range(3):
+        asker.asked(np.zeros(59, dtype=np.float32), Verdict(1), "approach")
+    asker.asked(np.zeros(59, dtype=np.float32), Verdict(0, error="timeout"), "grasp")  # no answer: not counted
+    unsure = np.array([0.9, 0.1, 0.5, 0.8])
+    phases = ["approach", "grasp", "approach", "lift"]
+    # grasp and lift have no answers: they go first (the more unsure first), then approach
+    assert asker.choose(1.0, unsure, phases) == [3, 1]
+    assert asker.phases == {"approach": 3}
+    plain = make_asker(LIFT, {"budget": 6, "warmup": 0, "steps": 5}, BUILTIN, seed=0)
+    plain.spent = 4
+    assert plain.choose(1.0, unsure, phases) == [0, 3]  # without balance: the most unsure
+    restored = make_asker(LIFT, {"budget": 6, "warmup": 0, "balance": "phase", "steps": 5}, BUILTIN, seed=0)
+    restored.load_state_dict(asker.state_dict())
+    assert restored.phases == {"approach": 3}
+
+
 def test_before_warmup_the_model_says_neutral_and_failed_answers_do_not_train_it():
     class Failing(FeedbackSource):
         name = "failing"
