@@ -103,18 +103,21 @@ def plugins_report() -> dict:
     pm = make_plugin_manager()
     registry = collect_registry(pm)
     plugins = []
+    versions = getattr(pm, "lafite_versions", {})
     for name, plugin in pm.list_name_plugin():
         registered = registry.by_plugin(name)
         plugins.append(
             {
                 "name": name,
                 "status": "active",
+                "version": versions.get(name, "unknown"),
                 "module": getattr(plugin, "__name__", repr(plugin)),
                 "registers": {k: sorted(v) for k, v in sorted(registered.items())},
             }
         )
     for p in getattr(pm, "lafite_inactive", []):
-        plugins.append({"name": p.name, "status": "inactive", "reason": p.reason, "install": p.install})
+        entry = {"name": p.name, "status": "inactive", "version": versions.get(p.name, "unknown")}
+        plugins.append({**entry, "reason": p.reason, "install": p.install})
     return {
         "plugins": sorted(plugins, key=lambda p: p["name"]),
         "sources": sorted(registry.sources),
@@ -141,10 +144,10 @@ def cmd_plugins(args: argparse.Namespace) -> int:
         if p["status"] == "active":
             names = {k: [f"{n} ({ids[n]})" if k == "tasks" else n for n in v] for k, v in p["registers"].items()}
             what = "; ".join(f"{k}: {', '.join(v)}" for k, v in names.items()) or "hooks only"
-            print(f"{p['name']:<16} active    {what}")
+            print(f"{p['name']:<16} active    {p['version']:<14} {what}")
         else:
             fix = f"  -> {p['install']}" if p.get("install") else ""
-            print(f"{p['name']:<16} inactive  {p['reason']}{fix}")
+            print(f"{p['name']:<16} inactive  {p['version']:<14} {p['reason']}{fix}")
     return 0
 
 

@@ -15,7 +15,8 @@ import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
+from importlib.metadata import PackageNotFoundError, entry_points
+from importlib.metadata import version as dist_version
 from typing import Any
 
 import pluggy
@@ -63,13 +64,15 @@ def make_plugin_manager(load_entrypoints: bool = True, only: set[str] | None = N
             (comma-separated), all when unset.
 
     Plugins whose optional dependency is missing are recorded in ``pm.lafite_inactive``
-    instead of failing, with the install command that fixes them.
+    instead of failing, with the install command that fixes them. ``pm.lafite_versions`` maps each
+    plugin's name (``core`` included) to the distribution and version that installed it.
     """
     pm = pluggy.PluginManager(ENTRY_POINT_GROUP)
     pm.add_hookspecs(hookspecs)
     for mod_name in _CORE_PLUGINS:
         pm.register(importlib.import_module(mod_name), name="core")
     inactive: list[InactivePlugin] = []
+    versions = {"core": _core_version()}
     if only is None and os.environ.get("LAFITE_LOAD_PLUGINS"):
         only = {n.strip() for n in os.environ["LAFITE_LOAD_PLUGINS"].split(",") if n.strip()}
     if load_entrypoints:
@@ -78,6 +81,8 @@ def make_plugin_manager(load_entrypoints: bool = True, only: set[str] | None = N
                 continue
             if pm.get_plugin(ep.name) is not None:
                 continue
+            dist = getattr(ep, "dist", None)  # the distribution that installed it
+            versions[ep.name] = f"{dist.name} {dist.version}" if dist is not None else "unknown"
             try:
                 plugin = ep.load()
             except ImportError as exc:
@@ -88,8 +93,16 @@ def make_plugin_manager(load_entrypoints: bool = True, only: set[str] | None = N
                 continue
             register_plugin(pm, plugin, ep.name)
     pm.lafite_inactive = inactive  # type: ignore[attr-defined]
+    pm.lafite_versions = versions  # type: ignore[attr-defined]
     _trace(pm)
     return pm
+
+
+def _core_version() -> str:
+    try:
+        return f"lafite {dist_version('lafite')}"
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        return "lafite (not installed)"
 
 
 class PluginError(Exception):

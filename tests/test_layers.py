@@ -94,3 +94,20 @@ def test_core_imports_no_plugin_and_plugins_only_the_core():
         for path in root.rglob("*.py"):
             others = {i.split(".")[0] for i in _imports(path, _module(path, root, package))} & set(PLUGINS) - {package}
             assert not others, f"{path.relative_to(REPO)} imports another plugin's package: {sorted(others)}"
+
+
+def test_modules_and_functions_stay_small():
+    """No module over 400 lines, no function over 60, in lafite_core/ and plugins/ (split along jobs)."""
+    big = []
+    for root in (REPO / "lafite_core", REPO / "plugins"):
+        for path in root.rglob("*.py"):
+            text = path.read_text(encoding="utf-8")
+            where = path.relative_to(REPO)
+            if len(text.splitlines()) > 400:
+                big.append(f"{where}: {len(text.splitlines())} lines")
+            for node in ast.walk(ast.parse(text)):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    size = node.end_lineno - node.lineno + 1
+                    if size > 60:
+                        big.append(f"{where}:{node.lineno} {node.name}(): {size} lines")
+    assert not big, "split along jobs: " + "; ".join(big)

@@ -101,6 +101,7 @@ def test_missing_extra_is_reported_inactive(monkeypatch):
 
     class EP:
         name, value, group = "fake_llm", "lafite_fake_needs_extra", "lafite"
+        dist = types.SimpleNamespace(name="lafite-fake-llm", version="2.3.1")
 
         def load(self):
             fail()
@@ -120,6 +121,7 @@ def test_missing_extra_is_reported_inactive(monkeypatch):
     report = plugins_report()
     row = [p for p in report["plugins"] if p["name"] == "fake_llm"][0]
     assert row["status"] == "inactive" and "lafite[openai]" in row["install"]
+    assert row["version"] == "lafite-fake-llm 2.3.1"  # the distribution that installed it
 
 
 def test_lafite_plugins_cli(capsys):
@@ -130,6 +132,10 @@ def test_lafite_plugins_cli(capsys):
     data = json.loads(capsys.readouterr().out)
     assert "rule_oracle" in data["sources"] and "lift" in data["tasks"]
     assert data["tools"] == ["distance"] and "every_k" in data["schedulers"]
+    from importlib.metadata import version
+
+    versions = {p["name"]: p["version"] for p in data["plugins"]}
+    assert versions["core"] == versions["rule_oracle"] == f"lafite {version('lafite')}"
 
 
 def test_console_script_installed():

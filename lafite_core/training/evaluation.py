@@ -36,34 +36,9 @@ def evaluate(
     venv = PandaVectorEnv(env_kwargs, num_envs=n, workers=workers)
     rows: list[dict[str, Any]] = []
     try:
-        batch = 0
         while len(rows) < episodes:
-            base = seed + batch * n
-            obs, _ = venv.reset(seed=base)
-            active = np.ones(n, dtype=bool)
-            ret = np.zeros(n)
-            length = np.zeros(n, dtype=int)
-            success = np.zeros(n, dtype=bool)
-            while active.any():
-                with torch.inference_mode():
-                    td = TensorDict({"policy": torch.as_tensor(obs)}, batch_size=[n])
-                    act = policy(td).clamp(-1, 1).cpu().numpy()
-                obs, rewards, terminated, truncated, _ = venv.step(act)
-                ret[active] += rewards[active]
-                length[active] += 1
-                success[active] |= terminated[active]
-                active &= ~(terminated | truncated)
-            for i in range(n):
-                if len(rows) < episodes:
-                    rows.append(
-                        {
-                            "seed": base + i,
-                            "success": bool(success[i]),
-                            "return": float(ret[i]),
-                            "length": int(length[i]),
-                        }
-                    )
-            batch += 1
+            base = seed + (len(rows) // n) * n
+            rows += _batch(policy, venv, base)[: episodes - len(rows)]
     finally:
         venv.close()
     return {
@@ -74,3 +49,24 @@ def evaluate(
         "mean_episode_length": float(np.mean([r["length"] for r in rows])),
         "per_episode": rows,
     }
+
+
+def _batch(policy: Callable[[TensorDict], torch.Tensor], venv: PandaVectorEnv, base: int) -> list[dict[str, Any]]:
+    """One episode in each env (env i seeded with ``base + i``), each until it ends."""
+    n = venv.num_envs
+    obs, _ = venv.reset(seed=base)
+    active = np.ones(n, dtype=bool)
+    ret, length, success = np.zeros(n), np.zeros(n, dtype=int), np.zeros(n, dtype=bool)
+    while active.any():
+        with torch.inference_mode():
+            td = TensorDict({"policy": torch.as_tensor(obs)}, batch_size=[n])
+            act = policy(td).clamp(-1, 1).cpu().numpy()
+        obs, rewards, terminated, truncated, _ = venv.step(act)
+        ret[active] += rewards[active]
+        length[active] += 1
+        success[active] |= terminated[active]
+        active &= ~(terminated | truncated)
+    return [
+        {"seed": base + i, "success": bool(success[i]), "return": float(ret[i]), "length": int(length[i])}
+        for i in range(n)
+    ]
