@@ -181,16 +181,15 @@ class TaskSpec:
         The straight line, unless the scene reports a :data:`~lafite_core.envs.scenes.CLEARANCE` height ``h``: then the
         way over the obstacles, up (or down) to ``h``, across to above the goal and to the goal's
         height, ``|h - z| + horizontal distance + |h - goal z|``. On PickPlaceCan (goal at ``h``)
-        lifting the can over the bin walls is progress at its full height; along the straight
-        line, lifting it 10 cm near the first wall shortened the distance by 0.5 cm.
+        lifting the can over the bin walls is progress at its full height, where along the
+        straight line it barely shortens the distance.
 
         Where the goal is below ``h`` (on top of an obstacle: cubeB, the peg), the object within
         :data:`GOAL_COLUMN` of the goal's axis goes straight down to it (blended over
         :data:`GOAL_EDGE`), so that lowering it there is progress. The straight lines from the
         table run into cubeB's side and the peg, whose top is 9 cm above the nut's goal: along
-        them lifting cubeA 5 cm beside cubeB, or the nut 10 cm, was no progress, and a scripted
-        Stack solution's carry got 8 good verdicts of 36 from the rule oracle (26 of 36 over
-        cubeB; ``benchmarks/scripted.py``).
+        them lifting cubeA beside cubeB, or the nut, is no progress, so even a scripted solution's
+        carry would be judged mostly neutral (docs/results.md, "The other tasks").
 
         The rule oracle judges the carry by this distance, and the scene text an LLM or person
         reads gives it (:func:`lafite_core.feedback.describe.describe_transition`).
@@ -325,7 +324,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
             goal="goal",
             release=True,
             phases=("approach", "grasp", "transport", "place"),
-            horizon=200,  # the scripted solution takes 107-123 steps
+            horizon=200,  # its scripted solution needs over 100 (docs/results.md, "The other tasks")
         ),
         TaskSpec(
             name="nut_assembly_square",
@@ -340,7 +339,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
             release=True,
             phases=("approach", "grasp", "transport", "place"),
             settle_steps=4,
-            horizon=200,  # the scripted solution takes 96-130 steps
+            horizon=200,  # its scripted solution needs over 100 (docs/results.md, "The other tasks")
         ),
     ]
 }

@@ -8,8 +8,8 @@ to the queried state:
 * ``since_last_verdict`` (default, :class:`SinceLastVerdict`): only after a +1 or a -1. A slow
   drift back is judged against the same anchor as the fast move that earned the +1, so the
   feedback over an episode sums to roughly net progress / threshold, like potential-based shaping.
-  Judging against the previous query instead can be farmed (fast in, slow out): on Lift, PPO
-  taught that way never lifted the cube (0/100 evaluation successes); anchored, 96/100.
+  Judging against the previous query instead can be farmed (fast in, slow out), and PPO finds
+  the farm instead of the task (docs/results.md, "Query schedules and teacher noise").
 * ``since_last_query`` (:class:`SinceLastQuery`): after every query, the paper's s_t -> s_t+k.
 
 Example:

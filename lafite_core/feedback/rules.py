@@ -53,8 +53,9 @@ class Rules:
         move: metres of progress that count as a move (default 2 cm). Under the anchored
             reference every +1 needs ``move`` of fresh progress, so an episode's approach pays
             about distance / ``move`` verdicts however it is paced, but at most one per query:
-            the policy that collects them all creeps at ``move`` per query. With 5 mm that creep
-            spent the whole Lift episode reaching the cube; 2 cm lets it arrive in ~40 steps.
+            the policy that collects them all creeps at ``move`` per query. Too small a ``move``
+            makes that creep use up the episode before the grasp (docs/results.md, "Learning":
+            "The approach threshold").
         near: metres under which the gripper is at the object (default: the task's ``near``).
         angle: radians of door opening that count as progress.
         close_xy: judge where the fingers close (``None``: not judged): when they close past

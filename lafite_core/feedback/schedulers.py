@@ -201,12 +201,13 @@ class Uncertainty(Scheduler):
     ``value_change`` is ``|V(s_t) - V(s_t-1)|``: estimates of consecutive states that disagree
     (none at an episode's first step); ``surprise`` is ``-log pi(a_t|s_t)``.
 
-    The scores drift while the policy trains (on Lift the value change shrinks ~5x over the
-    first 10k env steps), so a fixed ``1 - rate`` quantile of a lagging window asks too seldom
-    or too often. Unspent tokens are therefore kept (up to ``num_envs / rate``, asking every env
-    for ``1 / rate`` steps) and lower the threshold as they pile up: the quantile is taken at
-    ``1 - rate * max(1, tokens / num_envs)``. Queries never exceed the tokens, so a run asks at
-    most ``rate`` per env-step and, unless ``min_gap`` forbids it, about that many.
+    The scores drift while the policy trains (the value change with the critic: docs/results.md,
+    "Why uncertainty asked less and taught nothing"), so a fixed ``1 - rate`` quantile of a
+    lagging window asks too seldom or too often. Unspent tokens are therefore kept (up to
+    ``num_envs / rate``, asking every env for ``1 / rate`` steps) and lower the threshold as they
+    pile up: the quantile is taken at ``1 - rate * max(1, tokens / num_envs)``. Queries never
+    exceed the tokens, so a run asks at most ``rate`` per env-step and, unless ``min_gap``
+    forbids it, about that many.
 
     ``max_gap`` (optional): an env not asked for ``max_gap`` steps of its episode is asked
     whatever its score (longest waiting first, with the same tokens), so every episode gets
