@@ -49,6 +49,8 @@ VARIANTS = {
     "eager": {"profile": "decreasing", "warmup": 20, "agree": False},
     "dense": {"profile": "decreasing", "warmup": 10, "retrain_every": 5},
     "phase": {"balance": "phase"},
+    "phasewarm": {"balance": "phase", "warmup": 20},
+    "phaseearly": {"balance": "phase", "profile": "decreasing", "warmup": 20},
 }
 """Named ``feedback.model`` settings an arm's suffix adds (``model_200_early``)."""
 
