@@ -35,6 +35,8 @@ __all__ = [
     "BUILTIN_TASKS",
     "FeedbackModel",
     "FeedbackSource",
+    "FeedbackVectorWrapper",
+    "FeedbackWrapper",
     "LLMOptions",
     "LafitePPO",
     "MissingExtra",
@@ -72,6 +74,8 @@ _LAZY = {  # importing these pulls in torch / httpx: only when asked for
     "LafitePPO": "lafite_core.training.ppo",
     "LLMOptions": "lafite_core.llm",
     "make_llm_teacher": "lafite_core.llm",
+    "FeedbackWrapper": "lafite_core.wrappers",
+    "FeedbackVectorWrapper": "lafite_core.wrappers",
 }
 
 

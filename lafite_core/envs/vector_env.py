@@ -54,7 +54,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from lafite_core.envs.tasks import builtin_task
+from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec, builtin_task
 from lafite_core.envs.vector_infos import StepResult
 from lafite_core.envs.vector_worker import EnvStep, ResetBatch, run_worker
 
@@ -126,9 +126,11 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self.max_restarts = max_restarts
         self.restarts = 0
         self._env_kwargs = env_kwargs
+        task = env_kwargs.get("task", "lift")
+        self.task: TaskSpec | None = task if isinstance(task, TaskSpec) else BUILTIN_TASKS.get(task)
+        """The task (a teacher wrapped around this env reads it; ``None``: a plugin's, given by name)."""
         horizon = env_kwargs.get("horizon")
         if horizon is None:  # the task's, as PandaTaskEnv takes it
-            task = env_kwargs.get("task", "lift")
             horizon = (builtin_task(task) if isinstance(task, str) else task).horizon
         self.horizon = int(horizon)
         """Steps of an episode: ``env_kwargs["horizon"]``, else the task's (``TaskSpec.horizon``)."""

@@ -105,6 +105,10 @@ class FeedbackLoop:
         """One :class:`EnvTrack` per env."""
         self.last_feedback = np.zeros(num_envs, dtype=np.float32)
         """Per env, ``w * score`` of the last step (0 where nothing was asked)."""
+        self.last_scores = np.zeros(num_envs, dtype=np.float32)
+        """Per env, the verdict of the last step (-1, 0, +1; 0 where nothing was asked)."""
+        self.last_queried: list[int] = []
+        """The envs queried at the last step (by the teacher or the feedback model)."""
         self.credits: list[tuple[int, int, int, float]] = []
         self.errors_total = 0
         """Failed queries over the whole run (with :attr:`first_error`, in ``eval.json``)."""
@@ -177,6 +181,7 @@ class FeedbackLoop:
         idx, reasons = self._select(step, scenes, done, crashed, policy)
         if idx:
             scores[idx] = self._ask(step, idx, scenes, reasons)
+        self.last_queried, self.last_scores = idx, scores
         weight = self.weight_at(step)
         self.last_feedback = np.float32(weight) * scores
         shaped = self._place_credit(step, scores)
