@@ -43,6 +43,8 @@ FEEDBACK_FIELDS = {
     "scene_text": "exactly the text the teacher was shown",
     "before": "the reference state (SceneState.to_dict)",
     "after": "the state now (SceneState.to_dict)",
+    "advice": "only where the teacher advised (feedback.advice): [dx, dy, dz, gripper], each -1, 0 or +1, "
+    "world axes, gripper +1 closes; for the actions until the env's next query",
 }
 
 EVAL_FIELDS = {

@@ -27,6 +27,7 @@ import yaml
 
 from lafite_core.envs.panda_env import PHYSICS
 from lafite_core.envs.vector_env import resolve_workers
+from lafite_core.feedback.advice import ADVICE_MODES
 from lafite_core.feedback.reference import REFERENCES
 from lafite_core.feedback.rules import RULE_KEYS, Rules
 from lafite_core.feedback.weights import CREDITS, WeightSchedule
@@ -132,6 +133,11 @@ class FeedbackConfig:
     least sure (:class:`~lafite_core.feedback.asking.AskOptions`, and the model's own options, e.g.
     :class:`~lafite_core.feedback.model.EnsembleOptions`). Empty (the default): the teacher gets
     every query."""
+    advice: str = option("off", choices=ADVICE_MODES)
+    """Corrective advice (:mod:`lafite_core.feedback.advice`): ``off``, or ``reward``: teachers that can
+    advise do, and each action until the env's next query earns ``advice_weight`` x its agreement."""
+    advice_weight: float = option(0.1, ge=0)
+    """The advice term's weight per step (agreement is in [-1, 1])."""
     check: bool = True
     """Ask the teacher one made-up query before training and stop with one line if it cannot answer
     (server down, model not served, an answer that does not parse)."""

@@ -104,6 +104,9 @@ class Verdict:
 
     ``error`` is set when the teacher failed (timeout, garbage): the score is then 0.
     ``info`` holds accounting such as tokens, tool calls or a person's reaction time.
+    ``advice`` (optional) says what to do from the queried state on, until the next query: one
+    sign per action axis in world axes, ``(dx, dy, dz, gripper)``, each -1, 0 or +1 (gripper +1
+    closes); ``None``: no advice (:mod:`lafite_core.feedback.advice`).
     """
 
     score: int
@@ -112,10 +115,18 @@ class Verdict:
     latency_s: float = 0.0
     error: str | None = None
     info: dict[str, Any] = field(default_factory=dict)
+    advice: tuple[int, int, int, int] | None = None
 
     def __post_init__(self) -> None:
         if self.score not in (-1, 0, 1):
             raise ValueError(f"Verdict.score must be -1, 0 or 1; received {self.score!r}")
+        if self.advice is not None:
+            a = tuple(self.advice)
+            if len(a) != 4 or any(v not in (-1, 0, 1) for v in a):
+                raise ValueError(
+                    f"Verdict.advice must be 4 signs (dx, dy, dz, gripper), each -1, 0 or 1; received {self.advice!r}"
+                )
+            object.__setattr__(self, "advice", tuple(int(v) for v in a))
 
     @property
     def label(self) -> str:

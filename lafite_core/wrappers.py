@@ -8,7 +8,8 @@ task's reward plus ``weight *`` the teacher's score (the feedback model's where 
 the teacher was not asked), and ``info["lafite"]``:
 
 ``score``        the verdict used at this step (-1, 0, +1; 0 where no query)
-``feedback``     ``weight * score``, the part of the reward that is the teacher's
+``feedback``     the part of the reward that is the teacher's: ``weight * score`` (plus the
+                 advice term, with ``feedback.advice: reward``)
 ``task_reward``  the env's own reward
 ``queried``      whether this step was a query (the teacher's or the model's)
 ``source``       the teacher's name
@@ -108,7 +109,9 @@ class Teacher:
         queried[self.loop.last_queried] = True
         info = {
             "score": self.loop.last_scores.astype(np.int64),
-            "feedback": self.loop.last_feedback.astype(np.float64),
+            "feedback": (self.loop.last_feedback + (self.loop.last_advice if self.loop.advice != "off" else 0)).astype(
+                np.float64
+            ),
             "task_reward": np.asarray(rewards, dtype=np.float64),
         }
         return shaped, {**info, "queried": queried, "source": self.name}

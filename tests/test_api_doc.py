@@ -24,8 +24,9 @@ def test_every_public_name_imports_and_is_documented():
 
 def test_record_tables_name_exactly_what_a_run_writes():
     run = json.loads((GOLDEN / "llm_openai" / "outputs.json").read_text())
-    # the golden outputs leave latency_s out (it is a timing)
-    assert set(FEEDBACK_FIELDS) == set(run["feedback"][0]) | {"latency_s"}
+    # the golden outputs leave latency_s out (it is a timing); advice is written only where a
+    # teacher advised (tests/feedback/test_advice.py checks that record)
+    assert set(FEEDBACK_FIELDS) == set(run["feedback"][0]) | {"latency_s", "advice"}
     assert set(EVAL_FIELDS) == set(run["eval"])
 
 

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.advice import ADVICE_MODES, agreement
 from lafite_core.feedback.asking import ModelAsker
 from lafite_core.feedback.jsonl import FeedbackLog, read_jsonl
 from lafite_core.feedback.reference import REFERENCES, ReferenceRule, reference_rule
@@ -90,12 +91,19 @@ class FeedbackLoop:
         credit: str = "queried_step",
         total_steps: int = 0,
         model: ModelAsker | None = None,
+        advice: str = "off",
+        advice_weight: float = 0.1,
     ) -> None:
         self.reference_rule = reference if isinstance(reference, ReferenceRule) else reference_rule(reference)
         if credit not in CREDITS:
             raise ValueError(f"feedback.credit must be one of {list(CREDITS)}; received {credit!r}")
         self.task, self.source, self.scheduler, self.describe, self.log = task, source, scheduler, describe, log
         self.num_envs = num_envs
+        if advice not in ADVICE_MODES:
+            raise ValueError(f"feedback.advice must be one of {list(ADVICE_MODES)}; received {advice!r}")
+        self.advice, self.advice_weight = advice, float(advice_weight)
+        self.last_advice = np.zeros(num_envs, dtype=np.float32)
+        """Per env, the advice term of the last step's reward (``feedback.advice: reward``)."""
         self.weight = float(weight)
         self.weight_schedule = weight_schedule or WeightSchedule()
         self.credit = credit
@@ -140,6 +148,8 @@ class FeedbackLoop:
             weight_schedule=WeightSchedule.from_dict(fb.weight_schedule),
             credit=fb.credit,
             model=model,
+            advice=fb.advice,
+            advice_weight=fb.advice_weight,
         )
 
     def start(self, scenes: list[SceneState], frames: Sequence[Any] | None = None) -> None:
@@ -175,6 +185,7 @@ class FeedbackLoop:
         envs render) are each env's frame after the step and, for an env that ended, the first
         frame of its next episode.
         """
+        advised = self._advice_reward(actions)  # this step's action against the advice it followed
         for i, track in enumerate(self.envs):
             track.push(actions[i], None if frames is None else frames[i])
         scores = np.zeros(self.num_envs, dtype=np.float32)
@@ -188,7 +199,20 @@ class FeedbackLoop:
         for i in idx:
             self.envs[i].last_query_step = step  # a neutral verdict is a query too
         self._end_step(step, scenes, done, reset_scenes, reset_frames)
-        return combine_rewards(env_rewards, shaped, weight)
+        rewards = combine_rewards(env_rewards, shaped, weight)
+        return rewards if advised is None else rewards + advised.astype(rewards.dtype)
+
+    def _advice_reward(self, actions: np.ndarray) -> np.ndarray | None:
+        """``feedback.advice: reward``: per env, ``advice_weight`` x the action's agreement with the
+        advice of its last query (0 without advice); ``None`` when advice is off."""
+        if self.advice == "off":
+            return None
+        out = np.zeros(self.num_envs, dtype=np.float32)
+        for i, track in enumerate(self.envs):
+            if track.advice is not None:
+                out[i] = self.advice_weight * agreement(actions[i], track.advice)
+        self.last_advice = out
+        return out
 
     def _select(
         self,
@@ -261,6 +285,8 @@ class FeedbackLoop:
         """Ask about envs ``idx`` (the teacher, or for the queries it is not asked the feedback
         model), move their reference states by the rule, log the teacher's answers."""
         transitions = [self.envs[i].transition(scenes[i]) for i in idx]
+        for i in idx:
+            self.envs[i].advice = None  # a new query: only its own answer's advice counts
         out = [0] * len(idx)
         if self.model is None:
             chosen, x = list(range(len(idx))), None
@@ -282,6 +308,7 @@ class FeedbackLoop:
             by_teacher.add(j)
             self._count(v, latency)
             out[j] = v.score
+            self.envs[idx[j]].advice = v.advice
             if self.model is not None and x is not None:
                 self.model.asked(x[j], v, q.phase)
             records.append(self._record(q, v, latency, reasons))
@@ -333,6 +360,7 @@ class FeedbackLoop:
             "scene_text": q.scene_text,
             "before": q.transition.before.to_dict(),
             "after": q.transition.after.to_dict(),
+            **({"advice": list(v.advice)} if v.advice is not None else {}),
         }
 
     def _count(self, v: Verdict, latency: float) -> None:

@@ -85,6 +85,7 @@ class ReplaySource(FeedbackSource):
                     source=f"replay:{row.get('source', '?')}",
                     latency_s=0.0,
                     info={"replayed_latency_s": row.get("latency_s", 0.0)},
+                    advice=tuple(row["advice"]) if row.get("advice") is not None else None,  # type: ignore[arg-type]
                 )
             )
         return out

@@ -22,6 +22,8 @@ class SourceContext:
         sources: every registered source factory by name (to build sources out of sources).
         describe: the ``describe_scene`` hook as ``describe(task, transition) -> text``.
         seed: the run's ``train.seed`` (for anything a source draws once per run).
+        advice: whether the run uses corrective advice (``feedback.advice`` is not ``off``): a
+            teacher that can advise puts it in its verdicts (:attr:`Verdict.advice`).
     """
 
     tools: dict[str, Any] = field(default_factory=dict)
@@ -31,6 +33,7 @@ class SourceContext:
     sources: dict[str, Callable[..., Any]] = field(default_factory=dict)
     describe: Callable[[Any, Any], str] | None = None
     seed: int = 0
+    advice: bool = False
 
 
 class MissingExtra(ImportError):

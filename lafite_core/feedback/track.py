@@ -46,12 +46,15 @@ class EnvTrack:
     """Steps of the current episode, this one included."""
     last_query_step: int = -1
     """Vector step of the last query (or of the episode's start)."""
+    advice: tuple[int, int, int, int] | None = None
+    """The teacher's advice at the last query, for the actions until the next (``feedback.advice``)."""
 
     def restart(self, scene: SceneState | None, frame: Any = None) -> None:
         """A new episode (or the run's start) from ``scene``."""
         self.anchor = self.previous = scene
         self.actions, self.frames = [], ([] if frame is None else [frame])
         self.episode_steps = 0
+        self.advice = None
 
     def push(self, action: Sequence[float], frame: Any = None) -> None:
         """One more step of the episode: its action and, when the envs render, its frame."""

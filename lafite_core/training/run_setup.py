@@ -63,6 +63,7 @@ def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | No
         sources=dict(setup.registry.sources),
         describe=lambda task, tr: setup.pm.hook.describe_scene(task=task, transition=tr),
         seed=setup.cfg.train.seed,
+        advice=fb.advice != "off",
     )
     try:
         return setup.registry.sources[fb.source](setup.task, fb.source_options(), ctx)

@@ -41,7 +41,7 @@ class Noise:
     """
 
     mistake: float = option(0.0, ge=0, le=1)
-    """Probability of flipping a good or bad verdict."""
+    """Probability of flipping a good or bad verdict (and, with advice, each advised axis)."""
     skip: float = option(0.0, ge=0, le=1)
     """Probability of abstaining (neutral)."""
     skip_below: float = option(0.0, ge=0)
@@ -57,12 +57,14 @@ class Noise:
     seed: int = 0
     """Seed of the noise's random draws."""
     rng: random.Random = field(init=False, repr=False)
+    advice_rng: random.Random = field(init=False, repr=False)
     pending: dict[int, deque[tuple[int, int, str]]] = field(init=False, repr=False)
     last_step: dict[int, int] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         check_fields(self, "feedback.options", BOUNDS)
         self.rng = random.Random(self.seed)
+        self.advice_rng = random.Random(self.seed + 1)  # its own draws: the verdicts' noise is the same with advice
         self.pending = {}
         self.last_step = {}
 
@@ -85,6 +87,14 @@ class Noise:
             return self._delayed(q, score, reason, info)
         return score, reason, info
 
+    def advise(self, advice: tuple[int, int, int, int] | None) -> tuple[tuple[int, int, int, int] | None, int]:
+        """``advice`` with each advised axis flipped with probability ``mistake``; and how many were."""
+        if advice is None or not self.mistake:
+            return advice, 0
+        flips = [v != 0 and self.advice_rng.random() < self.mistake for v in advice]
+        noisy = tuple(-v if f else v for v, f in zip(advice, flips))
+        return noisy, sum(flips)  # type: ignore[return-value]
+
     def _delayed(self, q: Query, score: int, reason: str, info: dict[str, Any]) -> tuple[int, str, dict[str, Any]]:
         env, step = q.env_index, q.transition.after.step
         queue = self.pending.setdefault(env, deque())
@@ -100,7 +110,9 @@ class Noise:
         return due[1], f"delayed from episode step {due[0]}: {due[2]}", {**info, "delayed": 1}
 
     def state_dict(self) -> dict[str, Any]:
-        return {"rng": self.rng.getstate()}
+        return {"rng": self.rng.getstate(), "advice_rng": self.advice_rng.getstate()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.rng.setstate(state["rng"])
+        if "advice_rng" in state:  # runs saved before advice have none
+            self.advice_rng.setstate(state["advice_rng"])

@@ -12,6 +12,7 @@ from dataclasses import replace
 from typing import Any
 
 from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.advice import advise
 from lafite_core.feedback.rules import EVENT, RULE_KEYS, Rules, decide, measure
 from lafite_core.feedback.sources import FeedbackSource
 from lafite_core.options import BOUNDS, parse_split
@@ -55,18 +56,25 @@ class RuleOracle(FeedbackSource):
     ``close_xy``, ``events_once``, ``near_move``; :class:`~lafite_core.feedback.rules.Rules`), the
     ones the scene text and the LLM's prompt state. Options (``feedback.options``): the
     simulated-teacher noise of :class:`~lafite_rule_oracle.noise.Noise` (``mistake``, ``skip``,
-    ``skip_below``, ``equal``, ``myopic``, ``stochastic``, ``delay``, ``seed``).
+    ``skip_below``, ``equal``, ``myopic``, ``stochastic``, ``delay``, ``seed``). With ``advice``
+    (a run's ``feedback.advice`` not ``off``) each verdict carries the direction toward the phase
+    target from the queried state (:func:`lafite_core.feedback.advice.advise`); ``mistake`` flips
+    each advised axis with its probability.
 
     Args:
         task: the task, with its rules.
         thresholds: other rules than the task's (tests, benchmarks); ``None``: the task's.
         noise: the noise model (``None``: a perfect teacher).
+        advice: give corrective advice with each verdict.
     """
 
     name = "rule_oracle"
 
-    def __init__(self, task: TaskSpec, thresholds: Rules | None = None, noise: Noise | None = None) -> None:
+    def __init__(
+        self, task: TaskSpec, thresholds: Rules | None = None, noise: Noise | None = None, advice: bool = False
+    ) -> None:
         self.task = _with(task, thresholds) if thresholds is not None else task
+        self.advice = advice
         self.thresholds = self.task.rules
         self.noise = noise or Noise()
         self.paid: dict[int, tuple[int, set[str]]] = {}
@@ -80,7 +88,7 @@ class RuleOracle(FeedbackSource):
         given = dict(options or {})
         _, noise = parse_split((Rules, Noise), given, "feedback.options", BOUNDS)
         rules = {key: given[key] for key in given if key in RULE_KEYS}
-        return RuleOracle(task.with_rules(rules), noise=noise)
+        return RuleOracle(task.with_rules(rules), noise=noise, advice=bool(getattr(ctx, "advice", False)))
 
     def judge(self, queries: list[Query]) -> list[Verdict]:
         out = []
@@ -93,7 +101,12 @@ class RuleOracle(FeedbackSource):
                 score, reason, progress = self._once(q, reason)
             score, reason, info = self.noise.apply(q, score, reason, progress)
             text = {1: "good move", -1: "bad move", 0: "neutral"}[score]
-            out.append(Verdict(score, text=f"{text} ({reason})", source=self.name, info=info))
+            advice = None
+            if self.advice:
+                advice, flipped = self.noise.advise(advise(self.task, q.transition.after))
+                if flipped:
+                    info = {**info, "advice_flipped": flipped}
+            out.append(Verdict(score, text=f"{text} ({reason})", source=self.name, info=info, advice=advice))
         return out
 
     def _once(self, q: Query, reason: str) -> tuple[int, str, float]:

@@ -1,0 +1,86 @@
+"""Corrective advice: what to do, not only whether it was good (``feedback.advice``).
+
+A teacher's :class:`~lafite_core.values.Verdict` may carry advice, one sign per action axis in
+world axes ``(dx, dy, dz, gripper)`` (each -1, 0, +1; gripper +1 closes, as the Panda's action
+does), about the actions from the queried state on until the env's next query. With
+``feedback.advice: reward`` each of those actions earns ``advice_weight *`` :func:`agreement`
+with it, beside the verdict's reward (a term any learner gets, the wrappers' included).
+
+:func:`advise` is the advice the rule oracle gives from privileged state: toward the current
+phase's target (the object to reach, fingers open; onto it and close; up; over the goal; open to
+release), nothing where the state does not say (a door's opening direction, a solved task).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from lafite_core.envs.tasks import TaskSpec
+    from lafite_core.values import SceneState
+
+AXES = ("dx", "dy", "dz", "gripper")
+ADVICE_MODES = ("off", "reward")
+"""``feedback.advice``: advice off (the default: no teacher is asked for it), or a reward term."""
+DEADBAND = 0.01
+"""Metres under which an axis is already where it should be (its advice is 0)."""
+LIFT_ABOVE = 0.05
+"""How far above the goal a carried object is brought before it moves over it (metres)."""
+
+Advice = tuple[int, int, int, int]
+
+
+def _toward(frm: Sequence[float], to: Sequence[float]) -> list[int]:
+    d = np.asarray(to, dtype=float) - np.asarray(frm, dtype=float)
+    return [0 if abs(v) < DEADBAND else int(np.sign(v)) for v in d]
+
+
+def advise(task: TaskSpec, scene: SceneState) -> Advice | None:
+    """The direction toward ``scene``'s phase target on ``task``, or ``None`` where there is none.
+
+    Example:
+        >>> from lafite_core.envs.tasks import BUILTIN_TASKS
+        >>> from lafite_core.values import SceneState
+        >>> s = SceneState(objects={"gripper": (0.1, 0, 1.0), "cube": (0, 0, 0.83), "goal": (0, 0, 0.9)})
+        >>> advise(BUILTIN_TASKS["lift"], s)  # approach: toward the cube (-x, down), fingers open
+        (-1, 0, -1, -1)
+    """
+    phase = task.phase(scene)
+    if phase == "done":
+        return None
+    index = task.phases.index(phase)
+    gripper = scene.position("gripper")
+    if index == 0:  # approach: to the object, fingers open
+        return (*_toward(gripper, scene.position(task.reach)), -1)  # type: ignore[return-value]
+    if index == 1:  # grasp: onto it, and close
+        return (*_toward(gripper, scene.position(task.reach)), 1)  # type: ignore[return-value]
+    if task.goal_measure is not None:
+        return None  # e.g. a door: which way it opens is not in the scene
+    if not task.release or task.carry is None or task.goal is None:
+        return (0, 0, 1, 1)  # lift: up, holding
+    if phase == task.phases[-1]:
+        return (0, 0, 0, -1)  # over the goal: let go
+    carried, goal = scene.position(task.carry), scene.position(task.goal)
+    dx, dy, dz = _toward(carried, goal)
+    if not (dx or dy):
+        return (0, 0, dz, 1)  # over the goal: down onto it
+    if carried[2] < goal[2] + LIFT_ABOVE - DEADBAND:
+        return (0, 0, 1, 1)  # up first, then over
+    return (dx, dy, 0, 1)
+
+
+def agreement(action: Sequence[float], advice: Sequence[int]) -> float:
+    """How far ``action`` follows ``advice``: the mean over the advised axes of ``sign * action``
+    (each action clipped to [-1, 1]); in [-1, 1], 0 when nothing is advised.
+
+    Example:
+        >>> agreement([0.5, -1.0, 0.0, 1.0], [1, 0, -1, 1])  # (0.5 + 0 + 1) / 3
+        0.5
+    """
+    a = np.clip(np.asarray(action, dtype=float)[: len(AXES)], -1.0, 1.0)
+    s = np.asarray(advice, dtype=float)
+    advised = s != 0
+    return float((a[advised] * s[advised]).mean()) if advised.any() else 0.0

@@ -1,0 +1,117 @@
+"""Corrective advice (feedback.advice): the oracle's direction toward each phase's target, the
+agreement term's sign and scale, the loop's reward term over the actions until the next query,
+its records, noisy advice, and the errors; without advice nothing changes (the golden test)."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from lafite_core import FeedbackSource, SceneState, Verdict
+from lafite_core.config import ConfigError, config_from_dict
+from lafite_core.envs.tasks import BUILTIN_TASKS
+from lafite_core.feedback.advice import advise, agreement
+from lafite_core.feedback.describe import describe_transition
+from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, read_jsonl
+from lafite_core.feedback.schedulers import EveryK
+from lafite_core.values import Query, Transition
+from lafite_rule_oracle import RuleOracle
+
+LIFT, STACK, DOOR = BUILTIN_TASKS["lift"], BUILTIN_TASKS["stack"], BUILTIN_TASKS["door"]
+CUBE = (0.0, 0.0, 0.83)
+
+
+def lift_scene(g, closed=False, grasped=False, step=0):
+    objects = {"gripper": tuple(g), "cube": CUBE, "goal": (0.0, 0.0, 0.9)}
+    return SceneState(objects=objects, gripper_opening=0.08, gripper_closed=closed, grasped=grasped, step=step)
+
+
+def test_the_oracle_points_toward_each_phases_target():
+    assert advise(LIFT, lift_scene((0.1, -0.05, 1.0))) == (-1, 1, -1, -1)  # approach: to the cube, open
+    assert advise(LIFT, lift_scene((0.005, 0.0, 0.85))) == (0, 0, -1, 1)  # grasp: onto it, close
+    assert advise(LIFT, lift_scene((0.0, 0.0, 0.84), closed=True, grasped=True)) == (0, 0, 1, 1)  # lift: up
+    goal = (0.2, 0.0, 0.88)
+
+    def stack(cube_a):
+        objects = {"gripper": cube_a, "cubeA": cube_a, "cubeB": goal, "goal": goal}
+        return SceneState(objects=objects, gripper_closed=True, grasped=True)
+
+    assert advise(STACK, stack((0.0, 0.0, 0.85))) == (0, 0, 1, 1)  # transport: up first
+    assert advise(STACK, stack((0.0, 0.0, 0.95))) == (1, 0, 0, 1)  # then over the goal
+    assert advise(STACK, stack((0.2, 0.0, 0.95))) == (0, 0, -1, 1)  # over it: down onto it
+    assert advise(STACK, stack((0.2, 0.0, 0.89))) == (0, 0, 0, -1)  # at the goal: let go
+    handle = {"gripper": (0.0, 0.0, 1.0), "handle": (0.0, 0.0, 1.0)}
+    assert advise(DOOR, SceneState(objects=handle, gripper_closed=True, measures={"door_angle": 0.1})) is None
+    assert advise(LIFT, SceneState(objects=lift_scene(CUBE).objects, success=True)) is None
+
+
+def test_agreement_has_the_documented_sign_and_scale():
+    assert agreement([1.0, 0.0, -1.0, 1.0], [1, 0, -1, 1]) == 1.0
+    assert agreement([-0.5, 0.3, 0.5, -1.0], [1, 0, -1, 1]) == pytest.approx(-2 / 3)
+    assert agreement([3.0, 0, 0, 0], [1, 0, 0, 0]) == 1.0  # actions clipped to [-1, 1]
+    assert agreement([1.0, 1.0, 1.0, 1.0], [0, 0, 0, 0]) == 0.0
+
+
+class Advisor(FeedbackSource):
+    name = "advisor"
+
+    def __init__(self, advice):
+        self.advice = advice
+
+    def judge(self, queries):
+        return [Verdict(1, source=self.name, advice=self.advice) for _ in queries]
+
+
+def drive(loop, actions, horizon=None):
+    loop.start([lift_scene((0.0, 0.0, 1.0))])
+    out = []
+    for t, a in enumerate(actions):
+        done = np.array([horizon is not None and (t + 1) % horizon == 0])
+        after = lift_scene((0.0, 0.0, 1.0 - 0.001 * t), step=t + 1)
+        r = loop.process(t, np.array([a]), np.zeros(1), [after], done, [lift_scene((0, 0, 1.0))] if done[0] else [None])
+        out.append(float(r[0]))
+    return out
+
+
+def test_each_action_until_the_next_query_earns_its_agreement_with_the_advice(tmp_path):
+    log = FeedbackLog(tmp_path / "feedback.jsonl")
+    loop = FeedbackLoop(
+        LIFT, source=Advisor((0, 0, -1, 0)), scheduler=EveryK(1, k=3), describe=describe_transition, num_envs=1,
+        advice="reward", advice_weight=0.2, log=log,
+    )  # fmt: skip
+    actions = [(0.0, 0.0, -1.0, 0.0)] * 3 + [(0.0, 0.0, 0.5, 0.0)] * 3
+    rewards = drive(loop, actions)
+    log.close()
+    # queries at steps 2 and 5 (+1 each); the advice of step 2 covers the actions of steps 3..5
+    assert rewards == pytest.approx([0.0, 0.0, 1.0, -0.1, -0.1, 1.0 - 0.1])
+    rows = read_jsonl(tmp_path / "feedback.jsonl")
+    assert [r["advice"] for r in rows] == [[0, 0, -1, 0]] * 2
+    off = FeedbackLoop(LIFT, source=Advisor(None), scheduler=EveryK(1, k=3), describe=describe_transition, num_envs=1)
+    assert drive(off, actions) == [0.0, 0.0, 1.0, 0.0, 0.0, 1.0]  # no advice, no term
+
+
+def test_an_episodes_end_drops_the_advice():
+    loop = FeedbackLoop(
+        LIFT, source=Advisor((1, 0, 0, 0)), scheduler=EveryK(1, k=2), describe=describe_transition, num_envs=1,
+        advice="reward", advice_weight=1.0,
+    )  # fmt: skip
+    rewards = drive(loop, [(1.0, 0, 0, 0)] * 4, horizon=2)  # queried at the last step of each episode
+    assert rewards == [0.0, 1.0, 0.0, 1.0]  # the advice given at an episode's end never pays in the next
+
+
+def test_the_oracle_advises_only_when_asked_and_noise_flips_axes():
+    q = Query(0, 3, "lift", Transition(lift_scene((0.1, 0, 1.0)), lift_scene((0.1, 0, 0.95), step=4)), "", "approach")
+    plain = RuleOracle.from_options(LIFT, {}, SimpleNamespace(advice=False)).judge([q])[0]
+    assert plain.advice is None
+    (v,) = RuleOracle.from_options(LIFT, {}, SimpleNamespace(advice=True)).judge([q])
+    assert v.score == 1 and v.advice == (-1, 0, -1, -1)
+    (noisy,) = RuleOracle.from_options(LIFT, {"mistake": 1.0}, SimpleNamespace(advice=True)).judge([q])
+    assert noisy.advice == (1, 0, 1, 1) and noisy.info["advice_flipped"] == 3 and noisy.score == -1
+
+
+def test_bad_advice_settings_and_values_are_one_line():
+    with pytest.raises(ConfigError, match=r"feedback.advice: expected one of \['off', 'reward'\], received 'loss'"):
+        config_from_dict({"feedback": {"advice": "loss"}})
+    with pytest.raises(ValueError, match=r"Verdict.advice must be 4 signs \(dx, dy, dz, gripper\)"):
+        Verdict(1, advice=(2, 0, 0, 0))
+    assert config_from_dict({"feedback": {"advice": "reward"}}).feedback.advice_weight == 0.1
