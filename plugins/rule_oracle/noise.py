@@ -41,7 +41,11 @@ class Noise:
     """
 
     mistake: float = option(0.0, ge=0, le=1)
-    """Probability of flipping a good or bad verdict (and, with advice, each advised axis)."""
+    """Probability of flipping a good or bad verdict (and, with advice, each advised axis, unless
+    ``advice_mistake`` says otherwise)."""
+    advice_mistake: float | None = option(None, ge=0, le=1)
+    """Probability of flipping each advised axis (``None``: ``mistake``'s): noisy advice with exact
+    verdicts, or the reverse."""
     skip: float = option(0.0, ge=0, le=1)
     """Probability of abstaining (neutral)."""
     skip_below: float = option(0.0, ge=0)
@@ -88,10 +92,12 @@ class Noise:
         return score, reason, info
 
     def advise(self, advice: tuple[int, int, int, int] | None) -> tuple[tuple[int, int, int, int] | None, int]:
-        """``advice`` with each advised axis flipped with probability ``mistake``; and how many were."""
-        if advice is None or not self.mistake:
+        """``advice`` with each advised axis flipped with probability ``advice_mistake`` (else
+        ``mistake``); and how many were."""
+        p = self.mistake if self.advice_mistake is None else self.advice_mistake
+        if advice is None or not p:
             return advice, 0
-        flips = [v != 0 and self.advice_rng.random() < self.mistake for v in advice]
+        flips = [v != 0 and self.advice_rng.random() < p for v in advice]
         noisy = tuple(-v if f else v for v, f in zip(advice, flips))
         return noisy, sum(flips)  # type: ignore[return-value]
 

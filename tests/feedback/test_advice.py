@@ -107,6 +107,8 @@ def test_the_oracle_advises_only_when_asked_and_noise_flips_axes():
     assert v.score == 1 and v.advice == (-1, 0, -1, -1)
     (noisy,) = RuleOracle.from_options(LIFT, {"mistake": 1.0}, SimpleNamespace(advice=True)).judge([q])
     assert noisy.advice == (1, 0, 1, 1) and noisy.info["advice_flipped"] == 3 and noisy.score == -1
+    only = RuleOracle.from_options(LIFT, {"advice_mistake": 1.0}, SimpleNamespace(advice=True)).judge([q])[0]
+    assert only.advice == (1, 0, 1, 1) and only.score == 1  # noisy advice, exact verdict
 
 
 def test_bad_advice_settings_and_values_are_one_line():

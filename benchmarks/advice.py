@@ -1,0 +1,108 @@
+"""Does saying what to do teach faster than saying whether it was good? Advice against verdicts only.
+
+    python benchmarks/advice.py [--arms verdicts advice noisy_advice] [--seeds 0 1 2] [--commit] [--report]
+
+Every arm is ``configs/lift_oracle.yaml`` (rule oracle, every_k k = 4, 32 envs, 200k env steps), so
+every arm gets the same teacher answers; one change each:
+
+* ``verdicts``: as shipped (no advice).
+* ``advice``: ``feedback.advice: reward``: each verdict also carries the oracle's direction toward
+  the phase target, and each action until the next query earns ``advice_weight`` (0.1) x its
+  agreement with it.
+* ``noisy_advice``: the same with each advised axis flipped with probability 0.2
+  (``advice_mistake: 0.2``; the verdicts stay exact).
+
+Each finished run's small files go to ``benchmarks/results/advice_lift/`` (``--commit`` commits
+them), so the sweep continues where it stopped, on any machine. Prints a markdown table (eval
+success mean ± std with the per-seed values, env steps to 50% training success per seed) and writes
+``benchmarks/results/advice.json`` / ``.md`` (``advice_tuning_s<seeds>`` for other seeds than 0-2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+ARMS = {
+    "verdicts": {},
+    "advice": {"feedback.advice": "reward"},
+    "noisy_advice": {"feedback.advice": "reward", "feedback.sources": {"rule_oracle": {"advice_mistake": 0.2}}},
+}
+
+
+def run(a: argparse.Namespace) -> dict:
+    from lafite_core.experiments.compare import run_compare
+    from lafite_core.experiments.compare_report import code_note
+
+    unknown = [arm for arm in a.arms if arm not in ARMS]
+    if unknown:
+        raise SystemExit(f"unknown arm {unknown[0]!r}: valid arms are {sorted(ARMS)}")
+    results = Path(a.results) / "advice_lift"
+    runs: dict[str, list[dict]] = {}
+    notes = set()
+    for seed in a.seeds:
+        spec = {
+            "base": str(ROOT / "configs" / "lift_oracle.yaml"),
+            "seeds": [seed],
+            "set": {"train.total_steps": a.steps, "eval.episodes": a.eval_episodes},
+            "arms": [{"name": arm, "set": ARMS[arm]} for arm in a.arms],
+        }
+        out = Path(a.out) / f"s{seed}"
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "compare.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
+        summary = run_compare(out / "compare.yaml", out, results=results, commit=a.commit, report=a.report)
+        notes.add(code_note(summary))
+        for arm, s in summary["arms"].items():
+            runs.setdefault(arm, []).extend(s["runs"])
+    return {"arms": runs, "code": sorted(n for n in notes if n)}
+
+
+def table(entry: dict, a: argparse.Namespace) -> str:
+    import numpy as np
+
+    lines = [
+        f"Lift, {a.steps} env steps, every_k k = 4 (the same answers in every arm), "
+        f"{a.eval_episodes} deterministic eval episodes per seed (teacher off)",
+        "",
+        "| arm | eval success (mean ± std) | per seed | env steps to 50% training success |",
+        "|---|---|---|---|",
+    ]
+    for arm, rs in entry["arms"].items():
+        succ = [r["eval_success"] for r in rs]
+        seeds = ", ".join(f"s{r['seed']} {r['eval_success']:.0%}" for r in rs)
+        half = ", ".join(f"s{r['seed']} {r['steps_to_50pct'] or 'never'}" for r in rs)
+        lines.append(f"| {arm} | {np.mean(succ):.1%} ± {np.std(succ):.1%} | {seeds} | {half} |")
+    lines.append("")
+    lines += [f"- {n}" for n in entry["code"]]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--arms", nargs="+", default=list(ARMS))
+    ap.add_argument("--steps", type=int, default=200_000)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--eval-episodes", type=int, default=100)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "advice"))
+    ap.add_argument("--results", default=str(RESULTS))
+    ap.add_argument("--commit", action="store_true", help="git-commit each finished run's archived files")
+    ap.add_argument("--report", action="store_true", help="train nothing: the table of the runs finished so far")
+    a = ap.parse_args()
+    entry = run(a)
+    text = table(entry, a)
+    print(text)
+    res = Path(a.results)
+    name = "advice" if a.seeds == [0, 1, 2] else f"advice_tuning_s{'_'.join(map(str, a.seeds))}"
+    (res / f"{name}.json").write_text(json.dumps({**entry, "seeds": a.seeds, "steps": a.steps}, indent=2))
+    (res / f"{name}.md").write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
