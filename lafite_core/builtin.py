@@ -56,3 +56,10 @@ def parse_verdict(text):
     from lafite_core.feedback.verdicts import parse_verdict as default
 
     return default(text)
+
+
+@hookimpl(trylast=True)
+def parse_advice(text):
+    from lafite_core.feedback.advice import parse_advice as default
+
+    return default(text)

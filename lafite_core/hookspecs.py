@@ -50,3 +50,14 @@ def parse_verdict(text):
 
     Stops at the first non-None result; the core's default is registered last.
     """
+
+
+@hookspec(firstresult=True)
+def parse_advice(text):
+    """The corrective advice in a teacher's reply ``text``: ``(dx, dy, dz, gripper)`` signs, or
+    ``None`` where it gives none or is ambiguous (never a guessed direction).
+
+    Asked only when a run uses advice (``feedback.advice``). Stops at the first non-None result;
+    the core's default (:func:`lafite_core.feedback.advice.parse_advice`, a ``next:`` line) is
+    registered last.
+    """

@@ -13,6 +13,7 @@ release), nothing where the state does not say (a door's opening direction, a so
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -84,3 +85,51 @@ def agreement(action: Sequence[float], advice: Sequence[int]) -> float:
     s = np.asarray(advice, dtype=float)
     advised = s != 0
     return float((a[advised] * s[advised]).mean()) if advised.any() else 0.0
+
+
+ADVICE_PROMPT = (
+    'After your verdict, on a new line starting with "next:", say what the robot should do from the '
+    "current state on, in the scene's world axes and nothing else: +x or -x, +y or -y, up or down "
+    "(+z / -z), open or close for the gripper; name only the axes that should move, e.g. "
+    '"next: +x, down, close".'
+)
+"""What the evaluator prompt adds when a run uses advice (``feedback.advice`` not ``off``)."""
+
+_AXIS_SIGN = re.compile(r"(?<![a-z])([+-])\s*([xyz])\b|(?<![a-z])([xyz])\s*([+-])(?![\w])")
+_WORDS = {
+    2: {+1: r"\b(up|upward|upwards|raise|lift)\b", -1: r"\b(down|downward|downwards|lower|descend)\b"},
+    3: {+1: r"\b(close|grasp|grip|grab|pinch)\b", -1: r"\b(open|release|let go)\b"},
+}
+_CHANGE = re.compile(r"\b(increase|decrease|raise|lower)\s+(?:the\s+)?([xyz])\b")
+_AMBIGUOUS = re.compile(r"\b(left|right|forward|forwards|backward|backwards|back|not|don't|dont|never|no|or)\b")
+
+
+def parse_advice(text: str) -> Advice | None:
+    """The advice in a reply's ``next:`` line, or ``None`` when there is none or it is ambiguous
+    (an axis named both ways, a negation, a direction that depends on the viewer), never a guess.
+
+    Example:
+        >>> parse_advice("good move\\nnext: +x, down, close the gripper")
+        (1, 0, -1, 1)
+        >>> parse_advice("bad move. next: move left") is None  # whose left?
+        True
+    """
+    m = re.search(r"\bnext\s*:\s*(.+)", text, flags=re.IGNORECASE | re.DOTALL)
+    if m is None:
+        return None
+    part = m.group(1).strip().lower()
+    if _AMBIGUOUS.search(part):
+        return None
+    signs: list[set[int]] = [set(), set(), set(), set()]
+    for sign, axis, axis2, sign2 in _AXIS_SIGN.findall(part):
+        signs["xyz".index(axis or axis2)].add(1 if (sign or sign2) == "+" else -1)
+    for verb, axis in _CHANGE.findall(part):
+        signs["xyz".index(axis)].add(1 if verb in ("increase", "raise") else -1)
+    words = _CHANGE.sub(" ", part)
+    for i, ways in _WORDS.items():
+        for s, pattern in ways.items():
+            if re.search(pattern, words):
+                signs[i].add(s)
+    if any(len(s) > 1 for s in signs) or not any(signs):
+        return None
+    return tuple(next(iter(s)) if s else 0 for s in signs)  # type: ignore[return-value]

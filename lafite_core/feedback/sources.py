@@ -24,6 +24,7 @@ class SourceContext:
         seed: the run's ``train.seed`` (for anything a source draws once per run).
         advice: whether the run uses corrective advice (``feedback.advice`` is not ``off``): a
             teacher that can advise puts it in its verdicts (:attr:`Verdict.advice`).
+        parse_advice: the ``parse_advice`` hook as a function of the reply text.
     """
 
     tools: dict[str, Any] = field(default_factory=dict)
@@ -34,6 +35,7 @@ class SourceContext:
     describe: Callable[[Any, Any], str] | None = None
     seed: int = 0
     advice: bool = False
+    parse_advice: Callable[[str], Any] | None = None
 
 
 class MissingExtra(ImportError):

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.advice import ADVICE_PROMPT
 from lafite_core.feedback.describe import describe_transition
 from lafite_core.llm.examples import draw_examples, format_examples, load_examples
 from lafite_core.llm.options import LLMOptions
@@ -28,6 +29,7 @@ def system_prompt(
     tools: dict[str, Any],
     prompt_files: dict[str, str],
     examples: list[dict[str, str]],
+    advice: bool = False,
 ) -> str:
     """The static text of every request: observer prompt, evaluator prompt, worked examples.
 
@@ -37,6 +39,7 @@ def system_prompt(
         tools: the tools, by name (a prompt file's calls must name the task's objects).
         prompt_files: ``feedback.prompts``: your own ``observer`` / ``evaluator`` files.
         examples: worked examples (:func:`worked_examples`).
+        advice: ask for corrective advice after the verdict (:data:`~lafite_core.feedback.advice.ADVICE_PROMPT`).
     """
     parts = []
     for kind in ("observer", "evaluator"):
@@ -50,6 +53,8 @@ def system_prompt(
             parts.append(task.fill_prompt(text, tools_text))
         else:
             parts.append(task.prompt(kind, tools_text))
+    if advice:
+        parts[-1] += "\n" + ADVICE_PROMPT
     if examples:
         parts.append(format_examples(examples))
     return "\n\n".join(parts)

@@ -22,6 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 from lafite_core.envs.tasks import TaskSpec
+from lafite_core.feedback.advice import parse_advice
 from lafite_core.feedback.sources import FeedbackSource, TeacherUnavailable
 from lafite_core.feedback.tools import ToolSpec
 from lafite_core.feedback.verdicts import answer_probabilities, why_neutral
@@ -67,6 +68,7 @@ class LLMTeacher(FeedbackSource):
         default_base_url: str,
         prompts: dict[str, str] | None = None,
         examples: list[dict[str, str]] | None = None,
+        parse_advice: Callable[[str], Any] | None = None,
     ) -> None:
         urls = options.base_url if isinstance(options.base_url, list) else [options.base_url or ""]
         self.base_urls = [(u or os.environ.get("OPENAI_BASE_URL") or default_base_url).rstrip("/") for u in urls]
@@ -80,8 +82,15 @@ class LLMTeacher(FeedbackSource):
         self.parse = parse
         self.prompts = dict(prompts or {})
         self.examples = list(examples or [])
+        self.parse_advice = parse_advice
+        """Set when the run uses advice: the reply's advice goes into its verdict."""
         self.system_prompt = system_prompt(
-            task, self.protocol.instructions(task.reach), self.tools, self.prompts, self.examples
+            task,
+            self.protocol.instructions(task.reach),
+            self.tools,
+            self.prompts,
+            self.examples,
+            parse_advice is not None,
         )
         self._loop = asyncio.new_event_loop()
         self.wants_frames = options.images != "none"
@@ -297,6 +306,7 @@ class LLMTeacher(FeedbackSource):
             latency_s=time.perf_counter() - t0,
             error=verdict.error,
             info=info,
+            advice=self.parse_advice(text) if self.parse_advice is not None and verdict.error is None else None,
         )
 
     def _from_logprobs(self, choice: Any, text: str, info: dict[str, Any]) -> Verdict:
@@ -360,4 +370,12 @@ def make_llm_teacher(
         default_base_url,
         getattr(ctx, "prompts", None),
         worked_examples(task, opts, ctx),
+        _advice_parser(ctx),
     )
+
+
+def _advice_parser(ctx: Any) -> Callable[[str], Any] | None:
+    """The run's advice parser when it uses advice (``SourceContext.advice``), else ``None``."""
+    if not getattr(ctx, "advice", False):
+        return None
+    return getattr(ctx, "parse_advice", None) or parse_advice

@@ -64,6 +64,7 @@ def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | No
         describe=lambda task, tr: setup.pm.hook.describe_scene(task=task, transition=tr),
         seed=setup.cfg.train.seed,
         advice=fb.advice != "off",
+        parse_advice=lambda text: setup.pm.hook.parse_advice(text=text),
     )
     try:
         return setup.registry.sources[fb.source](setup.task, fb.source_options(), ctx)

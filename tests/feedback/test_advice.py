@@ -117,3 +117,60 @@ def test_bad_advice_settings_and_values_are_one_line():
     with pytest.raises(ValueError, match=r"Verdict.advice must be 4 signs \(dx, dy, dz, gripper\)"):
         Verdict(1, advice=(2, 0, 0, 0))
     assert config_from_dict({"feedback": {"advice": "reward"}}).feedback.advice_weight == 0.1
+
+
+PHRASINGS = {
+    "good move\nnext: down, close the gripper": (0, 0, -1, 1),
+    "bad move. next: move +x and down": (1, 0, -1, 0),
+    "Next: -y, open": (0, -1, 0, -1),
+    "good move; next: increase x, decrease z": (1, 0, -1, 0),
+    "next: move up while holding the cube": (0, 0, 1, 0),
+    "next: x+ y- z-": (1, -1, -1, 0),
+    "next: lower the gripper onto the cube and grasp it": (0, 0, -1, 1),
+    "NEXT: +Z": (0, 0, 1, 0),
+    "next: open the gripper and move down by 2 cm": (0, 0, -1, -1),
+    "cannot tell\nnext: -x, -y, down, open": (-1, -1, -1, -1),
+    "next: lower z": (0, 0, -1, 0),
+    # no advice rather than a guess
+    "good move": None,
+    "next: keep going": None,
+    "next: up or down": None,
+    "next: don't move down": None,
+    "next: move left": None,  # whose left?
+    "next: forward a bit": None,
+    "good move\nnext: +x -x": None,
+}
+
+
+@pytest.mark.parametrize("text", list(PHRASINGS))
+def test_the_advice_parser_on_real_phrasings(text):
+    from lafite_core.feedback.advice import parse_advice
+
+    assert parse_advice(text) == PHRASINGS[text]
+
+
+def test_an_llm_teacher_is_asked_for_advice_and_its_reply_becomes_the_verdicts(tmp_path):
+    import gymnasium as gym
+    from openai_server import FakeOpenAI
+
+    from lafite_core import FeedbackWrapper
+    from lafite_core.feedback.advice import ADVICE_PROMPT
+
+    server = FakeOpenAI(default=("reply", "good move\nnext: down, close"), models=["judge"])
+    try:
+        env = FeedbackWrapper(
+            gym.make("lafite/PandaLift-v0", horizon=8), source="llm_openai", advice="reward", out=tmp_path,
+            options={"base_url": server.base_url, "model": "judge", "tools": "none"},
+        )  # fmt: skip
+        env.reset(seed=0)
+        infos = [env.step(np.array([0.0, 0.0, -1.0, 1.0], dtype=np.float32))[-1]["lafite"] for _ in range(8)]
+        env.close()
+    finally:
+        server.close()
+    system = server.requests[-1]["messages"][0]["content"]
+    assert ADVICE_PROMPT in system
+    rows = read_jsonl(tmp_path / "feedback.jsonl")
+    assert rows and all(r["advice"] == [0, 0, -1, 1] and r["score"] == 1 for r in rows)
+    # the steps after the first query follow the advice (down, close): +0.1 each beside the verdicts
+    after = [i for i in infos[4:] if not i["queried"]]
+    assert after and all(i["feedback"] == pytest.approx(0.1) for i in after)
