@@ -128,7 +128,48 @@ def asked_indices(queries: list[Query], envs: set[int] | AllEnvs, max_per_step: 
     return [i for i, q in enumerate(queries) if q.env_index in envs][:max_per_step]
 
 
-def answer_verdict(source: str, action: str, reaction_s: float, key: str, **info: object) -> Verdict:
+DIRECTION_KEYS = {
+    "up": (2, 1, "up"),
+    "down": (2, -1, "down"),
+    "right": (1, 1, "+y"),
+    "left": (1, -1, "-y"),
+    "n": (0, 1, "+x"),
+    "f": (0, -1, "-x"),
+    "c": (3, 1, "close"),
+    "o": (3, -1, "open"),
+}
+"""Keys a person gives advice with (``feedback.advice``), as seen in robosuite's front view (the
+camera faces the robot from in front of the table): the arrows move the gripper up, down and to
+the viewer's left and right (the viewer's right is the robot's left, world +y); ``n`` brings it
+nearer the viewer (world +x), ``f`` farther; ``c`` closes the fingers, ``o`` opens them. Each key
+sets its axis (the last one pressed for an axis counts); the verdict key ends the question."""
+
+
+def direction_legend() -> str:
+    """The line that shows a person the advice keys."""
+    return "advice (optional, before the verdict): [arrows] up/down/left/right  [n]earer [f]arther  [o]pen [c]lose"
+
+
+def advice_of(pressed: dict[int, int]) -> tuple[int, int, int, int] | None:
+    """The advice a person's direction keys gave (``None``: none pressed).
+
+    Example:
+        >>> advice_of({2: 1, 3: 1}), advice_of({})
+        ((0, 0, 1, 1), None)
+    """
+    if not pressed:
+        return None
+    return tuple(pressed.get(i, 0) for i in range(4))  # type: ignore[return-value]
+
+
+def answer_verdict(
+    source: str,
+    action: str,
+    reaction_s: float,
+    key: str,
+    advice: tuple[int, int, int, int] | None = None,
+    **info: object,
+) -> Verdict:
     """The verdict for a person's answer (both human teachers record answers this way).
 
     Example:
@@ -142,6 +183,7 @@ def answer_verdict(source: str, action: str, reaction_s: float, key: str, **info
         source=source,
         latency_s=reaction_s,
         info={"reaction_s": round(reaction_s, 3), "key": key, **info},
+        advice=advice,
     )
 
 

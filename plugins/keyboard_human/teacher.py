@@ -12,16 +12,24 @@ from typing import IO, Any
 
 from lafite_core.envs.tasks import TaskSpec
 from lafite_core.feedback.human import (
+    DIRECTION_KEYS,
     HumanOptions,
     PersonAsked,
+    advice_of,
     answer_verdict,
     asked_indices,
+    direction_legend,
     show_key,
     timeout_verdict,
 )
 from lafite_core.feedback.sources import FeedbackSource, StopTraining
 from lafite_core.options import declare_options
 from lafite_core.values import Query, Verdict
+
+ARROWS = {b"[A": "up", b"[B": "down", b"[C": "right", b"[D": "left"}
+"""The escape sequences (after ESC) of the arrow keys, as terminals send them."""
+ESCAPE_WAIT_S = 0.05
+"""How long the rest of an escape sequence may take to arrive after its ESC."""
 
 
 class KeyboardTeacher(PersonAsked, FeedbackSource):
@@ -34,6 +42,8 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
         options: :class:`HumanOptions` (keys, timeout_s, envs, max_per_step; default: the defaults).
         stdin: the terminal the keys come from (default ``sys.stdin``; must be a TTY).
         out: where questions and answers are printed (default stderr).
+        advise: take advice keys before the verdict (``feedback.advice`` on:
+            :data:`~lafite_core.feedback.human.DIRECTION_KEYS`; arrow keys read as their escape sequences).
     """
 
     name = "keyboard_human"
@@ -46,6 +56,7 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
         *,
         stdin: IO[str] | None = None,
         out: IO[str] | None = None,
+        advise: bool = False,
     ) -> None:
         self.task = task
         self.configure(options or HumanOptions())
@@ -63,6 +74,13 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
             )
         self.fd = fd
         self.tally = {"good": 0, "bad": 0, "skip": 0, "timeout": 0}
+        self.advise = advise
+        taken = sorted(set(self.keys.values()) & set(DIRECTION_KEYS)) if advise else []
+        if taken:
+            raise ValueError(
+                f"feedback.options.keys: {taken} are advice keys when feedback.advice is on "
+                f"({sorted(k for k in DIRECTION_KEYS if len(k) == 1)}); choose others for the verdicts"
+            )
 
     def state_dict(self) -> dict[str, Any]:
         """The tally, so that a resumed session goes on counting from where it stopped."""
@@ -85,6 +103,11 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
             ch = os.read(self.fd, 1)
             if not ch:
                 raise StopTraining("keyboard_human: the terminal closed")
+            if ch == b"\x1b":  # an arrow key arrives as ESC [ A..D, in one burst
+                more = b""
+                while len(more) < 2 and select.select([self.fd], [], [], ESCAPE_WAIT_S)[0]:
+                    more += os.read(self.fd, 1)
+                return ARROWS.get(more, "escape")
             return ch.decode(errors="replace")
         finally:
             termios.tcsetattr(self.fd, termios.TCSADRAIN, old)
@@ -107,12 +130,14 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
             f"(run step {q.step + 1}) | "
             f"so far: {t['good']} good, {t['bad']} bad, {t['skip']} skipped, {t['timeout']} timed out ---\n"
             f"{q.scene_text}\n"
-            f"[{k['good']}] good move  [{k['bad']}] bad move  [{show_key(k['skip'])}] skip  "
+            + (direction_legend() + "\n" if self.advise else "")
+            + f"[{k['good']}] good move  [{k['bad']}] bad move  [{show_key(k['skip'])}] skip  "
             f"[{k['pause']}] pause  [{k['quit']}] quit"
             + (f"  (neutral after {self.timeout_s:g} s)" if self.timeout_s else "")
         )
         t0 = time.perf_counter()
         paused = 0.0
+        pressed: dict[int, int] = {}
         while True:
             remaining = None
             if self.timeout_s:
@@ -126,9 +151,15 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
                 action = label[key]
                 reaction = time.perf_counter() - t0 - paused
                 self.tally[action] += 1
-                verdict = answer_verdict(self.name, action, reaction, key)
-                self._say(f"-> {verdict.text}")
+                verdict = answer_verdict(self.name, action, reaction, key, advice_of(pressed))
+                said = f" (advice {verdict.advice})" if verdict.advice is not None else ""
+                self._say(f"-> {verdict.text}{said}")
                 return verdict
+            if self.advise and key in DIRECTION_KEYS:
+                axis, sign, name = DIRECTION_KEYS[key]
+                pressed[axis] = sign
+                self._say(f"   advice: {name}")
+                continue
             if key == k["quit"]:
                 self._say("-> quit: saving a checkpoint and stopping")
                 raise StopTraining("keyboard_human: the teacher pressed quit")
@@ -151,4 +182,4 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
 
 @declare_options(HumanOptions)
 def make_source(task: TaskSpec, options: HumanOptions, ctx: Any = None) -> KeyboardTeacher:
-    return KeyboardTeacher(task, options)
+    return KeyboardTeacher(task, options, advise=bool(getattr(ctx, "advice", False)))

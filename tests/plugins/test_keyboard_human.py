@@ -57,8 +57,8 @@ def person(out, script, overrides=HUMAN, resume=False):
             prompts += 1
             if keys:
                 time.sleep(0.2)
-                for k in keys:
-                    os.write(fd, bytes([k]))
+                for k in keys:  # a byte string types its bytes one by one; a list types each item at once
+                    os.write(fd, k if isinstance(k, bytes) else bytes([k]))
                     time.sleep(0.1)
     _, status = os.waitpid(pid, 0)
     return status, buf.decode(errors="replace")
@@ -89,6 +89,18 @@ def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_pat
     assert sum(int(m["queries"]) for m in metrics) == 4
     assert (out / "model_1.pt").exists()
     assert not (out / "eval.json").exists()
+
+
+def test_a_person_gives_advice_with_arrow_keys_before_the_verdict(tmp_path):
+    out = tmp_path / "advice"
+    # up + close, then good; the viewer's left, then bad; no advice, then skip; quit
+    script = [[b"\x1b[A", b"c", b"g"], [b"\x1b[D", b"b"], b" ", b"q"]
+    status, text = person(out, script, [*HUMAN, "feedback.advice=reward"])
+    assert os.WEXITSTATUS(status) == 0, text[-2000:]
+    assert "[arrows] up/down/left/right" in text and "advice: up" in text and "advice: close" in text
+    rows = read_jsonl(out / "feedback.jsonl")
+    assert [r["score"] for r in rows] == [1, -1, 0]
+    assert [r.get("advice") for r in rows] == [[0, 0, 1, 1], [0, -1, 0, 0], None]
 
 
 def test_a_person_teaches_through_the_feedback_model(tmp_path):
