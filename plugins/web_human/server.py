@@ -76,6 +76,8 @@ class Answer:
     action: str
     reaction_s: float
     via: str
+    advice: tuple[int, int, int, int] | None = None
+    """The direction buttons pressed before it (``feedback.advice``), world axes."""
 
 
 class PageSession:
@@ -87,13 +89,17 @@ class PageSession:
         timeout_s: seconds a question stays open (paused time not counted); 0: forever.
         fps: frames per second of the clip's animation on the page.
         task: ``{"name", "description"}`` shown at the top of the page.
+        advise: show the advice buttons (``feedback.advice`` on); an answer may carry advice.
 
     Raises:
         ValueError: one line, when the port cannot be listened on (taken, or not allowed).
     """
 
-    def __init__(self, port: int, keys: dict[str, str], timeout_s: float, fps: float, task: dict[str, str]) -> None:
+    def __init__(
+        self, port: int, keys: dict[str, str], timeout_s: float, fps: float, task: dict[str, str], advise: bool = False
+    ) -> None:
         self.keys = dict(keys)
+        self.advise = bool(advise)
         self.timeout_s = float(timeout_s)
         self.fps = float(fps)
         self.task = dict(task)
@@ -237,6 +243,7 @@ class PageSession:
             "token": self.token,
             "task": self.task,
             "keys": self.keys,
+            "advice": self.advise,
             "fps": self.fps,
             "timeout_s": self.timeout_s,
             "paused": self.paused,
@@ -277,6 +284,16 @@ class PageSession:
             return 400, {"error": f"action: expected one of {list(ANSWERS)}, received {action!r}"}
         if via not in ("click", "key"):
             return 400, {"error": f"via: expected 'click' or 'key', received {via!r}"}
+        advice = body.get("advice")
+        if advice is not None and (
+            not self.advise
+            or not isinstance(advice, list)
+            or len(advice) != 4
+            or any(isinstance(v, bool) or v not in (-1, 0, 1) for v in advice)
+        ):
+            why = "this run takes no advice (feedback.advice is off)" if not self.advise else "expected 4 of -1, 0, 1"
+            return 400, {"error": f"advice: {why} (dx, dy, dz, gripper), received {advice!r}"}
+        advice = tuple(advice) if advice is not None and any(advice) else None
         with self.cond:
             if self.current is None or qid != self.current["id"]:
                 open_id = None if self.current is None else self.current["id"]
@@ -285,7 +302,7 @@ class PageSession:
                 return 409, {"error": f"question {qid} is already answered ({self.answer.action})"}
             if self.paused:
                 return 409, {"error": "paused: resume before answering"}
-            self.answer = Answer(str(action), self._active() - self.start_clock, str(via))
+            self.answer = Answer(str(action), self._active() - self.start_clock, str(via), advice)
             self._changed()
             return 200, {"ok": True, "id": qid, "action": action}
 

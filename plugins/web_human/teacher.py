@@ -46,19 +46,22 @@ class WebTeacher(PersonAsked, FeedbackSource):
             timeout does not count paused time; a closed page leaves the question open until
             then. Port 0 picks a free one (the URL is printed and in :attr:`url`).
         out: where the URL and timeouts are printed (default stderr).
+        advise: show the advice buttons (``feedback.advice`` on): directions as seen in the clip
+            (robosuite's front view: the viewer's right is the robot's left, world +y).
     """
 
     name = "web_human"
     wants_frames = True
 
-    def __init__(self, task: TaskSpec, options: WebOptions | None = None, *, out: IO[str] | None = None) -> None:
+    def __init__(
+        self, task: TaskSpec, options: WebOptions | None = None, *, out: IO[str] | None = None, advise: bool = False
+    ) -> None:
         self.task = task
         options = options or WebOptions()
         self.configure(options)
         self.out = out or sys.stderr
-        self.session = PageSession(
-            options.port, self.keys, self.timeout_s, options.fps, {"name": task.name, "description": task.description}
-        )
+        about = {"name": task.name, "description": task.description}
+        self.session = PageSession(options.port, self.keys, self.timeout_s, options.fps, about, advise)
         self.url = self.session.url
         """The page's address, ``http://127.0.0.1:PORT/``."""
         self.port = self.session.port
@@ -121,7 +124,8 @@ class WebTeacher(PersonAsked, FeedbackSource):
         if answer is None:
             self._say(f"web_human: env {q.env_index} run step {q.step + 1}: no answer in {self.timeout_s:g} s: neutral")
             return timeout_verdict(self.name, self.timeout_s)
-        return answer_verdict(self.name, answer.action, answer.reaction_s, self.keys[answer.action], via=answer.via)
+        key = self.keys[answer.action]
+        return answer_verdict(self.name, answer.action, answer.reaction_s, key, answer.advice, via=answer.via)
 
     def close(self) -> None:
         self.session.close()
@@ -129,4 +133,4 @@ class WebTeacher(PersonAsked, FeedbackSource):
 
 @declare_options(WebOptions)
 def make_source(task: TaskSpec, options: WebOptions, ctx: Any = None) -> WebTeacher:
-    return WebTeacher(task, options)
+    return WebTeacher(task, options, advise=bool(getattr(ctx, "advice", False)))

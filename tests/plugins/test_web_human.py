@@ -64,8 +64,8 @@ def teacher():
     """``teacher(**options)``: a WebTeacher on a free loopback port, closed after the test."""
     made: list[WebTeacher] = []
 
-    def make(**options: Any) -> WebTeacher:
-        t = WebTeacher(LIFT, WebOptions(port=0, **options), out=io.StringIO())
+    def make(advise: bool = False, **options: Any) -> WebTeacher:
+        t = WebTeacher(LIFT, WebOptions(port=0, **options), out=io.StringIO(), advise=advise)
         made.append(t)
         return t
 
@@ -206,6 +206,26 @@ def test_bad_requests_get_one_line_errors(teacher, clip):
     assert post(t, "/api/answer", {"id": qid, "action": "skip"})[0] == 200
     (v,) = judging.wait()
     assert v is not None and (v.score, v.text, v.info["key"]) == (0, "skip", " ")
+
+
+def test_an_answer_may_carry_advice_when_the_run_takes_it(teacher, clip):
+    plain = teacher(timeout_s=30)
+    judging = Judging(plain, [make_query(clip)])
+    qid = open_question(plain)["query"]["id"]
+    status, body = post(plain, "/api/answer", {"id": qid, "action": "good", "advice": [0, 0, 1, 0]})
+    assert status == 400 and body["error"].startswith("advice: this run takes no advice (feedback.advice is off)")
+    assert post(plain, "/api/answer", {"id": qid, "action": "good"})[0] == 200
+    assert judging.wait()[0].advice is None
+    t = teacher(timeout_s=30, advise=True)
+    judging = Judging(t, [make_query(clip)])
+    s = open_question(t)
+    assert s["advice"] is True
+    qid = s["query"]["id"]
+    status, body = post(t, "/api/answer", {"id": qid, "action": "good", "advice": [0, 2, 0, 0]})
+    assert status == 400 and "expected 4 of -1, 0, 1" in body["error"]
+    assert post(t, "/api/answer", {"id": qid, "action": "bad", "advice": [1, 0, -1, 1]})[0] == 200
+    (v,) = judging.wait()
+    assert v.score == -1 and v.advice == (1, 0, -1, 1)
 
 
 def test_no_answer_in_timeout_s_is_neutral_and_counted(teacher, clip):
@@ -519,6 +539,24 @@ class Training:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+
+
+def test_a_direction_clicked_in_the_browser_is_the_answers_advice(teacher, clip, browser):
+    from selenium.webdriver.common.by import By
+
+    t = teacher(timeout_s=30, advise=True)
+    browser.get(t.url)
+    judging = Judging(t, [make_query(clip)])
+    until(lambda: page_shows_question(browser, 1), what="the question")
+    assert browser.find_element(By.ID, "advice").is_displayed()
+    browser.find_element(By.ID, "adv-left").click()  # the viewer's left: the robot's right, world -y
+    browser.find_element(By.ID, "adv-close").click()
+    browser.find_element(By.ID, "adv-up").click()
+    browser.find_element(By.ID, "adv-up").click()  # a second press clears it
+    assert browser.find_element(By.ID, "adv-left").get_attribute("aria-pressed") == "true"
+    browser.find_element(By.ID, "good").click()
+    (v,) = judging.wait()
+    assert v.score == 1 and v.advice == (0, -1, 0, 1) and v.info["via"] == "click"
 
 
 def test_a_training_run_taught_in_the_browser(browser, tmp_path):
