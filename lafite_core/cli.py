@@ -207,6 +207,7 @@ def cmd_judge_bench(args: argparse.Namespace) -> int:
         neutral=args.neutral,
         model=args.model,
         model_answers=tuple(args.model_answers or ()),
+        advice=args.advice,
     )
     print(f"lafite: judge_bench.md, judge_bench.json, judge_bench.png and transitions.jsonl in {out}", file=sys.stderr)
     return 0
@@ -332,6 +333,11 @@ def _add_judge_bench_parser(sub: argparse._SubParsersAction[argparse.ArgumentPar
         nargs="+",
         metavar="N",
         help="answer counts of the model's curve (default 50 100 200 500 1000 2000)",
+    )
+    p.add_argument(
+        "--advice",
+        action="store_true",
+        help="ask the teachers for corrective advice too (feedback.advice) and score it per axis against the oracle's",
     )
     p.add_argument("--out", help="output directory (default runs/judge-bench-<task>)")
     p.set_defaults(func=cmd_judge_bench)

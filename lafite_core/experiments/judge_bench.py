@@ -42,6 +42,7 @@ from lafite_core.experiments.judge_bench_set import (
     solver_options,
 )
 from lafite_core.feedback.loop import read_jsonl
+from lafite_core.values import SceneState
 
 __all__ = [
     "BEHAVIOURS",
@@ -70,7 +71,8 @@ def _label(score: int) -> str:
     return {1: "good", -1: "bad", 0: "neutral"}[score]
 
 
-def score_source(source: Any, rows: list[dict[str, Any]], batch: int = 16) -> dict[str, Any]:
+def score_source(source: Any, rows: list[dict[str, Any]], batch: int = 16, task: Any = None) -> dict[str, Any]:
+    """A teacher's scores on ``rows``; with ``task``, also its advice against the oracle's (when it advises)."""
     verdicts = []
     for i in range(0, len(rows), batch):
         verdicts.extend(source.judge([row_query(j, r) for j, r in enumerate(rows[i : i + batch])]))
@@ -101,7 +103,26 @@ def score_source(source: Any, rows: list[dict[str, Any]], batch: int = 16) -> di
         "latency_p95_s": float(np.percentile(lat, 95)) if lat else None,
         "tokens_per_query": tokens / n if n else 0.0,
         "cost_per_query_usd": sum(v.info.get("cost_usd", 0.0) for v in verdicts if v) / n if n else 0.0,
+        **({"advice": advice_scores(task, rows, verdicts)} if task is not None else {}),
     }
+
+
+def advice_scores(task: Any, rows: list[dict[str, Any]], verdicts: list[Any]) -> dict[str, Any]:
+    """How a teacher's advice (``feedback.advice``) compares with the oracle's from the same state:
+    ``given`` (the share of queries with advice), and per axis the share of its advised signs that
+    are the oracle's (``agreement``) over the queries where both advised that axis (``n``)."""
+    from lafite_core.feedback.advice import AXES, advise
+
+    given = [(r, v.advice) for r, v in zip(rows, verdicts) if v is not None and v.advice is not None]
+    per_axis: dict[str, Any] = {}
+    for i, axis in enumerate(AXES):
+        pairs = []
+        for r, adv in given:
+            want = advise(task, SceneState.from_dict(r["after"]))
+            if want is not None and want[i] != 0 and adv[i] != 0:
+                pairs.append(adv[i] == want[i])
+        per_axis[axis] = {"agreement": _rate(pairs), "n": len(pairs)}
+    return {"given": len(given) / len(rows) if rows else None, "per_axis": per_axis}
 
 
 def _answered(v: Any) -> bool:
@@ -194,13 +215,16 @@ def run_judge_bench(
     neutral: int = NEUTRAL,
     model: str | None = None,
     model_answers: tuple[int, ...] = (),
+    advice: bool = False,
 ) -> dict[str, Any]:
     """Score every ``--source`` spec on the saved (or freshly collected) transitions; with
     ``tolerance`` (a ``teachers.json``), also the evaluation success each teacher's accuracy
     implies on that error-tolerance curve. A freshly collected set is balanced (:func:`balance`:
     ``decisive`` and ``neutral`` transitions); a saved one is used whole. With ``model`` (a
     feedback model spec, ``NAME[ YAML options]``), also that model's learning curve on each
-    teacher's answers (:mod:`lafite_core.experiments.judge_bench_model`)."""
+    teacher's answers (:mod:`lafite_core.experiments.judge_bench_model`). With ``advice``, the
+    teachers are asked for corrective advice too (``feedback.advice``), scored per axis against
+    the oracle's (:func:`advice_scores`)."""
     from lafite_core.config import config_from_dict
     from lafite_core.training.train import resolve
 
@@ -219,7 +243,7 @@ def run_judge_bench(
     }
     make_model = _model_factory(setup, model, seed) if model else None
     for spec in specs:
-        name_shown, scored = _score_spec(setup, task_name, spec, rows, out, make_model, model_answers, seed)
+        name_shown, scored = _score_spec(setup, task_name, spec, rows, out, make_model, model_answers, seed, advice)
         results["sources"][name_shown] = scored
     _write_results(results, out, tolerance, model)
     return results
@@ -264,6 +288,7 @@ def _score_spec(
     make_model: Any,
     model_answers: tuple[int, ...],
     seed: int,
+    advice: bool = False,
 ) -> tuple[str, dict[str, Any]]:
     """One ``--source`` spec's label and its scores on ``rows`` (with ``make_model``, also the
     learning curve of that model on its answers); the source is closed after."""
@@ -271,10 +296,11 @@ def _score_spec(
     from lafite_core.training.train import make_source, resolve
 
     name_shown, name, options = parse_source_spec(spec)
-    cfg = config_from_dict({"task": task_name, "feedback": {"source": name, "options": options}})
+    fb = {"source": name, "options": options, "advice": "reward" if advice else "off"}
+    cfg = config_from_dict({"task": task_name, "feedback": fb})
     source = make_source(resolve(cfg, setup.pm), str(out))
     try:
-        scored = {"source": name, **score_source(source, rows)}
+        scored = {"source": name, **score_source(source, rows, task=setup.task if advice else None)}
         if make_model is not None:
             from lafite_core.experiments.judge_bench_model import ANSWERS, model_curve
 

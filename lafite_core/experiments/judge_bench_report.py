@@ -96,6 +96,15 @@ def report(results: dict[str, Any]) -> str:
                 f"| {_pct(r['signed_on_neutral'])} | {cells} "
                 f"| {lat} | {r['tokens_per_query']:.0f} |{extra}"
             )
+    advised = {label: r["advice"] for label, r in results["sources"].items() if "advice" in r}
+    if advised:
+        axes = list(next(iter(advised.values()))["per_axis"])
+        lines += ["", "Advice (`--advice`): the share of queries a teacher advised on, and per axis the share of its "
+                  "advised signs that are the oracle's where both advised that axis [n]", "",
+                  "| source | advised | " + " | ".join(axes) + " |", "|---|---|" + "---|" * len(axes)]  # fmt: skip
+        for label, a in advised.items():
+            cells = " | ".join(f"{_pct(a['per_axis'][x]['agreement'])} [{a['per_axis'][x]['n']}]" for x in axes)
+            lines.append(f"| {label} | {_pct(a['given'])} | {cells} |")
     return "\n".join(lines) + "\n"
 
 

@@ -170,3 +170,16 @@ def test_default_set_is_balanced_and_separates_ten_from_twenty_percent_mistakes(
     assert twenty["accuracy_ci95"][1] < ten["accuracy_ci95"][0], (ten, twenty)
     assert res["sources"]["rule_oracle"]["answered"] == 240
     assert "(n=240)" in (out / "judge_bench.md").read_text()
+
+
+def test_advice_is_scored_per_axis_against_the_oracles(tmp_path):
+    from lafite_core.experiments.judge_bench import run_judge_bench
+
+    specs = ["rule_oracle", "half=rule_oracle {advice_mistake: 0.5, seed: 2}", "text_rules"]
+    res = run_judge_bench("lift", specs, tmp_path, episodes=3, decisive=0, advice=True)
+    exact, half, text = (res["sources"][k]["advice"] for k in ("rule_oracle", "half", "text_rules"))
+    assert exact["given"] > 0.9  # the oracle advises wherever the state names a target
+    assert all(a["agreement"] == 1.0 and a["n"] > 0 for a in exact["per_axis"].values())
+    assert 0.3 < half["per_axis"]["dz"]["agreement"] < 0.7  # half its signs flipped
+    assert text["given"] == 0.0  # the text-only judge does not advise
+    assert "| half |" in (tmp_path / "judge_bench.md").read_text().split("Advice (`--advice`)")[1]
