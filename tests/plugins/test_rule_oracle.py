@@ -131,7 +131,7 @@ def test_thresholds_are_configurable_and_validated():
         Thresholds(move=-1)
     with pytest.raises(
         ValueError,
-        match=r"unknown option 'mvoe'; valid options are \[.angle., .close_xy., .delay., .equal., .events_once.,",
+        match=r"unknown option 'mvoe'; valid options are \[.advice_mistake., .angle., .close_xy., .delay., .equal.,",
     ):
         RuleOracle.from_options(lift, {"mvoe": 0.1})
 
