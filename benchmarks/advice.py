@@ -15,7 +15,8 @@ every arm gets the same teacher answers; one change each:
 Each finished run's small files go to ``benchmarks/results/advice_lift/`` (``--commit`` commits
 them), so the sweep continues where it stopped, on any machine. Prints a markdown table (eval
 success mean ± std with the per-seed values, env steps to 50% training success per seed) and writes
-``benchmarks/results/advice.json`` / ``.md`` (``advice_tuning_s<seeds>`` for other seeds than 0-2).
+``benchmarks/results/advice.json`` / ``.md`` (``advice_tuning_s3`` for the tuning seed,
+``advice_s<seeds>`` for part of the held-out seeds).
 """
 
 from __future__ import annotations
@@ -98,7 +99,9 @@ def main() -> int:
     text = table(entry, a)
     print(text)
     res = Path(a.results)
-    name = "advice" if a.seeds == [0, 1, 2] else f"advice_tuning_s{'_'.join(map(str, a.seeds))}"
+    # seeds 0-2 are held out; seed 3 chose the settings ("tuning"); a partial held-out set says its seeds
+    which = "_".join(map(str, a.seeds))
+    name = "advice" if a.seeds == [0, 1, 2] else (f"advice_tuning_s{which}" if 3 in a.seeds else f"advice_s{which}")
     (res / f"{name}.json").write_text(json.dumps({**entry, "seeds": a.seeds, "steps": a.steps}, indent=2))
     (res / f"{name}.md").write_text(text)
     return 0
