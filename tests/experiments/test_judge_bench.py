@@ -120,7 +120,11 @@ def test_coverage_accuracy_curve_and_expected_success(tmp_path):
 
 def test_real_llm_is_scored_and_recorded(llama_server, tmp_path):
     out = tmp_path / "jb"
-    src = f"smollm2=llm_openai {{base_url: '{llama_server}', model: judge, tools: none, constrain: grammar}}"
+    # one llama.cpp thread answers one request at a time: the queue wait must not count as a timeout
+    src = (
+        f"smollm2=llm_openai {{base_url: '{llama_server}', model: judge, tools: none, constrain: grammar,"
+        " concurrency: 4, timeout_s: 120}"
+    )
     bench(
         "--task",
         "lift",

@@ -153,7 +153,13 @@ def test_self_consistency_with_a_high_min_agreement_starts(tmp_path):
 
 
 def test_smollm2_abstaining_by_logprobs_starts_and_records_them(llama_server, tmp_path, capfd):
-    options = {"base_url": llama_server, "verdict": "logprobs", "min_margin": 0.999, "constrain": "grammar"}
+    options = {
+        "base_url": llama_server,
+        "verdict": "logprobs",
+        "min_margin": 0.999,
+        "constrain": "grammar",
+        "timeout_s": 120.0,
+    }
     cfg = tiny(options, steps=32)
     train(cfg, tmp_path / "run", progress=False)
     err = capfd.readouterr().err
