@@ -35,6 +35,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -280,14 +281,178 @@ def part_render(steps: int) -> dict:
     return out
 
 
+ACCOUNT_TEACHERS = {"none": None, "rule_oracle": None, "llm_0.05s": 0.05, "llm_0.5s": 0.5}
+"""The teachers accounted: none, the rule oracle, and ``llm_openai`` as ``configs/lift_openai.yaml``
+ships it against a loopback stand-in server (``lafite_rule_oracle.text_server``, a separate
+process) answering in 0.05 s and 0.5 s."""
+
+
+def _account_cfg(teacher: str, num_envs: int, steps: int, url: str | None) -> Any:
+    import yaml
+
+    from lafite_core.config import config_from_dict
+
+    data = yaml.safe_load(open("configs/lift_oracle.yaml"))
+    data["env"]["num_envs"] = num_envs
+    data["train"]["total_steps"] = steps
+    data.setdefault("eval", {})["episodes"] = 0
+    if teacher == "none":
+        data["feedback"]["source"] = "none"
+    elif url is not None:
+        llm = yaml.safe_load(open("configs/lift_openai.yaml"))["feedback"]["sources"]["llm_openai"]
+        data["feedback"]["source"] = "llm_openai"
+        data["feedback"].setdefault("sources", {})["llm_openai"] = {**llm, "base_url": url}
+    return config_from_dict(data)
+
+
+def _accounted_run(teacher: str, num_envs: int, steps: int, url: str | None) -> dict:
+    """One timed ``train()``: the learner's and the workers' seconds per vector step, by part."""
+    from learner_timing import LEARNER_PARTS, exclusive, timed_run, worker_totals
+
+    from lafite_core.training.train import train
+
+    cfg = _account_cfg(teacher, num_envs, steps, url)
+    with tempfile.TemporaryDirectory() as d:
+        with timed_run(Path(d) / "workers") as clock:
+            t0 = time.perf_counter()
+            train(cfg, Path(d) / "run", progress=False, evaluate_after=False)
+            wall = time.perf_counter() - t0
+        workers = worker_totals(Path(d) / "workers")
+        rows = list(csv.DictReader(open(Path(d) / "run" / "metrics.csv")))
+    vsteps = clock.calls["vector_step"]
+    own = exclusive(clock.seconds, LEARNER_PARTS)
+    per_vstep = {k: 1e3 * v / vsteps for k, v in own.items() if LEARNER_PARTS[k] is not None or k == "rollout"}
+    serial = clock.seconds["rollout"] - clock.seconds["worker_wait"]
+    iteration = sum(clock.seconds[k] for k in ("rollout", "returns", "update", "end_iteration"))
+    w = workers["seconds"]
+    busy = sum(w.get(k, 0.0) for k in ("step", "reset", "send")) / workers["workers"]
+    return {
+        "teacher": teacher,
+        "num_envs": num_envs,
+        "workers": workers["workers"],
+        "vector_steps": vsteps,
+        "env_steps": int(rows[-1]["env_steps"]),
+        "wall_s": wall,
+        "learner_ms_per_vector_step": per_vstep,
+        "learner_serial_ms_per_env_step": 1e3 * serial / (vsteps * num_envs),
+        "worker_wait_ms_per_vector_step": 1e3 * clock.seconds["worker_wait"] / vsteps,
+        "collection_s": clock.seconds["rollout"],
+        "per_iteration_s": {k: own[k] / len(rows) for k in ("returns", "update", "end_iteration")},
+        "steps_per_s": vsteps * num_envs / iteration,
+        "worker_ms_per_vector_step": {k: 1e3 * v / vsteps / workers["workers"] for k, v in w.items()},
+        "worker_busy_in_collection": busy / clock.seconds["rollout"],
+    }
+
+
+def _bare(num_envs: int, vsteps: int) -> float:
+    """Seconds to step the same envs and workers ``vsteps`` times with random actions, nothing else."""
+    from lafite_core.envs.tasks import builtin_task
+    from lafite_core.envs.vector_env import PandaVectorEnv
+    from lafite_core.training.run_setup import env_kwargs
+
+    cfg = _account_cfg("none", num_envs, 1, None)
+    venv = PandaVectorEnv(env_kwargs(cfg, builtin_task("lift")), num_envs, cfg.env.workers, stagger=cfg.env.stagger)
+    rng = np.random.default_rng(0)
+    try:
+        venv.reset(seed=0)
+        for _ in range(5):
+            venv.step(rng.uniform(-1, 1, (num_envs, 4)))
+        t0 = time.perf_counter()
+        for _ in range(vsteps):
+            venv.step(rng.uniform(-1, 1, (num_envs, 4)))
+        return time.perf_counter() - t0
+    finally:
+        venv.close()
+
+
+def part_accounting(steps: int, env_counts: list[int], teachers: list[str]) -> dict:
+    """Per part, where a Lift run's time goes, with every teacher at every env count; bare stepping beside."""
+    import subprocess
+
+    import yaml
+
+    out: dict = {"runs": []}
+    servers, urls = [], {}
+    for i, name in enumerate(t for t in teachers if ACCOUNT_TEACHERS[t] is not None):
+        port = 18461 + i
+        cmd = [sys.executable, "-m", "lafite_rule_oracle.text_server", "--task", "lift", "--port", str(port)]
+        model = yaml.safe_load(open("configs/lift_openai.yaml"))["feedback"]["sources"]["llm_openai"]["model"]
+        servers.append(subprocess.Popen([*cmd, "--model", model, "--latency", str(ACCOUNT_TEACHERS[name])]))
+        urls[name] = f"http://127.0.0.1:{port}/v1"
+    try:
+        _wait_ready(urls.values())
+        for n in env_counts:
+            bare_s = _bare(n, steps // n) / (steps // n)  # per vector step, once per env count
+            for teacher in teachers:
+                r = _accounted_run(teacher, n, steps, urls.get(teacher))
+                r["bare_s"] = bare_s * r["vector_steps"]
+                r["collection_vs_bare"] = r["collection_s"] / r["bare_s"]
+                out["runs"].append(r)
+                print(f"accounted {teacher} at {n} envs: {r['steps_per_s']:.0f} env-steps/s", flush=True)
+    finally:
+        for p in servers:
+            p.terminate()
+            p.wait(timeout=10)
+    _print_accounting(out["runs"])
+    return out
+
+
+def _wait_ready(urls: Any) -> None:
+    import httpx
+
+    for url in urls:
+        for _ in range(100):
+            try:
+                if httpx.get(f"{url}/models", timeout=1.0).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        else:
+            raise SystemExit(f"the stand-in server at {url} did not start")
+
+
+def _print_accounting(runs: list[dict]) -> None:
+    from learner_timing import LEARNER_PARTS
+
+    cols = [f"{r['teacher']}/{r['num_envs']}" for r in runs]
+    print("\nLearner, ms per vector step, by part (own time; Lift, configs/lift_oracle.yaml)")
+    print(f"{'part':<26}" + "".join(f"{c:>16}" for c in cols))
+    for part, parent in LEARNER_PARTS.items():
+        if parent is None and part != "rollout":
+            continue
+        depth = 0
+        while parent not in (None, "rollout"):
+            depth, parent = depth + 1, LEARNER_PARTS[parent]
+        label = "  " * depth + ("rollout, other" if part == "rollout" else part)
+        print(f"{label:<26}" + "".join(f"{r['learner_ms_per_vector_step'][part]:>16.2f}" for r in runs))
+    lines = [
+        ("learner serial, ms/env step", lambda r: r["learner_serial_ms_per_env_step"], "{:.3f}"),
+        ("collection / bare stepping", lambda r: r["collection_vs_bare"], "{:.2f}x"),
+        ("PPO update, s/iteration", lambda r: r["per_iteration_s"]["update"], "{:.2f}"),
+        ("end of iteration, s", lambda r: r["per_iteration_s"]["end_iteration"], "{:.3f}"),
+        ("training env-steps/s", lambda r: r["steps_per_s"], "{:.0f}"),
+        ("workers busy, collecting", lambda r: r["worker_busy_in_collection"], "{:.0%}"),
+    ]
+    for label, get, fmt in lines:
+        print(f"{label:<26}" + "".join(f"{fmt.format(get(r)):>16}" for r in runs))
+    print("\nOne worker, ms per vector step, by part")
+    from learner_timing import WORKER_PARTS
+
+    for part in WORKER_PARTS:
+        print(f"{part:<26}" + "".join(f"{r['worker_ms_per_vector_step'].get(part, 0.0):>16.2f}" for r in runs))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument(
-        "--parts", nargs="+", default=["step", "vector", "train"], choices=["step", "vector", "train", "render"]
-    )
+    parts = ["step", "vector", "train", "render", "accounting"]
+    ap.add_argument("--parts", nargs="+", default=["step", "vector", "train"], choices=parts)
     ap.add_argument("--step-steps", type=int, default=300, help="control steps per task and physics")
     ap.add_argument("--vector-steps", type=int, default=4800, help="env steps per vectorised measurement (fast)")
     ap.add_argument("--train-steps", type=int, default=8192, help="env steps per training measurement (fast)")
+    ap.add_argument("--account-steps", type=int, default=32768, help="env steps per accounted run")
+    ap.add_argument("--account-envs", type=int, nargs="+", default=[16, 32], help="env counts accounted")
+    ap.add_argument("--account-teachers", nargs="+", default=list(ACCOUNT_TEACHERS), choices=list(ACCOUNT_TEACHERS))
     ap.add_argument("--full-run", action="store_true", help="also time a 200k-step Lift oracle run (fast physics)")
     ap.add_argument("--out", default="benchmarks/out/throughput.json")
     a = ap.parse_args()
@@ -300,6 +465,8 @@ def main() -> None:
         res["train"] = part_train(a.train_steps)
     if "render" in a.parts:
         res["render"] = part_render(a.train_steps)
+    if "accounting" in a.parts:
+        res["accounting"] = part_accounting(a.account_steps, a.account_envs, a.account_teachers)
     if a.full_run:
         r = _train("fast", "rule_oracle", 200_000, config="configs/lift_oracle.yaml")
         res["full_run"] = r
