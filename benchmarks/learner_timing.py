@@ -58,6 +58,9 @@ class Clock:
 
     def __init__(self, tree: dict[str, str | None] | None = None) -> None:
         self.seconds: dict[str, float] = defaultdict(float)
+        self.cpu: dict[str, float] = defaultdict(float)
+        """This thread's CPU seconds (``time.thread_time``): on a machine with fewer cores than busy
+        processes, wall time also counts the time the learner was preempted by a worker."""
         self.calls: dict[str, int] = defaultdict(int)
         self.tree = tree or {}
         self.active: dict[str, int] = defaultdict(int)
@@ -68,13 +71,14 @@ class Clock:
         def wrapper(*args: Any, **kwargs: Any) -> Any:
             if parent is not None and not self.active[parent]:
                 return fn(*args, **kwargs)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             self.active[part] += 1
             try:
                 return fn(*args, **kwargs)
             finally:
                 self.active[part] -= 1
                 self.seconds[part] += time.perf_counter() - t0
+                self.cpu[part] += time.thread_time() - c0
                 self.calls[part] += 1
 
         return wrapper
@@ -174,7 +178,12 @@ def timed_worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
     with patched(targets, clock):
         run_worker(conn, env_kwargs, indices)
     out = Path(os.environ["LAFITE_WORKER_TIMES"]) / f"{os.getpid()}.json"
-    data = {"wall_s": time.perf_counter() - t0, "envs": len(indices), "seconds": dict(clock.seconds)}
+    data = {
+        "wall_s": time.perf_counter() - t0,
+        "envs": len(indices),
+        "seconds": dict(clock.seconds),
+        "cpu": dict(clock.cpu),
+    }
     out.write_text(json.dumps({**data, "calls": dict(clock.calls)}))
 
 

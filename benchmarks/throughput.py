@@ -320,8 +320,8 @@ def _accounted_run(teacher: str, num_envs: int, steps: int, url: str | None) -> 
         workers = worker_totals(Path(d) / "workers")
         rows = list(csv.DictReader(open(Path(d) / "run" / "metrics.csv")))
     vsteps = clock.calls["vector_step"]
-    own = exclusive(clock.seconds, LEARNER_PARTS)
-    per_vstep = {k: 1e3 * v / vsteps for k, v in own.items() if LEARNER_PARTS[k] is not None or k == "rollout"}
+    own, own_cpu = exclusive(clock.seconds, LEARNER_PARTS), exclusive(clock.cpu, LEARNER_PARTS)
+    rollout_parts = [k for k, parent in LEARNER_PARTS.items() if parent is not None or k == "rollout"]
     serial = clock.seconds["rollout"] - clock.seconds["worker_wait"]
     iteration = sum(clock.seconds[k] for k in ("rollout", "returns", "update", "end_iteration"))
     w = workers["seconds"]
@@ -333,8 +333,10 @@ def _accounted_run(teacher: str, num_envs: int, steps: int, url: str | None) -> 
         "vector_steps": vsteps,
         "env_steps": int(rows[-1]["env_steps"]),
         "wall_s": wall,
-        "learner_ms_per_vector_step": per_vstep,
+        "learner_ms_per_vector_step": {k: 1e3 * own[k] / vsteps for k in rollout_parts},
+        "learner_cpu_ms_per_vector_step": {k: 1e3 * own_cpu[k] / vsteps for k in rollout_parts},
         "learner_serial_ms_per_env_step": 1e3 * serial / (vsteps * num_envs),
+        "learner_cpu_ms_per_env_step": 1e3 * clock.cpu["rollout"] / (vsteps * num_envs),
         "worker_wait_ms_per_vector_step": 1e3 * clock.seconds["worker_wait"] / vsteps,
         "collection_s": clock.seconds["rollout"],
         "per_iteration_s": {k: own[k] / len(rows) for k in ("returns", "update", "end_iteration")},
@@ -384,7 +386,8 @@ def part_accounting(steps: int, env_counts: list[int], teachers: list[str]) -> d
         for n in env_counts:
             bare_s = _bare(n, steps // n) / (steps // n)  # per vector step, once per env count
             for teacher in teachers:
-                r = _accounted_run(teacher, n, steps, urls.get(teacher))
+                # at 0.5 s an answer, a full-length run would take most of an hour: a quarter of it
+                r = _accounted_run(teacher, n, steps // 4 if teacher == "llm_0.5s" else steps, urls.get(teacher))
                 r["bare_s"] = bare_s * r["vector_steps"]
                 r["collection_vs_bare"] = r["collection_s"] / r["bare_s"]
                 out["runs"].append(r)
@@ -416,17 +419,20 @@ def _print_accounting(runs: list[dict]) -> None:
     from learner_timing import LEARNER_PARTS
 
     cols = [f"{r['teacher']}/{r['num_envs']}" for r in runs]
-    print("\nLearner, ms per vector step, by part (own time; Lift, configs/lift_oracle.yaml)")
-    print(f"{'part':<26}" + "".join(f"{c:>16}" for c in cols))
-    for part, parent in LEARNER_PARTS.items():
-        if parent is None and part != "rollout":
-            continue
-        depth = 0
-        while parent not in (None, "rollout"):
-            depth, parent = depth + 1, LEARNER_PARTS[parent]
-        label = "  " * depth + ("rollout, other" if part == "rollout" else part)
-        print(f"{label:<26}" + "".join(f"{r['learner_ms_per_vector_step'][part]:>16.2f}" for r in runs))
+    for kind, key in (("CPU", "learner_cpu_ms_per_vector_step"), ("wall", "learner_ms_per_vector_step")):
+        print(f"\nLearner, {kind} ms per vector step, by part (own time; Lift, configs/lift_oracle.yaml)")
+        print(f"{'part':<26}" + "".join(f"{c:>16}" for c in cols))
+        for part, parent in LEARNER_PARTS.items():
+            if parent is None and part != "rollout":
+                continue
+            depth = 0
+            while parent not in (None, "rollout"):
+                depth, parent = depth + 1, LEARNER_PARTS[parent]
+            label = "  " * depth + ("rollout, other" if part == "rollout" else part)
+            print(f"{label:<26}" + "".join(f"{r[key][part]:>16.2f}" for r in runs))
+    print()
     lines = [
+        ("learner CPU, ms/env step", lambda r: r["learner_cpu_ms_per_env_step"], "{:.3f}"),
         ("learner serial, ms/env step", lambda r: r["learner_serial_ms_per_env_step"], "{:.3f}"),
         ("collection / bare stepping", lambda r: r["collection_vs_bare"], "{:.2f}x"),
         ("PPO update, s/iteration", lambda r: r["per_iteration_s"]["update"], "{:.2f}"),
