@@ -35,6 +35,7 @@ LEARNER_PARTS: dict[str, str | None] = {
     "feedback_log": "feedback_loop",
     "storage": "rollout",
     "logging": "rollout",
+    "answers_awaited": "rollout",
     "returns": None,
     "update": None,
     "end_iteration": None,
@@ -43,7 +44,8 @@ LEARNER_PARTS: dict[str, str | None] = {
 adapter (the vector step: sending actions, receiving the workers' replies (waiting for the bytes,
 then unpickling them: ``receive``'s own time) and batching infos; the infos unpacked; the feedback
 loop with scene text, teacher and ``feedback.jsonl``), rsl-rl storage, rsl-rl's per-step
-logging; then returns, the PPO update and the end of an iteration (metrics row, checkpoints)."""
+logging; with ``feedback.asynchronous``, the wait for the answers still in flight when the rollout
+ends (``answers_awaited``); then returns, the PPO update and the end of an iteration (metrics row, checkpoints)."""
 
 WORKER_PARTS = ["step", "physics", "scene", "obs", "reset", "send", "first_reset", "idle"]
 """A worker's parts: an env's step, of which robosuite's step (fast physics, controller,
@@ -115,6 +117,7 @@ def learner_targets() -> list[tuple[Any, str, str]]:
     from lafite_core.envs.vector_infos import StepResult
     from lafite_core.feedback.jsonl import FeedbackLog
     from lafite_core.feedback.loop import FeedbackLoop
+    from lafite_core.feedback.pending import PendingQueries
     from lafite_core.training.ppo import LafitePPO
     from lafite_core.training.rsl_env import LafiteRslEnv
     from lafite_core.training.runner import LafiteRunner
@@ -137,6 +140,7 @@ def learner_targets() -> list[tuple[Any, str, str]]:
         (FeedbackLoop, "_query", "scene_text"),
         (FeedbackLoop, "_judge", "teacher"),
         (FeedbackLog, "write", "feedback_log"),
+        (PendingQueries, "drain", "answers_awaited"),
     ]
 
 

@@ -281,10 +281,17 @@ def part_render(steps: int) -> dict:
     return out
 
 
-ACCOUNT_TEACHERS = {"none": None, "rule_oracle": None, "llm_0.05s": 0.05, "llm_0.5s": 0.5}
+ACCOUNT_TEACHERS = {
+    "none": None,
+    "rule_oracle": None,
+    "llm_0.05s": 0.05,
+    "llm_0.5s": 0.5,
+    "llm_0.05s_async": 0.05,
+    "llm_0.5s_async": 0.5,
+}
 """The teachers accounted: none, the rule oracle, and ``llm_openai`` as ``configs/lift_openai.yaml``
 ships it against a loopback stand-in server (``lafite_rule_oracle.text_server``, a separate
-process) answering in 0.05 s and 0.5 s."""
+process per latency) answering in 0.05 s and 0.5 s; ``_async``: with ``feedback.asynchronous``."""
 
 
 def _account_cfg(teacher: str, num_envs: int, steps: int, url: str | None) -> Any:
@@ -302,6 +309,7 @@ def _account_cfg(teacher: str, num_envs: int, steps: int, url: str | None) -> An
         llm = yaml.safe_load(open("configs/lift_openai.yaml"))["feedback"]["sources"]["llm_openai"]
         data["feedback"]["source"] = "llm_openai"
         data["feedback"].setdefault("sources", {})["llm_openai"] = {**llm, "base_url": url}
+        data["feedback"]["asynchronous"] = teacher.endswith("_async")
     return config_from_dict(data)
 
 
@@ -375,21 +383,24 @@ def part_accounting(steps: int, env_counts: list[int], teachers: list[str]) -> d
 
     out: dict = {"runs": []}
     servers, urls = [], {}
-    for i, name in enumerate(t for t in teachers if ACCOUNT_TEACHERS[t] is not None):
+    model = yaml.safe_load(open("configs/lift_openai.yaml"))["feedback"]["sources"]["llm_openai"]["model"]
+    latencies = sorted({ACCOUNT_TEACHERS[t] for t in teachers} - {None})
+    for i, latency in enumerate(latencies):
         port = 18461 + i
         cmd = [sys.executable, "-m", "lafite_rule_oracle.text_server", "--task", "lift", "--port", str(port)]
-        model = yaml.safe_load(open("configs/lift_openai.yaml"))["feedback"]["sources"]["llm_openai"]["model"]
-        servers.append(subprocess.Popen([*cmd, "--model", model, "--latency", str(ACCOUNT_TEACHERS[name])]))
-        urls[name] = f"http://127.0.0.1:{port}/v1"
+        servers.append(subprocess.Popen([*cmd, "--model", model, "--latency", str(latency)]))
+        urls.update({t: f"http://127.0.0.1:{port}/v1" for t in teachers if ACCOUNT_TEACHERS[t] == latency})
     try:
-        _wait_ready(urls.values())
+        _wait_ready(set(urls.values()))
         for n in env_counts:
             bare_s = _bare(n, steps // n) / (steps // n)  # per vector step, once per env count
             for teacher in teachers:
                 # at 0.5 s an answer, a full-length run would take most of an hour: a quarter of it
-                r = _accounted_run(teacher, n, steps // 4 if teacher == "llm_0.5s" else steps, urls.get(teacher))
+                quarter = ACCOUNT_TEACHERS[teacher] == 0.5
+                r = _accounted_run(teacher, n, steps // 4 if quarter else steps, urls.get(teacher))
                 r["bare_s"] = bare_s * r["vector_steps"]
                 r["collection_vs_bare"] = r["collection_s"] / r["bare_s"]
+                r["extrapolation"] = extrapolate(r)
                 out["runs"].append(r)
                 print(f"accounted {teacher} at {n} envs: {r['steps_per_s']:.0f} env-steps/s", flush=True)
     finally:
@@ -397,6 +408,30 @@ def part_accounting(steps: int, env_counts: list[int], teachers: list[str]) -> d
             p.terminate()
             p.wait(timeout=10)
     _print_accounting(out["runs"])
+    return out
+
+
+def extrapolate(run: dict, cores: tuple[int, ...] = (4, 8, 16)) -> dict:
+    """Env steps/s on more cores, on paper, from one accounted run's per-part costs.
+
+    One core runs the learner, the others a worker each. Per env step, the learner spends ``t_l``
+    (its CPU in the rollout) and the PPO update ``t_u`` (its seconds per iteration over the
+    iteration's env steps); the workers, ``t_w`` of work (step, resets, replies) shared by ``W``
+    of them. Stepping and the learner take turns today: ``1 / (t_l + t_w / W + t_u)``; with the
+    two overlapped perfectly, ``1 / (max(t_l, t_w / W) + t_u)``. The learner is the limit from
+    ``W = t_w / t_l`` workers on.
+    """
+    n, workers = run["num_envs"], run["workers"]
+    w = run["worker_ms_per_vector_step"]
+    t_w = sum(w.get(k, 0.0) for k in ("step", "reset", "send")) * workers / n / 1e3
+    t_l = run["learner_cpu_ms_per_env_step"] / 1e3
+    t_u = sum(run["per_iteration_s"].values()) / (n * 32)  # configs/lift_oracle.yaml: 32 steps per env
+    out = {"worker_ms_per_env_step": 1e3 * t_w, "learner_ms_per_env_step": 1e3 * t_l}
+    out["update_ms_per_env_step"] = 1e3 * t_u
+    for c in cores:
+        w_c = c - 1
+        out[f"{c}_cores"] = {"serial": 1 / (t_l + t_w / w_c + t_u), "overlapped": 1 / (max(t_l, t_w / w_c) + t_u)}
+    out["learner_limit_cores"] = 1 + t_w / t_l
     return out
 
 
@@ -418,6 +453,9 @@ def _wait_ready(urls: Any) -> None:
 def _print_accounting(runs: list[dict]) -> None:
     from learner_timing import LEARNER_PARTS
 
+    for r in runs:
+        r.setdefault("extrapolation", extrapolate(r))
+
     cols = [f"{r['teacher']}/{r['num_envs']}" for r in runs]
     for kind, key in (("CPU", "learner_cpu_ms_per_vector_step"), ("wall", "learner_ms_per_vector_step")):
         print(f"\nLearner, {kind} ms per vector step, by part (own time; Lift, configs/lift_oracle.yaml)")
@@ -429,7 +467,7 @@ def _print_accounting(runs: list[dict]) -> None:
             while parent not in (None, "rollout"):
                 depth, parent = depth + 1, LEARNER_PARTS[parent]
             label = "  " * depth + ("rollout, other" if part == "rollout" else part)
-            print(f"{label:<26}" + "".join(f"{r[key][part]:>16.2f}" for r in runs))
+            print(f"{label:<26}" + "".join(f"{r[key].get(part, 0.0):>16.2f}" for r in runs))
     print()
     lines = [
         ("learner CPU, ms/env step", lambda r: r["learner_cpu_ms_per_env_step"], "{:.3f}"),
@@ -447,6 +485,13 @@ def _print_accounting(runs: list[dict]) -> None:
 
     for part in WORKER_PARTS:
         print(f"{part:<26}" + "".join(f"{r['worker_ms_per_vector_step'].get(part, 0.0):>16.2f}" for r in runs))
+    print("\nOn paper: env-steps/s on more cores (one learner core, a worker on each other), serial | overlapped")
+    for c in (4, 8, 16):
+        cells = [r["extrapolation"][f"{c}_cores"] for r in runs]
+        text = [f"{x['serial']:.0f} | {x['overlapped']:.0f}" for x in cells]
+        print(f"{c} cores".ljust(26) + "".join(f"{t:>16}" for t in text))
+    limits = [f"{r['extrapolation']['learner_limit_cores']:.1f} cores" for r in runs]
+    print("learner-bound from".ljust(26) + "".join(f"{t:>16}" for t in limits))
 
 
 def main() -> None:
@@ -459,9 +504,19 @@ def main() -> None:
     ap.add_argument("--account-steps", type=int, default=32768, help="env steps per accounted run")
     ap.add_argument("--account-envs", type=int, nargs="+", default=[16, 32], help="env counts accounted")
     ap.add_argument("--account-teachers", nargs="+", default=list(ACCOUNT_TEACHERS), choices=list(ACCOUNT_TEACHERS))
+    ap.add_argument(
+        "--accounting-report", nargs="+", metavar="JSON", help="print the accounting tables of saved runs, side by side"
+    )
     ap.add_argument("--full-run", action="store_true", help="also time a 200k-step Lift oracle run (fast physics)")
     ap.add_argument("--out", default="benchmarks/out/throughput.json")
     a = ap.parse_args()
+    if a.accounting_report:
+        runs = []
+        for f in a.accounting_report:
+            for r in json.loads(Path(f).read_text())["accounting"]["runs"]:
+                runs.append({**r, "teacher": f"{Path(f).stem.rsplit('_', 1)[-1]}:{r['teacher']}"})
+        _print_accounting(runs)
+        return
     res: dict = {"settings": vars(a), "cpus": os.cpu_count(), "python": sys.version.split()[0]}
     if "step" in a.parts:
         res["step"] = part_step(a.step_steps)

@@ -127,6 +127,11 @@ class FeedbackConfig:
     """Anneal ``weight``: ``{final: 0.0, start: 0.5, end: 1.0, shape: linear|cosine}`` (fractions of training)."""
     credit: str = option("queried_step", choices=CREDITS)
     """Where a verdict's reward goes: ``queried_step`` (the paper) or ``spread`` over the steps since the last query."""
+    asynchronous: bool = False
+    """Ask without waiting: the envs step on while the teacher thinks, and each verdict is credited
+    to the step it judged before PPO's update (:mod:`lafite_core.feedback.pending`). For teachers
+    that wait on a server (LLMs); an env is not asked again while its question is unanswered.
+    Needs ``credit: queried_step`` and no ``model``."""
     model: dict[str, Any] = field(default_factory=dict)
     """A feedback model that learns the teacher's verdicts and answers the scheduled queries the
     teacher is not asked: ``{budget: 1000}`` asks the teacher 1,000 questions, where the model is
@@ -190,6 +195,16 @@ class Config:
         return dataclasses.asdict(self)
 
 
+def _check_asynchronous(fb: FeedbackConfig) -> None:
+    if fb.asynchronous and (fb.credit != "queried_step" or fb.model):
+        what = "feedback.model" if fb.model else f"credit: {fb.credit}"
+        raise ConfigError(
+            f"feedback.asynchronous: true does not combine with {what} (a verdict that arrives later is "
+            "credited to the step it judged); set feedback.credit: queried_step and no feedback.model, "
+            "or asynchronous: false"
+        )
+
+
 def config_from_dict(data: dict[str, Any]) -> Config:
     """Validate a plain dict (as loaded from YAML) into a :class:`Config`."""
     if not isinstance(data, dict):  # (an empty file is loaded as {} by load_config, not here)
@@ -216,6 +231,7 @@ def config_from_dict(data: dict[str, Any]) -> Config:
             )
 
     _move_rules(cfg.feedback)
+    _check_asynchronous(cfg.feedback)
     if cfg.feedback.model:
         from lafite_core.feedback.asking import ASK_KEYS, AskOptions
 

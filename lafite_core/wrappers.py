@@ -61,6 +61,11 @@ class Teacher:
         seed: int = 0,
         out: str | Path | None = None,
     ) -> None:
+        if feedback.get("asynchronous"):
+            raise ConfigError(
+                "asynchronous: true credits verdicts to rewards already stored in the learner's rollout, which "
+                "a wrapper cannot reach; use asynchronous: false (the default)"
+            )
         if feedback.get("credit") == "spread":
             raise ConfigError(
                 "credit: 'spread' rewrites rewards already stored in the learner's rollout, which a "

@@ -27,9 +27,10 @@ from lafite_core.envs.tasks import TaskSpec
 from lafite_core.feedback.advice import ADVICE_MODES, agreement
 from lafite_core.feedback.asking import ModelAsker
 from lafite_core.feedback.jsonl import FeedbackLog, read_jsonl
+from lafite_core.feedback.pending import AsynchronousAsking, PendingQueries, verdicts_or_errors
 from lafite_core.feedback.reference import REFERENCES, ReferenceRule, reference_rule
 from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
-from lafite_core.feedback.sources import FeedbackSource, StopTraining
+from lafite_core.feedback.sources import FeedbackSource
 from lafite_core.feedback.stats import FeedbackStats, TeacherUsage
 from lafite_core.feedback.track import MAX_ACTIONS_KEPT, MAX_FRAMES_KEPT, EnvTrack, probe_query
 from lafite_core.feedback.weights import CREDITS, WeightSchedule, combine_rewards
@@ -54,7 +55,7 @@ __all__ = [
 log = logging.getLogger("lafite.feedback")
 
 
-class FeedbackLoop:
+class FeedbackLoop(AsynchronousAsking):
     """Schedules queries, keeps each env's reference state, asks the teacher, shapes rewards.
 
     Build it from a config with :meth:`from_config`, or with keyword arguments:
@@ -74,6 +75,8 @@ class FeedbackLoop:
         total_steps: planned vector-env steps of the run (schedulers and weight schedule use it).
         model: a feedback model that chooses which scheduled queries the teacher gets and answers
             the others (``feedback.model``, :mod:`lafite_core.feedback.asking`), or ``None``.
+        asynchronous: ask without waiting (``feedback.asynchronous``, :mod:`lafite_core.feedback.pending`):
+            each verdict is credited to the step it judged through :meth:`pop_credits`.
     """
 
     def __init__(
@@ -93,6 +96,7 @@ class FeedbackLoop:
         model: ModelAsker | None = None,
         advice: str = "off",
         advice_weight: float = 0.1,
+        asynchronous: bool = False,
     ) -> None:
         self.reference_rule = reference if isinstance(reference, ReferenceRule) else reference_rule(reference)
         if credit not in CREDITS:
@@ -122,6 +126,11 @@ class FeedbackLoop:
         """Failed queries over the whole run (with :attr:`first_error`, in ``eval.json``)."""
         self.first_error: str | None = None
         self.stats = FeedbackStats()
+        if asynchronous and (credit == "spread" or model is not None):
+            raise ValueError("feedback.asynchronous works with credit: queried_step and no feedback.model")
+        self.pending = PendingQueries(source) if asynchronous and source is not None else None
+        """With ``feedback.asynchronous``: the questions in flight."""
+        self._late = np.zeros(num_envs, dtype=np.float32)
 
     @classmethod
     def from_config(
@@ -150,6 +159,7 @@ class FeedbackLoop:
             model=model,
             advice=fb.advice,
             advice_weight=fb.advice_weight,
+            asynchronous=fb.asynchronous,
         )
 
     def start(self, scenes: list[SceneState], frames: Sequence[Any] | None = None) -> None:
@@ -189,12 +199,18 @@ class FeedbackLoop:
         for i, track in enumerate(self.envs):
             track.push(actions[i], None if frames is None else frames[i])
         scores = np.zeros(self.num_envs, dtype=np.float32)
+        arrived = self._collect(self.pending.ready()) if self.pending is not None else None
         idx, reasons = self._select(step, scenes, done, crashed, policy)
-        if idx:
+        if idx and self.pending is not None:
+            self._send(step, idx, scenes, reasons)
+        elif idx:
             scores[idx] = self._ask(step, idx, scenes, reasons)
         self.last_queried, self.last_scores = idx, scores
         weight = self.weight_at(step)
         self.last_feedback = np.float32(weight) * scores
+        if arrived is not None:  # verdicts on earlier steps, credited there: counted in this step's feedback
+            self.last_feedback += arrived + self._late
+            self._late[:] = 0
         shaped = self._place_credit(step, scores)
         for i in idx:
             self.envs[i].last_query_step = step  # a neutral verdict is a query too
@@ -243,6 +259,8 @@ class FeedbackLoop:
             raise RuntimeError(f"scheduler returned shape {ask.shape}; expected ({self.num_envs},)")
         if crashed is not None:
             ask = ask & ~crashed
+        if self.pending is not None:  # an env whose last question is unanswered is not asked again yet
+            ask = ask & ~self.pending.in_flight(self.num_envs)
         return [int(i) for i in np.flatnonzero(ask)], reasons
 
     def _place_credit(self, step: int, scores: np.ndarray) -> np.ndarray:
@@ -278,6 +296,8 @@ class FeedbackLoop:
         ``total`` (weighted score) is meant to be divided evenly over vector steps
         ``first_step .. last_step`` of env ``env`` (the steps since its previous query).
         """
+        if self.pending is not None:
+            self._late += self._collect(self.pending.drain())
         credits, self.credits = self.credits, []
         return credits
 
@@ -306,12 +326,10 @@ class FeedbackLoop:
             if v is None:  # not asked (e.g. a person is shown one env per step): the model's verdict stays
                 continue
             by_teacher.add(j)
-            self._count(v, latency)
             out[j] = v.score
-            self.envs[idx[j]].advice = v.advice
+            records.append(self._take(q, v, latency, reasons))
             if self.model is not None and x is not None:
                 self.model.asked(x[j], v, q.phase)
-            records.append(self._record(q, v, latency, reasons))
         if self.model is not None:
             self.model.answered([s for j, s in enumerate(out) if j not in by_teacher])
         for j, i in enumerate(idx):
@@ -323,23 +341,19 @@ class FeedbackLoop:
             self.model.end_round()
         return out
 
+    def _take(self, q: Query, v: Verdict, latency: float, reasons: list[str] | None) -> dict[str, Any]:
+        """The teacher's answer to ``q``: counted, its advice kept; its ``feedback.jsonl`` line."""
+        self._count(v, latency)
+        self.envs[q.env_index].advice = v.advice
+        return self._record(q, v, latency, reasons)
+
     def _query(self, env: int, step: int, tr: Transition) -> Query:
         return Query(env, step, self.task.name, tr, self.describe(self.task, tr), self.task.phase(tr.before))
 
     def _judge(self, queries: list[Query]) -> Sequence[Verdict | None]:
         """The teacher's verdicts; a teacher that fails gives each query a 0 with its error."""
         assert self.source is not None
-        try:
-            verdicts = self.source.judge(queries)
-            if len(verdicts) != len(queries):
-                raise RuntimeError(f"{self.source.name} returned {len(verdicts)} verdicts for {len(queries)} queries")
-            return verdicts
-        except StopTraining:
-            raise
-        except Exception as exc:  # a failing teacher never stops training
-            log.warning("teacher %s failed: %s", self.source.name, exc)
-            err = f"{type(exc).__name__}: {exc}"
-            return [Verdict(0, source=self.source.name, error=err) for _ in queries]
+        return verdicts_or_errors(self.source, len(queries), lambda: self.source.judge(queries))  # type: ignore[union-attr]
 
     def _record(self, q: Query, v: Verdict, latency: float, reasons: list[str] | None) -> dict[str, Any]:
         """One ``feedback.jsonl`` line."""
@@ -368,6 +382,11 @@ class FeedbackLoop:
             self.errors_total += 1
             self.first_error = self.first_error or v.error
         self.stats.count(v, latency)
+
+    def close(self) -> None:
+        """Drop the questions still in flight (``feedback.asynchronous``); the teacher is closed by its owner."""
+        if self.pending is not None:
+            self.pending.close()
 
     def pop_stats(self) -> FeedbackStats:
         """The counters since the last call (for one ``metrics.csv`` row)."""

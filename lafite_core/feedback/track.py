@@ -48,6 +48,8 @@ class EnvTrack:
     """Vector step of the last query (or of the episode's start)."""
     advice: tuple[int, int, int, int] | None = None
     """The teacher's advice at the last query, for the actions until the next (``feedback.advice``)."""
+    episode: int = 0
+    """Episodes started (the run's first included)."""
 
     def restart(self, scene: SceneState | None, frame: Any = None) -> None:
         """A new episode (or the run's start) from ``scene``."""
@@ -55,6 +57,7 @@ class EnvTrack:
         self.actions, self.frames = [], ([] if frame is None else [frame])
         self.episode_steps = 0
         self.advice = None
+        self.episode += 1
 
     def push(self, action: Sequence[float], frame: Any = None) -> None:
         """One more step of the episode: its action and, when the envs render, its frame."""

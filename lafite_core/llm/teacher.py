@@ -17,8 +17,10 @@ from __future__ import annotations
 import asyncio
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from typing import Any
 
 from lafite_core.envs.tasks import TaskSpec
@@ -93,6 +95,8 @@ class LLMTeacher(FeedbackSource):
             parse_advice is not None,
         )
         self._loop = asyncio.new_event_loop()
+        self._thread: threading.Thread | None = None
+        """Runs ``_loop`` once :meth:`submit` was called."""
         self.wants_frames = options.images != "none"
         self._n_supported: bool | None = None
         """Whether the server honours the API's ``n`` (self-consistency in one request); None: not tried yet."""
@@ -137,8 +141,19 @@ class LLMTeacher(FeedbackSource):
     def judge(self, queries: list[Query]) -> list[Verdict]:
         return self._run(self._judge_all(queries))
 
+    def submit(self, queries: list[Query]) -> Future:
+        """Send ``queries`` and return at once (``feedback.asynchronous``): the future's result is
+        their verdicts. The teacher's event loop then runs in a background thread, so the questions
+        of many steps are in flight together (at most ``concurrency`` requests)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._loop.run_forever, name="lafite-llm", daemon=True)
+            self._thread.start()
+        return asyncio.run_coroutine_threadsafe(self._judge_all(queries), self._loop)
+
     def _run(self, coro: Any) -> Any:
         """Run ``coro`` on this teacher's own event loop, also when called inside a running one (a notebook)."""
+        if self._thread is not None:  # the loop runs in the background (after submit)
+            return asyncio.run_coroutine_threadsafe(coro, self._loop).result()
         try:
             asyncio.get_running_loop()
         except RuntimeError:
@@ -151,6 +166,10 @@ class LLMTeacher(FeedbackSource):
     def close(self) -> None:
         if self.client.is_open:
             self._run(self.client.aclose())
+        if self._thread is not None:
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(timeout=10)
+            self._thread = None
         if not self._loop.is_closed():
             self._loop.close()
 

@@ -228,6 +228,7 @@ def _build_run(
     loop = FeedbackLoop.from_config(
         cfg, setup.task, source, scheduler, lambda task, tr: describe(task=task, transition=tr), fb_log, setup.model
     )
+    files.callback(loop.close)
     kwargs = env_kwargs(cfg, setup.task, source)
     venv = PandaVectorEnv(
         kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger

@@ -1,10 +1,13 @@
 """The feedback loop with small honest sources: reference state, failures, logging."""
 
 import json
+import threading
 
 import numpy as np
+import pytest
 
 from lafite_core import FeedbackSource, SceneState, Verdict
+from lafite_core.config import ConfigError, config_from_dict
 from lafite_core.envs.tasks import BUILTIN_TASKS
 from lafite_core.feedback.describe import describe_transition
 from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, combine_rewards, read_jsonl
@@ -174,3 +177,43 @@ def test_scene_text_gives_the_carry_along_the_way_over_the_obstacle():
         BUILTIN_TASKS["lift"], Transition(SceneState(objects=objects), SceneState(objects=objects))
     )
     assert "Distance cube -> goal: 0.090 m -> 0.090 m (unchanged)." in plain
+
+
+class Gated(FeedbackSource):
+    """Answers only once ``release`` is set (a slow server)."""
+
+    name = "gated"
+
+    def __init__(self, scores):
+        self.scores, self.seen, self.release = list(scores), [], threading.Event()
+
+    def judge(self, queries):
+        assert self.release.wait(10)
+        self.seen.extend(queries)
+        return [Verdict(self.scores.pop(0), text="x", source=self.name) for _ in queries]
+
+
+def test_asynchronous_asking_steps_on_and_credits_each_verdict_to_the_step_it_judged(tmp_path):
+    src, log = Gated([1, -1]), FeedbackLog(tmp_path / "feedback.jsonl")
+    loop = FeedbackLoop(
+        LIFT, source=src, scheduler=EveryK(1, k=1), describe=describe_transition, num_envs=1, weight=0.5, log=log,
+        asynchronous=True,
+    )  # fmt: skip
+    loop.start([scene(1.0)])
+
+    def step(t, z):
+        return float(loop.process(t, np.zeros((1, 4)), np.zeros(1), [scene(z, t + 1)], np.array([False]), [None])[0])
+
+    # the teacher has not answered: training steps on, the env is not asked again, no reward yet
+    assert [step(t, z) for t, z in enumerate([0.95, 0.9, 0.85])] == [0.0, 0.0, 0.0]
+    assert src.seen == [] and len(loop.pending.batches) == 1
+    src.release.set()
+    assert loop.pop_credits() == [(0, 0, 0, 0.5)]  # before PPO's update: credited to step 0, which it judged
+    step(3, 0.8)  # asked again; the +1 moved the anchor to the scene it judged (step 0's)
+    assert loop.pop_credits() == [(0, 3, 3, -0.5)]
+    assert src.seen[1].transition.before.position("gripper")[2] == 0.95
+    log.close()
+    assert [(r["step"], r["score"]) for r in read_jsonl(tmp_path / "feedback.jsonl")] == [(0, 1), (3, -1)]
+    assert loop.pop_stats().queries == 2
+    with pytest.raises(ConfigError, match="asynchronous: true does not combine with credit: spread"):
+        config_from_dict({"feedback": {"asynchronous": True, "credit": "spread"}})

@@ -177,3 +177,29 @@ def test_queries_spread_over_two_servers_and_one_dies(tmp_path):
     assert sum(ok + failed for ok, failed in counts.values()) == 64 == sum(int(r["queries"]) for r in rows)
     assert counts[good.base_url][0] == served.count(good.base_url)
     assert counts[bad.base_url][0] == served.count(bad.base_url)
+
+
+def test_asynchronous_llm_teacher_over_http_trains_and_records_every_answer(tmp_path):
+    """feedback.asynchronous with a server that takes 50 ms an answer: the run steps on while it
+    thinks, and every answer is logged and counted (the crediting itself: tests/feedback)."""
+    from lafite_rule_oracle.text_server import TextJudgeServer
+
+    with TextJudgeServer("lift", latency_s=0.05) as url:
+        cfg = config_from_dict(
+            {
+                "env": {"num_envs": 4, "workers": 2, "horizon": 20},
+                "feedback": {"source": "llm_openai", "options": {"base_url": url, "model": "judge", "tools": "none"},
+                             "asynchronous": True},
+                "train": {"total_steps": 128, "rsl_rl": {"num_steps_per_env": 16, "save_interval": 100}},
+                "eval": {"episodes": 1},
+            }
+        )  # fmt: skip
+        train(cfg, tmp_path / "run", progress=False)
+    log = read_jsonl(tmp_path / "run" / "feedback.jsonl")
+    rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
+    assert log and all(r["error"] is None for r in log), [r["error"] for r in log if r["error"]]
+    assert sum(int(r["queries"]) for r in rows) == len(log) and any(r["score"] for r in log)
+    by_env = {}
+    for r in log:  # an env is asked again only after its answer arrived: its steps come in order
+        assert r["step"] > by_env.get(r["env"], -1)
+        by_env[r["env"]] = r["step"]
