@@ -340,6 +340,7 @@ def _accounted_run(teacher: str, num_envs: int, steps: int, url: str | None) -> 
         "workers": workers["workers"],
         "vector_steps": vsteps,
         "env_steps": int(rows[-1]["env_steps"]),
+        "queries": sum(int(r["queries"] or 0) for r in rows),
         "wall_s": wall,
         "learner_ms_per_vector_step": {k: 1e3 * own[k] / vsteps for k in rollout_parts},
         "learner_cpu_ms_per_vector_step": {k: 1e3 * own_cpu[k] / vsteps for k in rollout_parts},
@@ -393,16 +394,19 @@ def part_accounting(steps: int, env_counts: list[int], teachers: list[str]) -> d
     try:
         _wait_ready(set(urls.values()))
         for n in env_counts:
-            bare_s = _bare(n, steps // n) / (steps // n)  # per vector step, once per env count
-            for teacher in teachers:
-                # at 0.5 s an answer, a full-length run would take most of an hour: a quarter of it
-                quarter = ACCOUNT_TEACHERS[teacher] == 0.5
-                r = _accounted_run(teacher, n, steps // 4 if quarter else steps, urls.get(teacher))
-                r["bare_s"] = bare_s * r["vector_steps"]
+            # bare stepping per vector step, before and after the teachers' runs (the machine drifts)
+            bare = [_bare(n, steps // n) / (steps // n)]
+            # at 0.5 s an answer, a full-length run would take most of an hour: a quarter of it
+            lengths = {t: steps // 4 if ACCOUNT_TEACHERS[t] == 0.5 else steps for t in teachers}
+            runs = [_accounted_run(t, n, lengths[t], urls.get(t)) for t in teachers]
+            bare.append(_bare(n, steps // n) / (steps // n))
+            for r in runs:
+                r["bare_ms_per_vector_step"] = [1e3 * b for b in bare]
+                r["bare_s"] = float(np.mean(bare)) * r["vector_steps"]
                 r["collection_vs_bare"] = r["collection_s"] / r["bare_s"]
                 r["extrapolation"] = extrapolate(r)
                 out["runs"].append(r)
-                print(f"accounted {teacher} at {n} envs: {r['steps_per_s']:.0f} env-steps/s", flush=True)
+                print(f"accounted {r['teacher']} at {n} envs: {r['steps_per_s']:.0f} env-steps/s", flush=True)
     finally:
         for p in servers:
             p.terminate()
@@ -476,6 +480,7 @@ def _print_accounting(runs: list[dict]) -> None:
         ("PPO update, s/iteration", lambda r: r["per_iteration_s"]["update"], "{:.2f}"),
         ("end of iteration, s", lambda r: r["per_iteration_s"]["end_iteration"], "{:.3f}"),
         ("training env-steps/s", lambda r: r["steps_per_s"], "{:.0f}"),
+        ("answers per 1000 env steps", lambda r: 1e3 * r.get("queries", 0) / r["env_steps"], "{:.0f}"),
         ("workers busy, collecting", lambda r: r["worker_busy_in_collection"], "{:.0%}"),
     ]
     for label, get, fmt in lines:
