@@ -68,6 +68,24 @@ def test_concurrent_queries_in_one_step(server):
     assert elapsed < 8 * 0.3 * 0.75, f"8 queries of 0.3 s took {elapsed:.2f} s: not concurrent"
 
 
+def test_submitted_batches_are_in_flight_together(server):
+    """submit() (feedback.asynchronous) returns at once, and a second step's questions reach the
+    server while the first step's answer is still on its way."""
+    server.behaviours.extend([("hang", 3.0), ("reply", "bad move")])
+    t = teacher(server, tools="none", timeout_s=10.0)
+    first = t.submit([query(0)])
+    second = t.submit([query(1, z=0.96)])
+    deadline = time.monotonic() + 3.0
+    while len(server.requests) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(server.requests) == 2 and not first.done()
+    assert [v.score for v in second.result(timeout=10)] == [-1]
+    assert [v.score for v in first.result(timeout=10)] == [1]
+    assert t.judge([query(2, z=0.97)])[0].score == 1  # the synchronous call still works beside it
+    t.close()
+    assert not t._loop.is_running()
+
+
 def test_cache_avoids_paying_twice(server):
     t = teacher(server, tools="none")
     a = t.judge([query()])[0]
