@@ -62,5 +62,7 @@ def say_questions(
     line = f"lafite: {cfg.feedback.source} will be asked about {asked:,} questions ({cfg.feedback.schedule['name']}"
     line += f"{' ' + sched if sched else ''} over {steps:,} steps of {cfg.env.num_envs} envs"
     line += f"; it answers about {asked:,} of {expected:,} scheduled)" if asked != expected else ")"
+    if cfg.feedback.asynchronous:
+        line += "; at most that many: asked asynchronously, an env waiting for its answer is not asked again"
     if say:
         print(line, file=sys.stderr)

@@ -264,3 +264,16 @@ def test_no_evaluation_episodes_is_said_not_crashed(tmp_path):
     proc = lafite("train", "configs/lift_oracle.yaml", *sets(TINY), "--set", "eval.episodes=0", "--out", str(tmp_path))
     assert "lafite: trained; no evaluation (eval.episodes: 0)" in proc.stderr
     assert json.loads((tmp_path / "eval.json").read_text())["episodes"] == 0
+
+
+def test_an_asynchronous_run_says_its_count_is_an_upper_bound(capsys):
+    from lafite_core.config import config_from_dict
+    from lafite_core.envs.tasks import BUILTIN_TASKS
+    from lafite_core.feedback.schedulers import EveryK
+    from lafite_core.training.questions import say_questions
+    from lafite_rule_oracle import RuleOracle
+
+    cfg = config_from_dict({"feedback": {"asynchronous": True}, "env": {"num_envs": 4}})
+    say_questions(cfg, RuleOracle(BUILTIN_TASKS["lift"]), EveryK(4, 4), steps=64)
+    err = capsys.readouterr().err
+    assert "will be asked about 64 questions" in err and "at most that many: asked asynchronously" in err
