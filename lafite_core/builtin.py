@@ -1,5 +1,5 @@
 """The core's own hook implementations: tasks, replay, the distance tool, every_k, the ensemble model, the
-default describer and parser."""
+learners (ppo, sac), the default describer and parser."""
 
 from __future__ import annotations
 
@@ -42,6 +42,14 @@ def register_feedback_models(register):
 
     for name, factory in BUILTIN.items():
         register(name, factory)
+
+
+@hookimpl
+def register_learners(register):
+    from lafite_core.training.learners import BUILTIN
+
+    for learner in BUILTIN:
+        register(learner)
 
 
 @hookimpl(trylast=True)

@@ -126,6 +126,7 @@ def plugins_report() -> dict:
         "tools": sorted(registry.tools),
         "schedulers": sorted(registry.schedulers),
         "models": sorted(registry.models),
+        "learners": sorted(registry.learners),
         "options": {  # each source's, scheduler's and model's declared options (None: not declared)
             "sources": {n: declared_options(f) for n, f in sorted(registry.sources.items())},
             "schedulers": {n: declared_options(f) for n, f in sorted(registry.schedulers.items())},

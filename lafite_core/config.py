@@ -161,7 +161,12 @@ class TrainConfig:
     device: str = "cpu"
     """Torch device for PPO."""
     rsl_rl: dict[str, Any] = option(default_factory=default_rsl_rl, convert=_rsl_rl)
-    """Passed to ``rsl_rl.runners.OnPolicyRunner`` (merged over the defaults)."""
+    """Passed to ``rsl_rl.runners.OnPolicyRunner`` (merged over the defaults); the ``ppo`` learner's settings."""
+    learner: str = "ppo"
+    """A registered learner (``lafite plugins``): ``ppo`` (rsl-rl's PPO, set by ``rsl_rl``) or ``sac``
+    (Stable-Baselines3's SAC, set by ``options``; ``pip install "lafite[sb3]"``)."""
+    options: dict[str, Any] = field(default_factory=dict)
+    """Options of a learner other than ``ppo`` (``sac``: :mod:`lafite_core.training.offpolicy`)."""
 
 
 @dataclass

@@ -36,6 +36,12 @@ def register_feedback_models(register):
     """Register feedback models: ``register(name, factory)``; ``factory(task, options, seed) -> FeedbackModel``."""
 
 
+@hookspec
+def register_learners(register):
+    """Register learners (``train.learner``): ``register(Learner)``, a
+    :class:`~lafite_core.training.learners.Learner` that trains a run's policy and loads it back."""
+
+
 @hookspec(firstresult=True)
 def describe_scene(task, transition):
     """Return the text a teacher reads for ``transition`` on ``task`` (a ``TaskSpec``).

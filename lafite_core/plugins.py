@@ -45,6 +45,7 @@ class Registry:
     tools: dict[str, Any] = field(default_factory=dict)
     schedulers: dict[str, Callable[..., Any]] = field(default_factory=dict)
     models: dict[str, Callable[..., Any]] = field(default_factory=dict)
+    learners: dict[str, Any] = field(default_factory=dict)
     owners: dict[tuple[str, str], str] = field(default_factory=dict)
 
     def by_plugin(self, plugin: str) -> dict[str, list[str]]:
@@ -173,7 +174,7 @@ def collect_registry(pm: pluggy.PluginManager) -> Registry:
         return register
 
     hook_names = {"sources": "register_feedback_sources", "models": "register_feedback_models"}
-    for kind in ("sources", "tasks", "tools", "schedulers", "models"):
+    for kind in ("sources", "tasks", "tools", "schedulers", "models", "learners"):
         hook_name = hook_names.get(kind, f"register_{kind}")
         hook = getattr(pm.hook, hook_name)
         for impl in hook.get_hookimpls():  # registration order; called one by one to know each owner

@@ -50,7 +50,11 @@ PolicyStats = Callable[[], dict[str, np.ndarray]]
 
 class Teacher:
     """A teacher, its schedule, its feedback model and the feedback loop over ``num_envs`` envs,
-    built from the same ``feedback`` keys a config file takes (and checked the same way)."""
+    built from the same ``feedback`` keys a config file takes (and checked the same way).
+
+    A learner that builds these parts itself (``train.learner: sac``) hands them over with
+    :meth:`from_parts`; it then closes them itself.
+    """
 
     def __init__(
         self,
@@ -61,16 +65,7 @@ class Teacher:
         seed: int = 0,
         out: str | Path | None = None,
     ) -> None:
-        if feedback.get("asynchronous"):
-            raise ConfigError(
-                "asynchronous: true credits verdicts to rewards already stored in the learner's rollout, which "
-                "a wrapper cannot reach; use asynchronous: false (the default)"
-            )
-        if feedback.get("credit") == "spread":
-            raise ConfigError(
-                "credit: 'spread' rewrites rewards already stored in the learner's rollout, which a "
-                "wrapper cannot reach; use credit: queried_step (the default)"
-            )
+        refuse_stored_rewards(feedback.get("asynchronous", False), feedback.get("credit", "queried_step"))
         cfg = config_from_dict(
             {
                 "task": task.name,
@@ -81,6 +76,7 @@ class Teacher:
         )
         setup = resolve(cfg)
         self.source = make_source(setup, None if out is None else str(out))
+        self.log: FeedbackLog | None = None
         try:
             self.scheduler = make_scheduler(setup) if self.source is not None else None
             setup.model = make_model(setup)
@@ -99,6 +95,16 @@ class Teacher:
         self.loop.total_steps = int(total_steps) // num_envs if total_steps else 0
         self.steps = 0
         """Vector steps so far (the loop's step index)."""
+        self._owned = True
+
+    @classmethod
+    def from_parts(cls, loop: FeedbackLoop, name: str, steps: int = 0) -> Teacher:
+        """A teacher over a feedback loop built elsewhere (its source, scheduler and log are the
+        builder's to close; :meth:`close` leaves them open). ``steps``: vector steps already taken."""
+        teacher = cls.__new__(cls)
+        teacher.loop, teacher.source, teacher.scheduler, teacher.log = loop, loop.source, loop.scheduler, None
+        teacher.name, teacher.steps, teacher._owned = name, steps, False
+        return teacher
 
     def step(
         self, actions: np.ndarray, rewards: np.ndarray, res: StepResult, skip: np.ndarray | None, policy: Any
@@ -122,10 +128,27 @@ class Teacher:
         return shaped, {**info, "queried": queried, "source": self.name}
 
     def close(self) -> None:
+        if not getattr(self, "_owned", True):
+            return
         if getattr(self, "log", None) is not None:
             self.log.close()  # type: ignore[union-attr]
         if self.source is not None:
             self.source.close()
+
+
+def refuse_stored_rewards(asynchronous: bool, credit: str, who: str = "a wrapper") -> None:
+    """``feedback.asynchronous`` and ``credit: spread`` change rewards the learner has already
+    stored; a learner outside Lafite's PPO loop cannot take them (one line saying so)."""
+    if asynchronous:
+        raise ConfigError(
+            "asynchronous: true credits verdicts to rewards already stored in the learner's rollout, which "
+            f"{who} cannot reach; use asynchronous: false (the default)"
+        )
+    if credit == "spread":
+        raise ConfigError(
+            f"credit: 'spread' rewrites rewards already stored in the learner's rollout, which {who} cannot "
+            "reach; use credit: queried_step (the default)"
+        )
 
 
 def _task_of(task: Any, env: Any, what: str) -> TaskSpec:
@@ -201,7 +224,8 @@ class FeedbackWrapper(gym.Wrapper):
 class FeedbackVectorWrapper(gym.vector.VectorWrapper):
     """A Gymnasium ``VectorEnv`` of Lafite task envs with teacher feedback in its rewards.
 
-    The arguments are :class:`FeedbackWrapper`'s; ``policy_stats`` returns arrays of ``num_envs``.
+    The arguments are :class:`FeedbackWrapper`'s; ``policy_stats`` returns arrays of ``num_envs``;
+    ``teacher``, a :class:`Teacher` built already (the feedback arguments are then unused).
     ``infos["lafite"]`` holds one array per key (``source``: the name). Both autoreset modes
     work: same-step (``PandaVectorEnv``) and next-step (Gymnasium's default), where the step that
     resets an env is never a query.
@@ -219,6 +243,7 @@ class FeedbackVectorWrapper(gym.vector.VectorWrapper):
         out: str | Path | None = None,
         seed: int = 0,
         policy_stats: PolicyStats | None = None,
+        teacher: Teacher | None = None,
         **feedback: Any,
     ) -> None:
         super().__init__(env)
@@ -229,8 +254,10 @@ class FeedbackVectorWrapper(gym.vector.VectorWrapper):
                 "with autoreset_mode=AutoresetMode.SAME_STEP or NEXT_STEP"
             )
         task = _vector_task(env)
-        fb = _feedback(source, options, schedule, weight, reference, feedback)
-        self.teacher = Teacher(task, env.num_envs, fb, total_steps, seed, out)
+        if teacher is None:
+            fb = _feedback(source, options, schedule, weight, reference, feedback)
+            teacher = Teacher(task, env.num_envs, fb, total_steps, seed, out)
+        self.teacher = teacher
         self.policy_stats = policy_stats
         self._resetting = np.zeros(env.num_envs, dtype=bool)
 

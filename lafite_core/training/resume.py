@@ -24,14 +24,19 @@ RESUME_FILE = "resume.pt"
 
 def save_checkpoint(runner: Any, path: Path, infos: dict[str, Any]) -> None:
     """rsl-rl's checkpoint format (loadable with ``OnPolicyRunner.load``), written atomically."""
-    import torch
-
     saved = runner.alg.save()
     saved["iter"] = runner.current_learning_iteration
     saved["infos"] = infos
+    write_torch(path, saved)
+
+
+def write_torch(path: Path, obj: Any) -> None:
+    """``torch.save(obj)`` to ``path`` through a temp file, fsync and a rename: never a torn file."""
+    import torch
+
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as fh:
-        torch.save(saved, fh)
+        torch.save(obj, fh)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)

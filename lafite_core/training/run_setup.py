@@ -47,6 +47,10 @@ def resolve(cfg: Config, pm: Any = None) -> Setup:
         raise ConfigError(
             f"feedback.schedule.name: unknown scheduler {name!r}; valid schedulers are {sorted(registry.schedulers)}"
         )
+    if cfg.train.learner not in registry.learners:
+        raise ConfigError(
+            f"train.learner: unknown learner {cfg.train.learner!r}; valid learners are {sorted(registry.learners)}"
+        )
     # every teacher, the scene text and the prompt judge by the run's rules (feedback.rules)
     return Setup(cfg, registry.tasks[cfg.task].with_rules(cfg.feedback.rules), registry, pm)
 
@@ -110,12 +114,14 @@ def make_model(setup: Setup) -> Any:
 
 
 def check_run_config(cfg: Config, pm: Any = None) -> None:
-    """Everything ``lafite train`` checks before it starts workers: names, source and scheduler options.
+    """Everything ``lafite train`` checks before it starts workers: names, the learner's settings,
+    source and scheduler options.
 
     Raises :class:`ConfigError` with one line; builds (and closes) the teacher, so a
     teacher that starts a server (``llm_vllm`` with ``serve``) starts it here.
     """
     setup = resolve(cfg, pm)
+    setup.registry.learners[cfg.train.learner].check(cfg)
     unknown = sorted(set(cfg.feedback.sources) - set(setup.registry.sources))
     if unknown:
         raise ConfigError(

@@ -259,18 +259,7 @@ class LafiteRunner(OnPolicyRunner):
             "mean_env_return": _mean(eps.env_return),
             "mean_episode_length": _mean([float(x) for x in eps.length]),
             "mean_feedback": _mean(eps.feedback),
-            "queries": fb.queries,
-            "good": fb.good,
-            "bad": fb.bad,
-            "neutral": fb.neutral,
-            "teacher_errors": fb.errors,
-            "llm_errors": fb.usage.llm_errors,
-            "prompt_tokens": fb.usage.prompt_tokens,
-            "completion_tokens": fb.usage.completion_tokens,
-            "tool_calls": fb.usage.tool_calls,
-            "cost_usd": round(fb.usage.cost_usd, 6),
-            "mean_latency_s": fb.latency_sum / fb.queries if fb.queries else "",
-            "server_counts": " ".join(f"{url}={ok}/{bad}" for url, (ok, bad) in sorted(fb.servers.items())),
+            **teacher_columns(fb),
             "steps_per_s": self.steps_per_iter / (collect + learn),
             "learning_rate": alg.learning_rate,
             "action_std": float(alg.get_policy().output_std.detach().mean()),
@@ -343,6 +332,24 @@ class LafiteRunner(OnPolicyRunner):
             )
             return False
         return True
+
+
+def teacher_columns(fb: Any) -> dict[str, Any]:
+    """The teacher's ``metrics.csv`` columns from the loop's ``pop_stats()`` (every learner writes them)."""
+    return {
+        "queries": fb.queries,
+        "good": fb.good,
+        "bad": fb.bad,
+        "neutral": fb.neutral,
+        "teacher_errors": fb.errors,
+        "llm_errors": fb.usage.llm_errors,
+        "prompt_tokens": fb.usage.prompt_tokens,
+        "completion_tokens": fb.usage.completion_tokens,
+        "tool_calls": fb.usage.tool_calls,
+        "cost_usd": round(fb.usage.cost_usd, 6),
+        "mean_latency_s": fb.latency_sum / fb.queries if fb.queries else "",
+        "server_counts": " ".join(f"{url}={ok}/{bad}" for url, (ok, bad) in sorted(fb.servers.items())),
+    }
 
 
 def _mean(xs: list[float]) -> float | str:

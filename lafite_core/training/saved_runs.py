@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from lafite_core.config import Config, ConfigError, load_config, write_atomic
+from lafite_core.plugins import get_task
 from lafite_core.training.runner import make_runner
 from lafite_core.training.train import Setup, _quiet_imports, env_kwargs, resolve
 
@@ -34,49 +35,53 @@ def _one_thread() -> Iterator[None]:
         torch.set_num_threads(threads)
 
 
-def latest_checkpoint(run_dir: str | os.PathLike[str]) -> Path | None:
+def latest_checkpoint(run_dir: str | os.PathLike[str], suffixes: tuple[str, ...] = (".pt", ".zip")) -> Path | None:
+    """The run's ``model_<n>.pt`` (PPO) or ``model_<n>.zip`` (Stable-Baselines3) with the largest ``n``."""
     found = []
-    for p in glob.glob(os.path.join(run_dir, "model_*.pt")):
-        m = re.search(r"model_(\d+)\.pt$", p)
-        if m:
+    for p in glob.glob(os.path.join(run_dir, "model_*")):
+        m = re.search(r"model_(\d+)(\.\w+)$", p)
+        if m and m.group(2) in suffixes:
             found.append((int(m.group(1)), Path(p)))
     return max(found)[1] if found else None
 
 
 @_one_thread()
 def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config, Setup, Any, Path]:
-    """A run's config, its setup and the inference policy of its latest checkpoint."""
+    """A run's config, its setup and the inference policy of its latest checkpoint (its learner's)."""
     _quiet_imports()
-    from lafite_core.envs.vector_env import PandaVectorEnv
-
     run = Path(run_dir)
     if not (run / "config.yaml").is_file():
         raise ConfigError(f"{run}: not a run directory (no config.yaml); pass the --out directory of `lafite train`")
-    ckpt = latest_checkpoint(run)
-    if ckpt is None:
-        raise ConfigError(f"{run}: no checkpoint model_<iteration>.pt found")
     cfg = load_config(run / "config.yaml")
     # evaluation runs with the teacher off: its plugin need not be installed here
     teacherless = copy.deepcopy(cfg)
     teacherless.feedback.source = "none"
     setup = resolve(teacherless, pm)
-    kwargs = env_kwargs(cfg, setup.task)
-    n = min(cfg.env.num_envs, 16)
+    policy, ckpt = setup.registry.learners[cfg.train.learner].load_policy(cfg, run)
+    return cfg, setup, policy, ckpt
 
+
+def ppo_policy(cfg: Config, run: Path) -> tuple[Any, Path]:
+    """The ``ppo`` learner's policy from the run's latest ``model_<iteration>.pt``."""
+    from lafite_core.envs.vector_env import PandaVectorEnv
     from lafite_core.feedback.loop import FeedbackLoop
     from lafite_core.training.rsl_env import LafiteRslEnv
 
-    venv = PandaVectorEnv(kwargs, n, cfg.env.workers)
+    ckpt = latest_checkpoint(run, (".pt",))
+    if ckpt is None:
+        raise ConfigError(f"{run}: no checkpoint model_<iteration>.pt found")
+    task = get_task(cfg.task).with_rules(cfg.feedback.rules)
+    n = min(cfg.env.num_envs, 16)
+    venv = PandaVectorEnv(env_kwargs(cfg, task), n, cfg.env.workers)
     try:
-        loop = FeedbackLoop(setup.task, source=None, scheduler=None, describe=lambda t, tr: "", num_envs=n, weight=0.0)
+        loop = FeedbackLoop(task, source=None, scheduler=None, describe=lambda t, tr: "", num_envs=n, weight=0.0)
         env = LafiteRslEnv(venv, loop, venv.horizon, cfg.train.seed, cfg.train.device)
-        cfg.train.rsl_rl = dict(cfg.train.rsl_rl)
+        cfg = copy.deepcopy(cfg)
         runner = make_runner(env, cfg, None, None)
         runner.load(str(ckpt), map_location=cfg.train.device)
-        policy = runner.get_inference_policy(device=cfg.train.device)
+        return runner.get_inference_policy(device=cfg.train.device), ckpt
     finally:
         venv.close()
-    return cfg, setup, policy, ckpt
 
 
 @_one_thread()

@@ -46,7 +46,7 @@ from lafite_core.training.run_setup import (
     make_source,
     resolve,
 )
-from lafite_core.training.runner import METRICS_FIELDS, check_rsl_rl, make_runner
+from lafite_core.training.runner import METRICS_FIELDS, make_runner
 
 __all__ = [
     "Run",
@@ -54,17 +54,31 @@ __all__ = [
     "Setup",
     "check_run_config",
     "env_kwargs",
+    "finish_run",
     "make_scheduler",
     "make_source",
     "resolve",
     "seed_everything",
     "train",
+    "train_ppo",
 ]
 
 
-def _csv_header(path: Path) -> list[str]:
+def csv_header(path: Path) -> list[str]:
     with open(path, encoding="utf-8", newline="") as fh:
         return next(csv.reader(fh), [])
+
+
+def open_metrics(out: Path, files: contextlib.ExitStack, fields: list[str]) -> tuple[csv.DictWriter, Any]:
+    """``metrics.csv`` opened to append (closed with ``files``), its header written when new; a run
+    started by an older Lafite keeps its own columns (new ones are left out, never misaligned)."""
+    path = out / "metrics.csv"
+    new_file = not path.exists() or path.stat().st_size == 0
+    fh = files.enter_context(open(path, "a", encoding="utf-8", newline=""))
+    writer = csv.DictWriter(fh, fieldnames=fields if new_file else csv_header(path) or fields, extrasaction="ignore")
+    if new_file:
+        writer.writeheader()
+    return writer, fh
 
 
 def seed_everything(seed: int) -> None:
@@ -81,7 +95,7 @@ def _quiet_imports() -> None:
 
 
 @contextlib.contextmanager
-def _stop_on_signals() -> Iterator[dict[str, str]]:
+def stop_on_signals() -> Iterator[dict[str, str]]:
     """First SIGINT/SIGTERM sets a flag (checked every step); a second one stops at once."""
     flag: dict[str, str] = {}
     if threading.current_thread() is not threading.main_thread():
@@ -136,27 +150,30 @@ def train(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small networks, cores busy with env workers; the caller's setting comes back
     try:
-        return _train(cfg, Path(out_dir), pm, progress, evaluate_after, resume, on_start)
+        setup = resolve(cfg, pm)
+        learner = setup.registry.learners[cfg.train.learner]
+        learner.check(cfg)
+        return learner.train(setup, Path(out_dir), progress, evaluate_after, resume, on_start)
     finally:
         torch.set_num_threads(threads)
 
 
-def _train(
-    cfg: Config,
+def train_ppo(
+    setup: Setup,
     out: Path,
-    pm: Any,
     progress: bool,
     evaluate_after: bool,
     resume: bool,
     on_start: Callable[[Path], None] | None = None,
 ) -> RunResult:
-    setup = resolve(cfg, pm)
-    check_rsl_rl(cfg)
+    """The ``ppo`` learner's run (:mod:`lafite_core.training.learners`): rsl-rl's PPO through
+    :class:`~lafite_core.training.runner.LafiteRunner`."""
+    cfg = setup.cfg
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     state = _load_resume(cfg, out, progress) if resume else None
     with contextlib.ExitStack() as files:
-        source, scheduler = _build_teacher(setup, out, created, files)
+        source, scheduler = build_teacher(setup, out, created, files)
         if not resume:
             write_atomic(out / "config.yaml", dump_config(cfg))
         if on_start is not None:
@@ -168,8 +185,8 @@ def _train(
         run = _build_run(setup, out, source, scheduler, state, files)
         iterations, start_it = _plan(run, state, progress)
         # a person answering in this terminal gets a clean screen: no bar over the questions
-        bar = _progress_bar(run, iterations, start_it, files) if progress and not _owns_terminal(source) else None
-        with _stop_on_signals() as flag:
+        bar = _progress_bar(run, iterations, start_it, files) if progress and not owns_terminal(source) else None
+        with stop_on_signals() as flag:
             run.runner.attach(run, bar, flag)
             run.runner.current_learning_iteration = start_it
             run.runner.learn(max(0, iterations - start_it))
@@ -194,7 +211,7 @@ def _load_resume(cfg: Config, out: Path, progress: bool) -> dict[str, Any]:
     return state
 
 
-def _build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.ExitStack) -> tuple[Any, Any]:
+def build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.ExitStack) -> tuple[Any, Any]:
     """The source (closed with ``files``) and its scheduler; the source's start-up check."""
     cfg = setup.cfg
     try:
@@ -235,14 +252,7 @@ def _build_run(
     )
     files.callback(venv.close)
     rsl_log = files.enter_context(open(out / "rsl_rl.log", "a", encoding="utf-8"))
-    metrics_path = out / "metrics.csv"
-    new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
-    metrics_fh = files.enter_context(open(metrics_path, "a", encoding="utf-8", newline=""))
-    # a run started by an older Lafite keeps its own columns (new ones are left out, never misaligned)
-    fields = METRICS_FIELDS if new_file else _csv_header(metrics_path) or METRICS_FIELDS
-    writer = csv.DictWriter(metrics_fh, fieldnames=fields, extrasaction="ignore")
-    if new_file:
-        writer.writeheader()
+    writer, metrics_fh = open_metrics(out, files, METRICS_FIELDS)
     resumed = state["infos"]["lafite"] if state else {}
     start_it = int(state["iter"]) + 1 if state else 0
     # a resumed run starts fresh episodes (the interrupted ones are gone) with new seeds
@@ -309,11 +319,25 @@ def _progress_bar(run: Run, iterations: int, start_it: int, files: contextlib.Ex
 
 
 def _finish(cfg: Config, out: Path, run: Run, evaluate_after: bool) -> RunResult:
-    """The result: why it stopped early, or the evaluation (``eval.json``, optionally ``eval.mp4``); plots."""
+    runner = run.runner
+    policy = lambda: runner.get_inference_policy(device=cfg.train.device)  # noqa: E731
+    return finish_run(cfg, out, runner.last_row, runner.outcome, policy, run.env_kwargs, run.loop, evaluate_after)
+
+
+def finish_run(
+    cfg: Config,
+    out: Path,
+    last_row: dict[str, Any],
+    outcome: dict[str, str],
+    policy_of: Callable[[], Any],
+    kwargs: dict[str, Any],
+    loop: FeedbackLoop,
+    evaluate_after: bool,
+) -> RunResult:
+    """The result: why it stopped early (``outcome``: ``failing`` / ``interrupted`` / ``stopped``), or
+    the evaluation of ``policy_of()`` (``eval.json``, optionally ``eval.mp4``); plots. Every learner ends so."""
     from lafite_core.training.evaluation import evaluate
 
-    runner, loop = run.runner, run.loop
-    last_row, outcome = runner.last_row, runner.outcome
     result = RunResult("trained", last_row, teacher_errors=loop.errors_total, first_teacher_error=loop.first_error)
     if "failing" in outcome:
         return replace(result, outcome="failing", reason=outcome["failing"], resumable=True)
@@ -323,8 +347,7 @@ def _finish(cfg: Config, out: Path, run: Run, evaluate_after: bool) -> RunResult
     if "stopped" in outcome:
         result = replace(result, outcome="stopped", reason=outcome["stopped"])
     elif evaluate_after:
-        policy = runner.get_inference_policy(device=cfg.train.device)
-        kwargs = run.env_kwargs
+        policy = policy_of()
         ev = evaluate(policy, kwargs, cfg.eval.episodes, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
         ev = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
         ev["train_env_steps"] = last_row.get("env_steps")
@@ -342,5 +365,5 @@ def _finish(cfg: Config, out: Path, run: Run, evaluate_after: bool) -> RunResult
     return result
 
 
-def _owns_terminal(source: Any) -> bool:
+def owns_terminal(source: Any) -> bool:
     return bool(getattr(source, "owns_terminal", False))

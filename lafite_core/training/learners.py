@@ -1,0 +1,96 @@
+"""Learners: what trains a run's policy (``train.learner``), a plugin kind like teachers and tasks.
+
+Every learner trains through the same feedback loop (the teacher, its schedule, its budget, its
+``feedback.jsonl``) and writes the same run directory: ``config.yaml``, ``metrics.csv``,
+``feedback.jsonl``, checkpoints, ``resume.pt`` (``--resume``), ``eval.json``, ``curves.png`` and
+TensorBoard events. The core registers two (``register_learners``, docs/hooks.md):
+
+- ``ppo`` (the default): rsl-rl's PPO, set by ``train.rsl_rl`` (:mod:`lafite_core.training.train`).
+- ``sac``: Stable-Baselines3's SAC, an off-policy learner with a replay buffer, set by
+  ``train.options`` (:mod:`lafite_core.training.offpolicy`; ``pip install "lafite[sb3]"``).
+
+Example:
+    >>> from lafite_core.plugins import collect_registry, make_plugin_manager
+    >>> sorted(collect_registry(make_plugin_manager(load_entrypoints=False)).learners)
+    ['ppo', 'sac']
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+Policy = Callable[[Any], Any]
+"""A deterministic policy: a ``TensorDict`` with group ``policy`` (observations) to actions (a tensor)."""
+
+
+def _nothing(cfg: Any) -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class Learner:
+    """A learner a plugin registers (``register(Learner(...))``)."""
+
+    name: str
+    """What ``train.learner`` names."""
+    train: Callable[..., Any]
+    """``train(setup, out, progress, evaluate_after, resume, on_start) -> RunResult``: the whole run
+    into the directory ``out`` (:func:`lafite_core.training.train.train` has set torch to one thread
+    and checked ``setup``'s names)."""
+    load_policy: Callable[[Any, Path], tuple[Policy, Path]]
+    """``load_policy(cfg, run_dir) -> (policy, checkpoint)``: the deterministic policy of the run's
+    latest checkpoint (``lafite eval``, ``--video``, ``compare --clips``)."""
+    check: Callable[[Any], None] = _nothing
+    """``check(cfg)``: raise :class:`~lafite_core.config.ConfigError` (one line) for settings it
+    cannot train with (its options, a missing extra) before any worker starts or file is written."""
+
+
+def _ppo_train(setup: Any, out: Path, progress: bool, evaluate_after: bool, resume: bool, on_start: Any) -> Any:
+    from lafite_core.training.train import train_ppo
+
+    return train_ppo(setup, out, progress, evaluate_after, resume, on_start)
+
+
+def _ppo_policy(cfg: Any, run_dir: Path) -> tuple[Policy, Path]:
+    from lafite_core.training.saved_runs import ppo_policy
+
+    return ppo_policy(cfg, run_dir)
+
+
+def _ppo_check(cfg: Any) -> None:
+    from lafite_core.config import ConfigError
+    from lafite_core.training.runner import check_rsl_rl
+
+    if cfg.train.options:
+        key = next(iter(cfg.train.options))
+        raise ConfigError(
+            f"train.options.{key}: the ppo learner takes no train.options; its settings are train.rsl_rl "
+            "(or choose another train.learner, e.g. sac)"
+        )
+    check_rsl_rl(cfg)
+
+
+def _sac_train(setup: Any, out: Path, progress: bool, evaluate_after: bool, resume: bool, on_start: Any) -> Any:
+    from lafite_core.training.offpolicy_run import train_offpolicy
+
+    return train_offpolicy(setup, out, progress, evaluate_after, resume, on_start)
+
+
+def _sac_policy(cfg: Any, run_dir: Path) -> tuple[Policy, Path]:
+    from lafite_core.training.offpolicy import load_offpolicy
+
+    return load_offpolicy(cfg, run_dir)
+
+
+def _sac_check(cfg: Any) -> None:
+    from lafite_core.training.offpolicy import check_offpolicy
+
+    check_offpolicy(cfg)
+
+
+PPO = Learner("ppo", _ppo_train, _ppo_policy, _ppo_check)
+SAC = Learner("sac", _sac_train, _sac_policy, _sac_check)
+BUILTIN = (PPO, SAC)

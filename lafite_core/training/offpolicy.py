@@ -1,0 +1,170 @@
+"""The ``sac`` learner (``train.learner: sac``): Stable-Baselines3's SAC through Lafite's feedback loop.
+
+The envs step in :class:`~lafite_core.envs.vector_env.PandaVectorEnv`'s workers; the teacher, its
+schedule, its budget and its ``feedback.jsonl`` live in this process
+(:class:`~lafite_core.sb3.LafiteVecEnv`), as with PPO. Every transition goes into SAC's replay
+buffer with the reward ``r_env + weight * score``. Needs ``pip install "lafite[sb3]"``.
+
+Settings (``train.options``): Stable-Baselines3's own SAC arguments (``learning_rate``,
+``buffer_size``, ``learning_starts``, ``batch_size``, ``tau``, ``gamma``, ``train_freq``,
+``gradient_steps``, ``ent_coef``, ``target_entropy``, ``policy_kwargs`` ...) over
+:data:`SAC_DEFAULTS`, and Lafite's :class:`OffPolicyOptions` (``log_every``,
+``checkpoint_every``). ``train_freq`` counts vector steps (all envs step once), so the gradient
+steps per env step are ``gradient_steps / (train_freq * env.num_envs)``.
+
+The run directory is a PPO run's: ``metrics.csv`` (a row per ``log_every`` env steps; ``value_loss``
+is the critic's loss, ``surrogate_loss`` the actor's, and ``ent_coef`` and ``gradient_steps`` are
+added), ``feedback.jsonl``, ``resume.pt`` (SAC, its replay buffer and Lafite's state, every
+``checkpoint_every`` env steps and on SIGINT / SIGTERM or a person's quit), ``model_<env
+steps>.zip`` (Stable-Baselines3's format: ``SAC.load``), TensorBoard events, ``eval.json`` and
+``curves.png``. After a kill, ``--resume`` continues from ``resume.pt`` and says how many env steps
+it does again.
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lafite_core.config import Config, ConfigError
+from lafite_core.options import option, parse_options
+
+SAC_DEFAULTS: dict[str, Any] = {
+    "learning_rate": 3e-4,
+    "buffer_size": None,
+    "learning_starts": 5_000,
+    "batch_size": 256,
+    "tau": 0.005,
+    "gamma": 0.99,
+    "train_freq": 1,
+    "gradient_steps": 4,
+    "policy_kwargs": {"net_arch": [256, 256]},
+}
+"""Lafite's SAC settings, under ``train.options`` (``buffer_size: null``: the run's ``total_steps``,
+at most 1,000,000: every transition is kept)."""
+
+_NUMBERS: dict[str, tuple[type | tuple[type, ...], float]] = {
+    "learning_rate": ((int, float), 0),
+    "buffer_size": (int, 1),
+    "learning_starts": (int, 0),
+    "batch_size": (int, 1),
+    "tau": ((int, float), 0),
+    "gamma": ((int, float), 0),
+    "gradient_steps": (int, 1),
+}
+
+EXTRA_FIELDS = ["ent_coef", "gradient_steps"]
+"""``metrics.csv`` columns after PPO's: SAC's entropy coefficient and its gradient steps so far."""
+
+_NOT_OPTIONS = ("self", "policy", "env", "seed", "device", "tensorboard_log", "verbose", "_init_setup_model")
+
+
+@dataclass(frozen=True)
+class OffPolicyOptions:
+    log_every: int = option(4_096, ge=1)
+    """Env steps per ``metrics.csv`` row."""
+    checkpoint_every: int = option(20_000, ge=1)
+    """Env steps between checkpoints (``resume.pt`` with the replay buffer, and ``model_<env steps>.zip``)."""
+
+
+LAFITE_KEYS = ("log_every", "checkpoint_every")
+
+
+def _sb3() -> Any:
+    try:
+        import stable_baselines3
+    except ImportError:
+        raise ConfigError('train.learner: sac needs stable-baselines3: pip install "lafite[sb3]"') from None
+    return stable_baselines3
+
+
+def sac_settings(cfg: Config) -> tuple[OffPolicyOptions, dict[str, Any]]:
+    """Lafite's options and SAC's keyword arguments from ``train.options``, checked against SAC's
+    signature (one line naming an option it does not take)."""
+    from stable_baselines3 import SAC
+
+    given = cfg.train.options
+    valid = [p for p in inspect.signature(SAC.__init__).parameters if p not in _NOT_OPTIONS]
+    unknown = [k for k in given if k not in valid and k not in LAFITE_KEYS]
+    if unknown:
+        raise ConfigError(
+            f"train.options.{unknown[0]}: not an option of the sac learner; valid options are "
+            f"{sorted([*valid, *LAFITE_KEYS])}"
+        )
+    try:
+        opts = parse_options(OffPolicyOptions, {k: v for k, v in given.items() if k in LAFITE_KEYS}, "train.options")
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    kwargs = {**copy.deepcopy(SAC_DEFAULTS), **{k: v for k, v in given.items() if k not in LAFITE_KEYS}}
+    for key, (kind, low) in _NUMBERS.items():  # SB3 reads some only when it trains: check them now
+        value: Any = kwargs[key]
+        if key == "buffer_size" and value is None:
+            continue
+        ok = isinstance(value, kind) and not isinstance(value, bool) and value >= low  # type: ignore[operator]
+        if not ok and not (key == "gradient_steps" and value == -1):
+            what = "an integer" if kind is int else "a number"
+            raise ConfigError(f"train.options.{key}: expected {what} >= {low}, received {value!r}")
+    if kwargs["buffer_size"] is None:
+        kwargs["buffer_size"] = min(cfg.train.total_steps, 1_000_000)
+    return opts, kwargs
+
+
+def check_offpolicy(cfg: Config) -> None:
+    """Before any worker starts: SB3 installed, no reward rewriting, and SAC built with the settings
+    on a tiny in-memory env (its complaints become one :class:`ConfigError` line)."""
+    _sb3()
+    from lafite_core.wrappers import refuse_stored_rewards
+
+    refuse_stored_rewards(cfg.feedback.asynchronous, cfg.feedback.credit, "the sac learner")
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+
+    _, kwargs = sac_settings(cfg)
+
+    class SettingsProbe(gym.Env):
+        observation_space = gym.spaces.Box(-1.0, 1.0, (8,), np.float32)
+        action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+
+    probe = {**kwargs, "buffer_size": 16}
+    try:
+        SAC("MlpPolicy", SettingsProbe(), device=cfg.train.device, **probe)
+    except (TypeError, ValueError, KeyError, AssertionError, AttributeError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise ConfigError(
+            f"train.options: Stable-Baselines3's SAC rejected the settings: {type(exc).__name__}: {first}"
+        ) from None
+
+
+def policy_of(model: Any) -> Any:
+    """``model``'s deterministic actions as the evaluation and the videos call a policy."""
+    import torch
+
+    def act(td: Any) -> Any:
+        actions, _ = model.predict(td["policy"].cpu().numpy(), deterministic=True)
+        return torch.as_tensor(actions)
+
+    return act
+
+
+def load_offpolicy(cfg: Config, run: Path) -> tuple[Any, Path]:
+    """The policy of the run's latest ``model_<env steps>.zip``."""
+    _sb3()
+    from stable_baselines3 import SAC
+
+    from lafite_core.training.saved_runs import latest_checkpoint
+
+    ckpt = latest_checkpoint(run, (".zip",))
+    if ckpt is None:
+        raise ConfigError(f"{run}: no checkpoint model_<env steps>.zip found (a sac run writes one per checkpoint)")
+    return policy_of(SAC.load(ckpt, device=cfg.train.device)), ckpt
+
+
+def save_zip(model: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.stem}.tmp.zip")
+    model.save(tmp)
+    tmp.replace(path)

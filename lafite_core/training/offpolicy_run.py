@@ -1,0 +1,330 @@
+"""The ``sac`` learner's run (:mod:`lafite_core.training.offpolicy` says what it writes): the teacher
+and the envs built as for PPO, SAC new or restored from ``resume.pt``, and :class:`LafiteCallback`,
+SB3's callback that writes Lafite's ``metrics.csv`` rows and checkpoints."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+
+from lafite_core.config import Config, ConfigError, dump_config, write_atomic
+from lafite_core.feedback.sources import StopTraining
+from lafite_core.training.offpolicy import EXTRA_FIELDS, OffPolicyOptions, policy_of, sac_settings, save_zip
+from lafite_core.training.resume import RESUME_FILE, load_state, rng_state, set_rng_state, state_of, write_torch
+from lafite_core.training.run_setup import Setup
+from lafite_core.training.runner import METRICS_FIELDS, _mean, teacher_columns
+
+
+def train_offpolicy(
+    setup: Setup, out: Path, progress: bool, evaluate_after: bool, resume: bool, on_start: Any = None
+) -> Any:
+    """The ``sac`` learner's run into ``out``: build, learn, finish (evaluation, plots)."""
+    from lafite_core.training.train import build_teacher, finish_run, open_metrics, seed_everything, stop_on_signals
+
+    cfg = setup.cfg
+    opts, kwargs = sac_settings(cfg)
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    state = _load_resume(out, progress) if resume else None
+    vector_steps = math.ceil(cfg.train.total_steps / cfg.env.num_envs)
+    with contextlib.ExitStack() as files:
+        source, scheduler = build_teacher(setup, out, created, files)
+        if not resume:
+            write_atomic(out / "config.yaml", dump_config(cfg))
+        if on_start is not None:
+            on_start(out)
+        _say_start(cfg, out, vector_steps, resume, progress)
+        seed_everything(cfg.train.seed)
+        lafite = state["lafite"] if state else {}
+        loop, env, kw = _build_env(setup, out, source, scheduler, int(lafite.get("vector_steps", 0)), files)
+        loop.total_steps = vector_steps
+        writer, metrics_fh = open_metrics(out, files, METRICS_FIELDS + EXTRA_FIELDS)
+        model = _restore(cfg, out, state, env, loop) if state else _new_model(cfg, kwargs, env)
+        if not state and source is not None:
+            from lafite_core.training.questions import say_questions
+
+            say_questions(cfg, source, scheduler, vector_steps, loop.model, say=progress)
+        bar = _progress_bar(cfg, source, vector_steps, model.num_timesteps, progress, files)
+        hooks = LafiteCallback(model, env, out, opts, writer, metrics_fh, lafite, bar)
+        if not state:
+            hooks.checkpoint()  # a run stopped before its first checkpoint can be resumed too
+        with stop_on_signals() as flag:
+            hooks.flag = flag
+            hooks.learn(vector_steps * cfg.env.num_envs)
+        files.pop_all().close()  # the envs and the teacher are done before the evaluation starts
+    return finish_run(cfg, out, hooks.last_row, hooks.outcome, lambda: policy_of(model), kw, loop, evaluate_after)
+
+
+def _say_start(cfg: Config, out: Path, vector_steps: int, resume: bool, progress: bool) -> None:
+    if not progress:
+        return
+    verb = "resuming" if resume else "training"
+    print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source}, learner sac -> {out}", file=sys.stderr)
+    n = cfg.env.num_envs
+    if vector_steps * n != cfg.train.total_steps and not resume:
+        print(
+            f"lafite: train.total_steps {cfg.train.total_steps} rounds up to {vector_steps} steps of {n} envs "
+            f"= {vector_steps * n} env steps",
+            file=sys.stderr,
+        )
+
+
+def _build_env(
+    setup: Setup, out: Path, source: Any, scheduler: Any, steps: int, files: contextlib.ExitStack
+) -> tuple[Any, Any, dict[str, Any]]:
+    """The feedback loop and log, the vector env, and SB3's view of both (closed with ``files``)."""
+    from lafite_core.envs.vector_env import PandaVectorEnv
+    from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop
+    from lafite_core.sb3 import LafiteVecEnv
+    from lafite_core.training.train import env_kwargs
+    from lafite_core.wrappers import Teacher
+
+    cfg = setup.cfg
+    describe = setup.pm.hook.describe_scene
+    fb_log = FeedbackLog(out / "feedback.jsonl")
+    files.callback(fb_log.close)
+    loop = FeedbackLoop.from_config(
+        cfg, setup.task, source, scheduler, lambda task, tr: describe(task=task, transition=tr), fb_log, setup.model
+    )
+    files.callback(loop.close)
+    kw = env_kwargs(cfg, setup.task, source)
+    venv = PandaVectorEnv(kw, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger)
+    files.callback(venv.close)
+    return loop, LafiteVecEnv(venv, teacher=Teacher.from_parts(loop, cfg.feedback.source, steps)), kw
+
+
+def _new_model(cfg: Config, kwargs: dict[str, Any], env: Any) -> Any:
+    try:
+        return SAC("MlpPolicy", env, seed=cfg.train.seed, device=cfg.train.device, **kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"train.options: Stable-Baselines3's SAC rejected the settings: {exc}") from None
+
+
+def _restore(cfg: Config, out: Path, state: dict[str, Any], env: Any, loop: Any) -> Any:
+    """SAC, its replay buffer, the RNGs, the scheduler's, the teacher's and the model's state."""
+    lafite = state["lafite"]
+    model = SAC.load(io.BytesIO(state["sb3"]), env=env, device=cfg.train.device)
+    model.load_replay_buffer(io.BytesIO(state["replay"]))
+    set_rng_state(lafite["rng"])
+    load_state(loop.scheduler, lafite.get("scheduler", {}))
+    load_state(loop.source, lafite.get("source", {}))
+    try:
+        load_state(loop.model, lafite.get("model", {}))
+    except ValueError as exc:
+        raise ConfigError(f"--resume {out}: {exc}") from None
+    loop.errors_total = int(lafite.get("teacher_errors", 0))
+    loop.first_error = lafite.get("first_teacher_error")
+    # a resumed run starts fresh episodes (the interrupted ones are gone) with new seeds
+    env.seed(cfg.train.seed + 104_729 * int(lafite["rows"]))
+    return model
+
+
+def _progress_bar(
+    cfg: Config, source: Any, vector_steps: int, done: int, progress: bool, files: contextlib.ExitStack
+) -> Any:
+    from lafite_core.training.train import owns_terminal
+
+    if not progress or owns_terminal(source):  # a person answering in this terminal: no bar over the questions
+        return None
+    from tqdm import tqdm
+
+    total = vector_steps * cfg.env.num_envs
+    bar = tqdm(total=total, initial=done, unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stderr)
+    files.callback(bar.close)
+    return bar
+
+
+def _load_resume(out: Path, progress: bool) -> dict[str, Any]:
+    """``resume.pt``; the metrics rows and feedback records written after it move aside; says how
+    many env steps are done again."""
+    import torch
+
+    from lafite_core.training.resume import trim_to_checkpoint
+
+    if not (out / RESUME_FILE).is_file():
+        raise ConfigError(f"--resume {out}: no {RESUME_FILE}; start the run again without --resume")
+    state: dict[str, Any] = torch.load(out / RESUME_FILE, weights_only=False)
+    lafite = state["lafite"]
+    last = _last_env_steps(out)
+    moved = trim_to_checkpoint(out, int(lafite["rows"]) - 1, int(lafite["vector_steps"]))
+    if progress:
+        redo = max(0, last - int(lafite["env_steps"]))
+        print(
+            f"lafite: resuming from the checkpoint at env step {lafite['env_steps']}: {redo} env steps logged "
+            f"after it are done again ({moved['metrics']} metrics row(s) and {moved['feedback']} feedback "
+            "record(s) moved to *.discarded.*)",
+            file=sys.stderr,
+        )
+    return state
+
+
+def _last_env_steps(out: Path) -> int:
+    """The env steps of the last whole ``metrics.csv`` row (0 without one)."""
+    path = out / "metrics.csv"
+    if not path.is_file():
+        return 0
+    with open(path, encoding="utf-8", newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if (r.get("env_steps") or "").isdigit()]
+    return int(rows[-1]["env_steps"]) if rows else 0
+
+
+class LafiteCallback(BaseCallback):
+    """Episodes from each step's ``info["lafite"]``; at the start of a rollout (the last step stored
+    and trained on: a consistent state) a ``metrics.csv`` row every ``log_every`` env steps, a
+    checkpoint every ``checkpoint_every`` and on a signal (then training stops)."""
+
+    def __init__(self, model: Any, env: Any, out: Path, opts: OffPolicyOptions, writer: Any, fh: Any,
+                 resumed: dict[str, Any], bar: Any) -> None:  # fmt: skip
+        from torch.utils.tensorboard import SummaryWriter
+
+        super().__init__()
+        self.env, self.loop, self.out, self.opts = env, env.feedback.teacher.loop, out, opts
+        self.writer, self.fh, self.bar = writer, fh, bar
+        self.rows = int(resumed.get("rows", 0))
+        self.last_row: dict[str, Any] = dict(resumed.get("last_row", {}))
+        self.outcome: dict[str, str] = {}
+        self.flag: dict[str, str] = {}
+        self.wall_before = float(resumed.get("wall_s", 0.0))
+        self.restarts_before = int(resumed.get("worker_restarts", 0))
+        self.t_start = self.t_mark = time.perf_counter()
+        self.collect_s = self.learn_s = 0.0
+        self.row_steps = model.num_timesteps
+        self.next_row = (model.num_timesteps // opts.log_every + 1) * opts.log_every
+        self.next_ckpt = (model.num_timesteps // opts.checkpoint_every + 1) * opts.checkpoint_every
+        self.stop_now = False
+        n = env.num_envs
+        self.ret, self.fb, self.len = np.zeros(n), np.zeros(n), np.zeros(n, dtype=int)
+        self.eps: dict[str, list[float]] = {"success": [], "return": [], "feedback": [], "length": []}
+        self.tb = SummaryWriter(log_dir=str(out))
+        self.init_callback(model)
+
+    def learn(self, total: int) -> None:
+        """SAC's ``learn`` to ``total`` env steps; how it ended goes to :attr:`outcome`."""
+        try:
+            # log_interval None: SB3 never clears its logged losses, and each row reads the latest
+            self.model.learn(total - self.model.num_timesteps, callback=self, reset_num_timesteps=False,
+                             log_interval=None)  # type: ignore[arg-type]  # fmt: skip
+            if not self.stop_now:  # every step trained: the last row, the last checkpoint
+                self.row()
+                self.checkpoint()
+        except StopTraining as exc:  # a person quit: keep every answer given (resumable)
+            self.outcome["stopped"] = str(exc)
+            self.checkpoint()
+        except KeyboardInterrupt:  # a second signal: resume.pt holds the last checkpoint
+            self.outcome["interrupted"] = self.flag.get("signal", "SIGINT")
+        finally:
+            self.tb.close()
+
+    def _on_step(self) -> bool:
+        infos, dones = self.locals["infos"], self.locals["dones"]
+        for i, info in enumerate(infos):
+            self.ret[i] += info["lafite"]["task_reward"]
+            self.fb[i] += info["lafite"]["feedback"]
+            self.len[i] += 1
+            if dones[i]:
+                ended = (info.get("is_success", False), self.ret[i], self.fb[i], self.len[i])
+                for key, value in zip(self.eps, ended):
+                    self.eps[key].append(float(value))
+                self.ret[i] = self.fb[i] = self.len[i] = 0
+        return not self.stop_now
+
+    def _on_rollout_start(self) -> None:
+        now = time.perf_counter()
+        self.learn_s += now - self.t_mark
+        self.t_mark = now
+        steps = self.model.num_timesteps
+        if steps >= self.next_row:
+            self.row()
+        if self.flag and not self.stop_now:
+            self.outcome["interrupted"] = self.flag["signal"]
+            self.checkpoint()
+            self.stop_now = True
+        elif steps >= self.next_ckpt:
+            self.checkpoint()
+
+    def _on_rollout_end(self) -> None:
+        now = time.perf_counter()
+        self.collect_s += now - self.t_mark
+        self.t_mark = now
+
+    def row(self) -> None:
+        """One ``metrics.csv`` row: the episodes and queries since the last one."""
+        steps, loop = self.model.num_timesteps, self.loop
+        if steps <= self.row_steps:
+            return
+        logged = self.model.logger.name_to_value
+        eps, self.eps = self.eps, {k: [] for k in self.eps}
+        seconds = self.collect_s + self.learn_s
+        row = {
+            "iteration": self.rows,
+            "env_steps": steps,
+            "episodes": len(eps["success"]),
+            "success_rate": _mean(eps["success"]),
+            "mean_env_return": _mean(eps["return"]),
+            "mean_episode_length": _mean(eps["length"]),
+            "mean_feedback": _mean(eps["feedback"]),
+            **teacher_columns(loop.pop_stats()),
+            "steps_per_s": (steps - self.row_steps) / seconds if seconds else "",
+            "learning_rate": logged.get("train/learning_rate", ""),
+            "value_loss": logged.get("train/critic_loss", ""),
+            "surrogate_loss": logged.get("train/actor_loss", ""),
+            "collect_s": round(self.collect_s, 4),
+            "learn_s": round(self.learn_s, 4),
+            "wall_s": self.wall_before + time.perf_counter() - self.t_start,
+            "worker_restarts": self.restarts_before + self.env.venv.restarts,
+            **(loop.model.metrics() if loop.model is not None else {}),
+            "ent_coef": logged.get("train/ent_coef", ""),
+            "gradient_steps": self.model._n_updates,
+        }
+        self.writer.writerow(row)
+        self.fh.flush()
+        self.report(row, steps)
+        self.rows, self.row_steps, self.last_row = self.rows + 1, steps, row
+        self.collect_s = self.learn_s = 0.0
+        self.next_row = (steps // self.opts.log_every + 1) * self.opts.log_every
+
+    def report(self, row: dict[str, Any], steps: int) -> None:
+        """TensorBoard scalars and the progress bar."""
+        for key in ("success_rate", "mean_env_return", "mean_feedback", "queries", "teacher_errors",
+                    "value_loss", "surrogate_loss", "ent_coef"):  # fmt: skip
+            if row[key] != "":
+                self.tb.add_scalar(f"Lafite/{key}", row[key], steps)
+        if self.bar is not None:
+            self.bar.update(steps - self.row_steps)
+            sr = row["success_rate"]
+            self.bar.set_postfix(success=f"{sr:.0%}" if sr != "" else "-", queries=row["queries"])
+
+    def checkpoint(self) -> None:
+        """``resume.pt`` (SAC, its replay buffer, Lafite's state), then ``model_<env steps>.zip``."""
+        model: Any = self.model
+        loop, steps = self.loop, model.num_timesteps
+        sb3, replay = io.BytesIO(), io.BytesIO()
+        model.save(sb3)
+        model.save_replay_buffer(replay)
+        lafite = {
+            "env_steps": steps,
+            "vector_steps": self.env.feedback.teacher.steps,
+            "rows": self.rows,
+            "wall_s": self.wall_before + time.perf_counter() - self.t_start,
+            "worker_restarts": self.restarts_before + self.env.venv.restarts,
+            "rng": rng_state(),
+            "scheduler": state_of(loop.scheduler),
+            "source": state_of(loop.source),
+            "model": state_of(loop.model),
+            "last_row": self.last_row,
+            "teacher_errors": loop.errors_total,
+            "first_teacher_error": loop.first_error,
+        }
+        write_torch(self.out / RESUME_FILE, {"sb3": sb3.getvalue(), "replay": replay.getvalue(), "lafite": lafite})
+        save_zip(model, self.out / f"model_{steps}.zip")
+        self.next_ckpt = (steps // self.opts.checkpoint_every + 1) * self.opts.checkpoint_every

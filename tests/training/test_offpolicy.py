@@ -1,0 +1,153 @@
+"""The ``sac`` learner (``train.learner: sac``, Stable-Baselines3's SAC) from the user's side: a
+``lafite train`` run through the teacher writes a PPO run's directory, ``lafite eval`` reads it, the
+same seed gives the same run, a run killed with SIGKILL resumes with nothing lost, and bad settings
+get one line each."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import lafite, sets
+
+from lafite_core.config import ConfigError, config_from_dict
+from lafite_core.training.run_setup import check_run_config
+
+pytest.importorskip("stable_baselines3")
+
+SAC_RUN = [
+    "task=lift",
+    "env.num_envs=4",
+    "env.workers=1",
+    "env.horizon=50",
+    "train.learner=sac",
+    "train.total_steps=800",
+    "train.options.learning_starts=200",
+    "train.options.batch_size=32",
+    "train.options.gradient_steps=2",
+    "train.options.log_every=200",
+    "train.options.checkpoint_every=400",
+    "train.options.policy_kwargs={net_arch: [32, 32]}",
+    "eval.episodes=2",
+]
+TIMING = {"steps_per_s", "wall_s", "collect_s", "learn_s", "mean_latency_s"}
+
+
+def _rows(run):
+    with open(run / "metrics.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _records(run):
+    return [json.loads(line) for line in (run / "feedback.jsonl").read_text().splitlines()]
+
+
+def _untimed(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def test_sac_trains_through_the_teacher_writes_a_run_and_the_same_seed_gives_the_same_run(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    proc = lafite("train", "--out", str(a), "--no-progress", *sets(SAC_RUN))
+    assert "eval success" in proc.stderr
+    for name in ("config.yaml", "metrics.csv", "feedback.jsonl", "resume.pt", "eval.json", "curves.png"):
+        assert (a / name).is_file(), name
+    assert sorted(p.name for p in a.glob("model_*.zip")) == ["model_0.zip", "model_400.zip", "model_800.zip"]
+    assert list(a.glob("events.out.tfevents.*")), "no TensorBoard events"
+    rows = _rows(a)
+    assert [int(r["env_steps"]) for r in rows] == [200, 400, 600, 800]
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3]
+    # (800 - 200) env steps after learning starts = 150 vector steps, 2 gradient steps each
+    assert int(rows[-1]["gradient_steps"]) == 300
+    assert rows[0]["value_loss"] == "" and float(rows[-1]["value_loss"]) > 0 and rows[-1]["ent_coef"] != ""
+    records = _records(a)
+    # every_k k = 4, and an episode's last step (horizon 50)
+    assert sum(int(r["queries"]) for r in rows) == len(records) == 800 // 4 + 800 // 50 // 2
+    assert sum(int(r["episodes"]) for r in rows) == 800 // 50
+    ev = json.loads((a / "eval.json").read_text())
+    assert ev["episodes"] == 2 and ev["train_env_steps"] == 800
+
+    # lafite eval reads the run's latest model_<env steps>.zip with the teacher off
+    out = lafite("eval", str(a), "--episodes", "2")
+    assert json.loads(out.stdout)["checkpoint"] == "model_800.zip"
+
+    # same seed, same run (in this process this time)
+    from lafite_core.config import load_config
+    from lafite_core.training.train import train
+
+    result = train(load_config(a / "config.yaml"), b, progress=False)
+    assert result.outcome == "evaluated"
+    assert _untimed(_rows(b)) == _untimed(rows)
+    drop = ("latency_s",)
+    assert [{k: v for k, v in r.items() if k not in drop} for r in _records(b)] == [
+        {k: v for k, v in r.items() if k not in drop} for r in records
+    ]
+    assert json.loads((b / "eval.json").read_text())["per_episode"] == ev["per_episode"]
+
+
+def test_a_sac_run_killed_with_sigkill_resumes_from_its_checkpoint_with_nothing_lost(tmp_path):
+    run = tmp_path / "run"
+    overrides = [*SAC_RUN, "train.total_steps=2400", "eval.episodes=0"]
+    cmd = [sys.executable, "-m", "lafite_core.cli", "train", "--out", str(run), "--no-progress", *sets(overrides)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline and not (run / "model_800.zip").exists():
+            assert proc.poll() is None, proc.stderr.read()[-2000:]
+            time.sleep(0.2)
+        assert (run / "model_800.zip").exists(), "no checkpoint at 800 env steps within 300 s"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    logged = _rows(run)
+    resumed = lafite("train", "--out", str(run), "--resume")
+    assert "resuming from the checkpoint at env step 800" in resumed.stderr
+    assert "done again" in resumed.stderr
+    rows = _rows(run)
+    assert [int(r["iteration"]) for r in rows] == list(range(len(rows)))
+    assert int(rows[-1]["env_steps"]) == 2400
+    assert rows[: len(logged)][:4] == logged[:4]  # the rows up to the checkpoint are kept as written
+    records = _records(run)
+    steps = [(r["step"], r["env"]) for r in records]
+    assert len(steps) == len(set(steps)), "a query is recorded twice"
+    assert sum(int(r["queries"]) for r in rows) == len(records)
+    assert max(r["step"] for r in records) < 2400 // 4  # 600 vector steps
+    # as many as a run never killed records (the checkpoint falls on an episode boundary here)
+    assert len(records) == 2400 // 4 + 2400 // 50 // 2
+
+
+def _sac(**train):
+    return {"train": {"learner": "sac", **train}}
+
+
+BAD = [
+    ({"train": {"learner": "dqn"}}, r"train.learner: unknown learner 'dqn'; valid learners are \['ppo', 'sac'\]"),
+    (_sac(options={"n_epochs": 8}), r"train.options.n_epochs: not an option of the sac learner; valid options are \["),
+    (_sac(options={"log_every": 0}), r"train.options.log_every"),
+    (_sac(options={"batch_size": "big"}), r"train.options.batch_size: expected an integer >= 1, received 'big'"),
+    (_sac(options={"ent_coef": "sometimes"}), r"train.options: Stable-Baselines3's SAC rejected the settings: Value"),
+    ({"train": {"options": {"batch_size": 8}}}, r"train.options.batch_size: the ppo learner takes no train.options"),
+    (
+        {**_sac(), "feedback": {"credit": "spread"}},
+        r"credit: 'spread' rewrites rewards .* the sac learner cannot reach",
+    ),
+]
+
+
+@pytest.mark.parametrize("data, message", BAD)
+def test_bad_learner_settings_are_one_line_errors(data, message):
+    with pytest.raises(ConfigError, match=message) as err:
+        check_run_config(config_from_dict(data))
+    assert "\n" not in str(err.value)
+
+
+def test_a_missing_stable_baselines3_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import fails as if not installed
+    with pytest.raises(ConfigError, match=r'train.learner: sac needs stable-baselines3: pip install "lafite\[sb3\]"'):
+        check_run_config(config_from_dict(_sac()))
