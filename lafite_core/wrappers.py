@@ -111,9 +111,13 @@ class Teacher:
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """One vector step through the loop: the shaped rewards and the per-env ``lafite`` info."""
         done = np.asarray(res.terminated, dtype=bool) | np.asarray(res.truncated, dtype=bool)
+        # an env whose worker crashed (its scene is stale) is not asked, nor one the caller skips
+        if res.crashed is not None:
+            skip = res.crashed if skip is None else (skip | res.crashed)
         shaped = self.loop.process(
             self.steps, np.asarray(actions, dtype=np.float32).reshape(len(done), -1), rewards, res.scenes, done,
-            res.reset_scenes, skip, policy() if policy is not None else None,
+            res.reset_scenes, skip, policy() if policy is not None else None, frames=res.frames,
+            reset_frames=res.reset_frames,
         )  # fmt: skip
         self.steps += 1
         queried = np.zeros(len(done), dtype=bool)
@@ -263,7 +267,8 @@ class FeedbackVectorWrapper(gym.vector.VectorWrapper):
 
     def reset(self, *, seed: Any = None, options: dict | None = None) -> tuple[Any, dict]:
         obs, infos = self.env.reset(seed=seed, options=options)
-        self.teacher.loop.start(list(infos["scene"]))
+        # a rendering PandaVectorEnv's first frames too (for teachers that look: a person's page)
+        self.teacher.loop.start(list(infos["scene"]), getattr(self.env.unwrapped, "frames", None))
         self._resetting[:] = False
         return obs, infos
 

@@ -40,9 +40,10 @@ class Learner:
     """``train(setup, out, progress, evaluate_after, resume, on_start) -> RunResult``: the whole run
     into the directory ``out`` (:func:`lafite_core.training.train.train` has set torch to one thread
     and checked ``setup``'s names)."""
-    load_policy: Callable[[Any, Path], tuple[Policy, Path]]
-    """``load_policy(cfg, run_dir) -> (policy, checkpoint)``: the deterministic policy of the run's
-    latest checkpoint (``lafite eval``, ``--video``, ``compare --clips``)."""
+    load_policy: Callable[[Any, Path, Any], tuple[Policy, Path]]
+    """``load_policy(cfg, run_dir, task) -> (policy, checkpoint)``: the deterministic policy of the
+    run's latest checkpoint (``lafite eval``, ``--video``, ``compare --clips``); ``task`` is the
+    run's ``TaskSpec``, its rules applied."""
     check: Callable[[Any], None] = _nothing
     """``check(cfg)``: raise :class:`~lafite_core.config.ConfigError` (one line) for settings it
     cannot train with (its options, a missing extra) before any worker starts or file is written."""
@@ -54,10 +55,10 @@ def _ppo_train(setup: Any, out: Path, progress: bool, evaluate_after: bool, resu
     return train_ppo(setup, out, progress, evaluate_after, resume, on_start)
 
 
-def _ppo_policy(cfg: Any, run_dir: Path) -> tuple[Policy, Path]:
+def _ppo_policy(cfg: Any, run_dir: Path, task: Any) -> tuple[Policy, Path]:
     from lafite_core.training.saved_runs import ppo_policy
 
-    return ppo_policy(cfg, run_dir)
+    return ppo_policy(cfg, run_dir, task)
 
 
 def _ppo_check(cfg: Any) -> None:
@@ -79,7 +80,7 @@ def _sac_train(setup: Any, out: Path, progress: bool, evaluate_after: bool, resu
     return train_offpolicy(setup, out, progress, evaluate_after, resume, on_start)
 
 
-def _sac_policy(cfg: Any, run_dir: Path) -> tuple[Policy, Path]:
+def _sac_policy(cfg: Any, run_dir: Path, task: Any) -> tuple[Policy, Path]:
     from lafite_core.training.offpolicy import load_offpolicy
 
     return load_offpolicy(cfg, run_dir)

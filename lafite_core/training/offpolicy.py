@@ -125,6 +125,27 @@ def check_offpolicy(cfg: Config) -> None:
     from stable_baselines3 import SAC
 
     _, kwargs = sac_settings(cfg)
+    if cfg.feedback.schedule.get("name") == "uncertainty":
+        raise ConfigError(
+            "feedback.schedule.name: uncertainty reads PPO's value estimates, which the sac learner does not "
+            "give; choose every_k, budget or phase_change, or train.learner: ppo"
+        )
+    freq = kwargs["train_freq"]
+    if (
+        isinstance(freq, (list, tuple))
+        and len(freq) == 2
+        and str(freq[1]).startswith("episode")
+        and cfg.env.num_envs > 1
+    ):
+        raise ConfigError(
+            f"train.options.train_freq: {list(freq)} counts episodes, which Stable-Baselines3 allows with one env "
+            f"only (env.num_envs is {cfg.env.num_envs}); count steps instead, e.g. train_freq: 1"
+        )
+    if kwargs.get("optimize_memory_usage"):
+        raise ConfigError(
+            "train.options.optimize_memory_usage: true keeps no next observations, and a resumed run's last "
+            "stored transition would be wrong; leave it false"
+        )
 
     class SettingsProbe(gym.Env):
         observation_space = gym.spaces.Box(-1.0, 1.0, (8,), np.float32)

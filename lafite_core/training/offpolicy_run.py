@@ -5,6 +5,7 @@ SB3's callback that writes Lafite's ``metrics.csv`` rows and checkpoints."""
 from __future__ import annotations
 
 import contextlib
+import copy
 import csv
 import io
 import math
@@ -22,7 +23,7 @@ from lafite_core.feedback.sources import StopTraining
 from lafite_core.training.offpolicy import EXTRA_FIELDS, OffPolicyOptions, policy_of, sac_settings, save_zip
 from lafite_core.training.resume import RESUME_FILE, load_state, rng_state, set_rng_state, state_of, write_torch
 from lafite_core.training.run_setup import Setup
-from lafite_core.training.runner import METRICS_FIELDS, _mean, teacher_columns
+from lafite_core.training.runner import METRICS_FIELDS, TeacherErrors, _mean, teacher_columns
 
 
 def train_offpolicy(
@@ -55,7 +56,7 @@ def train_offpolicy(
 
             say_questions(cfg, source, scheduler, vector_steps, loop.model, say=progress)
         bar = _progress_bar(cfg, source, vector_steps, model.num_timesteps, progress, files)
-        hooks = LafiteCallback(model, env, out, opts, writer, metrics_fh, lafite, bar)
+        hooks = LafiteCallback(model, env, cfg, out, opts, (writer, metrics_fh), lafite, bar)
         if not state:
             hooks.checkpoint()  # a run stopped before its first checkpoint can be resumed too
         with stop_on_signals() as flag:
@@ -124,8 +125,10 @@ def _restore(cfg: Config, out: Path, state: dict[str, Any], env: Any, loop: Any)
         raise ConfigError(f"--resume {out}: {exc}") from None
     loop.errors_total = int(lafite.get("teacher_errors", 0))
     loop.first_error = lafite.get("first_teacher_error")
+    if "action_rng" in lafite:  # SB3's load reseeded the warm-up's random actions from the start
+        model.action_space.np_random.bit_generator.state = lafite["action_rng"]
     # a resumed run starts fresh episodes (the interrupted ones are gone) with new seeds
-    env.seed(cfg.train.seed + 104_729 * int(lafite["rows"]))
+    env.seed(cfg.train.seed + 104_729 * int(lafite["vector_steps"]))
     return model
 
 
@@ -178,22 +181,27 @@ def _last_env_steps(out: Path) -> int:
     return int(rows[-1]["env_steps"]) if rows else 0
 
 
+class _Stop(Exception):
+    """Raised by the callback to end SB3's ``learn`` at once (a signal, after its checkpoint; a failing teacher)."""
+
+
 class LafiteCallback(BaseCallback):
     """Episodes from each step's ``info["lafite"]``; at the start of a rollout (the last step stored
     and trained on: a consistent state) a ``metrics.csv`` row every ``log_every`` env steps, a
-    checkpoint every ``checkpoint_every`` and on a signal (then training stops)."""
+    checkpoint every ``checkpoint_every`` and on a signal (then training stops at once)."""
 
-    def __init__(self, model: Any, env: Any, out: Path, opts: OffPolicyOptions, writer: Any, fh: Any,
+    def __init__(self, model: Any, env: Any, cfg: Config, out: Path, opts: OffPolicyOptions, metrics: tuple[Any, Any],
                  resumed: dict[str, Any], bar: Any) -> None:  # fmt: skip
         from torch.utils.tensorboard import SummaryWriter
 
         super().__init__()
         self.env, self.loop, self.out, self.opts = env, env.feedback.teacher.loop, out, opts
-        self.writer, self.fh, self.bar = writer, fh, bar
+        (self.writer, self.fh), self.bar = metrics, bar
         self.rows = int(resumed.get("rows", 0))
         self.last_row: dict[str, Any] = dict(resumed.get("last_row", {}))
         self.outcome: dict[str, str] = {}
         self.flag: dict[str, str] = {}
+        self.errors = TeacherErrors(cfg, self.loop, bar)
         self.wall_before = float(resumed.get("wall_s", 0.0))
         self.restarts_before = int(resumed.get("worker_restarts", 0))
         self.t_start = self.t_mark = time.perf_counter()
@@ -201,12 +209,17 @@ class LafiteCallback(BaseCallback):
         self.row_steps = model.num_timesteps
         self.next_row = (model.num_timesteps // opts.log_every + 1) * opts.log_every
         self.next_ckpt = (model.num_timesteps // opts.checkpoint_every + 1) * opts.checkpoint_every
-        self.stop_now = False
         n = env.num_envs
         self.ret, self.fb, self.len = np.zeros(n), np.zeros(n), np.zeros(n, dtype=int)
         self.eps: dict[str, list[float]] = {"success": [], "return": [], "feedback": [], "length": []}
+        self.teacher_state = self._teacher_state()
         self.tb = SummaryWriter(log_dir=str(out))
         self.init_callback(model)
+
+    def _teacher_state(self) -> dict[str, Any]:
+        """The scheduler's state between two steps: a quit raised inside a step is checkpointed
+        with it, not with the half-taken step's (the scheduler has chosen that step's questions)."""
+        return {"scheduler": copy.deepcopy(state_of(self.loop.scheduler))}
 
     def learn(self, total: int) -> None:
         """SAC's ``learn`` to ``total`` env steps; how it ended goes to :attr:`outcome`."""
@@ -214,12 +227,13 @@ class LafiteCallback(BaseCallback):
             # log_interval None: SB3 never clears its logged losses, and each row reads the latest
             self.model.learn(total - self.model.num_timesteps, callback=self, reset_num_timesteps=False,
                              log_interval=None)  # type: ignore[arg-type]  # fmt: skip
-            if not self.stop_now:  # every step trained: the last row, the last checkpoint
-                self.row()
-                self.checkpoint()
+            self.row()  # every step trained: the last row, the last checkpoint
+            self.checkpoint()
+        except _Stop:
+            pass
         except StopTraining as exc:  # a person quit: keep every answer given (resumable)
             self.outcome["stopped"] = str(exc)
-            self.checkpoint()
+            self.checkpoint(self.teacher_state)
         except KeyboardInterrupt:  # a second signal: resume.pt holds the last checkpoint
             self.outcome["interrupted"] = self.flag.get("signal", "SIGINT")
         finally:
@@ -236,7 +250,7 @@ class LafiteCallback(BaseCallback):
                 for key, value in zip(self.eps, ended):
                     self.eps[key].append(float(value))
                 self.ret[i] = self.fb[i] = self.len[i] = 0
-        return not self.stop_now
+        return True
 
     def _on_rollout_start(self) -> None:
         now = time.perf_counter()
@@ -245,12 +259,15 @@ class LafiteCallback(BaseCallback):
         steps = self.model.num_timesteps
         if steps >= self.next_row:
             self.row()
-        if self.flag and not self.stop_now:
+        if self.outcome.get("failing"):
+            raise _Stop
+        if self.flag:
             self.outcome["interrupted"] = self.flag["signal"]
             self.checkpoint()
-            self.stop_now = True
-        elif steps >= self.next_ckpt:
+            raise _Stop
+        if steps >= self.next_ckpt:
             self.checkpoint()
+        self.teacher_state = self._teacher_state()
 
     def _on_rollout_end(self) -> None:
         now = time.perf_counter()
@@ -292,6 +309,9 @@ class LafiteCallback(BaseCallback):
         self.rows, self.row_steps, self.last_row = self.rows + 1, steps, row
         self.collect_s = self.learn_s = 0.0
         self.next_row = (steps // self.opts.log_every + 1) * self.opts.log_every
+        failing = self.errors.add(row)
+        if failing:
+            self.outcome["failing"] = failing
 
     def report(self, row: dict[str, Any], steps: int) -> None:
         """TensorBoard scalars and the progress bar."""
@@ -304,8 +324,10 @@ class LafiteCallback(BaseCallback):
             sr = row["success_rate"]
             self.bar.set_postfix(success=f"{sr:.0%}" if sr != "" else "-", queries=row["queries"])
 
-    def checkpoint(self) -> None:
-        """``resume.pt`` (SAC, its replay buffer, Lafite's state), then ``model_<env steps>.zip``."""
+    def checkpoint(self, teacher: dict[str, Any] | None = None) -> None:
+        """A row for the steps since the last one, ``resume.pt`` (SAC, its replay buffer, Lafite's
+        state; ``teacher``: the scheduler's state to save instead of its current one), ``model_<env steps>.zip``."""
+        self.row()  # what was counted since the last row is written before the state is saved
         model: Any = self.model
         loop, steps = self.loop, model.num_timesteps
         sb3, replay = io.BytesIO(), io.BytesIO()
@@ -318,8 +340,10 @@ class LafiteCallback(BaseCallback):
             "wall_s": self.wall_before + time.perf_counter() - self.t_start,
             "worker_restarts": self.restarts_before + self.env.venv.restarts,
             "rng": rng_state(),
+            "action_rng": model.action_space.np_random.bit_generator.state,
             "scheduler": state_of(loop.scheduler),
             "source": state_of(loop.source),
+            **(teacher or {}),
             "model": state_of(loop.model),
             "last_row": self.last_row,
             "teacher_errors": loop.errors_total,

@@ -155,8 +155,7 @@ class LafiteRunner(OnPolicyRunner):
         self.steps_per_iter = self.env.num_envs * self.cfg["num_steps_per_env"]
         self.outcome: dict[str, str] = {}
         """``stopped`` (a source's StopTraining), ``interrupted`` (a signal) or ``failing`` (error rate)."""
-        self._errors: list[tuple[int, int]] = []
-        self._warned = False
+        self.errors = TeacherErrors(run.cfg, run.loop, progress)
 
     # -- the loop ------------------------------------------------------------------------------
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
@@ -312,26 +311,43 @@ class LafiteRunner(OnPolicyRunner):
 
     def check_teacher(self, row: dict[str, Any]) -> bool:
         """Warn once when over 10% of the last iterations' queries failed; ``False`` (stop) above
-        ``feedback.max_error_rate``."""
-        self._errors = [*self._errors, (int(row["queries"]), int(row["teacher_errors"]))][-ERROR_WINDOW:]
-        asked, failed = sum(q for q, _ in self._errors), sum(e for _, e in self._errors)
+        ``feedback.max_error_rate`` (:class:`TeacherErrors`)."""
+        failing = self.errors.add(row)
+        if failing:
+            self.outcome["failing"] = failing
+        return not failing
+
+
+class TeacherErrors:
+    """The teacher's error rate over the last :data:`ERROR_WINDOW` rows of ``metrics.csv``: a
+    warning once above :data:`WARN_ERROR_RATE`, and the reason to stop above
+    ``feedback.max_error_rate`` (every learner checks it after each row)."""
+
+    def __init__(self, cfg: Config, loop: Any, bar: Any = None) -> None:
+        self.cfg, self.loop, self.bar = cfg, loop, bar
+        self.window: list[tuple[int, int]] = []
+        self.warned = False
+
+    def add(self, row: dict[str, Any]) -> str | None:
+        """Count ``row``'s queries and errors; the reason to stop, or ``None``."""
+        self.window = [*self.window, (int(row["queries"]), int(row["teacher_errors"]))][-ERROR_WINDOW:]
+        asked, failed = sum(q for q, _ in self.window), sum(e for _, e in self.window)
         if asked < MIN_ERROR_QUERIES:
-            return True
-        fb = self.run_cfg.feedback
-        if failed / asked > WARN_ERROR_RATE and not self._warned:
-            self._warned = True
+            return None
+        fb = self.cfg.feedback
+        if failed / asked > WARN_ERROR_RATE and not self.warned:
+            self.warned = True
             msg = f"teacher {fb.source}: {failed} of the last {asked} queries failed (first error of the run: "
             msg += f"{self.loop.first_error})"
             log.warning(msg)
             if self.bar is not None:
                 print(f"lafite: warning: {msg}", file=sys.stderr)
         if failed / asked > fb.max_error_rate:
-            self.outcome["failing"] = (
-                f"teacher error rate {failed / asked:.0%} over the last {len(self._errors)} iterations "
+            return (
+                f"teacher error rate {failed / asked:.0%} over the last {len(self.window)} rows "
                 f"exceeds feedback.max_error_rate {fb.max_error_rate}; first error: {self.loop.first_error}"
             )
-            return False
-        return True
+        return None
 
 
 def teacher_columns(fb: Any) -> dict[str, Any]:

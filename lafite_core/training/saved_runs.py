@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 from lafite_core.config import Config, ConfigError, load_config, write_atomic
-from lafite_core.plugins import get_task
 from lafite_core.training.runner import make_runner
 from lafite_core.training.train import Setup, _quiet_imports, env_kwargs, resolve
 
@@ -57,11 +56,11 @@ def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config
     teacherless = copy.deepcopy(cfg)
     teacherless.feedback.source = "none"
     setup = resolve(teacherless, pm)
-    policy, ckpt = setup.registry.learners[cfg.train.learner].load_policy(cfg, run)
+    policy, ckpt = setup.registry.learners[cfg.train.learner].load_policy(cfg, run, setup.task)
     return cfg, setup, policy, ckpt
 
 
-def ppo_policy(cfg: Config, run: Path) -> tuple[Any, Path]:
+def ppo_policy(cfg: Config, run: Path, task: Any) -> tuple[Any, Path]:
     """The ``ppo`` learner's policy from the run's latest ``model_<iteration>.pt``."""
     from lafite_core.envs.vector_env import PandaVectorEnv
     from lafite_core.feedback.loop import FeedbackLoop
@@ -70,7 +69,6 @@ def ppo_policy(cfg: Config, run: Path) -> tuple[Any, Path]:
     ckpt = latest_checkpoint(run, (".pt",))
     if ckpt is None:
         raise ConfigError(f"{run}: no checkpoint model_<iteration>.pt found")
-    task = get_task(cfg.task).with_rules(cfg.feedback.rules)
     n = min(cfg.env.num_envs, 16)
     venv = PandaVectorEnv(env_kwargs(cfg, task), n, cfg.env.workers)
     try:

@@ -93,7 +93,8 @@ def test_sac_trains_through_the_teacher_writes_a_run_and_the_same_seed_gives_the
 
 def test_a_sac_run_killed_with_sigkill_resumes_from_its_checkpoint_with_nothing_lost(tmp_path):
     run = tmp_path / "run"
-    overrides = [*SAC_RUN, "train.total_steps=2400", "eval.episodes=0"]
+    # rows every 300 env steps, checkpoints every 400: a checkpoint writes the row of the steps before it
+    overrides = [*SAC_RUN, "train.total_steps=2400", "train.options.log_every=300", "eval.episodes=0"]
     cmd = [sys.executable, "-m", "lafite_core.cli", "train", "--out", str(run), "--no-progress", *sets(overrides)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
@@ -112,7 +113,9 @@ def test_a_sac_run_killed_with_sigkill_resumes_from_its_checkpoint_with_nothing_
     rows = _rows(run)
     assert [int(r["iteration"]) for r in rows] == list(range(len(rows)))
     assert int(rows[-1]["env_steps"]) == 2400
-    assert rows[: len(logged)][:4] == logged[:4]  # the rows up to the checkpoint are kept as written
+    kept = [r for r in logged if int(r["env_steps"]) <= 800]
+    assert [int(r["env_steps"]) for r in kept] == [300, 400, 600, 800]
+    assert rows[: len(kept)] == kept  # the rows up to the checkpoint are kept as written
     records = _records(run)
     steps = [(r["step"], r["env"]) for r in records]
     assert len(steps) == len(set(steps)), "a query is recorded twice"
@@ -133,10 +136,9 @@ BAD = [
     (_sac(options={"batch_size": "big"}), r"train.options.batch_size: expected an integer >= 1, received 'big'"),
     (_sac(options={"ent_coef": "sometimes"}), r"train.options: Stable-Baselines3's SAC rejected the settings: Value"),
     ({"train": {"options": {"batch_size": 8}}}, r"train.options.batch_size: the ppo learner takes no train.options"),
-    (
-        {**_sac(), "feedback": {"credit": "spread"}},
-        r"credit: 'spread' rewrites rewards .* the sac learner cannot reach",
-    ),
+    ({**_sac(), "feedback": {"credit": "spread"}}, r"credit: 'spread' rewrites .* the sac learner cannot"),
+    ({**_sac(), "feedback": {"schedule": {"name": "uncertainty"}}}, r"uncertainty reads PPO's value estimates"),
+    (_sac(options={"optimize_memory_usage": True}), r"train.options.optimize_memory_usage: true keeps no next"),
 ]
 
 

@@ -1,0 +1,164 @@
+"""The off-policy learner (``train.learner: sac``) beside PPO: sparse baseline vs the rule oracle.
+
+    python benchmarks/learners.py [--tasks lift door] [--seeds 0 1 2] [--steps 200000] [--commit] [--report]
+
+Built on ``lafite compare``: per task, ``configs/lift_oracle_offpolicy.yaml`` with the task swapped
+in, arms ``baseline`` (``feedback.source: none``) and ``oracle``, over ``--seeds``. Every finished
+run's small files are archived in ``benchmarks/results/learners_<task>/<arm>-s<seed>/``
+(``--commit`` commits each), so a rerun continues where the sweep stopped. PPO's rows are read
+from ``benchmarks/results/learning.json`` (Lift) and ``tasks.json`` (the other tasks), the archive
+of ``benchmarks/learning.py``. Prints a markdown table and writes ``benchmarks/results/learners.json``
+and ``learners.md``: per arm and seed the evaluation success, the env steps at which training
+success over the last 100 episodes first reaches 50% and 90%, the run's env steps per second and
+gradient steps per second (from its ``metrics.csv``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+from statistics import mean, pstdev
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+ARMS = {"baseline": "none", "oracle": "rule_oracle"}
+
+
+def _speeds(run: Path) -> tuple[float | None, float | None]:
+    """Env steps and gradient steps per second of wall time, from a run's ``metrics.csv``."""
+    with open(run / "metrics.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows or not rows[-1].get("wall_s"):
+        return None, None
+    wall = float(rows[-1]["wall_s"])
+    grads = rows[-1].get("gradient_steps")
+    return int(rows[-1]["env_steps"]) / wall, (int(grads) / wall if grads else None)
+
+
+def run_task(task: str, a: argparse.Namespace) -> dict:
+    from lafite_core.experiments.compare import run_compare
+    from lafite_core.experiments.compare_report import _metrics as metrics_rows
+    from lafite_core.experiments.compare_report import code_note, steps_to_success
+
+    spec = {
+        "base": str(ROOT / "configs" / "lift_oracle_offpolicy.yaml"),
+        "seeds": a.seeds,
+        "set": {"task": task, "train.total_steps": a.steps, "eval.episodes": a.eval_episodes},
+        "arms": [{"name": arm, "set": {"feedback.source": src}} for arm, src in ARMS.items() if arm in a.arms],
+    }
+    for kv in a.set:
+        key, value = kv.split("=", 1)
+        spec["set"][key] = yaml.safe_load(value)
+    out = Path(a.out) / task
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = out / "compare_learners.yaml"
+    cfg.write_text(yaml.safe_dump(spec, sort_keys=False))
+    archive = Path(a.results) / f"learners_{task}"
+    summary = run_compare(cfg, out, results=archive, commit=a.commit, report=a.report)
+    arms = {}
+    for arm, s in summary["arms"].items():
+        runs = []
+        for r in s["runs"]:
+            run = archive / f"{arm}-s{r['seed']}"
+            rows = metrics_rows(run)
+            env_s, grad_s = _speeds(run)
+            runs.append(
+                {
+                    "seed": r["seed"],
+                    "eval_success": r["eval_success"],
+                    "eval_length": r["eval_length"],
+                    "steps_to_50pct_train_success": steps_to_success(rows, 0.5),
+                    "steps_to_90pct_train_success": steps_to_success(rows, 0.9),
+                    "env_steps_per_s": env_s,
+                    "gradient_steps_per_s": grad_s,
+                    "code": r["code"],
+                }
+            )
+        arms[arm] = {
+            "runs": runs,
+            "eval_success_mean": s["eval_success_mean"],
+            "eval_success_std": s["eval_success_std"],
+        }
+    return {"sac": arms, "code": code_note(summary)}
+
+
+def ppo_rows(task: str, results: Path) -> dict:
+    """PPO's arms for ``task`` from ``benchmarks/learning.py``'s archive (``{}`` when not run)."""
+    for name in ("learning.json", "tasks.json"):
+        path = results / name
+        if path.is_file():
+            entry = json.loads(path.read_text()).get("tasks", {}).get(task)
+            if entry:
+                return {k: v for k, v in entry.items() if k in ARMS}
+    return {}
+
+
+def _mean_of(xs: list[float]) -> str:
+    return f"{mean(xs):.0f}" if xs else "-"
+
+
+def table(per_task: dict, a: argparse.Namespace) -> str:
+    lines = [
+        f"{a.eval_episodes} deterministic eval episodes per seed (teacher off), {a.steps} env steps",
+        "",
+        "| task | learner | arm | eval success (mean ± std) | per seed | steps to 50% / 90% training success "
+        "| env steps/s | gradient steps/s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for task, entry in per_task.items():
+        for learner in ("ppo", "sac"):
+            for arm, s in entry.get(learner, {}).items():
+                runs = s["runs"]
+                succ = [r["eval_success"] for r in runs]
+                seeds = ", ".join(f"{x:.0%}" for x in succ)
+                reach = ", ".join(
+                    f"{r.get('steps_to_50pct_train_success') or 'never'} / "
+                    f"{r.get('steps_to_90pct_train_success', '-') or 'never'}"
+                    for r in runs
+                )
+                env_s = [r["env_steps_per_s"] for r in runs if r.get("env_steps_per_s")]
+                grad_s = [r["gradient_steps_per_s"] for r in runs if r.get("gradient_steps_per_s")]
+                speeds = f"{_mean_of(env_s)} | {_mean_of(grad_s)}"
+                lines.append(
+                    f"| {task} | {learner} | {arm} | {mean(succ):.1%} ± {pstdev(succ):.1%} | {seeds} | {reach} "
+                    f"| {speeds} |"
+                )
+    lines.append("")
+    for task, entry in per_task.items():
+        if entry.get("code"):
+            lines.append(f"- {task}, sac: {entry['code']}")
+    lines.append("- ppo rows: benchmarks/results/learning.md / tasks.md (their own code versions).")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", nargs="+", default=["lift", "door"])
+    ap.add_argument("--steps", type=int, default=200_000)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--eval-episodes", type=int, default=100)
+    ap.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override for every run")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "learners"))
+    ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
+    ap.add_argument("--commit", action="store_true", help="git-commit each finished run's archived files")
+    ap.add_argument("--report", action="store_true", help="train nothing: the table of the runs finished so far")
+    a = ap.parse_args()
+    res = Path(a.results)
+    per_task = {task: {"ppo": ppo_rows(task, res), **run_task(task, a)} for task in a.tasks}
+    text = table(per_task, a)
+    print(text)
+    res.mkdir(parents=True, exist_ok=True)
+    settings = {k: v for k, v in vars(a).items() if k not in ("out", "results", "commit", "report")}
+    (res / "learners.json").write_text(json.dumps({"tasks": per_task, "settings": settings}, indent=2))
+    (res / "learners.md").write_text(text)
+    print(f"wrote {res / 'learners.json'} and {res / 'learners.md'}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
