@@ -70,9 +70,13 @@ class OffPolicyOptions:
     """Env steps per ``metrics.csv`` row."""
     checkpoint_every: int = option(20_000, ge=1)
     """Env steps between checkpoints (``resume.pt`` with the replay buffer, and ``model_<env steps>.zip``)."""
+    obs_normalization: bool = True
+    """Observations scaled by their running mean and std (SB3's ``VecNormalize``; the replay buffer
+    keeps them raw), as the ppo learner's ``obs_normalization``; the statistics are saved beside each
+    ``model_<env steps>.zip`` as ``model_<env steps>.obs_norm.pkl``."""
 
 
-LAFITE_KEYS = ("log_every", "checkpoint_every")
+LAFITE_KEYS = ("log_every", "checkpoint_every", "obs_normalization")
 
 
 def _sb3() -> Any:
@@ -161,20 +165,24 @@ def check_offpolicy(cfg: Config) -> None:
         ) from None
 
 
-def policy_of(model: Any) -> Any:
-    """``model``'s deterministic actions as the evaluation and the videos call a policy."""
+def policy_of(model: Any, norm: Any = None) -> Any:
+    """``model``'s deterministic actions as the evaluation and the videos call a policy; ``norm``:
+    its ``VecNormalize`` (observations scaled by the statistics it has, not updated)."""
     import torch
 
     def act(td: Any) -> Any:
-        actions, _ = model.predict(td["policy"].cpu().numpy(), deterministic=True)
+        obs = td["policy"].cpu().numpy()
+        actions, _ = model.predict(norm.normalize_obs(obs) if norm is not None else obs, deterministic=True)
         return torch.as_tensor(actions)
 
     return act
 
 
 def load_offpolicy(cfg: Config, run: Path) -> tuple[Any, Path]:
-    """The policy of the run's latest ``model_<env steps>.zip``."""
+    """The policy of the run's latest ``model_<env steps>.zip`` (with its ``.obs_norm.pkl``, if written)."""
     _sb3()
+    import pickle
+
     from stable_baselines3 import SAC
 
     from lafite_core.training.saved_runs import latest_checkpoint
@@ -182,10 +190,28 @@ def load_offpolicy(cfg: Config, run: Path) -> tuple[Any, Path]:
     ckpt = latest_checkpoint(run, (".zip",))
     if ckpt is None:
         raise ConfigError(f"{run}: no checkpoint model_<env steps>.zip found (a sac run writes one per checkpoint)")
-    return policy_of(SAC.load(ckpt, device=cfg.train.device)), ckpt
+    stats = ckpt.with_suffix(".obs_norm.pkl")
+    norm = pickle.loads(stats.read_bytes()) if stats.is_file() else None
+    return policy_of(SAC.load(ckpt, device=cfg.train.device), norm), ckpt
 
 
-def save_zip(model: Any, path: Path) -> None:
+def save_zip(model: Any, path: Path, norm: Any = None) -> None:
+    """``model`` to ``path`` (SB3's zip) and ``norm``'s statistics beside it, each through a rename."""
+    if norm is not None:
+        write_bytes(path.with_suffix(".obs_norm.pkl"), norm_bytes(norm))
     tmp = path.with_name(f".{path.stem}.tmp.zip")
     model.save(tmp)
+    tmp.replace(path)
+
+
+def norm_bytes(norm: Any) -> bytes:
+    """A ``VecNormalize``'s statistics, pickled without its env (SB3's own ``save`` format)."""
+    import pickle
+
+    return pickle.dumps(norm)
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
     tmp.replace(path)

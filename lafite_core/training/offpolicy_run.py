@@ -17,10 +17,18 @@ from typing import Any
 import numpy as np
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecNormalize
 
 from lafite_core.config import Config, ConfigError, dump_config, write_atomic
 from lafite_core.feedback.sources import StopTraining
-from lafite_core.training.offpolicy import EXTRA_FIELDS, OffPolicyOptions, policy_of, sac_settings, save_zip
+from lafite_core.training.offpolicy import (
+    EXTRA_FIELDS,
+    OffPolicyOptions,
+    norm_bytes,
+    policy_of,
+    sac_settings,
+    save_zip,
+)
 from lafite_core.training.resume import RESUME_FILE, load_state, rng_state, set_rng_state, state_of, write_torch
 from lafite_core.training.run_setup import Setup
 from lafite_core.training.runner import METRICS_FIELDS, TeacherErrors, _mean, teacher_columns
@@ -50,7 +58,9 @@ def train_offpolicy(
         loop, env, kw = _build_env(setup, out, source, scheduler, int(lafite.get("vector_steps", 0)), files)
         loop.total_steps = vector_steps
         writer, metrics_fh = open_metrics(out, files, METRICS_FIELDS + EXTRA_FIELDS)
-        model = _restore(cfg, out, state, env, loop) if state else _new_model(cfg, kwargs, env)
+        norm = _normalizer(env, opts, state)
+        learned = norm if norm is not None else env
+        model = _restore(cfg, out, state, learned, loop) if state else _new_model(cfg, kwargs, learned)
         if not state and source is not None:
             from lafite_core.training.questions import say_questions
 
@@ -63,7 +73,9 @@ def train_offpolicy(
             hooks.flag = flag
             hooks.learn(vector_steps * cfg.env.num_envs)
         files.pop_all().close()  # the envs and the teacher are done before the evaluation starts
-    return finish_run(cfg, out, hooks.last_row, hooks.outcome, lambda: policy_of(model), kw, loop, evaluate_after)
+    if norm is not None:
+        norm.training = False
+    return finish_run(cfg, out, hooks.last_row, hooks.outcome, lambda: policy_of(model, norm), kw, loop, evaluate_after)
 
 
 def _say_start(cfg: Config, out: Path, vector_steps: int, resume: bool, progress: bool) -> None:
@@ -102,6 +114,19 @@ def _build_env(
     venv = PandaVectorEnv(kw, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger)
     files.callback(venv.close)
     return loop, LafiteVecEnv(venv, teacher=Teacher.from_parts(loop, cfg.feedback.source, steps)), kw
+
+
+def _normalizer(env: Any, opts: OffPolicyOptions, state: dict[str, Any] | None) -> Any:
+    """SB3's ``VecNormalize`` over ``env`` (observations only), its statistics restored on resume."""
+    if not opts.obs_normalization:
+        return None
+    if state and state.get("obs_norm"):
+        import pickle
+
+        norm = pickle.loads(state["obs_norm"])
+        norm.set_venv(env)
+        return norm
+    return VecNormalize(env, norm_obs=True, norm_reward=False)
 
 
 def _new_model(cfg: Config, kwargs: dict[str, Any], env: Any) -> Any:
@@ -349,6 +374,8 @@ class LafiteCallback(BaseCallback):
             "teacher_errors": loop.errors_total,
             "first_teacher_error": loop.first_error,
         }
-        write_torch(self.out / RESUME_FILE, {"sb3": sb3.getvalue(), "replay": replay.getvalue(), "lafite": lafite})
-        save_zip(model, self.out / f"model_{steps}.zip")
+        norm = model.get_vec_normalize_env()
+        saved = {"sb3": sb3.getvalue(), "replay": replay.getvalue(), "lafite": lafite}
+        write_torch(self.out / RESUME_FILE, {**saved, "obs_norm": norm_bytes(norm) if norm is not None else None})
+        save_zip(model, self.out / f"model_{steps}.zip", norm)
         self.next_ckpt = (steps // self.opts.checkpoint_every + 1) * self.opts.checkpoint_every
