@@ -18,6 +18,9 @@ Parts (all in one run, so the ratios compare like with like on the same machine 
   default: no renderer exists, the step path only checks a flag), and with ``env.render`` at
   128 x 128 and 256 x 256 (what a browser or vision teacher costs); off and on alternate twice, so
   a drifting machine load shows as the spread between the two "off" measurements.
+- ``learners``: the two learners of ``lafite train`` as their Lift oracle configs ship them
+  (``configs/lift_oracle.yaml``: PPO; ``configs/lift_oracle_offpolicy.yaml``: SAC), env steps and
+  gradient steps per second, from the ``metrics.csv`` rows after SAC's warm-up (``learning_starts``).
 - ``--full-run``: wall time of ``lafite train configs/lift_oracle.yaml`` at 200k steps (fast), split
   into collection (env stepping + feedback) and PPO update.
 
@@ -262,6 +265,51 @@ def part_train(steps: int) -> dict:
     return out
 
 
+def _learner_speed(config: str, steps: int) -> dict:
+    """Env steps and gradient steps per second of one short run of ``config`` (Lift, the oracle)."""
+    from lafite_core.config import load_config
+    from lafite_core.training.train import train
+
+    cfg = load_config(config, [f"train.total_steps={steps}", "eval.episodes=0"])
+    with tempfile.TemporaryDirectory() as d:
+        train(cfg, d, progress=False, evaluate_after=False)
+        rows = list(csv.DictReader(open(Path(d) / "metrics.csv")))
+    # the rows after the first (worker start-up) and, for SAC, after its warm-up (no gradient step yet)
+    first = 1
+    if cfg.train.learner == "sac":
+        first = next(i for i, r in enumerate(rows) if i >= 1 and int(rows[i - 1]["gradient_steps"]) > 0)
+    kept, before = rows[first:], rows[first - 1]
+    if cfg.train.learner == "sac":
+        grad_steps = int(kept[-1]["gradient_steps"]) - int(before["gradient_steps"])
+    else:
+        alg = cfg.train.rsl_rl["algorithm"]
+        grad_steps = len(kept) * alg["num_learning_epochs"] * alg["num_mini_batches"]
+    seconds = sum(float(r["collect_s"]) + float(r["learn_s"]) for r in kept)
+    env_steps = int(kept[-1]["env_steps"]) - int(before["env_steps"])
+    rows = kept
+    return {
+        "learner": cfg.train.learner,
+        "num_envs": cfg.env.num_envs,
+        "env_steps_per_s": env_steps / seconds,
+        "gradient_steps_per_s": grad_steps / seconds,
+        "collect_share": sum(float(r["collect_s"]) for r in rows) / seconds,
+        "rows": len(rows),
+    }
+
+
+def part_learners(steps: int) -> dict:
+    out = {
+        "ppo": _learner_speed("configs/lift_oracle.yaml", steps),
+        "sac": _learner_speed("configs/lift_oracle_offpolicy.yaml", steps),
+    }
+    print("\nLearners, Lift with the oracle, as their configs ship them")
+    print(f"{'learner':<10}{'envs':>6}{'env-steps/s':>13}{'gradient steps/s':>18}{'collect':>9}")
+    for k, r in out.items():
+        g = r["gradient_steps_per_s"]
+        print(f"{k:<10}{r['num_envs']:>6}{r['env_steps_per_s']:>13.0f}{g:>18.0f}{r['collect_share']:>9.0%}")
+    return out
+
+
 def part_render(steps: int) -> dict:
     sizes = {"off": None, "128x128": {"width": 128, "height": 128}, "256x256": {"width": 256, "height": 256}}
     runs: dict[str, list[float]] = {k: [] for k in sizes}
@@ -501,12 +549,13 @@ def _print_accounting(runs: list[dict]) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parts = ["step", "vector", "train", "render", "accounting"]
+    parts = ["step", "vector", "train", "render", "accounting", "learners"]
     ap.add_argument("--parts", nargs="+", default=["step", "vector", "train"], choices=parts)
     ap.add_argument("--step-steps", type=int, default=300, help="control steps per task and physics")
     ap.add_argument("--vector-steps", type=int, default=4800, help="env steps per vectorised measurement (fast)")
     ap.add_argument("--train-steps", type=int, default=8192, help="env steps per training measurement (fast)")
     ap.add_argument("--account-steps", type=int, default=32768, help="env steps per accounted run")
+    ap.add_argument("--learner-steps", type=int, default=24576, help="env steps per learner run (SAC warms up 5k)")
     ap.add_argument("--account-envs", type=int, nargs="+", default=[16, 32], help="env counts accounted")
     ap.add_argument("--account-teachers", nargs="+", default=list(ACCOUNT_TEACHERS), choices=list(ACCOUNT_TEACHERS))
     ap.add_argument(
@@ -533,6 +582,8 @@ def main() -> None:
         res["render"] = part_render(a.train_steps)
     if "accounting" in a.parts:
         res["accounting"] = part_accounting(a.account_steps, a.account_envs, a.account_teachers)
+    if "learners" in a.parts:
+        res["learners"] = part_learners(a.learner_steps)
     if a.full_run:
         r = _train("fast", "rule_oracle", 200_000, config="configs/lift_oracle.yaml")
         res["full_run"] = r

@@ -23,6 +23,6 @@ train:
     gradient_steps: 8         # ... 8 gradient steps: 0.5 per env step
     policy_kwargs: {net_arch: [256, 256]}
     log_every: 4096
-    checkpoint_every: 20000
+    checkpoint_every: 20480       # every 5th row
 eval:
   episodes: 100

@@ -68,7 +68,7 @@ _NOT_OPTIONS = ("self", "policy", "env", "seed", "device", "tensorboard_log", "v
 class OffPolicyOptions:
     log_every: int = option(4_096, ge=1)
     """Env steps per ``metrics.csv`` row."""
-    checkpoint_every: int = option(20_000, ge=1)
+    checkpoint_every: int = option(20_480, ge=1)
     """Env steps between checkpoints (``resume.pt`` with the replay buffer, and ``model_<env steps>.zip``)."""
     obs_normalization: bool = True
     """Observations scaled by their running mean and std (SB3's ``VecNormalize``; the replay buffer
