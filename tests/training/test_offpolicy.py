@@ -125,6 +125,28 @@ def test_a_sac_run_killed_with_sigkill_resumes_from_its_checkpoint_with_nothing_
     assert len(records) == 2400 // 4 + 2400 // 50 // 2
 
 
+def test_sigint_stops_a_sac_run_at_once_with_a_checkpoint_of_where_it_stopped(tmp_path):
+    import torch
+
+    run = tmp_path / "run"
+    overrides = [*SAC_RUN, "train.total_steps=100000", "eval.episodes=0"]
+    cmd = [sys.executable, "-m", "lafite_core.cli", "train", "--out", str(run), "--no-progress", *sets(overrides)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and not (run / "model_400.zip").exists():
+        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted by SIGINT" in err and f"resume with: lafite train --out {run} --resume" in err
+    state = torch.load(run / "resume.pt", weights_only=False)["lafite"]
+    rows = _rows(run)
+    assert state["env_steps"] == int(rows[-1]["env_steps"]) >= 400  # saved where it stopped, its row written
+    assert (run / f"model_{state['env_steps']}.zip").is_file() and not (run / "eval.json").exists()
+    assert max(r["step"] for r in _records(run)) < state["vector_steps"]  # no question after the checkpoint
+
+
 def _sac(**train):
     return {"train": {"learner": "sac", **train}}
 
