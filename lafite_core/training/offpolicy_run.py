@@ -95,25 +95,13 @@ def _say_start(cfg: Config, out: Path, vector_steps: int, resume: bool, progress
 def _build_env(
     setup: Setup, out: Path, source: Any, scheduler: Any, steps: int, files: contextlib.ExitStack
 ) -> tuple[Any, Any, dict[str, Any]]:
-    """The feedback loop and log, the vector env, and SB3's view of both (closed with ``files``)."""
-    from lafite_core.envs.vector_env import PandaVectorEnv
-    from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop
+    """The feedback loop and the vector env, as PPO's, and SB3's view of both (closed with ``files``)."""
     from lafite_core.sb3 import LafiteVecEnv
-    from lafite_core.training.train import env_kwargs
+    from lafite_core.training.train import build_loop_and_envs
     from lafite_core.wrappers import Teacher
 
-    cfg = setup.cfg
-    describe = setup.pm.hook.describe_scene
-    fb_log = FeedbackLog(out / "feedback.jsonl")
-    files.callback(fb_log.close)
-    loop = FeedbackLoop.from_config(
-        cfg, setup.task, source, scheduler, lambda task, tr: describe(task=task, transition=tr), fb_log, setup.model
-    )
-    files.callback(loop.close)
-    kw = env_kwargs(cfg, setup.task, source)
-    venv = PandaVectorEnv(kw, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger)
-    files.callback(venv.close)
-    return loop, LafiteVecEnv(venv, teacher=Teacher.from_parts(loop, cfg.feedback.source, steps)), kw
+    loop, venv, kw = build_loop_and_envs(setup, out, source, scheduler, files)
+    return loop, LafiteVecEnv(venv, teacher=Teacher.from_parts(loop, setup.cfg.feedback.source, steps)), kw
 
 
 def _normalizer(env: Any, opts: OffPolicyOptions, state: dict[str, Any] | None) -> Any:

@@ -231,12 +231,12 @@ def build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.Exit
     return source, scheduler
 
 
-def _build_run(
-    setup: Setup, out: Path, source: Any, scheduler: Any, state: dict[str, Any] | None, files: contextlib.ExitStack
-) -> Run:
-    """Feedback log and loop, vector env, metrics file, rsl-rl env adapter and runner (closed with ``files``)."""
+def build_loop_and_envs(
+    setup: Setup, out: Path, source: Any, scheduler: Any, files: contextlib.ExitStack
+) -> tuple[FeedbackLoop, Any, dict[str, Any]]:
+    """What every learner trains through (closed with ``files``): ``feedback.jsonl`` and the
+    feedback loop, the :class:`~lafite_core.envs.vector_env.PandaVectorEnv`, and its env arguments."""
     from lafite_core.envs.vector_env import PandaVectorEnv
-    from lafite_core.training.rsl_env import LafiteRslEnv
 
     cfg = setup.cfg
     describe = setup.pm.hook.describe_scene
@@ -251,6 +251,17 @@ def _build_run(
         kwargs, cfg.env.num_envs, cfg.env.workers, cfg.env.max_worker_restarts, stagger=cfg.env.stagger
     )
     files.callback(venv.close)
+    return loop, venv, kwargs
+
+
+def _build_run(
+    setup: Setup, out: Path, source: Any, scheduler: Any, state: dict[str, Any] | None, files: contextlib.ExitStack
+) -> Run:
+    """Feedback log and loop, vector env, metrics file, rsl-rl env adapter and runner (closed with ``files``)."""
+    from lafite_core.training.rsl_env import LafiteRslEnv
+
+    cfg = setup.cfg
+    loop, venv, kwargs = build_loop_and_envs(setup, out, source, scheduler, files)
     rsl_log = files.enter_context(open(out / "rsl_rl.log", "a", encoding="utf-8"))
     writer, metrics_fh = open_metrics(out, files, METRICS_FIELDS)
     resumed = state["infos"]["lafite"] if state else {}
