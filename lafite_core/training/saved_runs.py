@@ -74,8 +74,7 @@ def ppo_policy(cfg: Config, run: Path, task: Any) -> tuple[Any, Path]:
     try:
         loop = FeedbackLoop(task, source=None, scheduler=None, describe=lambda t, tr: "", num_envs=n, weight=0.0)
         env = LafiteRslEnv(venv, loop, venv.horizon, cfg.train.seed, cfg.train.device)
-        cfg = copy.deepcopy(cfg)
-        runner = make_runner(env, cfg, None, None)
+        runner = make_runner(env, cfg, None, None)  # (it copies train.rsl_rl: the config is left as it was)
         runner.load(str(ckpt), map_location=cfg.train.device)
         return runner.get_inference_policy(device=cfg.train.device), ckpt
     finally:
