@@ -1,4 +1,4 @@
-"""``lafite train``: build task, envs, teacher, scheduler and the learner (rsl-rl PPO, or ``train.learner``); train; evaluate; plot.
+"""``lafite train``: build task, envs, teacher, scheduler and learner (``train.learner``); train; evaluate; plot.
 
 A run directory holds ``config.yaml`` (resolved), ``metrics.csv`` (one row per PPO iteration),
 ``feedback.jsonl`` (one line per query), ``resume.pt`` (after every iteration, for ``--resume``:
