@@ -104,7 +104,8 @@ def sac_settings(cfg: Config) -> tuple[OffPolicyOptions, dict[str, Any]]:
         opts = parse_options(OffPolicyOptions, {k: v for k, v in given.items() if k in LAFITE_KEYS}, "train.options")
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    kwargs = {**copy.deepcopy(SAC_DEFAULTS), **{k: v for k, v in given.items() if k not in LAFITE_KEYS}}
+    # a copy: SB3 writes into what it is given (policy_kwargs gains use_sde), and the config must not change
+    kwargs = copy.deepcopy({**SAC_DEFAULTS, **{k: v for k, v in given.items() if k not in LAFITE_KEYS}})
     for key, (kind, low) in _NUMBERS.items():  # SB3 reads some only when it trains: check them now
         value: Any = kwargs[key]
         if key == "buffer_size" and value is None:

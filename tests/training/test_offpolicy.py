@@ -14,6 +14,7 @@ import sys
 import time
 
 import pytest
+import yaml
 from conftest import lafite, sets
 
 from lafite_core.config import ConfigError, config_from_dict
@@ -70,6 +71,10 @@ def test_sac_trains_through_the_teacher_writes_a_run_and_the_same_seed_gives_the
     # every_k k = 4, and an episode's last step (horizon 50)
     assert sum(int(r["queries"]) for r in rows) == len(records) == 800 // 4 + 800 // 50 // 2
     assert sum(int(r["episodes"]) for r in rows) == 800 // 50
+    # the config written is the one given (SB3 writes into the dicts it is handed: not into the config)
+    assert yaml.safe_load((a / "config.yaml").read_text())["train"]["options"]["policy_kwargs"] == {
+        "net_arch": [32, 32]
+    }
     ev = json.loads((a / "eval.json").read_text())
     assert ev["episodes"] == 2 and ev["train_env_steps"] == 800
 
