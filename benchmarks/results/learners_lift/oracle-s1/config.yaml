@@ -83,7 +83,6 @@ train:
       net_arch:
       - 256
       - 256
-      use_sde: false
     log_every: 4096
     checkpoint_every: 20480
 eval:
