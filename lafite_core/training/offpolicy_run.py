@@ -19,7 +19,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
-from lafite_core.config import Config, ConfigError, dump_config, write_atomic
+from lafite_core.config import Config, ConfigError
 from lafite_core.feedback.sources import StopTraining
 from lafite_core.training.offpolicy import (
     EXTRA_FIELDS,
@@ -38,7 +38,7 @@ def train_offpolicy(
     setup: Setup, out: Path, progress: bool, evaluate_after: bool, resume: bool, on_start: Any = None
 ) -> Any:
     """The ``sac`` learner's run into ``out``: build, learn, finish (evaluation, plots)."""
-    from lafite_core.training.train import build_teacher, finish_run, open_metrics, seed_everything, stop_on_signals
+    from lafite_core.training.train import finish_run, open_metrics, seed_everything, start_run, stop_on_signals
 
     cfg = setup.cfg
     opts, kwargs = sac_settings(cfg)
@@ -47,11 +47,7 @@ def train_offpolicy(
     state = _load_resume(out, progress) if resume else None
     vector_steps = math.ceil(cfg.train.total_steps / cfg.env.num_envs)
     with contextlib.ExitStack() as files:
-        source, scheduler = build_teacher(setup, out, created, files)
-        if not resume:
-            write_atomic(out / "config.yaml", dump_config(cfg))
-        if on_start is not None:
-            on_start(out)
+        source, scheduler = start_run(setup, out, created, resume, on_start, files)
         _say_start(cfg, out, vector_steps, resume, progress)
         seed_everything(cfg.train.seed)
         lafite = state["lafite"] if state else {}

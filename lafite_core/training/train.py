@@ -173,11 +173,7 @@ def train_ppo(
     out.mkdir(parents=True, exist_ok=True)
     state = _load_resume(cfg, out, progress) if resume else None
     with contextlib.ExitStack() as files:
-        source, scheduler = build_teacher(setup, out, created, files)
-        if not resume:
-            write_atomic(out / "config.yaml", dump_config(cfg))
-        if on_start is not None:
-            on_start(out)
+        source, scheduler = start_run(setup, out, created, resume, on_start, files)
         if progress:
             verb = "resuming" if resume else "training"
             print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
@@ -209,6 +205,19 @@ def _load_resume(cfg: Config, out: Path, progress: bool) -> dict[str, Any]:
             file=sys.stderr,
         )
     return state
+
+
+def start_run(
+    setup: Setup, out: Path, created: bool, resume: bool, on_start: Callable[[Path], None] | None, files: Any
+) -> tuple[Any, Any]:
+    """Every learner's start: the teacher built and checked (:func:`build_teacher`), ``config.yaml``
+    written (a fresh run), ``on_start(out)`` called. Returns the source and its scheduler."""
+    source, scheduler = build_teacher(setup, out, created, files)
+    if not resume:
+        write_atomic(out / "config.yaml", dump_config(setup.cfg))
+    if on_start is not None:
+        on_start(out)
+    return source, scheduler
 
 
 def build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.ExitStack) -> tuple[Any, Any]:
