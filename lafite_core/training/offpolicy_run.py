@@ -29,7 +29,15 @@ from lafite_core.training.offpolicy import (
     sac_settings,
     save_zip,
 )
-from lafite_core.training.resume import RESUME_FILE, load_state, rng_state, set_rng_state, state_of, write_torch
+from lafite_core.training.resume import (
+    RESUME_FILE,
+    restore_teacher,
+    rng_state,
+    set_rng_state,
+    state_of,
+    teacher_state,
+    write_torch,
+)
 from lafite_core.training.run_setup import Setup
 from lafite_core.training.runner import METRICS_FIELDS, TeacherErrors, _mean, teacher_columns
 
@@ -126,14 +134,7 @@ def _restore(cfg: Config, out: Path, state: dict[str, Any], env: Any, loop: Any)
     model = SAC.load(io.BytesIO(state["sb3"]), env=env, device=cfg.train.device)
     model.load_replay_buffer(io.BytesIO(state["replay"]))
     set_rng_state(lafite["rng"])
-    load_state(loop.scheduler, lafite.get("scheduler", {}))
-    load_state(loop.source, lafite.get("source", {}))
-    try:
-        load_state(loop.model, lafite.get("model", {}))
-    except ValueError as exc:
-        raise ConfigError(f"--resume {out}: {exc}") from None
-    loop.errors_total = int(lafite.get("teacher_errors", 0))
-    loop.first_error = lafite.get("first_teacher_error")
+    restore_teacher(loop, lafite, out)
     if "action_rng" in lafite:  # SB3's load reseeded the warm-up's random actions from the start
         model.action_space.np_random.bit_generator.state = lafite["action_rng"]
     # a resumed run starts fresh episodes (the interrupted ones are gone) with new seeds
@@ -350,13 +351,9 @@ class LafiteCallback(BaseCallback):
             "worker_restarts": self.restarts_before + self.env.venv.restarts,
             "rng": rng_state(),
             "action_rng": model.action_space.np_random.bit_generator.state,
-            "scheduler": state_of(loop.scheduler),
-            "source": state_of(loop.source),
+            **teacher_state(loop),
             **(teacher or {}),
-            "model": state_of(loop.model),
             "last_row": self.last_row,
-            "teacher_errors": loop.errors_total,
-            "first_teacher_error": loop.first_error,
         }
         norm = model.get_vec_normalize_env()
         saved = {"sb3": sb3.getvalue(), "replay": replay.getvalue(), "lafite": lafite}

@@ -67,6 +67,32 @@ def load_state(obj: Any, state: dict[str, Any]) -> None:
         fn(state)
 
 
+def teacher_state(loop: Any) -> dict[str, Any]:
+    """What a checkpoint keeps of the feedback loop's parts: the scheduler's, the teacher's and the
+    feedback model's ``state_dict()``, and the teacher's error count (every learner saves it)."""
+    return {
+        "scheduler": state_of(loop.scheduler),
+        "source": state_of(loop.source),
+        "model": state_of(loop.model),
+        "teacher_errors": loop.errors_total,
+        "first_teacher_error": loop.first_error,
+    }
+
+
+def restore_teacher(loop: Any, saved: dict[str, Any], out: Path) -> None:
+    """Put :func:`teacher_state`'s ``saved`` back; a feedback model state that does not fit is one line."""
+    from lafite_core.config import ConfigError
+
+    load_state(loop.scheduler, saved.get("scheduler", {}))
+    load_state(loop.source, saved.get("source", {}))
+    try:
+        load_state(loop.model, saved.get("model", {}))
+    except ValueError as exc:
+        raise ConfigError(f"--resume {out}: {exc}") from None
+    loop.errors_total = int(saved.get("teacher_errors", 0))
+    loop.first_error = saved.get("first_teacher_error")
+
+
 def trim_to_checkpoint(run_dir: Path, last_iteration: int, vector_steps: int) -> dict[str, int]:
     """Make ``metrics.csv`` and ``feedback.jsonl`` end where the checkpoint ends.
 

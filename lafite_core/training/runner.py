@@ -28,7 +28,7 @@ from rsl_rl.runners import OnPolicyRunner
 
 from lafite_core.config import Config, ConfigError
 from lafite_core.feedback.sources import StopTraining
-from lafite_core.training.resume import RESUME_FILE, rng_state, save_checkpoint, state_of
+from lafite_core.training.resume import RESUME_FILE, rng_state, save_checkpoint, teacher_state
 from lafite_core.training.rsl_rl_keys import runner_keys, unknown_keys
 from lafite_core.training.run import Run
 
@@ -289,12 +289,8 @@ class LafiteRunner(OnPolicyRunner):
             "wall_s": row["wall_s"],
             "worker_restarts": row["worker_restarts"],
             "rng": rng_state(),
-            "scheduler": state_of(self.run.scheduler),
-            "source": state_of(self.run.source),
-            "model": state_of(self.loop.model),
+            **teacher_state(self.loop),
             "last_row": row,
-            "teacher_errors": self.loop.errors_total,
-            "first_teacher_error": self.loop.first_error,
         }
 
     def report(self, row: dict[str, Any]) -> None:

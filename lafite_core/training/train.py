@@ -29,11 +29,11 @@ from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, probe_query
 from lafite_core.training.questions import say_answered, say_questions
 from lafite_core.training.resume import (
     RESUME_FILE,
-    load_state,
+    restore_teacher,
     rng_state,
     save_checkpoint,
     set_rng_state,
-    state_of,
+    teacher_state,
     trim_to_checkpoint,
 )
 from lafite_core.training.run import Run, RunResult
@@ -302,22 +302,15 @@ def _plan(run: Run, state: dict[str, Any] | None, progress: bool) -> tuple[int, 
         resumed = run.resumed
         runner.load(str(out / RESUME_FILE), map_location=cfg.train.device)
         set_rng_state(resumed["rng"])
-        load_state(scheduler, resumed.get("scheduler", {}))
-        load_state(source, resumed.get("source", {}))
+        restore_teacher(loop, resumed, out)
         if source is not None:
             say_answered(cfg, out, source, scheduler, iterations * steps, loop.model, say=progress)
-        try:
-            load_state(loop.model, resumed.get("model", {}))
-        except ValueError as exc:
-            raise ConfigError(f"--resume {out}: {exc}") from None
-        loop.errors_total = int(resumed.get("teacher_errors", 0))
-        loop.first_error = resumed.get("first_teacher_error")
         return iterations, int(state["iter"]) + 1
     # a checkpoint "after iteration -1": a run stopped (quit, Ctrl-C, kill) during its first
     # iteration can be resumed too, and the resumed run replays the fresh one
     runner.current_learning_iteration = -1
     start = {"vector_steps": 0, "wall_s": 0.0, "worker_restarts": 0, "rng": rng_state(), "last_row": {}}
-    start.update(scheduler=state_of(scheduler), source=state_of(source), model=state_of(loop.model), teacher_errors=0)
+    start.update(teacher_state(loop))
     save_checkpoint(runner, out / RESUME_FILE, {"lafite": start})
     return iterations, 0
 
