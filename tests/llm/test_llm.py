@@ -71,13 +71,21 @@ def test_concurrent_queries_in_one_step(server):
 def test_submitted_batches_are_in_flight_together(server):
     """submit() (feedback.asynchronous) returns at once, and a second step's questions reach the
     server while the first step's answer is still on its way."""
-    server.behaviours.extend([("hang", 3.0), ("reply", "bad move")])
+    server.behaviours.extend([("hang", 5.0), ("reply", "bad move")])
     t = teacher(server, tools="none", timeout_s=10.0)
     first = t.submit([query(0)])
+
+    def wait_for(n: int) -> None:
+        deadline = time.monotonic() + 3.0
+        while len(server.requests) < n and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+    # the first question must reach the server (and take the hang) before the second is asked:
+    # two submits in a row may arrive in either order, and the server hands out behaviours in
+    # the order requests arrive
+    wait_for(1)
     second = t.submit([query(1, z=0.96)])
-    deadline = time.monotonic() + 3.0
-    while len(server.requests) < 2 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(2)
     assert len(server.requests) == 2 and not first.done()
     assert [v.score for v in second.result(timeout=10)] == [-1]
     assert [v.score for v in first.result(timeout=10)] == [1]
