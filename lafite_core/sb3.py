@@ -50,7 +50,8 @@ class LafiteVecEnv(VecEnv):
         self.venv = venv
         self.feedback = FeedbackVectorWrapper(venv, **feedback)
         self._actions: np.ndarray | None = None
-        super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
+        # the wrapper's observations: the task's, and with observe_anchor=True the anchor's after them
+        super().__init__(venv.num_envs, self.feedback.single_observation_space, venv.single_action_space)
 
     def reset(self) -> np.ndarray:
         seed = self._seeds[0]  # env i gets seed + i (PandaVectorEnv seeds them so)

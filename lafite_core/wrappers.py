@@ -38,7 +38,7 @@ from lafite_core.envs.tasks import TaskSpec
 from lafite_core.envs.vector_infos import StepResult
 from lafite_core.feedback.jsonl import FeedbackLog
 from lafite_core.feedback.loop import FeedbackLoop
-from lafite_core.feedback.track import probe_query
+from lafite_core.feedback.track import anchor_size, probe_query
 from lafite_core.training.run_setup import make_model, make_scheduler, make_source, resolve
 
 __all__ = ["FeedbackVectorWrapper", "FeedbackWrapper", "Teacher"]
@@ -233,6 +233,13 @@ class FeedbackVectorWrapper(gym.vector.VectorWrapper):
     ``infos["lafite"]`` holds one array per key (``source``: the name). Both autoreset modes
     work: same-step (``PandaVectorEnv``) and next-step (Gymnasium's default), where the step that
     resets an env is never a query.
+
+    ``observe_anchor=True`` appends to each observation (and to an ended episode's
+    ``infos["final_obs"]``) what the next verdict depends on that the task's observation lacks:
+    the motion since the env's reference state and the steps since it and since the last query
+    (:meth:`~lafite_core.feedback.track.EnvTrack.features`, ``anchor_size(task)`` more entries;
+    zeros at an episode's first step). The sac learner's ``train.options.critic_anchor`` shows
+    them to its critic only.
     """
 
     def __init__(
@@ -248,6 +255,7 @@ class FeedbackVectorWrapper(gym.vector.VectorWrapper):
         seed: int = 0,
         policy_stats: PolicyStats | None = None,
         teacher: Teacher | None = None,
+        observe_anchor: bool = False,
         **feedback: Any,
     ) -> None:
         super().__init__(env)
@@ -264,12 +272,46 @@ class FeedbackVectorWrapper(gym.vector.VectorWrapper):
         self.teacher = teacher
         self.policy_stats = policy_stats
         self._resetting = np.zeros(env.num_envs, dtype=bool)
+        self.observe_anchor = observe_anchor
+        if observe_anchor:
+            self._observe_anchor(task)
+
+    def _observe_anchor(self, task: TaskSpec) -> None:
+        space = self.env.single_observation_space
+        if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+            raise ValueError(
+                f"FeedbackVectorWrapper(observe_anchor=True): needs flat Box observations; received {space}"
+            )
+        n = anchor_size(task)
+        self.single_observation_space = gym.spaces.Box(
+            np.concatenate([space.low, np.full(n, -np.inf)]).astype(space.dtype),
+            np.concatenate([space.high, np.full(n, np.inf)]).astype(space.dtype),
+            dtype=space.dtype,  # type: ignore[arg-type]
+        )
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.env.num_envs)
+        self.teacher.loop.anchor_obs = np.zeros((self.env.num_envs, n), dtype=np.float32)
+
+    def _with_anchor(self, obs: Any, ended: np.ndarray, infos: dict) -> Any:
+        """``obs`` with the loop's anchor features after it (the ended episodes' in ``final_obs``)."""
+        loop = self.teacher.loop
+        assert loop.anchor_obs is not None and loop.final_anchor_obs is not None
+        feats = loop.anchor_obs
+        if self.mode == AutoresetMode.NEXT_STEP:  # an ended env's obs is its episode's last
+            feats = np.where(ended[:, None], loop.final_anchor_obs, feats)
+        elif "final_obs" in infos:
+            final = infos["final_obs"].copy()
+            for i in np.flatnonzero(ended):
+                final[i] = np.concatenate([final[i], loop.final_anchor_obs[i].astype(final[i].dtype)])
+            infos["final_obs"] = final
+        return np.concatenate([obs, feats.astype(obs.dtype)], axis=1)
 
     def reset(self, *, seed: Any = None, options: dict | None = None) -> tuple[Any, dict]:
         obs, infos = self.env.reset(seed=seed, options=options)
         # a rendering PandaVectorEnv's first frames too (for teachers that look: a person's page)
         self.teacher.loop.start(list(infos["scene"]), getattr(self.env.unwrapped, "frames", None))
         self._resetting[:] = False
+        if self.observe_anchor:
+            obs = np.concatenate([obs, np.zeros((len(obs), anchor_size(self.teacher.loop.task)), obs.dtype)], 1)
         return obs, infos
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict]:
@@ -283,7 +325,11 @@ class FeedbackVectorWrapper(gym.vector.VectorWrapper):
             res = StepResult(obs, rewards, done, np.zeros_like(done), scenes, reset, None, None, None)
             skip, self._resetting = self._resetting.copy(), ended
         shaped, lafite = self.teacher.step(actions, np.asarray(rewards), res, skip, self.policy_stats)
-        return obs, shaped.astype(np.asarray(rewards).dtype), terminated, truncated, {**infos, "lafite": lafite}
+        infos = {**infos, "lafite": lafite}
+        if self.observe_anchor:
+            ended = np.asarray(terminated, dtype=bool) | np.asarray(truncated, dtype=bool)
+            obs = self._with_anchor(obs, ended, infos)
+        return obs, shaped.astype(np.asarray(rewards).dtype), terminated, truncated, infos
 
     def close(self, **kwargs: Any) -> None:
         try:

@@ -12,6 +12,7 @@ import pytest
 from lafite_core import FeedbackVectorWrapper, FeedbackWrapper
 from lafite_core.config import ConfigError
 from lafite_core.feedback.jsonl import read_jsonl
+from lafite_core.feedback.track import anchor_size
 
 HORIZON = 12
 
@@ -69,6 +70,54 @@ def test_the_vector_wrapper_in_both_autoreset_modes(mode):
     else:  # the step after an episode's end resets that env: not a query
         resets = [HORIZON, 2 * HORIZON + 1]
         assert not asked[resets].any() and asked[[i for i in range(steps) if i not in resets]].all()
+
+
+@pytest.mark.parametrize("mode", ["same_step", "next_step"])
+def test_observe_anchor_appends_the_motion_since_the_reference_state(mode):
+    """Each observation ends with every object's displacement since the env's reference state,
+    the opening's change, and the steps since the reference and since the last query (/ 32),
+    checked against the anchor rule kept here: the reference moves on a +1 or -1 only."""
+    same = mode == "same_step"
+    autoreset = gym.vector.AutoresetMode.SAME_STEP if same else gym.vector.AutoresetMode.NEXT_STEP
+    venv = gym.vector.SyncVectorEnv([lambda: gym.make("lafite/PandaLift-v0", horizon=HORIZON)] * 2,
+                                    autoreset_mode=autoreset)  # fmt: skip
+    base = venv.single_observation_space.shape[0]
+    env = FeedbackVectorWrapper(venv, source="rule_oracle", schedule={"name": "every_k", "k": 3}, observe_anchor=True)
+    n = anchor_size(env.teacher.loop.task)
+    assert n == 3 * 3 + 1 + 2 and env.single_observation_space.shape == (base + n,)  # gripper, cube, goal
+    obs, infos = env.reset(seed=0)
+    assert obs.shape == (2, base + n) and not obs[:, base:].any()
+    anchor, counts, resetting = list(infos["scene"]), [[0, 0], [0, 0]], [False, False]
+
+    def expected(now, i):
+        moved = [a - b for name in ("gripper", "cube", "goal") for a, b in zip(now.position(name), anchor[i].position(name))]
+        return np.array([*moved, now.gripper_opening - anchor[i].gripper_opening, *np.array(counts[i]) / 32])
+
+    decisive = 0
+    for t in range(2 * HORIZON + 2):
+        sway = 1.0 if (t // 4) % 2 else -1.0  # toward the cube, then back: both verdicts, and neutral ones
+        acts = np.stack([np.append(toward_cube(s)[:3] * sway, -1.0) for s in infos["scene"]]).astype(np.float32)
+        obs, _, terminated, truncated, infos = env.step(acts)
+        lf, ended = infos["lafite"], terminated | truncated
+        for i in range(2):
+            if resetting[i]:  # next_step: this step started env i's next episode
+                assert not obs[i, base:].any()
+                anchor[i], counts[i] = infos["scene"][i], [0, 0]
+                continue
+            now = infos["final_info"]["scene"][i] if same and ended[i] else infos["scene"][i]
+            counts[i] = [counts[i][0] + 1, 0 if lf["queried"][i] else counts[i][1] + 1]
+            if lf["score"][i] != 0:
+                anchor[i], counts[i][0] = now, 0
+                decisive += 1
+            seen = infos["final_obs"][i] if same and ended[i] else obs[i]
+            assert seen.shape == (base + n,)
+            np.testing.assert_allclose(seen[base:], expected(now, i), atol=1e-5)
+            if same and ended[i]:  # the observation returned is the next episode's first
+                assert not obs[i, base:].any()
+                anchor[i], counts[i] = infos["scene"][i], [0, 0]
+        resetting = list(ended) if not same else resetting
+    env.close()
+    assert decisive >= 4
 
 
 def test_the_wrappers_refuse_other_envs_and_spread_credit():

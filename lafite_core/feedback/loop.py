@@ -131,6 +131,11 @@ class FeedbackLoop(AsynchronousAsking):
         self.pending = PendingQueries(source) if asynchronous and source is not None else None
         """With ``feedback.asynchronous``: the questions in flight."""
         self._late = np.zeros(num_envs, dtype=np.float32)
+        self.anchor_obs: np.ndarray | None = None
+        """Set to ``(num_envs, anchor_size(task))`` zeros to have each step fill it with every env's
+        :meth:`EnvTrack.features` after the step (zeros for an env that starts a new episode) and
+        :attr:`final_anchor_obs` with those of the episodes that ended (``train.options.critic_anchor``)."""
+        self.final_anchor_obs: np.ndarray | None = None
 
     @classmethod
     def from_config(
@@ -285,6 +290,10 @@ class FeedbackLoop(AsynchronousAsking):
         """Remember this step's scenes; an env whose episode ended starts its next one."""
         for i, track in enumerate(self.envs):
             track.previous = scenes[i]
+        if self.anchor_obs is not None:
+            self.anchor_obs = np.stack([t.features(self.task, scenes[i], step) for i, t in enumerate(self.envs)])
+            self.final_anchor_obs = self.anchor_obs.copy()
+            self.anchor_obs[np.asarray(done, dtype=bool)] = 0.0  # an episode's first step: nothing moved or asked yet
         for i in np.flatnonzero(done):
             track = self.envs[int(i)]
             track.restart(reset_scenes[int(i)], reset_frames[int(i)] if reset_frames is not None else None)

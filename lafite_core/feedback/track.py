@@ -8,12 +8,19 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from lafite_core.envs.tasks import TaskSpec
 from lafite_core.values import Query, SceneState, Transition
 
 MAX_ACTIONS_KEPT = 32
 MAX_FRAMES_KEPT = 32
 """Frames kept per env for :attr:`Transition.frames`: the reference state's and the latest ones."""
+
+
+def anchor_size(task: TaskSpec) -> int:
+    """The length of :meth:`EnvTrack.features` for ``task``."""
+    return 3 * (1 + len(task.objects)) + 1 + (1 if task.goal_measure else 0) + 2
 
 
 def probe_query(task: TaskSpec, describe: Callable[[TaskSpec, Transition], str]) -> Query:
@@ -73,6 +80,22 @@ class EnvTrack:
     def rebase(self, scene: SceneState) -> None:
         """The reference state moves to ``scene``: the next motion starts there."""
         self.anchor, self.actions, self.frames = scene, [], self.frames[-1:]
+
+    def features(self, task: TaskSpec, scene: SceneState, step: int) -> np.ndarray:
+        """What the reward of the next verdict depends on besides ``scene`` (``train.options.critic_anchor``):
+        the motion since the reference state (each object's displacement in metres, gripper first,
+        the change of the opening and of the task's goal measure), then the steps since the
+        reference state and since the last query, each over :data:`MAX_ACTIONS_KEPT` (at most 1)."""
+        before = self.anchor or scene
+        out = [now - then for name in ("gripper", *task.objects) for now, then in zip(
+            scene.position(name), before.position(name), strict=True)]  # fmt: skip
+        out.append(scene.gripper_opening - before.gripper_opening)
+        if task.goal_measure:
+            g = task.goal_measure
+            out.append(scene.measures.get(g, 0.0) - before.measures.get(g, 0.0))
+        since_query = min(step - self.last_query_step, MAX_ACTIONS_KEPT)  # -1 at the run's start: its steps
+        out += [len(self.actions) / MAX_ACTIONS_KEPT, since_query / MAX_ACTIONS_KEPT]
+        return np.asarray(out, dtype=np.float32)
 
     def transition(self, scene: SceneState) -> Transition:
         """The motion from the reference state to ``scene``."""

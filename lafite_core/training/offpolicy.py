@@ -9,8 +9,9 @@ Settings (``train.options``): Stable-Baselines3's own SAC arguments (``learning_
 ``buffer_size``, ``learning_starts``, ``batch_size``, ``tau``, ``gamma``, ``train_freq``,
 ``gradient_steps``, ``ent_coef``, ``target_entropy``, ``policy_kwargs`` ...) over
 :data:`SAC_DEFAULTS`, and Lafite's :class:`OffPolicyOptions` (``log_every``,
-``checkpoint_every``). ``train_freq`` counts vector steps (all envs step once), so the gradient
-steps per env step are ``gradient_steps / (train_freq * env.num_envs)``.
+``checkpoint_every``, ``obs_normalization``, ``critic_anchor``). ``train_freq`` counts vector
+steps (all envs step once), so the gradient steps per env step are ``gradient_steps / (train_freq
+* env.num_envs)``.
 
 The run directory is a PPO run's: ``metrics.csv`` (a row per ``log_every`` env steps; ``value_loss``
 is the critic's loss, ``surrogate_loss`` the actor's, and ``ent_coef`` and ``gradient_steps`` are
@@ -74,9 +75,13 @@ class OffPolicyOptions:
     """Observations scaled by their running mean and std (SB3's ``VecNormalize``; the replay buffer
     keeps them raw), as the ppo learner's ``obs_normalization``; the statistics are saved beside each
     ``model_<env steps>.zip`` as ``model_<env steps>.obs_norm.pkl``."""
+    critic_anchor: bool = False
+    """The critics also see each env's motion since its reference state and the steps since it and
+    since the last query (what the next verdict depends on; :mod:`lafite_core.training.sac_policy`);
+    the actor sees the task's observation only, as at evaluation."""
 
 
-LAFITE_KEYS = ("log_every", "checkpoint_every", "obs_normalization")
+LAFITE_KEYS = ("log_every", "checkpoint_every", "obs_normalization", "critic_anchor")
 
 
 def _sb3() -> Any:
@@ -129,7 +134,12 @@ def check_offpolicy(cfg: Config) -> None:
     import gymnasium as gym
     from stable_baselines3 import SAC
 
-    _, kwargs = sac_settings(cfg)
+    opts, kwargs = sac_settings(cfg)
+    if opts.critic_anchor and (kwargs.get("policy_kwargs") or {}).get("share_features_extractor"):
+        raise ConfigError(
+            "train.options.critic_anchor: the actor and the critics read different inputs; set "
+            "train.options.policy_kwargs.share_features_extractor: false (or critic_anchor: false)"
+        )
     if cfg.feedback.schedule.get("name") == "uncertainty":
         raise ConfigError(
             "feedback.schedule.name: uncertainty reads PPO's value estimates, which the sac learner does not "
@@ -171,8 +181,12 @@ def policy_of(model: Any, norm: Any = None) -> Any:
     its ``VecNormalize`` (observations scaled by the statistics it has, not updated)."""
     import torch
 
+    size = model.observation_space.shape[0]
+
     def act(td: Any) -> Any:
         obs = td["policy"].cpu().numpy()
+        if obs.shape[-1] < size:  # critic_anchor: the critics' entries, which the actor never reads
+            obs = np.concatenate([obs, np.zeros((*obs.shape[:-1], size - obs.shape[-1]), obs.dtype)], -1)
         actions, _ = model.predict(norm.normalize_obs(obs) if norm is not None else obs, deterministic=True)
         return torch.as_tensor(actions)
 

@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from lafite_core.config import Config, ConfigError
 from lafite_core.feedback.sources import StopTraining
+from lafite_core.feedback.track import anchor_size
 from lafite_core.training.offpolicy import (
     EXTRA_FIELDS,
     OffPolicyOptions,
@@ -64,7 +65,7 @@ def train_offpolicy(
         writer, metrics_fh = open_metrics(out, files, METRICS_FIELDS + EXTRA_FIELDS)
         norm = _normalizer(env, opts, state)
         learned = norm if norm is not None else env
-        model = _restore(cfg, out, state, learned, loop) if state else _new_model(cfg, kwargs, learned)
+        model = _restore(cfg, out, state, learned, loop) if state else _new_model(cfg, kwargs, learned, opts, loop)
         if not state and source is not None:
             from lafite_core.training.questions import say_questions
 
@@ -105,7 +106,9 @@ def _build_env(
     from lafite_core.wrappers import Teacher
 
     loop, venv, kw = build_loop_and_envs(setup, out, source, scheduler, files)
-    return loop, LafiteVecEnv(venv, teacher=Teacher.from_parts(loop, setup.cfg.feedback.source, steps)), kw
+    teacher = Teacher.from_parts(loop, setup.cfg.feedback.source, steps)
+    anchor = bool(setup.cfg.train.options.get("critic_anchor", False))
+    return loop, LafiteVecEnv(venv, teacher=teacher, observe_anchor=anchor), kw
 
 
 def _normalizer(env: Any, opts: OffPolicyOptions, state: dict[str, Any] | None) -> Any:
@@ -121,9 +124,16 @@ def _normalizer(env: Any, opts: OffPolicyOptions, state: dict[str, Any] | None) 
     return VecNormalize(env, norm_obs=True, norm_reward=False)
 
 
-def _new_model(cfg: Config, kwargs: dict[str, Any], env: Any) -> Any:
+def _new_model(cfg: Config, kwargs: dict[str, Any], env: Any, opts: OffPolicyOptions, loop: Any) -> Any:
+    policy: Any = "MlpPolicy"
+    if opts.critic_anchor:
+        from lafite_core.training.sac_policy import CriticAnchorPolicy
+
+        policy = CriticAnchorPolicy
+        task_obs = env.observation_space.shape[0] - anchor_size(loop.task)  # the actor's part
+        kwargs = {**kwargs, "policy_kwargs": {**(kwargs.get("policy_kwargs") or {}), "actor_obs": task_obs}}
     try:
-        return SAC("MlpPolicy", env, seed=cfg.train.seed, device=cfg.train.device, **kwargs)
+        return SAC(policy, env, seed=cfg.train.seed, device=cfg.train.device, **kwargs)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"train.options: Stable-Baselines3's SAC rejected the settings: {exc}") from None
 

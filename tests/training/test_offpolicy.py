@@ -152,6 +152,43 @@ def test_sigint_stops_a_sac_run_at_once_with_a_checkpoint_of_where_it_stopped(tm
     assert max(r["step"] for r in _records(run)) < state["vector_steps"]  # no question after the checkpoint
 
 
+def test_critic_anchor_shows_the_reference_state_to_the_critics_only(tmp_path):
+    import io
+
+    import numpy as np
+    import torch
+    from stable_baselines3 import SAC
+
+    from lafite_core.envs.tasks import builtin_task
+    from lafite_core.feedback.track import anchor_size
+    from lafite_core.training.sac_policy import TaskPart
+
+    over = [*SAC_RUN, "train.total_steps=400", "train.options.learning_starts=100", "train.options.critic_anchor=true",
+            "eval.episodes=1"]  # fmt: skip
+    run = tmp_path / "run"
+    proc = lafite("train", "--out", str(run), "--no-progress", *sets(over))
+    assert "eval success" in proc.stderr  # evaluated with the teacher off: the actor needs no anchor
+    n = anchor_size(builtin_task("lift"))
+    model = SAC.load(run / "model_400.zip", device="cpu")
+    full = model.observation_space.shape[0]
+    actor, critic = model.actor, model.critic
+    assert isinstance(actor.features_extractor, TaskPart) and actor.features_dim == full - n
+    assert critic.features_extractor.features_dim == full  # the critics read the anchor's entries too
+    obs = np.random.default_rng(0).normal(size=(3, full)).astype(np.float32)
+    tail = obs.copy()
+    tail[:, -n:] = 7.0
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], model.predict(tail, deterministic=True)[0])
+    with torch.no_grad():
+        acts = torch.zeros(3, 4)
+        q, q_tail = critic(torch.as_tensor(obs), acts)[0], critic(torch.as_tensor(tail), acts)[0]
+    assert not torch.allclose(q, q_tail)
+    state = torch.load(run / "resume.pt", weights_only=False)
+    model.load_replay_buffer(io.BytesIO(state["replay"]))
+    rb = model.replay_buffer
+    stored = (rb.observations if rb.full else rb.observations[: rb.pos])[..., -n:]
+    assert stored.shape[-1] == n and np.abs(stored[..., -2:]).max() > 0  # steps since the anchor and the query
+
+
 def _sac(**train):
     return {"train": {"learner": "sac", **train}}
 
@@ -166,6 +203,11 @@ BAD = [
     ({**_sac(), "feedback": {"credit": "spread"}}, r"credit: 'spread' rewrites .* the sac learner cannot"),
     ({**_sac(), "feedback": {"schedule": {"name": "uncertainty"}}}, r"uncertainty reads PPO's value estimates"),
     (_sac(options={"optimize_memory_usage": True}), r"train.options.optimize_memory_usage: true keeps no next"),
+    (
+        _sac(options={"critic_anchor": True, "policy_kwargs": {"share_features_extractor": True}}),
+        r"train.options.critic_anchor: the actor and the critics read different inputs",
+    ),
+    (_sac(options={"critic_anchor": "yes"}), r"train.options.critic_anchor"),
 ]
 
 
