@@ -32,7 +32,7 @@ from lafite_core.feedback.reference import REFERENCES, ReferenceRule, reference_
 from lafite_core.feedback.schedulers import ScheduleContext, Scheduler
 from lafite_core.feedback.sources import FeedbackSource
 from lafite_core.feedback.stats import FeedbackStats, TeacherUsage
-from lafite_core.feedback.track import MAX_ACTIONS_KEPT, MAX_FRAMES_KEPT, EnvTrack, probe_query
+from lafite_core.feedback.track import MAX_ACTIONS_KEPT, MAX_FRAMES_KEPT, EnvTrack, anchor_features, probe_query
 from lafite_core.feedback.weights import CREDITS, WeightSchedule, combine_rewards
 from lafite_core.values import Query, SceneState, Transition, Verdict
 
@@ -132,9 +132,7 @@ class FeedbackLoop(AsynchronousAsking):
         """With ``feedback.asynchronous``: the questions in flight."""
         self._late = np.zeros(num_envs, dtype=np.float32)
         self.anchor_obs: np.ndarray | None = None
-        """Set to ``(num_envs, anchor_size(task))`` zeros to have each step fill it with every env's
-        :meth:`EnvTrack.features` after the step (zeros for an env that starts a new episode) and
-        :attr:`final_anchor_obs` with those of the episodes that ended (``train.options.critic_anchor``)."""
+        """Set it (to zeros) and each step refills it and :attr:`final_anchor_obs` (:func:`anchor_features`)."""
         self.final_anchor_obs: np.ndarray | None = None
 
     @classmethod
@@ -291,9 +289,7 @@ class FeedbackLoop(AsynchronousAsking):
         for i, track in enumerate(self.envs):
             track.previous = scenes[i]
         if self.anchor_obs is not None:
-            self.anchor_obs = np.stack([t.features(self.task, scenes[i], step) for i, t in enumerate(self.envs)])
-            self.final_anchor_obs = self.anchor_obs.copy()
-            self.anchor_obs[np.asarray(done, dtype=bool)] = 0.0  # an episode's first step: nothing moved or asked yet
+            self.anchor_obs, self.final_anchor_obs = anchor_features(self.envs, self.task, scenes, step, done)
         for i in np.flatnonzero(done):
             track = self.envs[int(i)]
             track.restart(reset_scenes[int(i)], reset_frames[int(i)] if reset_frames is not None else None)

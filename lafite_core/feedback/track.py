@@ -23,6 +23,18 @@ def anchor_size(task: TaskSpec) -> int:
     return 3 * (1 + len(task.objects)) + 1 + (1 if task.goal_measure else 0) + 2
 
 
+def anchor_features(
+    tracks: Sequence[EnvTrack], task: TaskSpec, scenes: Sequence[SceneState], step: int, done: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every env's :meth:`EnvTrack.features` after step ``step``, before the ended episodes restart:
+    the observations' (zeros for an env that ended: its next episode's first step, where nothing has
+    moved or been asked yet) and the ended episodes' last (``infos["final_obs"]``)."""
+    final = np.stack([t.features(task, scenes[i], step) for i, t in enumerate(tracks)])
+    now = final.copy()
+    now[np.asarray(done, dtype=bool)] = 0.0
+    return now, final
+
+
 def probe_query(task: TaskSpec, describe: Callable[[TaskSpec, Transition], str]) -> Query:
     """A made-up query for :meth:`FeedbackSource.check`: the gripper, open, moves 5 cm straight
     down toward the task's ``reach`` object (a good move on every built-in task)."""
