@@ -1,5 +1,5 @@
 """The core's own hook implementations: tasks, replay, the distance tool, every_k, the ensemble model, the
-learners (ppo, sac), the default describer and parser."""
+learners (ppo, sac, tqc, crossq), the default describer and parser."""
 
 from __future__ import annotations
 

@@ -90,7 +90,9 @@ def test_observe_anchor_appends_the_motion_since_the_reference_state(mode):
     anchor, counts, resetting = list(infos["scene"]), [[0, 0], [0, 0]], [False, False]
 
     def expected(now, i):
-        moved = [a - b for name in ("gripper", "cube", "goal") for a, b in zip(now.position(name), anchor[i].position(name))]
+        moved = [
+            a - b for name in ("gripper", "cube", "goal") for a, b in zip(now.position(name), anchor[i].position(name))
+        ]
         return np.array([*moved, now.gripper_opening - anchor[i].gripper_opening, *np.array(counts[i]) / 32])
 
     decisive = 0

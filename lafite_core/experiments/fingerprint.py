@@ -11,7 +11,7 @@ from typing import Any
 
 from lafite_core.config import write_atomic
 
-VERSIONED = ("robosuite", "mujoco", "torch", "rsl-rl-lib", "stable-baselines3", "gymnasium", "numpy")
+VERSIONED = ("robosuite", "mujoco", "torch", "rsl-rl-lib", "stable-baselines3", "sb3-contrib", "gymnasium", "numpy")
 """The libraries whose versions :func:`code_fingerprint` records (they decide the physics and the learning)."""
 
 

@@ -8,11 +8,12 @@ TensorBoard events. The core registers two (``register_learners``, docs/hooks.md
 - ``ppo`` (the default): rsl-rl's PPO, set by ``train.rsl_rl`` (:mod:`lafite_core.training.train`).
 - ``sac``: Stable-Baselines3's SAC, an off-policy learner with a replay buffer, set by
   ``train.options`` (:mod:`lafite_core.training.offpolicy`; ``pip install "lafite[sb3]"``).
+- ``tqc`` and ``crossq``: sb3-contrib's TQC and CrossQ, the same way.
 
 Example:
     >>> from lafite_core.plugins import collect_registry, make_plugin_manager
     >>> sorted(collect_registry(make_plugin_manager(load_entrypoints=False)).learners)
-    ['ppo', 'sac']
+    ['crossq', 'ppo', 'sac', 'tqc']
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from lafite_core.training.offpolicy import ALGORITHMS
 
 Policy = Callable[[Any], Any]
 """A deterministic policy: a ``TensorDict`` with group ``policy`` (observations) to actions (a tensor)."""
@@ -74,24 +77,26 @@ def _ppo_check(cfg: Any) -> None:
     check_rsl_rl(cfg)
 
 
-def _sac_train(setup: Any, out: Path, progress: bool, evaluate_after: bool, resume: bool, on_start: Any) -> Any:
+def _offpolicy_train(setup: Any, out: Path, progress: bool, evaluate_after: bool, resume: bool, on_start: Any) -> Any:
     from lafite_core.training.offpolicy_run import train_offpolicy
 
     return train_offpolicy(setup, out, progress, evaluate_after, resume, on_start)
 
 
-def _sac_policy(cfg: Any, run_dir: Path, task: Any) -> tuple[Policy, Path]:
+def _offpolicy_policy(cfg: Any, run_dir: Path, task: Any) -> tuple[Policy, Path]:
     from lafite_core.training.offpolicy import load_offpolicy
 
     return load_offpolicy(cfg, run_dir)
 
 
-def _sac_check(cfg: Any) -> None:
+def _offpolicy_check(cfg: Any) -> None:
     from lafite_core.training.offpolicy import check_offpolicy
 
     check_offpolicy(cfg)
 
 
 PPO = Learner("ppo", _ppo_train, _ppo_policy, _ppo_check)
-SAC = Learner("sac", _sac_train, _sac_policy, _sac_check)
-BUILTIN = (PPO, SAC)
+BUILTIN = (
+    PPO,
+    *(Learner(name, _offpolicy_train, _offpolicy_policy, _offpolicy_check) for name in ALGORITHMS),
+)

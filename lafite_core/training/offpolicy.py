@@ -1,25 +1,26 @@
-"""The ``sac`` learner (``train.learner: sac``): Stable-Baselines3's SAC through Lafite's feedback loop.
+"""The off-policy learners (``train.learner: sac``, ``tqc``, ``crossq``): Stable-Baselines3's SAC
+and sb3-contrib's TQC and CrossQ (:data:`ALGORITHMS`) through Lafite's feedback loop.
 
 The envs step in :class:`~lafite_core.envs.vector_env.PandaVectorEnv`'s workers; the teacher, its
 schedule, its budget and its ``feedback.jsonl`` live in this process
-(:class:`~lafite_core.sb3.LafiteVecEnv`), as with PPO. Every transition goes into SAC's replay
+(:class:`~lafite_core.sb3.LafiteVecEnv`), as with PPO. Every transition goes into the replay
 buffer with the reward ``r_env + weight * score``. Needs ``pip install "lafite[sb3]"``.
 
-Settings (``train.options``): Stable-Baselines3's own SAC arguments (``learning_rate``,
-``buffer_size``, ``learning_starts``, ``batch_size``, ``tau``, ``gamma``, ``train_freq``,
-``gradient_steps``, ``ent_coef``, ``target_entropy``, ``policy_kwargs`` ...) over
-:data:`SAC_DEFAULTS`, and Lafite's :class:`OffPolicyOptions` (``log_every``,
+Settings (``train.options``): the algorithm's own arguments (``learning_rate``, ``buffer_size``,
+``learning_starts``, ``batch_size``, ``tau``, ``gamma``, ``train_freq``, ``gradient_steps``,
+``ent_coef``, ``target_entropy``, ``policy_kwargs`` ...) over its defaults (:data:`SAC_DEFAULTS`,
+:data:`CROSSQ_DEFAULTS`), and Lafite's :class:`OffPolicyOptions` (``log_every``,
 ``checkpoint_every``, ``obs_normalization``, ``critic_anchor``). ``train_freq`` counts vector
 steps (all envs step once), so the gradient steps per env step are ``gradient_steps / (train_freq
 * env.num_envs)``.
 
 The run directory is a PPO run's: ``metrics.csv`` (a row per ``log_every`` env steps; ``value_loss``
 is the critic's loss, ``surrogate_loss`` the actor's, and ``ent_coef`` and ``gradient_steps`` are
-added), ``feedback.jsonl``, ``resume.pt`` (SAC, its replay buffer and Lafite's state, every
+added), ``feedback.jsonl``, ``resume.pt`` (the model, its replay buffer and Lafite's state, every
 ``checkpoint_every`` env steps and on SIGINT / SIGTERM or a person's quit), ``model_<env
-steps>.zip`` (Stable-Baselines3's format: ``SAC.load``), TensorBoard events, ``eval.json`` and
-``curves.png``. After a kill, ``--resume`` continues from ``resume.pt`` and says how many env steps
-it does again.
+steps>.zip`` (Stable-Baselines3's format: ``SAC.load``, ``TQC.load`` ...), TensorBoard events,
+``eval.json`` and ``curves.png``. After a kill, ``--resume`` continues from ``resume.pt`` and says
+how many env steps it does again.
 """
 
 from __future__ import annotations
@@ -59,6 +60,60 @@ _NUMBERS: dict[str, tuple[type | tuple[type, ...], float]] = {
     "gradient_steps": (int, 1),
 }
 
+CROSSQ_DEFAULTS: dict[str, Any] = {
+    "learning_rate": 1e-3,
+    "buffer_size": None,
+    "learning_starts": 5_000,
+    "batch_size": 256,
+    "gamma": 0.99,
+    "train_freq": 1,
+    "gradient_steps": 4,
+}
+"""Lafite's CrossQ settings: SAC's where CrossQ takes them, its paper's learning rate, and
+sb3-contrib's own networks (no target networks; batch renormalisation in the critics)."""
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """An off-policy algorithm of the Stable-Baselines3 family that a learner trains with."""
+
+    name: str
+    """``train.learner``."""
+    module: str
+    cls: str
+    package: str
+    """What ``pip`` installs for it (in ``lafite[sb3]``)."""
+    defaults: dict[str, Any]
+
+    @property
+    def title(self) -> str:
+        """How messages name it: ``Stable-Baselines3's SAC``."""
+        return f"{'Stable-Baselines3' if self.package == 'stable-baselines3' else self.package}'s {self.cls}"
+
+
+ALGORITHMS: dict[str, Algorithm] = {
+    a.name: a
+    for a in (
+        Algorithm("sac", "stable_baselines3", "SAC", "stable-baselines3", SAC_DEFAULTS),
+        Algorithm("tqc", "sb3_contrib", "TQC", "sb3-contrib", SAC_DEFAULTS),
+        Algorithm("crossq", "sb3_contrib", "CrossQ", "sb3-contrib", CROSSQ_DEFAULTS),
+    )
+}
+"""The off-policy learners: Stable-Baselines3's SAC, sb3-contrib's TQC (truncated quantile critics)
+and CrossQ (no target networks, batch renormalisation)."""
+
+
+def algorithm_class(learner: str) -> Any:
+    """The SB3 class ``train.learner`` names (one line naming the extra when it is not installed)."""
+    import importlib
+
+    algo = ALGORITHMS[learner]
+    try:
+        return getattr(importlib.import_module(algo.module), algo.cls)
+    except ImportError:
+        raise ConfigError(f'train.learner: {learner} needs {algo.package}: pip install "lafite[sb3]"') from None
+
+
 EXTRA_FIELDS = ["ent_coef", "gradient_steps"]
 """``metrics.csv`` columns after PPO's: SAC's entropy coefficient and its gradient steps so far."""
 
@@ -84,25 +139,17 @@ class OffPolicyOptions:
 LAFITE_KEYS = ("log_every", "checkpoint_every", "obs_normalization", "critic_anchor")
 
 
-def _sb3() -> Any:
-    try:
-        import stable_baselines3
-    except ImportError:
-        raise ConfigError('train.learner: sac needs stable-baselines3: pip install "lafite[sb3]"') from None
-    return stable_baselines3
-
-
-def sac_settings(cfg: Config) -> tuple[OffPolicyOptions, dict[str, Any]]:
-    """Lafite's options and SAC's keyword arguments from ``train.options``, checked against SAC's
-    signature (one line naming an option it does not take)."""
-    from stable_baselines3 import SAC
-
+def offpolicy_settings(cfg: Config) -> tuple[OffPolicyOptions, dict[str, Any]]:
+    """Lafite's options and the algorithm's keyword arguments from ``train.options`` (over its
+    :class:`Algorithm` defaults), checked against its signature (one line naming an option it does
+    not take)."""
+    learner = cfg.train.learner
     given = cfg.train.options
-    valid = [p for p in inspect.signature(SAC.__init__).parameters if p not in _NOT_OPTIONS]
+    valid = [p for p in inspect.signature(algorithm_class(learner).__init__).parameters if p not in _NOT_OPTIONS]
     unknown = [k for k in given if k not in valid and k not in LAFITE_KEYS]
     if unknown:
         raise ConfigError(
-            f"train.options.{unknown[0]}: not an option of the sac learner; valid options are "
+            f"train.options.{unknown[0]}: not an option of the {learner} learner; valid options are "
             f"{sorted([*valid, *LAFITE_KEYS])}"
         )
     try:
@@ -110,8 +157,11 @@ def sac_settings(cfg: Config) -> tuple[OffPolicyOptions, dict[str, Any]]:
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     # a copy: SB3 writes into what it is given (policy_kwargs gains use_sde), and the config must not change
-    kwargs = copy.deepcopy({**SAC_DEFAULTS, **{k: v for k, v in given.items() if k not in LAFITE_KEYS}})
+    defaults = ALGORITHMS[learner].defaults
+    kwargs = copy.deepcopy({**defaults, **{k: v for k, v in given.items() if k not in LAFITE_KEYS}})
     for key, (kind, low) in _NUMBERS.items():  # SB3 reads some only when it trains: check them now
+        if key not in kwargs:
+            continue
         value: Any = kwargs[key]
         if key == "buffer_size" and value is None:
             continue
@@ -125,16 +175,16 @@ def sac_settings(cfg: Config) -> tuple[OffPolicyOptions, dict[str, Any]]:
 
 
 def check_offpolicy(cfg: Config) -> None:
-    """Before any worker starts: SB3 installed, no reward rewriting, and SAC built with the settings
-    on a tiny in-memory env (its complaints become one :class:`ConfigError` line)."""
-    _sb3()
+    """Before any worker starts: the library installed, no reward rewriting, and the algorithm built
+    with the settings on a tiny in-memory env (its complaints become one :class:`ConfigError` line)."""
+    learner = cfg.train.learner
+    algo = algorithm_class(learner)
     from lafite_core.wrappers import refuse_stored_rewards
 
-    refuse_stored_rewards(cfg.feedback.asynchronous, cfg.feedback.credit, "the sac learner")
+    refuse_stored_rewards(cfg.feedback.asynchronous, cfg.feedback.credit, f"the {learner} learner")
     import gymnasium as gym
-    from stable_baselines3 import SAC
 
-    opts, kwargs = sac_settings(cfg)
+    opts, kwargs = offpolicy_settings(cfg)
     if opts.critic_anchor and (kwargs.get("policy_kwargs") or {}).get("share_features_extractor"):
         raise ConfigError(
             "train.options.critic_anchor: the actor and the critics read different inputs; set "
@@ -142,8 +192,8 @@ def check_offpolicy(cfg: Config) -> None:
         )
     if cfg.feedback.schedule.get("name") == "uncertainty":
         raise ConfigError(
-            "feedback.schedule.name: uncertainty reads PPO's value estimates, which the sac learner does not "
-            "give; choose every_k, budget or phase_change, or train.learner: ppo"
+            f"feedback.schedule.name: uncertainty reads PPO's value estimates, which the {learner} learner "
+            "does not give; choose every_k, budget or phase_change, or train.learner: ppo"
         )
     freq = kwargs["train_freq"]
     if (
@@ -168,11 +218,11 @@ def check_offpolicy(cfg: Config) -> None:
 
     probe = {**kwargs, "buffer_size": 16}
     try:
-        SAC("MlpPolicy", SettingsProbe(), device=cfg.train.device, **probe)
+        algo("MlpPolicy", SettingsProbe(), device=cfg.train.device, **probe)
     except (TypeError, ValueError, KeyError, AssertionError, AttributeError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else ""
         raise ConfigError(
-            f"train.options: Stable-Baselines3's SAC rejected the settings: {type(exc).__name__}: {first}"
+            f"train.options: {ALGORITHMS[learner].title} rejected the settings: {type(exc).__name__}: {first}"
         ) from None
 
 
@@ -195,19 +245,19 @@ def policy_of(model: Any, norm: Any = None) -> Any:
 
 def load_offpolicy(cfg: Config, run: Path) -> tuple[Any, Path]:
     """The policy of the run's latest ``model_<env steps>.zip`` (with its ``.obs_norm.pkl``, if written)."""
-    _sb3()
+    algo = algorithm_class(cfg.train.learner)
     import pickle
-
-    from stable_baselines3 import SAC
 
     from lafite_core.training.saved_runs import latest_checkpoint
 
     ckpt = latest_checkpoint(run, (".zip",))
     if ckpt is None:
-        raise ConfigError(f"{run}: no checkpoint model_<env steps>.zip found (a sac run writes one per checkpoint)")
+        raise ConfigError(
+            f"{run}: no checkpoint model_<env steps>.zip found (an off-policy run writes one per checkpoint)"
+        )
     stats = ckpt.with_suffix(".obs_norm.pkl")
     norm = pickle.loads(stats.read_bytes()) if stats.is_file() else None
-    return policy_of(SAC.load(ckpt, device=cfg.train.device), norm), ckpt
+    return policy_of(algo.load(ckpt, device=cfg.train.device), norm), ckpt
 
 
 def save_zip(model: Any, path: Path, norm: Any = None) -> None:

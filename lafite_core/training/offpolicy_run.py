@@ -1,5 +1,5 @@
-"""The ``sac`` learner's run (:mod:`lafite_core.training.offpolicy` says what it writes): the teacher
-and the envs built as for PPO, SAC new or restored from ``resume.pt``, and :class:`LafiteCallback`,
+"""An off-policy learner's run (:mod:`lafite_core.training.offpolicy` says what it writes): the teacher
+and the envs built as for PPO, the model new or restored from ``resume.pt``, and :class:`LafiteCallback`,
 SB3's callback that writes Lafite's ``metrics.csv`` rows and checkpoints."""
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -23,11 +22,13 @@ from lafite_core.config import Config, ConfigError
 from lafite_core.feedback.sources import StopTraining
 from lafite_core.feedback.track import anchor_size
 from lafite_core.training.offpolicy import (
+    ALGORITHMS,
     EXTRA_FIELDS,
     OffPolicyOptions,
+    algorithm_class,
     norm_bytes,
+    offpolicy_settings,
     policy_of,
-    sac_settings,
     save_zip,
 )
 from lafite_core.training.resume import (
@@ -46,11 +47,11 @@ from lafite_core.training.runner import METRICS_FIELDS, TeacherErrors, _mean, te
 def train_offpolicy(
     setup: Setup, out: Path, progress: bool, evaluate_after: bool, resume: bool, on_start: Any = None
 ) -> Any:
-    """The ``sac`` learner's run into ``out``: build, learn, finish (evaluation, plots)."""
+    """An off-policy learner's run into ``out``: build, learn, finish (evaluation, plots)."""
     from lafite_core.training.train import finish_run, open_metrics, seed_everything, start_run, stop_on_signals
 
     cfg = setup.cfg
-    opts, kwargs = sac_settings(cfg)
+    opts, kwargs = offpolicy_settings(cfg)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     state = _load_resume(out, progress) if resume else None
@@ -87,7 +88,8 @@ def _say_start(cfg: Config, out: Path, vector_steps: int, resume: bool, progress
     if not progress:
         return
     verb = "resuming" if resume else "training"
-    print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source}, learner sac -> {out}", file=sys.stderr)
+    who = f"teacher {cfg.feedback.source}, learner {cfg.train.learner}"
+    print(f"lafite: {verb} {cfg.task} with {who} -> {out}", file=sys.stderr)
     n = cfg.env.num_envs
     if vector_steps * n != cfg.train.total_steps and not resume:
         print(
@@ -125,23 +127,36 @@ def _normalizer(env: Any, opts: OffPolicyOptions, state: dict[str, Any] | None) 
 
 
 def _new_model(cfg: Config, kwargs: dict[str, Any], env: Any, opts: OffPolicyOptions, loop: Any) -> Any:
+    algo = algorithm_class(cfg.train.learner)
     policy: Any = "MlpPolicy"
     if opts.critic_anchor:
+        policy = _critic_anchor_policy(cfg.train.learner)
+        task_obs = env.observation_space.shape[0] - anchor_size(loop.task)  # the actor's part
+        extra = {"actor_obs": task_obs, "share_features_extractor": False}
+        kwargs = {**kwargs, "policy_kwargs": {**(kwargs.get("policy_kwargs") or {}), **extra}}
+    try:
+        return algo(policy, env, seed=cfg.train.seed, device=cfg.train.device, **kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(
+            f"train.options: {ALGORITHMS[cfg.train.learner].title} rejected the settings: {exc}"
+        ) from None
+
+
+def _critic_anchor_policy(learner: str) -> type:
+    """The policy class of ``learner`` with the actor on the task's observation (:mod:`.sac_policy`)."""
+    if learner == "sac":
         from lafite_core.training.sac_policy import CriticAnchorPolicy
 
-        policy = CriticAnchorPolicy
-        task_obs = env.observation_space.shape[0] - anchor_size(loop.task)  # the actor's part
-        kwargs = {**kwargs, "policy_kwargs": {**(kwargs.get("policy_kwargs") or {}), "actor_obs": task_obs}}
-    try:
-        return SAC(policy, env, seed=cfg.train.seed, device=cfg.train.device, **kwargs)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"train.options: Stable-Baselines3's SAC rejected the settings: {exc}") from None
+        return CriticAnchorPolicy
+    from lafite_core.training import sac_contrib_policies as contrib
+
+    return {"tqc": contrib.TQCCriticAnchorPolicy, "crossq": contrib.CrossQCriticAnchorPolicy}[learner]
 
 
 def _restore(cfg: Config, out: Path, state: dict[str, Any], env: Any, loop: Any) -> Any:
-    """SAC, its replay buffer, the RNGs, the scheduler's, the teacher's and the model's state."""
+    """The model, its replay buffer, the RNGs, the scheduler's, the teacher's and the feedback model's state."""
     lafite = state["lafite"]
-    model = SAC.load(io.BytesIO(state["sb3"]), env=env, device=cfg.train.device)
+    model = algorithm_class(cfg.train.learner).load(io.BytesIO(state["sb3"]), env=env, device=cfg.train.device)
     model.load_replay_buffer(io.BytesIO(state["replay"]))
     set_rng_state(lafite["rng"])
     restore_teacher(loop, lafite, out)
@@ -242,7 +257,7 @@ class LafiteCallback(BaseCallback):
         return {"scheduler": copy.deepcopy(state_of(self.loop.scheduler))}
 
     def learn(self, total: int) -> None:
-        """SAC's ``learn`` to ``total`` env steps; how it ended goes to :attr:`outcome`."""
+        """The model's ``learn`` to ``total`` env steps; how it ended goes to :attr:`outcome`."""
         try:
             # log_interval None: SB3 never clears its logged losses, and each row reads the latest
             self.model.learn(total - self.model.num_timesteps, callback=self, reset_num_timesteps=False,
@@ -345,7 +360,7 @@ class LafiteCallback(BaseCallback):
             self.bar.set_postfix(success=f"{sr:.0%}" if sr != "" else "-", queries=row["queries"])
 
     def checkpoint(self, teacher: dict[str, Any] | None = None) -> None:
-        """A row for the steps since the last one, ``resume.pt`` (SAC, its replay buffer, Lafite's
+        """A row for the steps since the last one, ``resume.pt`` (the model, its replay buffer, Lafite's
         state; ``teacher``: the scheduler's state to save instead of its current one), ``model_<env steps>.zip``."""
         self.row()  # what was counted since the last row is written before the state is saved
         model: Any = self.model

@@ -1,4 +1,4 @@
-"""SAC's policy with the reference state for the critic only (``train.options.critic_anchor``).
+"""Off-policy policies with the reference state for the critics only (``train.options.critic_anchor``).
 
 A verdict judges the motion since the env's reference state, so the reward a transition stored
 in the replay buffer earned depends on where that state was and on how many steps ago the last
@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-from stable_baselines3.sac.policies import Actor, SACPolicy
+from stable_baselines3.sac.policies import SACPolicy
 
 
 class TaskPart(BaseFeaturesExtractor):
@@ -29,8 +29,10 @@ class TaskPart(BaseFeaturesExtractor):
         return observations[..., : self.size]
 
 
-class CriticAnchorPolicy(SACPolicy):
-    """SB3's ``SACPolicy`` whose actor reads the first ``actor_obs`` observation entries."""
+class TaskPartActor:
+    """Mixed in before an SB3 off-policy policy: its actor reads the first ``actor_obs`` entries."""
+
+    actor_obs: int
 
     def __init__(self, *args: Any, actor_obs: int, **kwargs: Any) -> None:
         if kwargs.get("share_features_extractor"):
@@ -39,11 +41,13 @@ class CriticAnchorPolicy(SACPolicy):
         self.actor_obs = int(actor_obs)
         super().__init__(*args, **kwargs)
 
-    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> Actor:
-        kwargs: dict[str, Any] = self.actor_kwargs.copy()
-        part = TaskPart(self.observation_space, self.actor_obs)  # type: ignore[arg-type]
-        kwargs.update(features_extractor=part, features_dim=self.actor_obs)
-        return Actor(**kwargs).to(self.device)
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> Any:
+        part = TaskPart(self.observation_space, self.actor_obs)  # type: ignore[attr-defined]
+        return super().make_actor(part)  # type: ignore[misc]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        return {**super()._get_constructor_parameters(), "actor_obs": self.actor_obs}
+        return {**super()._get_constructor_parameters(), "actor_obs": self.actor_obs}  # type: ignore[misc]
+
+
+class CriticAnchorPolicy(TaskPartActor, SACPolicy):
+    """SAC's policy, the actor on the task's observation."""

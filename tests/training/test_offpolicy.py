@@ -152,24 +152,30 @@ def test_sigint_stops_a_sac_run_at_once_with_a_checkpoint_of_where_it_stopped(tm
     assert max(r["step"] for r in _records(run)) < state["vector_steps"]  # no question after the checkpoint
 
 
-def test_critic_anchor_shows_the_reference_state_to_the_critics_only(tmp_path):
+@pytest.mark.parametrize("learner", ["sac", "tqc", "crossq"])
+def test_critic_anchor_shows_the_reference_state_to_the_critics_only(tmp_path, learner):
+    """Each off-policy learner trains through the teacher with critic_anchor and evaluates without
+    one: its actor reads the task's observation, its critics the anchor's entries too."""
     import io
 
     import numpy as np
     import torch
-    from stable_baselines3 import SAC
 
     from lafite_core.envs.tasks import builtin_task
     from lafite_core.feedback.track import anchor_size
+    from lafite_core.training.offpolicy import algorithm_class
     from lafite_core.training.sac_policy import TaskPart
 
-    over = [*SAC_RUN, "train.total_steps=400", "train.options.learning_starts=100", "train.options.critic_anchor=true",
-            "eval.episodes=1"]  # fmt: skip
+    over = [*SAC_RUN, f"train.learner={learner}", "train.total_steps=400", "train.options.learning_starts=100",
+            "train.options.critic_anchor=true", "eval.episodes=1"]  # fmt: skip
+    if learner == "crossq":  # no target networks: no tau; small critics for the test
+        over += ["train.options.policy_kwargs={net_arch: [32, 32]}"]
     run = tmp_path / "run"
     proc = lafite("train", "--out", str(run), "--no-progress", *sets(over))
     assert "eval success" in proc.stderr  # evaluated with the teacher off: the actor needs no anchor
     n = anchor_size(builtin_task("lift"))
-    model = SAC.load(run / "model_400.zip", device="cpu")
+    model = algorithm_class(learner).load(run / "model_400.zip", device="cpu")
+    model.policy.set_training_mode(False)
     full = model.observation_space.shape[0]
     actor, critic = model.actor, model.critic
     assert isinstance(actor.features_extractor, TaskPart) and actor.features_dim == full - n
@@ -194,7 +200,10 @@ def _sac(**train):
 
 
 BAD = [
-    ({"train": {"learner": "dqn"}}, r"train.learner: unknown learner 'dqn'; valid learners are \['ppo', 'sac'\]"),
+    (
+        {"train": {"learner": "dqn"}},
+        r"train.learner: unknown learner 'dqn'; valid learners are \['crossq', 'ppo', 'sac', 'tqc'\]",
+    ),
     (_sac(options={"n_epochs": 8}), r"train.options.n_epochs: not an option of the sac learner; valid options are \["),
     (_sac(options={"log_every": 0}), r"train.options.log_every"),
     (_sac(options={"batch_size": "big"}), r"train.options.batch_size: expected an integer >= 1, received 'big'"),
@@ -222,3 +231,6 @@ def test_a_missing_stable_baselines3_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import fails as if not installed
     with pytest.raises(ConfigError, match=r'train.learner: sac needs stable-baselines3: pip install "lafite\[sb3\]"'):
         check_run_config(config_from_dict(_sac()))
+    monkeypatch.setitem(sys.modules, "sb3_contrib", None)
+    with pytest.raises(ConfigError, match=r'train.learner: tqc needs sb3-contrib: pip install "lafite\[sb3\]"'):
+        check_run_config(config_from_dict({"train": {"learner": "tqc"}}))
