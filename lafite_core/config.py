@@ -139,10 +139,16 @@ class FeedbackConfig:
     :class:`~lafite_core.feedback.model.EnsembleOptions`). Empty (the default): the teacher gets
     every query."""
     advice: str = option("off", choices=ADVICE_MODES)
-    """Corrective advice (:mod:`lafite_core.feedback.advice`): ``off``, or ``reward``: teachers that can
-    advise do, and each action until the env's next query earns ``advice_weight`` x its agreement."""
+    """Corrective advice (:mod:`lafite_core.feedback.advice`): ``off``; ``reward``: teachers that can
+    advise do, and each action until the env's next query earns ``advice_weight`` x its agreement;
+    ``loss`` (the ppo learner): an auxiliary loss pulls the policy's mean action toward the action
+    taken plus ``advice_step`` along the advice, weighted ``advice_weight`` annealed to 0."""
     advice_weight: float = option(0.1, ge=0)
-    """The advice term's weight per step (agreement is in [-1, 1])."""
+    """The advice term's weight per step (agreement is in [-1, 1]); with ``loss``, the loss's weight
+    at the run's start."""
+    advice_step: float = option(0.2, gt=0, le=2)
+    """``loss``: how far along each advised axis the corrected action lies from the action taken
+    (D-COACH's error magnitude; actions are in [-1, 1])."""
     check: bool = True
     """Ask the teacher one made-up query before training and stop with one line if it cannot answer
     (server down, model not served, an answer that does not parse)."""

@@ -65,7 +65,11 @@ class Teacher:
         seed: int = 0,
         out: str | Path | None = None,
     ) -> None:
-        refuse_stored_rewards(feedback.get("asynchronous", False), feedback.get("credit", "queried_step"))
+        refuse_stored_rewards(
+            feedback.get("asynchronous", False),
+            feedback.get("credit", "queried_step"),
+            advice=feedback.get("advice", "off"),
+        )
         cfg = config_from_dict(
             {
                 "task": task.name,
@@ -140,9 +144,15 @@ class Teacher:
             self.source.close()
 
 
-def refuse_stored_rewards(asynchronous: bool, credit: str, who: str = "a wrapper") -> None:
+def refuse_stored_rewards(asynchronous: bool, credit: str, who: str = "a wrapper", advice: str = "off") -> None:
     """``feedback.asynchronous`` and ``credit: spread`` change rewards the learner has already
-    stored; a learner outside Lafite's PPO loop cannot take them (one line saying so)."""
+    stored, and ``advice: loss`` adds a pass to PPO's update; a learner outside Lafite's PPO loop
+    cannot take them (one line saying so)."""
+    if advice == "loss":
+        raise ConfigError(
+            f"advice: 'loss' adds a pass to the ppo learner's update, which {who} cannot make; use advice: "
+            "reward (a reward term any learner gets)"
+        )
     if asynchronous:
         raise ConfigError(
             "asynchronous: true credits verdicts to rewards already stored in the learner's rollout, which "

@@ -127,6 +127,8 @@ def test_the_wrappers_refuse_other_envs_and_spread_credit():
         FeedbackWrapper(gym.make("CartPole-v1"))
     with pytest.raises(ConfigError, match="credit: 'spread' rewrites rewards already stored"):
         FeedbackWrapper(gym.make("lafite/PandaLift-v0"), credit="spread")
+    with pytest.raises(ConfigError, match="advice: 'loss' adds a pass to the ppo learner's update, which a wrapper"):
+        FeedbackWrapper(gym.make("lafite/PandaLift-v0"), advice="loss")
     with pytest.raises(ConfigError, match="unknown source 'oracle'"):
         FeedbackWrapper(gym.make("lafite/PandaLift-v0"), source="oracle")
 

@@ -4,7 +4,11 @@ A teacher's :class:`~lafite_core.values.Verdict` may carry advice, one sign per 
 world axes ``(dx, dy, dz, gripper)`` (each -1, 0, +1; gripper +1 closes, as the Panda's action
 does), about the actions from the queried state on until the env's next query. With
 ``feedback.advice: reward`` each of those actions earns ``advice_weight *`` :func:`agreement`
-with it, beside the verdict's reward (a term any learner gets, the wrappers' included).
+with it, beside the verdict's reward (a term any learner gets, the wrappers' included). With
+``feedback.advice: loss`` the ppo learner adds a pass after each of rsl-rl's updates that pulls the
+policy's mean action toward the corrected action on the advised states (D-COACH: the action taken
+plus ``advice_step`` along each advised axis, :func:`~lafite_core.training.ppo.advice_loss`),
+weighted by ``advice_weight``, which anneals linearly to 0 over the run.
 
 :func:`advise` is the advice the rule oracle gives from privileged state: toward the current
 phase's target (the object to reach, fingers open; onto it and close; up; over the goal; open to
@@ -21,11 +25,13 @@ import numpy as np
 
 if TYPE_CHECKING:
     from lafite_core.envs.tasks import TaskSpec
+    from lafite_core.feedback.track import EnvTrack
     from lafite_core.values import SceneState
 
 AXES = ("dx", "dy", "dz", "gripper")
-ADVICE_MODES = ("off", "reward")
-"""``feedback.advice``: advice off (the default: no teacher is asked for it), or a reward term."""
+ADVICE_MODES = ("off", "reward", "loss")
+"""``feedback.advice``: advice off (the default: no teacher is asked for it), a reward term, or the
+ppo learner's auxiliary loss."""
 DEADBAND = 0.01
 """Metres under which an axis is already where it should be (its advice is 0)."""
 LIFT_ABOVE = 0.05
@@ -85,6 +91,26 @@ def agreement(action: Sequence[float], advice: Sequence[int]) -> float:
     s = np.asarray(advice, dtype=float)
     advised = s != 0
     return float((a[advised] * s[advised]).mean()) if advised.any() else 0.0
+
+
+def advice_terms(
+    tracks: Sequence[EnvTrack], actions: np.ndarray, mode: str, weight: float
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Per env, the reward term of this step's action (``mode`` ``reward``: ``weight *``
+    :func:`agreement` with the advice it followed; ``None`` otherwise) and that advice, the last
+    query's (``(num_envs, 4)``, zeros where there is none).
+
+    Example:
+        >>> from lafite_core.feedback.track import EnvTrack
+        >>> t = EnvTrack(advice=(1, 0, -1, 1))
+        >>> reward, dirs = advice_terms([t, EnvTrack()], np.array([[0.5, -1, 0, 1], [1, 1, 1, 1]]), "reward", 0.1)
+        >>> [round(float(r), 3) for r in reward], dirs.tolist()
+        ([0.05, 0.0], [[1.0, 0.0, -1.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    """
+    dirs = np.array([t.advice if t.advice is not None else (0, 0, 0, 0) for t in tracks], dtype=np.float32)
+    if mode != "reward":
+        return None, dirs
+    return np.array([weight * agreement(a, d) for a, d in zip(actions, dirs, strict=True)], dtype=np.float32), dirs
 
 
 ADVICE_PROMPT = (

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from lafite_core.envs.tasks import TaskSpec
-from lafite_core.feedback.advice import ADVICE_MODES, agreement
+from lafite_core.feedback.advice import ADVICE_MODES, advice_terms
 from lafite_core.feedback.asking import ModelAsker
 from lafite_core.feedback.jsonl import FeedbackLog, read_jsonl
 from lafite_core.feedback.pending import AsynchronousAsking, PendingQueries, verdicts_or_errors
@@ -108,6 +108,8 @@ class FeedbackLoop(AsynchronousAsking):
         self.advice, self.advice_weight = advice, float(advice_weight)
         self.last_advice = np.zeros(num_envs, dtype=np.float32)
         """Per env, the advice term of the last step's reward (``feedback.advice: reward``)."""
+        self.last_advice_dirs = np.zeros((num_envs, 4), dtype=np.float32)
+        """Per env, the advice the last step's action followed (zeros: none; ``feedback.advice`` on)."""
         self.weight = float(weight)
         self.weight_schedule = weight_schedule or WeightSchedule()
         self.credit = credit
@@ -222,16 +224,13 @@ class FeedbackLoop(AsynchronousAsking):
         return rewards if advised is None else rewards + advised.astype(rewards.dtype)
 
     def _advice_reward(self, actions: np.ndarray) -> np.ndarray | None:
-        """``feedback.advice: reward``: per env, ``advice_weight`` x the action's agreement with the
-        advice of its last query (0 without advice); ``None`` when advice is off."""
+        """``feedback.advice: reward``: the reward term (:func:`advice_terms`); ``None`` when there is none."""
         if self.advice == "off":
             return None
-        out = np.zeros(self.num_envs, dtype=np.float32)
-        for i, track in enumerate(self.envs):
-            if track.advice is not None:
-                out[i] = self.advice_weight * agreement(actions[i], track.advice)
-        self.last_advice = out
-        return out
+        reward, self.last_advice_dirs = advice_terms(self.envs, actions, self.advice, self.advice_weight)
+        if reward is not None:
+            self.last_advice = reward
+        return reward
 
     def _select(
         self,

@@ -181,7 +181,7 @@ def check_offpolicy(cfg: Config) -> None:
     algo = algorithm_class(learner)
     from lafite_core.wrappers import refuse_stored_rewards
 
-    refuse_stored_rewards(cfg.feedback.asynchronous, cfg.feedback.credit, f"the {learner} learner")
+    refuse_stored_rewards(cfg.feedback.asynchronous, cfg.feedback.credit, f"the {learner} learner", cfg.feedback.advice)
     import gymnasium as gym
 
     opts, kwargs = offpolicy_settings(cfg)

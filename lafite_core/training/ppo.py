@@ -9,6 +9,10 @@ subclasses :class:`LafitePPO` (or rsl-rl's ``PPO`` and adds these two methods):
   :meth:`act`, which the ``uncertainty`` query schedule reads;
 * :meth:`LafitePPO.add_credits`: ``feedback.credit: spread`` verdicts added to the rollout's rewards
   before returns are computed.
+
+With ``feedback.advice: loss`` the runner also calls :meth:`LafitePPO.store_advice` every step and
+:meth:`LafitePPO.advice_update` after rsl-rl's update: a pass of :func:`advice_loss` with PPO's own
+optimizer over the rollout's advised states (rsl-rl's update itself is unchanged).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import torch
 from rsl_rl.algorithms import PPO
 
 
@@ -33,6 +38,59 @@ class LafitePPO(PPO):
     def add_credits(self, credits: list[tuple[int, int, int, float]], rollout_start: int) -> None:
         """Add spread verdicts to the stored rollout's rewards (see :func:`apply_credits`)."""
         apply_credits(self.storage.rewards, credits, rollout_start)
+
+    advice: torch.Tensor | None = None
+    """The rollout's advice so far, ``[num_steps_per_env, num_envs, 4]`` (``feedback.advice: loss``)."""
+
+    def store_advice(self, dirs: np.ndarray) -> None:
+        """The advice each env's action of this step followed (zeros: none), beside the transition
+        :meth:`process_env_step` is about to store."""
+        if self.advice is None:
+            self.advice = torch.zeros((*self.storage.actions.shape[:2], dirs.shape[1]), device=self.device)
+        self.advice[self.storage.step] = torch.as_tensor(dirs, device=self.device)
+
+    def advice_update(self, weight: float, step: float) -> float:
+        """After :meth:`update`: ``num_learning_epochs`` x ``num_mini_batches`` steps of ``weight *``
+        :func:`advice_loss` over the rollout's advised states (the actor's gradient only, clipped as
+        PPO's); the mean loss (0 when nothing was advised or ``weight`` is 0)."""
+        if self.advice is None:
+            return 0.0
+        dirs, self.advice = self.advice.flatten(0, 1).clone(), None  # a fresh buffer for the next rollout
+        keep = dirs.ne(0).any(-1)
+        if weight <= 0 or not bool(keep.any()):
+            return 0.0
+        obs, acts, dirs = (
+            self.storage.observations.flatten(0, 1)[keep],
+            self.storage.actions.flatten(0, 1)[keep],
+            dirs[keep],
+        )
+        losses = []
+        for _ in range(self.num_learning_epochs):
+            for idx in torch.randperm(len(dirs), device=self.device).chunk(self.num_mini_batches):
+                loss = weight * advice_loss(self.actor(obs[idx]), acts[idx], dirs[idx], step)
+                self.optimizer.zero_grad(set_to_none=True)  # the critic's grads stay None: Adam skips them
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+                self.optimizer.step()
+                losses.append(loss.item())
+        return float(np.mean(losses))
+
+
+def advice_loss(mean: torch.Tensor, actions: torch.Tensor, dirs: torch.Tensor, step: float) -> torch.Tensor:
+    """D-COACH's corrected-action loss: the mean, over the advised axes of the advised states, of
+    ``(mean - clip(clip(action, -1, 1) + step * sign, -1, 1))**2``; axes without advice add nothing.
+
+    Example:
+        >>> mean = torch.tensor([[0.0, 0.0, 0.5, 0.0]])
+        >>> taken = torch.tensor([[0.1, 0.3, 0.5, 2.0]])  # the env clips actions to [-1, 1]
+        >>> advice = torch.tensor([[1.0, 0.0, -1.0, 1.0]])  # +x, y as it is, down, close
+        >>> round(advice_loss(mean, taken, advice, 0.2).item(), 4)  # (0.3**2 + 0.2**2 + 1.0**2) / 3
+        0.3767
+    """
+    axes = dirs.shape[-1]
+    target = (actions[..., :axes].clamp(-1.0, 1.0) + step * dirs).clamp(-1.0, 1.0)
+    advised = dirs.ne(0)
+    return ((mean[..., :axes] - target) ** 2 * advised).sum() / advised.sum().clamp(min=1)
 
 
 def apply_credits(rewards: Any, credits: list[tuple[int, int, int, float]], rollout_start: int) -> None:

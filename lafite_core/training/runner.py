@@ -206,6 +206,8 @@ class LafiteRunner(OnPolicyRunner):
             env.policy_stats = alg.policy_stats()  # type: ignore[attr-defined]
             obs, rewards, dones, extras = env.step(actions.to(env.device))
             obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
+            if self.loop.advice == "loss":
+                alg.store_advice(self.loop.last_advice_dirs)  # type: ignore[attr-defined]
             alg.process_env_step(obs, rewards, dones, extras)
             self.logger.process_env_step(rewards, dones, extras, None)
             if self.stop_flag:
@@ -215,8 +217,14 @@ class LafiteRunner(OnPolicyRunner):
         return obs
 
     def update(self) -> dict[str, float]:
-        """rsl-rl's PPO update on the stored rollout; the loss dict."""
-        return self.alg.update()
+        """rsl-rl's PPO update on the stored rollout, then (``feedback.advice: loss``) the advice pass,
+        its weight annealed linearly to 0 over the run; the loss dict."""
+        loss = self.alg.update()
+        if self.loop.advice == "loss":
+            fb = self.run_cfg.feedback
+            left = max(0.0, 1.0 - self.env.steps / max(self.loop.total_steps, 1))  # type: ignore[attr-defined]
+            loss["advice"] = self.alg.advice_update(fb.advice_weight * left, fb.advice_step)  # type: ignore[attr-defined]
+        return loss
 
     def end_iteration(self, it: int, start_it: int, loss: dict, collect: float, learn: float) -> bool:
         """Log, write the metrics row, checkpoint, report; ``False`` when the teacher fails too often."""

@@ -112,11 +112,89 @@ def test_the_oracle_advises_only_when_asked_and_noise_flips_axes():
 
 
 def test_bad_advice_settings_and_values_are_one_line():
-    with pytest.raises(ConfigError, match=r"feedback.advice: expected one of \['off', 'reward'\], received 'loss'"):
-        config_from_dict({"feedback": {"advice": "loss"}})
+    with pytest.raises(ConfigError, match=r"advice: expected one of \['off', 'reward', 'loss'\], received 'demo'"):
+        config_from_dict({"feedback": {"advice": "demo"}})
+    with pytest.raises(ConfigError, match=r"feedback.advice_step: must be in \(0, 2\], received 0.0"):
+        config_from_dict({"feedback": {"advice": "loss", "advice_step": 0}})
     with pytest.raises(ValueError, match=r"Verdict.advice must be 4 signs \(dx, dy, dz, gripper\)"):
         Verdict(1, advice=(2, 0, 0, 0))
     assert config_from_dict({"feedback": {"advice": "reward"}}).feedback.advice_weight == 0.1
+
+
+def _ppo_with_a_rollout(advice, num_envs=8, steps=4):
+    """rsl-rl's PPO as Lafite builds it (LafitePPO), one rollout of random observations stored with
+    ``advice`` on every step; returns it and the stored observations."""
+    import torch
+    from rsl_rl.env import VecEnv
+    from tensordict import TensorDict
+
+    from lafite_core.training.runner import make_runner
+
+    torch.manual_seed(0)
+    cfg = config_from_dict({"env": {"num_envs": num_envs}, "train": {"rsl_rl": {"num_steps_per_env": steps}}})
+
+    class Probe(VecEnv):
+        num_actions, max_episode_length, device, cfg = 4, 10, "cpu", {}
+        episode_length_buf = torch.zeros(num_envs, dtype=torch.long)
+
+        def __init__(self):
+            self.num_envs = num_envs
+
+        def get_observations(self):
+            return TensorDict({"policy": torch.zeros(num_envs, 8)}, batch_size=[num_envs])
+
+        def step(self, actions):
+            raise NotImplementedError
+
+    alg = make_runner(Probe(), cfg, None, None).alg
+    with torch.inference_mode():
+        for _ in range(steps):
+            obs = TensorDict({"policy": torch.randn(num_envs, 8)}, batch_size=[num_envs])
+            alg.act(obs)
+            alg.store_advice(np.tile(np.asarray(advice, dtype=np.float32), (num_envs, 1)))
+            zeros = torch.zeros(num_envs)
+            alg.process_env_step(obs, zeros, zeros, {"time_outs": zeros})
+    return alg, alg.storage.observations.flatten(0, 1).clone()
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_the_advice_pass_pulls_the_policy_mean_along_the_advice_and_leaves_the_critic(sign):
+    import torch
+
+    alg, obs = _ppo_with_a_rollout((sign, 0, 0, 0))
+    with torch.no_grad():
+        before = alg.actor(obs).clone()
+    critic = [p.detach().clone() for p in alg.critic.parameters()]
+    loss = alg.advice_update(weight=1.0, step=0.5)
+    with torch.no_grad():
+        after = alg.actor(obs)
+    assert loss > 0 and alg.advice is None  # the next rollout stores its own advice
+    assert sign * (after[:, 0] - before[:, 0]).mean() > 0.005  # toward the taken action + 0.5 x the advice
+    assert all(torch.equal(a, b) for a, b in zip(critic, alg.critic.parameters()))
+
+
+def test_the_advice_pass_does_nothing_without_weight_or_advice():
+    import torch
+
+    for weight, advice in ((0.0, (1, 0, 0, 0)), (1.0, (0, 0, 0, 0))):
+        alg, obs = _ppo_with_a_rollout(advice)
+        actor = [p.detach().clone() for p in alg.actor.parameters()]
+        assert alg.advice_update(weight=weight, step=0.5) == 0.0
+        assert all(torch.equal(a, b) for a, b in zip(actor, alg.actor.parameters()))
+
+
+def test_a_run_with_the_advice_loss_trains_and_logs_it(tmp_path):
+    from conftest import lafite, sets
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    over = ["task=lift", "env.num_envs=4", "env.workers=1", "env.horizon=20", "train.total_steps=256",
+            "train.rsl_rl.num_steps_per_env=16", "eval.episodes=1", "feedback.advice=loss"]  # fmt: skip
+    lafite("train", "--out", str(tmp_path / "run"), "--no-progress", *sets(over))
+    events = EventAccumulator(str(tmp_path / "run")).Reload()
+    losses = [e.value for e in events.Scalars("Loss/advice")]
+    assert len(losses) == 256 // (4 * 16) and losses[0] > 0  # one pass per iteration, annealed
+    assert losses[-1] < losses[0] * 1.5
+    assert any("advice" in r for r in read_jsonl(tmp_path / "run" / "feedback.jsonl"))  # the oracle advised
 
 
 PHRASINGS = {

@@ -217,6 +217,7 @@ BAD = [
         r"train.options.critic_anchor: the actor and the critics read different inputs",
     ),
     (_sac(options={"critic_anchor": "yes"}), r"train.options.critic_anchor"),
+    ({**_sac(), "feedback": {"advice": "loss"}}, r"'loss' adds a pass to the ppo learner's update, which the sac"),
 ]
 
 
