@@ -11,6 +11,10 @@ every arm gets the same teacher answers; one change each:
   agreement with it.
 * ``noisy_advice``: the same with each advised axis flipped with probability 0.2
   (``advice_mistake: 0.2``; the verdicts stay exact).
+* ``loss``: ``feedback.advice: loss``: the same advice used by PPO's auxiliary pass instead (the
+  policy's mean pulled toward the action taken + ``advice_step`` along the advice, weight
+  ``advice_weight`` annealed to 0), no reward term.
+* ``noisy_loss``: ``loss`` with ``advice_mistake: 0.2``.
 
 Each finished run's small files go to ``benchmarks/results/advice_lift/`` (``--commit`` commits
 them), so the sweep continues where it stopped, on any machine. Prints a markdown table (eval
@@ -34,6 +38,8 @@ ARMS = {
     "verdicts": {},
     "advice": {"feedback.advice": "reward"},
     "noisy_advice": {"feedback.advice": "reward", "feedback.sources": {"rule_oracle": {"advice_mistake": 0.2}}},
+    "loss": {"feedback.advice": "loss"},
+    "noisy_loss": {"feedback.advice": "loss", "feedback.sources": {"rule_oracle": {"advice_mistake": 0.2}}},
 }
 
 
