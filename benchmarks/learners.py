@@ -10,7 +10,10 @@ from ``benchmarks/results/learning.json`` (Lift) and ``tasks.json`` (the other t
 of ``benchmarks/learning.py``. Prints a markdown table and writes ``benchmarks/results/learners.json``
 and ``learners.md``: per arm and seed the evaluation success, the env steps at which training
 success over the last 100 episodes first reaches 50% and 90%, the run's env steps per second and
-gradient steps per second (from its ``metrics.csv``).
+gradient steps per second (from its ``metrics.csv``). ``--eval-at 102400`` also evaluates each run's
+checkpoint at that many env steps (``model_102400.zip``, kept in ``--out``) with the same episodes,
+into ``eval-model_102400-<N>ep.json`` in the archive, and adds the column (the issue's goal is
+Lift at 100k env steps; checkpoints fall every ``checkpoint_every`` = 20,480).
 """
 
 from __future__ import annotations
@@ -78,12 +81,36 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
                     "code": r["code"],
                 }
             )
+            if a.eval_at:
+                at = eval_checkpoint(out / arm / f"seed{r['seed']}", run, a.eval_at, a.eval_episodes)
+                runs[-1][f"eval_success_at_{a.eval_at}"] = at
         arms[arm] = {
             "runs": runs,
             "eval_success_mean": s["eval_success_mean"],
             "eval_success_std": s["eval_success_std"],
         }
     return {"sac": arms, "code": code_note(summary)}
+
+
+def eval_checkpoint(run: Path, archived: Path, steps: int, episodes: int) -> float | None:
+    """The evaluation success of ``run``'s ``model_<steps>.zip`` (from the archive when done before;
+    ``None`` when the run kept no such checkpoint)."""
+    import shutil
+    import tempfile
+
+    from lafite_core.training.saved_runs import evaluate_run
+
+    path = archived / f"eval-model_{steps}-{episodes}ep.json"
+    if not path.is_file():
+        model = run / f"model_{steps}.zip"
+        if not model.is_file():
+            return None
+        with tempfile.TemporaryDirectory() as tmp:  # a run directory whose latest checkpoint is that one
+            for f in (run / "config.yaml", model, model.with_suffix(".obs_norm.pkl")):
+                if f.is_file():
+                    shutil.copy(f, tmp)
+            evaluate_run(tmp, episodes, output=path)
+    return float(json.loads(path.read_text())["success_rate"])
 
 
 def ppo_rows(task: str, results: Path) -> dict:
@@ -106,8 +133,8 @@ def table(per_task: dict, a: argparse.Namespace) -> str:
         f"{a.eval_episodes} deterministic eval episodes per seed (teacher off), {a.steps} env steps",
         "",
         "| task | learner | arm | eval success (mean ± std) | per seed | steps to 50% / 90% training success "
-        "| env steps/s | gradient steps/s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| env steps/s | gradient steps/s |" + (f" eval at {a.eval_at} (per seed) |" if a.eval_at else ""),
+        "|---|---|---|---|---|---|---|---|" + ("---|" if a.eval_at else ""),
     ]
     for task, entry in per_task.items():
         for learner in ("ppo", "sac"):
@@ -123,6 +150,9 @@ def table(per_task: dict, a: argparse.Namespace) -> str:
                 env_s = [r["env_steps_per_s"] for r in runs if r.get("env_steps_per_s")]
                 grad_s = [r["gradient_steps_per_s"] for r in runs if r.get("gradient_steps_per_s")]
                 speeds = f"{_mean_of(env_s)} | {_mean_of(grad_s)}"
+                if a.eval_at:
+                    at = [r.get(f"eval_success_at_{a.eval_at}") for r in runs]
+                    speeds += " | " + ", ".join("-" if x is None else f"{x:.0%}" for x in at)
                 lines.append(
                     f"| {task} | {learner} | {arm} | {mean(succ):.1%} ± {pstdev(succ):.1%} | {seeds} | {reach} "
                     f"| {speeds} |"
@@ -147,6 +177,7 @@ def main() -> int:
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--commit", action="store_true", help="git-commit each finished run's archived files")
     ap.add_argument("--report", action="store_true", help="train nothing: the table of the runs finished so far")
+    ap.add_argument("--eval-at", type=int, default=0, metavar="ENV_STEPS", help="also evaluate model_<ENV_STEPS>.zip")
     a = ap.parse_args()
     res = Path(a.results)
     per_task = {task: {"ppo": ppo_rows(task, res), **run_task(task, a)} for task in a.tasks}
