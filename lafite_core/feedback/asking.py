@@ -22,6 +22,11 @@ What counts:
 
 ``init_from`` starts the model from the answers recorded in other runs' ``feedback.jsonl``
 (a person's earlier session serves later ablations); they do not spend this run's budget.
+
+With ``feedback.advice`` on, the model learns the teacher's advice too (:class:`AdviceLearner`: one
+model of the same kind per action axis, each answer's sign on that axis its class) and gives it
+with its own verdicts, per axis where it is as sure as a verdict must be (0 elsewhere), so the
+queries the teacher never sees carry advice as well.
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from lafite_core.feedback.advice import AXES
+from lafite_core.feedback.advice_model import AdviceLearner, sure_classes
 from lafite_core.feedback.jsonl import read_jsonl
 from lafite_core.feedback.model import CLASSES, FeedbackModel, transition_features
 from lafite_core.options import check_fields, option
@@ -132,6 +139,8 @@ class ModelAsker:
         self.stats = ModelStats()
         self.started = False
         self.n_reused = 0
+        self.advice: AdviceLearner | None = None
+        """Learns the teacher's advice (``feedback.advice`` on; set by :func:`make_asker`)."""
         for path in options.init_from:
             self._reuse(path)
         if self.x:
@@ -155,13 +164,7 @@ class ModelAsker:
 
     def _predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         probs = self.model.predict(x)
-        mean = probs.mean(axis=0)
-        top = mean.argmax(axis=1)
-        conf = mean[np.arange(len(x)), top]
-        sure = conf >= self.options.confidence
-        if self.options.agree:
-            sure &= (probs.argmax(axis=2) == top).all(axis=0)
-        scores = np.where(sure, np.asarray(CLASSES)[top], 0).astype(np.int64)
+        scores, conf = sure_classes(probs, self.options)
         if self.options.choose == "disagreement" and probs.shape[0] > 1:
             return scores, probs.var(axis=0).sum(axis=1)
         return scores, 1.0 - conf
@@ -197,11 +200,22 @@ class ModelAsker:
         self.recent.append(predicted == verdict.score)
         self.x.append([float(v) for v in x])
         self.y.append(CLASSES.index(verdict.score))
+        if self.advice is not None and verdict.advice is not None:
+            self.advice.add(x, verdict.advice)
 
-    def answered(self, scores: list[int]) -> None:
-        """The model's own verdicts this round (counted in ``metrics.csv``)."""
-        for s in scores:
-            self.stats.verdicts[CLASSES.index(s)] += 1
+    def answered(self, scores: list[int], by_teacher: set[int], x: np.ndarray | None = None) -> dict[int, Any]:
+        """The model answered the positions of ``scores`` not in ``by_teacher`` (counted in
+        ``metrics.csv``); with ``x`` (their features) and an :class:`AdviceLearner`, its advice for
+        each of them (position -> advice or ``None``)."""
+        rest = [j for j in range(len(scores)) if j not in by_teacher]
+        for j in rest:
+            self.stats.verdicts[CLASSES.index(scores[j])] += 1
+        if x is None or self.advice is None or not rest:
+            return {}
+        t0 = time.perf_counter()
+        given = self.advice.predict(x[rest], len(self.y) >= self.options.warmup)
+        self.stats.predict_s += time.perf_counter() - t0
+        return dict(zip(rest, given, strict=True))
 
     def end_round(self) -> None:
         """Retrain when the answers grew enough since the last fit."""
@@ -209,6 +223,10 @@ class ModelAsker:
         grown = n - self.fitted_at
         if n and grown >= max(self.options.retrain_every, self.options.retrain_growth * self.fitted_at):
             self._fit()
+        if self.advice is not None and self.advice.grown():
+            t0 = time.perf_counter()
+            self.advice.fit()
+            self.stats.train_s += time.perf_counter() - t0
         if not self.started and n >= self.options.warmup and self.fitted_at:
             self.started = True
             acc = f"{np.mean(self.recent):.0%}" if self.recent else "-"
@@ -276,6 +294,7 @@ class ModelAsker:
             "started": self.started,
             "rng": self.rng.bit_generator.state,
             "model": self.model.state_dict(),
+            "advice": self.advice.state_dict() if self.advice is not None else None,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -290,6 +309,8 @@ class ModelAsker:
             self.started = bool(state["started"])
             self.rng.bit_generator.state = state["rng"]
             self.model.load_state_dict(state["model"])
+            if self.advice is not None and state.get("advice"):  # older runs: none
+                self.advice.load_state_dict(state["advice"])
         except Exception as exc:
             raise ValueError(
                 f"resume.pt: the feedback model's state does not load ({type(exc).__name__}: {exc}); "
@@ -298,8 +319,11 @@ class ModelAsker:
             ) from None
 
 
-def make_asker(task: TaskSpec, spec: dict[str, Any], models: dict[str, Any], seed: int) -> ModelAsker | None:
-    """The :class:`ModelAsker` ``feedback.model`` asks for (``None`` when it is empty: no model)."""
+def make_asker(
+    task: TaskSpec, spec: dict[str, Any], models: dict[str, Any], seed: int, advice: bool = False
+) -> ModelAsker | None:
+    """The :class:`ModelAsker` ``feedback.model`` asks for (``None`` when it is empty: no model);
+    ``advice``: the run uses advice, so the model learns it too (:class:`AdviceLearner`)."""
     if not spec:
         return None
     from lafite_core.options import parse_options
@@ -309,7 +333,10 @@ def make_asker(task: TaskSpec, spec: dict[str, Any], models: dict[str, Any], see
         raise ValueError(f"feedback.model.name: unknown feedback model {ask.name!r}; valid models are {sorted(models)}")
     own = {k: v for k, v in spec.items() if k not in ASK_KEYS}
     model = models[ask.name](task, own, seed)
-    return ModelAsker(task, model, ask, seed)
+    asker = ModelAsker(task, model, ask, seed)
+    if advice:
+        asker.advice = AdviceLearner([models[ask.name](task, own, seed + 1 + a) for a in range(len(AXES))], ask)
+    return asker
 
 
 def say_model(asker: ModelAsker, expected: int | None, file: Any = None) -> None:

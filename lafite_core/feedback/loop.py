@@ -334,8 +334,9 @@ class FeedbackLoop(AsynchronousAsking):
             records.append(self._take(q, v, latency, reasons))
             if self.model is not None and x is not None:
                 self.model.asked(x[j], v, q.phase)
-        if self.model is not None:
-            self.model.answered([s for j, s in enumerate(out) if j not in by_teacher])
+        if self.model is not None:  # its verdicts counted, and its advice where it answered (advice on)
+            for j, given in self.model.answered(out, by_teacher, x if self.advice != "off" else None).items():
+                self.envs[idx[j]].advice = given
         for j, i in enumerate(idx):
             if (j in by_teacher or self.model is not None) and self.reference_rule.moves(out[j]):
                 self.envs[i].rebase(transitions[j].after)

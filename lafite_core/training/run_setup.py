@@ -108,7 +108,8 @@ def make_model(setup: Setup) -> Any:
     if not cfg.feedback.model or cfg.feedback.source == "none":
         return None
     try:
-        return make_asker(setup.task, cfg.feedback.model, setup.registry.models, cfg.train.seed)
+        advice = cfg.feedback.advice != "off"
+        return make_asker(setup.task, cfg.feedback.model, setup.registry.models, cfg.train.seed, advice)
     except (TypeError, ValueError) as exc:
         raise ConfigError(str(exc).splitlines()[0]) from None
 

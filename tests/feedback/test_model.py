@@ -183,3 +183,72 @@ def test_bad_model_options_name_the_key(tmp_path):
         make_asker(LIFT, {"warmup": 3}, BUILTIN, seed=0)
     with pytest.raises(ValueError, match=r"init_from: .*not found; give a feedback.jsonl or its run directory"):
         make_asker(LIFT, {"budget": 10, "init_from": str(tmp_path / "nope")}, BUILTIN, seed=0)
+
+
+def test_with_advice_on_the_model_learns_the_teachers_advice_and_gives_it_where_it_answers():
+    """Taught the oracle's approach advice (toward the cube, fingers open) on 400 answers, the
+    model's advice on new motions has the oracle's sign on most axes; it is kept in resume.pt."""
+    from lafite_core.feedback.advice import advise
+
+    opts = {"budget": 1000, "warmup": 10, "steps": 300}
+    asker = make_asker(LIFT, opts, BUILTIN, seed=0, advice=True)
+    assert make_asker(LIFT, opts, BUILTIN, seed=0).advice is None  # advice off: nothing more to learn
+    for tr, s in approach_motions(400, 0):
+        asker.asked(
+            np.asarray(transition_features(LIFT, tr), dtype=np.float32), Verdict(s, advice=advise(LIFT, tr.after))
+        )
+    asker.end_round()
+    test = approach_motions(200, 1)
+    x = np.asarray([transition_features(LIFT, tr) for tr, _ in test], dtype=np.float32)
+    given = asker.answered([0] * len(test), by_teacher={0}, x=x)
+    assert 0 not in given and len(given) == len(test) - 1  # the teacher's own answer keeps its advice
+    truth = np.asarray([advise(LIFT, tr.after) for tr, _ in test[1:]])
+    got = np.asarray([g if g is not None else (0, 0, 0, 0) for g in given.values()])
+    assert (got[:, 3] == -1).all()  # fingers open while approaching: every answer said so
+    assert np.mean(got[:, :3] == truth[:, :3]) >= 0.85
+    restored = make_asker(LIFT, opts, BUILTIN, seed=0, advice=True)
+    restored.load_state_dict(asker.state_dict())
+    assert restored.answered([0] * len(test), set(), x) == asker.answered([0] * len(test), set(), x)
+
+
+def test_model_answered_queries_carry_the_models_advice_through_the_loop():
+    class Advising(Recorder):
+        def judge(self, queries):
+            self.seen.extend(queries)
+            return [Verdict(1, text="good", source=self.name, advice=(1, 0, 0, 0)) for _ in queries]
+
+    class Majority(FeedbackModel):
+        """Predicts, sure, the class most of its answers had (one member; neutral before any)."""
+
+        top = 1
+
+        def fit(self, x, y):
+            self.top = int(np.bincount(y, minlength=3).argmax())
+
+        def predict(self, x):
+            return np.tile(np.eye(3)[self.top] * 0.9 + 0.1 / 3, (1, len(x), 1))
+
+    def paid(learns_advice):
+        """Per step and env, the advice term of an action along +x (1: it followed some advice)."""
+        models = {"majority": lambda task, options, seed: Majority()}
+        spec = {"budget": 12, "warmup": 4, "retrain_every": 4, "name": "majority"}
+        asker = make_asker(LIFT, spec, models, 0, advice=learns_advice)
+        envs, steps = 4, 40
+        loop = FeedbackLoop(
+            LIFT, source=Advising(), scheduler=EveryK(envs, k=2), describe=describe_transition, num_envs=envs,
+            total_steps=steps, model=asker, advice="reward", advice_weight=1.0,
+        )  # fmt: skip
+        zs = lambda t: [scene((e / 10, 0.0, 1.0 - 0.005 * t), step=t) for e in range(envs)]  # noqa: E731
+        loop.start(zs(0))
+        out = []
+        for t in range(steps):
+            act = np.tile([1.0, 0.0, 0.0, 0.0], (envs, 1))
+            loop.process(t, act, np.zeros(envs), zs(t + 1), np.zeros(envs, bool), [None] * envs)
+            out.append(loop.last_advice.copy())
+        assert asker.spent == 12
+        return np.asarray(out)
+
+    learned, teacher_only = paid(True), paid(False)
+    assert (learned[-20:] == 1.0).all()  # every query answered carries advice, the model's included
+    assert teacher_only[-20:].mean() < 0.5  # without learning it, only the teacher's 12 answers advise
+    assert (learned >= teacher_only).all()
