@@ -15,6 +15,10 @@ every arm gets the same teacher answers; one change each:
   policy's mean pulled toward the action taken + ``advice_step`` along the advice, weight
   ``advice_weight`` annealed to 0), no reward term.
 * ``noisy_loss``: ``loss`` with ``advice_mistake: 0.2``.
+* ``<arm>_200`` (``verdicts_200``, ``advice_200``, ``loss_200``, ``noisy_advice_200``,
+  ``noisy_loss_200``): the arm with a feedback model and 200 teacher answers
+  (``feedback.model: {budget: 200}``), the model answering the other queries, its advice learned
+  from the teacher's (the issue's goal: >= 90% with <= 200 answers, with noisy advice).
 
 Each finished run's small files go to ``benchmarks/results/advice_lift/`` (``--commit`` commits
 them), so the sweep continues where it stopped, on any machine. Prints a markdown table (eval
@@ -41,6 +45,7 @@ ARMS = {
     "loss": {"feedback.advice": "loss"},
     "noisy_loss": {"feedback.advice": "loss", "feedback.sources": {"rule_oracle": {"advice_mistake": 0.2}}},
 }
+ARMS.update({f"{arm}_200": {**s, "feedback.model": {"budget": 200}} for arm, s in list(ARMS.items())})
 
 
 def run(a: argparse.Namespace) -> dict:
