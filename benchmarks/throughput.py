@@ -18,9 +18,10 @@ Parts (all in one run, so the ratios compare like with like on the same machine 
   default: no renderer exists, the step path only checks a flag), and with ``env.render`` at
   128 x 128 and 256 x 256 (what a browser or vision teacher costs); off and on alternate twice, so
   a drifting machine load shows as the spread between the two "off" measurements.
-- ``learners``: the two learners of ``lafite train`` as their Lift oracle configs ship them
-  (``configs/lift_oracle.yaml``: PPO; ``configs/lift_oracle_offpolicy.yaml``: SAC), env steps and
-  gradient steps per second, from the ``metrics.csv`` rows after SAC's warm-up (``learning_starts``).
+- ``learners``: the learners of ``lafite train`` as their Lift oracle configs ship them
+  (``configs/lift_oracle.yaml``: PPO; ``configs/lift_oracle_offpolicy.yaml``: SAC, and the same with
+  ``critic_anchor`` and with TQC), env steps and gradient steps per second, from the ``metrics.csv``
+  rows after the off-policy warm-up (``learning_starts``).
 - ``--full-run``: wall time of ``lafite train configs/lift_oracle.yaml`` at 200k steps (fast), split
   into collection (env stepping + feedback) and PPO update.
 
@@ -265,21 +266,22 @@ def part_train(steps: int) -> dict:
     return out
 
 
-def _learner_speed(config: str, steps: int) -> dict:
+def _learner_speed(config: str, steps: int, overrides: tuple[str, ...] = ()) -> dict:
     """Env steps and gradient steps per second of one short run of ``config`` (Lift, the oracle)."""
     from lafite_core.config import load_config
     from lafite_core.training.train import train
 
-    cfg = load_config(config, [f"train.total_steps={steps}", "eval.episodes=0"])
+    cfg = load_config(config, [f"train.total_steps={steps}", "eval.episodes=0", *overrides])
+    offpolicy = cfg.train.learner != "ppo"
     with tempfile.TemporaryDirectory() as d:
         train(cfg, d, progress=False, evaluate_after=False)
         rows = list(csv.DictReader(open(Path(d) / "metrics.csv")))
     # the rows after the first (worker start-up) and, for SAC, after its warm-up (no gradient step yet)
     first = 1
-    if cfg.train.learner == "sac":
+    if offpolicy:
         first = next(i for i, r in enumerate(rows) if i >= 1 and int(rows[i - 1]["gradient_steps"]) > 0)
     kept, before = rows[first:], rows[first - 1]
-    if cfg.train.learner == "sac":
+    if offpolicy:
         grad_steps = int(kept[-1]["gradient_steps"]) - int(before["gradient_steps"])
     else:
         alg = cfg.train.rsl_rl["algorithm"]
@@ -298,9 +300,12 @@ def _learner_speed(config: str, steps: int) -> dict:
 
 
 def part_learners(steps: int) -> dict:
+    sac = "configs/lift_oracle_offpolicy.yaml"
     out = {
         "ppo": _learner_speed("configs/lift_oracle.yaml", steps),
-        "sac": _learner_speed("configs/lift_oracle_offpolicy.yaml", steps),
+        "sac": _learner_speed(sac, steps),
+        "sac_anchor": _learner_speed(sac, steps, ("train.options.critic_anchor=true",)),
+        "tqc": _learner_speed(sac, steps, ("train.learner=tqc",)),
     }
     print("\nLearners, Lift with the oracle, as their configs ship them")
     print(f"{'learner':<10}{'envs':>6}{'env-steps/s':>13}{'gradient steps/s':>18}{'collect':>9}")
