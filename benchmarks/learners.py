@@ -3,7 +3,8 @@
     python benchmarks/learners.py [--tasks lift door] [--seeds 0 1 2] [--steps 200000] [--commit] [--report]
 
 Built on ``lafite compare``: per task, ``configs/lift_oracle_offpolicy.yaml`` with the task swapped
-in, arms ``baseline`` (``feedback.source: none``) and ``oracle``, over ``--seeds``. Every finished
+in, arms ``baseline`` (``feedback.source: none``) and ``oracle`` (and, with ``--arms``,
+``oracle_no_anchor``: ``train.options.critic_anchor: false``), over ``--seeds``. Every finished
 run's small files are archived in ``benchmarks/results/learners_<task>/<arm>-s<seed>/``
 (``--commit`` commits each), so a rerun continues where the sweep stopped. PPO's rows are read
 from ``benchmarks/results/learning.json`` (Lift) and ``tasks.json`` (the other tasks), the archive
@@ -28,7 +29,13 @@ from statistics import mean, pstdev
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-ARMS = {"baseline": "none", "oracle": "rule_oracle"}
+ARMS: dict[str, dict] = {
+    "baseline": {"feedback.source": "none"},
+    "oracle": {"feedback.source": "rule_oracle"},
+    "oracle_no_anchor": {"feedback.source": "rule_oracle", "train.options.critic_anchor": False},
+}
+"""The arms over the shipped config (which sets ``critic_anchor: true``): no teacher, the oracle, and
+the oracle with the critics on the task's observation alone (the first runs' setting)."""
 
 
 def _speeds(run: Path) -> tuple[float | None, float | None]:
@@ -51,7 +58,7 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
         "base": str(ROOT / "configs" / "lift_oracle_offpolicy.yaml"),
         "seeds": a.seeds,
         "set": {"task": task, "train.total_steps": a.steps, "eval.episodes": a.eval_episodes},
-        "arms": [{"name": arm, "set": {"feedback.source": src}} for arm, src in ARMS.items() if arm in a.arms],
+        "arms": [{"name": arm, "set": sets} for arm, sets in ARMS.items() if arm in a.arms],
     }
     for kv in a.set:
         key, value = kv.split("=", 1)
@@ -171,7 +178,7 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=200_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--eval-episodes", type=int, default=100)
-    ap.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
+    ap.add_argument("--arms", nargs="+", default=["baseline", "oracle"], choices=list(ARMS))
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override for every run")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "learners"))
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))

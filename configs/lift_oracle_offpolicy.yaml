@@ -22,6 +22,7 @@ train:
     train_freq: 1             # every vector step (16 env steps) ...
     gradient_steps: 8         # ... 8 gradient steps: 0.5 per env step
     policy_kwargs: {net_arch: [256, 256]}
+    critic_anchor: true       # the critics also see the reference state (README): 90%+ by 100k
     log_every: 4096
     checkpoint_every: 20480       # every 5th row
 eval:

@@ -74,11 +74,15 @@ def _normalized(text: str) -> dict[str, Any]:
     """A config.yaml text as the run it describes: parsed (a key added later with its default
     changes nothing), only the options the named source gets, the rules in effect, and without the
     keys that do not change what a run learns (``feedback.check``, ``feedback.max_error_rate``);
-    without a teacher (``feedback.source: none``) the teacher's options, prompts and rules do not count."""
+    without a teacher (``feedback.source: none``) the teacher's options, prompts and rules do not
+    count; an off-policy learner's ``train.options`` over its defaults (an option left out is its
+    default)."""
     from lafite_core.config import config_from_dict
     from lafite_core.plugins import get_task
+    from lafite_core.training.offpolicy import with_defaults
 
     cfg = config_from_dict(yaml.safe_load(text))
+    cfg.train.options = with_defaults(cfg.train.learner, cfg.train.options)
     cfg.feedback.options, cfg.feedback.sources = cfg.feedback.source_options(), {}
     cfg.feedback.rules = dataclasses.asdict(get_task(cfg.task).with_rules(cfg.feedback.rules).rules)
     cfg.feedback.check, cfg.feedback.max_error_rate = True, 1.0

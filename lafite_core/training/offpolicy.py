@@ -139,6 +139,21 @@ class OffPolicyOptions:
 LAFITE_KEYS = ("log_every", "checkpoint_every", "obs_normalization", "critic_anchor")
 
 
+def with_defaults(learner: str, options: dict[str, Any]) -> dict[str, Any]:
+    """``train.options`` of an off-policy ``learner`` over its defaults and Lafite's
+    :class:`OffPolicyOptions` (the ppo learner's, and a plugin learner's, as they are).
+
+    Example:
+        >>> with_defaults("sac", {"batch_size": 128})["batch_size"], with_defaults("sac", {})["critic_anchor"]
+        (128, False)
+    """
+    if learner not in ALGORITHMS:
+        return options
+    from dataclasses import asdict
+
+    return {**asdict(OffPolicyOptions()), **copy.deepcopy(ALGORITHMS[learner].defaults), **options}
+
+
 def offpolicy_settings(cfg: Config) -> tuple[OffPolicyOptions, dict[str, Any]]:
     """Lafite's options and the algorithm's keyword arguments from ``train.options`` (over its
     :class:`Algorithm` defaults), checked against its signature (one line naming an option it does

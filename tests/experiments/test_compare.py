@@ -225,6 +225,10 @@ def test_an_archived_config_without_a_later_default_key_is_the_same_run():
     assert _same_config(yaml.safe_dump(base), now)
     oracle = dump_config(config_from_dict({"feedback": {"options": {"move": 0.02}}}))
     assert not _same_config(dump_config(config_from_dict({"feedback": {"options": {"move": 0.005}}})), oracle)
+    # an off-policy learner's option left out is its default (an option added later, e.g. critic_anchor)
+    sac = lambda **o: dump_config(config_from_dict({"train": {"learner": "sac", "options": o}}))  # noqa: E731
+    assert _same_config(sac(), sac(critic_anchor=False, batch_size=256))
+    assert not _same_config(sac(), sac(critic_anchor=True))
 
 
 def test_set_and_seeds_apply_to_every_arm(tmp_path):
