@@ -28,6 +28,12 @@ def sure_classes(probs: np.ndarray, options: AskOptions) -> tuple[np.ndarray, np
     return np.where(sure, np.asarray(CLASSES)[top], 0).astype(np.int64), conf
 
 
+def retrain_due(n: int, fitted_at: int, options: AskOptions) -> bool:
+    """Whether ``n`` answers have grown enough since the fit on ``fitted_at`` of them: by
+    ``retrain_every``, or by ``retrain_growth`` of them when that is more."""
+    return n > 0 and n - fitted_at >= max(options.retrain_every, options.retrain_growth * fitted_at)
+
+
 class AdviceLearner:
     """The teacher's advice learned beside its verdicts: one feedback model per action axis, each
     answer's sign on that axis its class (-1, 0, +1: the classes a verdict model learns), retrained
@@ -44,8 +50,7 @@ class AdviceLearner:
         self.y.append([CLASSES.index(int(s)) for s in advice])
 
     def grown(self) -> bool:
-        n, o = len(self.y), self.options
-        return n > 0 and n - self.fitted_at >= max(o.retrain_every, o.retrain_growth * self.fitted_at)
+        return retrain_due(len(self.y), self.fitted_at, self.options)
 
     def fit(self) -> None:
         x, y = np.asarray(self.x, dtype=np.float32), np.asarray(self.y, dtype=np.int64)

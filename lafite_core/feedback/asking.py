@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from lafite_core.feedback.advice import AXES
-from lafite_core.feedback.advice_model import AdviceLearner, sure_classes
+from lafite_core.feedback.advice_model import AdviceLearner, retrain_due, sure_classes
 from lafite_core.feedback.jsonl import read_jsonl
 from lafite_core.feedback.model import CLASSES, FeedbackModel, transition_features
 from lafite_core.options import check_fields, option
@@ -220,8 +220,7 @@ class ModelAsker:
     def end_round(self) -> None:
         """Retrain when the answers grew enough since the last fit."""
         n = len(self.y)
-        grown = n - self.fitted_at
-        if n and grown >= max(self.options.retrain_every, self.options.retrain_growth * self.fitted_at):
+        if retrain_due(n, self.fitted_at, self.options):
             self._fit()
         if self.advice is not None and self.advice.grown():
             t0 = time.perf_counter()

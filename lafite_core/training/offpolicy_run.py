@@ -61,7 +61,7 @@ def train_offpolicy(
         _say_start(cfg, out, vector_steps, resume, progress)
         seed_everything(cfg.train.seed)
         lafite = state["lafite"] if state else {}
-        loop, env, kw = _build_env(setup, out, source, scheduler, int(lafite.get("vector_steps", 0)), files)
+        loop, env, kw = _build_env(setup, out, source, scheduler, int(lafite.get("vector_steps", 0)), files, opts)
         loop.total_steps = vector_steps
         writer, metrics_fh = open_metrics(out, files, METRICS_FIELDS + EXTRA_FIELDS)
         norm = _normalizer(env, opts, state)
@@ -100,7 +100,13 @@ def _say_start(cfg: Config, out: Path, vector_steps: int, resume: bool, progress
 
 
 def _build_env(
-    setup: Setup, out: Path, source: Any, scheduler: Any, steps: int, files: contextlib.ExitStack
+    setup: Setup,
+    out: Path,
+    source: Any,
+    scheduler: Any,
+    steps: int,
+    files: contextlib.ExitStack,
+    opts: OffPolicyOptions,
 ) -> tuple[Any, Any, dict[str, Any]]:
     """The feedback loop and the vector env, as PPO's, and SB3's view of both (closed with ``files``)."""
     from lafite_core.sb3 import LafiteVecEnv
@@ -109,8 +115,7 @@ def _build_env(
 
     loop, venv, kw = build_loop_and_envs(setup, out, source, scheduler, files)
     teacher = Teacher.from_parts(loop, setup.cfg.feedback.source, steps)
-    anchor = bool(setup.cfg.train.options.get("critic_anchor", False))
-    return loop, LafiteVecEnv(venv, teacher=teacher, observe_anchor=anchor), kw
+    return loop, LafiteVecEnv(venv, teacher=teacher, observe_anchor=opts.critic_anchor), kw
 
 
 def _normalizer(env: Any, opts: OffPolicyOptions, state: dict[str, Any] | None) -> Any:
