@@ -19,6 +19,9 @@ every arm gets the same teacher answers; one change each:
   ``noisy_loss_200``): the arm with a feedback model and 200 teacher answers
   (``feedback.model: {budget: 200}``), the model answering the other queries, its advice learned
   from the teacher's (the issue's goal: >= 90% with <= 200 answers, with noisy advice).
+* ``advice_w03``, ``advice_w10``, ``noisy_advice_w03``, ``noisy_advice_w10``: the reward arms with
+  ``advice_weight`` 0.3 or 1.0 instead of 0.1 (against the goal of noisy advice halving the steps to
+  50% training success).
 
 Each finished run's small files go to ``benchmarks/results/advice_lift/`` (``--commit`` commits
 them), so the sweep continues where it stopped, on any machine. Prints a markdown table (eval
@@ -46,6 +49,14 @@ ARMS = {
     "noisy_loss": {"feedback.advice": "loss", "feedback.sources": {"rule_oracle": {"advice_mistake": 0.2}}},
 }
 ARMS.update({f"{arm}_200": {**s, "feedback.model": {"budget": 200}} for arm, s in list(ARMS.items())})
+# the advice term's weight (0.1 above), probed on the tuning seed: w03 = 0.3, w10 = 1.0
+ARMS.update(
+    {
+        f"{arm}_w{w:02d}": {**ARMS[arm], "feedback.advice_weight": w / 10}
+        for arm in ("advice", "noisy_advice")
+        for w in (3, 10)
+    }
+)
 
 
 def run(a: argparse.Namespace) -> dict:
