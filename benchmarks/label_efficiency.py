@@ -1,6 +1,6 @@
 """How many teacher answers does Lift need? A feedback model against the same budget alone.
 
-    python benchmarks/label_efficiency.py [--arms model_1000 budget_1000 ...] [--seeds 0 1 2] [--commit] [--report]
+    python benchmarks/label_efficiency.py [--task lift] [--arms model_1000 budget_1000 ...] [--seeds 0 1 2] [--commit]
 
 Every arm is ``configs/lift_oracle.yaml`` (rule oracle, every_k k = 4, 32 envs, 200k env steps)
 with one change:
@@ -17,11 +17,14 @@ with one change:
 * a suffix ``_<variant>`` (e.g. ``model_200_early``) adds the :data:`VARIANTS` settings of
   ``feedback.model`` to a model arm: how its few answers are spread over the run.
 
-Each finished run's small files go to ``benchmarks/results/label_efficiency_lift/`` (committed
+``--task door`` (or any task) swaps the task into the same config; the model's settings are the
+ones chosen on Lift's seed 3, so every Door seed is held out.
+
+Each finished run's small files go to ``benchmarks/results/label_efficiency_<task>/`` (committed
 with ``--commit``), so the sweep continues where it stopped, on any machine. Prints a markdown
 table (eval success mean ± std with the per-seed values, answers) and writes
 ``benchmarks/results/label_efficiency.json`` (per arm and seed: ``eval_success``, ``answers``)
-and ``.md``.
+and ``.md`` (``label_efficiency_<task>.json`` / ``.md`` for a task other than Lift).
 """
 
 from __future__ import annotations
@@ -80,17 +83,17 @@ def run(a: argparse.Namespace) -> dict:
     from lafite_core.experiments.compare import run_compare
     from lafite_core.experiments.compare_report import code_note
 
-    results = Path(a.results) / "label_efficiency_lift"
+    results = Path(a.results) / f"label_efficiency_{a.task}"
     runs: dict[str, list[dict]] = {}
     notes = set()
     for seed in a.seeds:
         spec = {
             "base": str(ROOT / "configs" / "lift_oracle.yaml"),
             "seeds": [seed],
-            "set": {"train.total_steps": a.steps, "eval.episodes": a.eval_episodes},
+            "set": {"task": a.task, "train.total_steps": a.steps, "eval.episodes": a.eval_episodes},
             "arms": [{"name": arm, "set": arm_set(arm)} for arm in a.arms],
         }
-        out = Path(a.out) / f"s{seed}"
+        out = Path(a.out) / (f"s{seed}" if a.task == "lift" else f"{a.task}_s{seed}")
         out.mkdir(parents=True, exist_ok=True)
         (out / "compare.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
         summary = run_compare(out / "compare.yaml", out, results=results, commit=a.commit, report=a.report)
@@ -105,7 +108,7 @@ def table(entry: dict, a: argparse.Namespace) -> str:
     import numpy as np
 
     lines = [
-        f"Lift, {a.steps} env steps, {a.eval_episodes} deterministic eval episodes per seed (teacher off)",
+        f"{a.task.capitalize()}, {a.steps} env steps, {a.eval_episodes} deterministic eval episodes per seed (teacher off)",
         "",
         "| arm | teacher answers (mean) | eval success (mean ± std) | per seed |",
         "|---|---|---|---|",
@@ -122,6 +125,7 @@ def table(entry: dict, a: argparse.Namespace) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", default="lift", help="the task swapped into configs/lift_oracle.yaml")
     ap.add_argument("--arms", nargs="+", default=["model_1000", "model_200", "budget_1000", "random_1000"])
     ap.add_argument("--steps", type=int, default=200_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -136,6 +140,8 @@ def main() -> int:
     print(text)
     res = Path(a.results)
     name = "label_efficiency" if a.seeds == [0, 1, 2] else f"label_efficiency_tuning_s{'_'.join(map(str, a.seeds))}"
+    if a.task != "lift":
+        name = name.replace("label_efficiency", f"label_efficiency_{a.task}")
     (res / f"{name}.json").write_text(json.dumps({**entry, "seeds": a.seeds, "steps": a.steps}, indent=2))
     (res / f"{name}.md").write_text(text)
     return 0
