@@ -217,7 +217,7 @@ class FeedbackWrapper(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
         obs, info = self.env.reset(seed=seed, options=options)
-        self.teacher.loop.start([info["scene"]])
+        self.teacher.loop.start([info["scene"]], step=self.teacher.steps)
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
@@ -318,7 +318,7 @@ class FeedbackVectorWrapper(gym.vector.VectorWrapper):
     def reset(self, *, seed: Any = None, options: dict | None = None) -> tuple[Any, dict]:
         obs, infos = self.env.reset(seed=seed, options=options)
         # a rendering PandaVectorEnv's first frames too (for teachers that look: a person's page)
-        self.teacher.loop.start(list(infos["scene"]), getattr(self.env.unwrapped, "frames", None))
+        self.teacher.loop.start(list(infos["scene"]), getattr(self.env.unwrapped, "frames", None), self.teacher.steps)
         self._resetting[:] = False
         if self.observe_anchor:
             obs = np.concatenate([obs, np.zeros((len(obs), anchor_size(self.teacher.loop.task)), obs.dtype)], 1)

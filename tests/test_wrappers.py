@@ -118,6 +118,10 @@ def test_observe_anchor_appends_the_motion_since_the_reference_state(mode):
                 assert not obs[i, base:].any()
                 anchor[i], counts[i] = infos["scene"][i], [0, 0]
         resetting = list(ended) if not same else resetting
+    env.teacher.steps = 1000  # a resumed run starts at its saved step count: the counts start as a fresh run's
+    env.reset(seed=1)
+    obs, _, _, _, infos = env.step(acts)
+    np.testing.assert_allclose(obs[:, -1], np.where(infos["lafite"]["queried"], 0, 1) / 32)
     env.close()
     assert decisive >= 4
 

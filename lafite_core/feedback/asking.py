@@ -26,7 +26,9 @@ What counts:
 With ``feedback.advice`` on, the model learns the teacher's advice too (:class:`AdviceLearner`: one
 model of the same kind per action axis, each answer's sign on that axis its class) and gives it
 with its own verdicts, per axis where it is as sure as a verdict must be (0 elsewhere), so the
-queries the teacher never sees carry advice as well.
+queries the teacher never sees carry advice as well. An answer without advice (the teacher gave
+none: a solved task, a door's opening) teaches 0 on every axis; ``init_from`` records that carry
+``advice`` teach it before the run starts.
 """
 
 from __future__ import annotations
@@ -141,6 +143,8 @@ class ModelAsker:
         self.n_reused = 0
         self.advice: AdviceLearner | None = None
         """Learns the teacher's advice (``feedback.advice`` on; set by :func:`make_asker`)."""
+        self.reused_advice: list[tuple[list[float], list[int]]] = []
+        """The ``init_from`` answers that carry advice (features, advice), for :attr:`advice`."""
         for path in options.init_from:
             self._reuse(path)
         if self.x:
@@ -200,8 +204,8 @@ class ModelAsker:
         self.recent.append(predicted == verdict.score)
         self.x.append([float(v) for v in x])
         self.y.append(CLASSES.index(verdict.score))
-        if self.advice is not None and verdict.advice is not None:
-            self.advice.add(x, verdict.advice)
+        if self.advice is not None:  # no advice (a solved task, a door's opening): that, learned as 0s
+            self.advice.add(x, verdict.advice or (0,) * len(AXES))
 
     def answered(self, scores: list[int], by_teacher: set[int], x: np.ndarray | None = None) -> dict[int, Any]:
         """The model answered the positions of ``scores`` not in ``by_teacher`` (counted in
@@ -260,6 +264,8 @@ class ModelAsker:
                 ) from None
             self.x.append([float(v) for v in x])
             self.y.append(CLASSES.index(int(row["score"])))
+            if row.get("advice") is not None:
+                self.reused_advice.append((self.x[-1], [int(v) for v in row["advice"]]))
             phase = str(row.get("phase", ""))
             self.phases[phase] = self.phases.get(phase, 0) + 1
             self.n_reused += 1
@@ -335,6 +341,10 @@ def make_asker(
     asker = ModelAsker(task, model, ask, seed)
     if advice:
         asker.advice = AdviceLearner([models[ask.name](task, own, seed + 1 + a) for a in range(len(AXES))], ask)
+        for x, given in asker.reused_advice:  # init_from: recorded advice, learned before the run
+            asker.advice.add(np.asarray(x, dtype=np.float32), given)
+        if asker.reused_advice:
+            asker.advice.fit()
     return asker
 
 

@@ -167,11 +167,12 @@ class FeedbackLoop(AsynchronousAsking):
             asynchronous=fb.asynchronous,
         )
 
-    def start(self, scenes: list[SceneState], frames: Sequence[Any] | None = None) -> None:
-        """Set every env's reference state to its first scene (and its first frame, when rendering)."""
+    def start(self, scenes: list[SceneState], frames: Sequence[Any] | None = None, step: int = 0) -> None:
+        """Set every env's reference state to its first scene (and its first frame, when rendering);
+        ``step``: the vector step the run (re)starts at (a resumed run's)."""
         for i, track in enumerate(self.envs):
             track.restart(scenes[i], None if frames is None else frames[i])
-            track.last_query_step = -1
+            track.last_query_step = step - 1
         self.credits = []
 
     def weight_at(self, step: int) -> float:

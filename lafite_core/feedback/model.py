@@ -14,6 +14,7 @@ its own with the ``register_feedback_models`` hook: ``register(name, factory)`` 
 
 from __future__ import annotations
 
+import copy
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
@@ -216,7 +217,7 @@ class EnsembleModel(FeedbackModel):
     def state_dict(self) -> dict[str, Any]:
         return {
             "params": [p.detach().clone() for p in self.params],
-            "optim": self.optim.state_dict() if self.optim is not None else None,
+            "optim": copy.deepcopy(self.optim.state_dict()) if self.optim is not None else None,  # a snapshot
             "mean": self.mean,
             "scale": self.scale,
             "generator": self.generator.get_state(),
@@ -226,14 +227,14 @@ class EnsembleModel(FeedbackModel):
         import torch
 
         with torch.inference_mode(False):
-            self.generator.set_state(state["generator"])
             self.mean, self.scale = state["mean"], state["scale"]
             if state["params"]:
-                self._build(len(self.mean))
+                self._build(len(self.mean))  # draws initial weights: before the generator is restored
                 with torch.no_grad():
                     for p, saved in zip(self.params, state["params"], strict=True):
                         p.copy_(saved)
                 self.optim.load_state_dict(state["optim"])
+            self.generator.set_state(state["generator"])
 
 
 @declare_options(EnsembleOptions, "feedback.model")

@@ -105,7 +105,7 @@ class EnvTrack:
         if task.goal_measure:
             g = task.goal_measure
             out.append(scene.measures.get(g, 0.0) - before.measures.get(g, 0.0))
-        since_query = min(step - self.last_query_step, MAX_ACTIONS_KEPT)  # -1 at the run's start: its steps
+        since_query = min(step - self.last_query_step, MAX_ACTIONS_KEPT)  # start step - 1 at a (re)start
         out += [len(self.actions) / MAX_ACTIONS_KEPT, since_query / MAX_ACTIONS_KEPT]
         return np.asarray(out, dtype=np.float32)
 

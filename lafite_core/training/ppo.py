@@ -3,7 +3,8 @@
 ``train.rsl_rl.algorithm.class_name`` names the algorithm class, as in rsl-rl. Lafite's default is
 :class:`LafitePPO` (``lafite_core.training.ppo:LafitePPO``); rsl-rl's plain ``PPO`` in a config means the
 same (it is read as ``LafitePPO``, which changes nothing in PPO's maths). Your own algorithm
-subclasses :class:`LafitePPO` (or rsl-rl's ``PPO`` and adds these two methods):
+subclasses :class:`LafitePPO` (or rsl-rl's ``PPO`` and adds these two methods, and for
+``feedback.advice: loss`` also :meth:`LafitePPO.store_advice` and :meth:`LafitePPO.advice_update`):
 
 * :meth:`LafitePPO.policy_stats`: per-env value estimate and action log-probability of the last
   :meth:`act`, which the ``uncertainty`` query schedule reads;

@@ -125,7 +125,18 @@ def check_rsl_rl(cfg: Config) -> None:
         def step(self, actions: torch.Tensor) -> Any:  # never stepped: only the constructor runs
             raise NotImplementedError
 
-    make_runner(SettingsProbe(), cfg, None, None)
+    alg = make_runner(SettingsProbe(), cfg, None, None).alg
+    if cfg.feedback.advice == "loss":
+        if not callable(getattr(alg, "advice_update", None)) or not callable(getattr(alg, "store_advice", None)):
+            raise ConfigError(
+                f"feedback.advice: loss needs store_advice() and advice_update() on the algorithm, which "
+                f"{type(alg).__name__} lacks; subclass lafite_core.training.ppo:LafitePPO, or use advice: reward"
+            )
+        if alg.actor.is_recurrent:
+            raise ConfigError(
+                f"feedback.advice: loss takes a feed-forward actor; train.rsl_rl.actor is recurrent "
+                f"({type(alg.actor).__name__}); use an MLPModel actor, or advice: reward"
+            )
 
 
 class LafiteRunner(OnPolicyRunner):
@@ -218,11 +229,12 @@ class LafiteRunner(OnPolicyRunner):
 
     def update(self) -> dict[str, float]:
         """rsl-rl's PPO update on the stored rollout, then (``feedback.advice: loss``) the advice pass,
-        its weight annealed linearly to 0 over the run; the loss dict."""
+        its weight annealed linearly to 0 over the run (``advice_weight`` on the first rollout); the loss dict."""
         loss = self.alg.update()
         if self.loop.advice == "loss":
             fb = self.run_cfg.feedback
-            left = max(0.0, 1.0 - self.env.steps / max(self.loop.total_steps, 1))  # type: ignore[attr-defined]
+            start = self.env.steps - self.cfg["num_steps_per_env"]  # type: ignore[attr-defined]  # this rollout's
+            left = max(0.0, 1.0 - start / max(self.loop.total_steps, 1))
             loss["advice"] = self.alg.advice_update(fb.advice_weight * left, fb.advice_step)  # type: ignore[attr-defined]
         return loss
 

@@ -6,6 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from rsl_rl.algorithms import PPO
 
 from lafite_core import FeedbackSource, SceneState, Verdict
 from lafite_core.config import ConfigError, config_from_dict
@@ -119,6 +120,25 @@ def test_bad_advice_settings_and_values_are_one_line():
     with pytest.raises(ValueError, match=r"Verdict.advice must be 4 signs \(dx, dy, dz, gripper\)"):
         Verdict(1, advice=(2, 0, 0, 0))
     assert config_from_dict({"feedback": {"advice": "reward"}}).feedback.advice_weight == 0.1
+
+
+class NoAdvicePPO(PPO):
+    """An algorithm class with rsl-rl's PPO but not Lafite's advice pass (``feedback.advice: loss``
+    must refuse it before training)."""
+
+
+def test_the_advice_loss_refuses_a_recurrent_actor_and_an_algorithm_without_the_pass():
+    from lafite_core.training.runner import check_rsl_rl
+
+    rnn = {"class_name": "RNNModel", "hidden_dims": [32], "rnn_hidden_dim": 16, "distribution_cfg":
+           {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"}}  # fmt: skip
+    cfg = config_from_dict({"feedback": {"advice": "loss"}, "train": {"rsl_rl": {"actor": rnn}}})
+    with pytest.raises(ConfigError, match=r"advice: loss takes a feed-forward actor; .*recurrent \(RNNModel\)"):
+        check_rsl_rl(cfg)
+    check_rsl_rl(config_from_dict({"feedback": {"advice": "reward"}, "train": {"rsl_rl": {"actor": rnn}}}))
+    own = {"algorithm": {"class_name": f"{__name__}:NoAdvicePPO"}}
+    with pytest.raises(ConfigError, match=r"needs store_advice\(\) and advice_update\(\) .* NoAdvicePPO lacks"):
+        check_rsl_rl(config_from_dict({"feedback": {"advice": "loss"}, "train": {"rsl_rl": own}}))
 
 
 def _ppo_with_a_rollout(advice, num_envs=8, steps=4):

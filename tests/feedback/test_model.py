@@ -167,7 +167,11 @@ def test_resume_state_round_trips_and_a_corrupted_one_is_one_line():
     b.load_state_dict(a.state_dict())
     x = np.asarray([transition_features(LIFT, tr) for tr, _ in approach_motions(20, 3)], dtype=np.float32)
     assert np.array_equal(a.model.predict(x), b.model.predict(x)) and b.spent == a.spent == 80
-    a.end_round(), b.end_round()  # the same next fit from the same generator state
+    for asker in (a, b):  # the same next fit from the same generator state: the same model
+        for tr, s in approach_motions(40, 4):
+            asker.asked(np.asarray(transition_features(LIFT, tr), dtype=np.float32), Verdict(s))
+        asker.end_round()
+    assert a.fitted_at == b.fitted_at == 120 and np.array_equal(a.model.predict(x), b.model.predict(x))
     broken = a.state_dict()
     broken["model"]["params"] = broken["model"]["params"][:2]
     with pytest.raises(ValueError, match="feedback model's state does not load .*untouched"):
@@ -185,19 +189,26 @@ def test_bad_model_options_name_the_key(tmp_path):
         make_asker(LIFT, {"budget": 10, "init_from": str(tmp_path / "nope")}, BUILTIN, seed=0)
 
 
-def test_with_advice_on_the_model_learns_the_teachers_advice_and_gives_it_where_it_answers():
+def test_with_advice_on_the_model_learns_the_teachers_advice_and_gives_it_where_it_answers(tmp_path):
     """Taught the oracle's approach advice (toward the cube, fingers open) on 400 answers, the
-    model's advice on new motions has the oracle's sign on most axes; it is kept in resume.pt."""
+    model's advice on new motions has the oracle's sign on most axes; it is kept in resume.pt, and
+    ``init_from`` the same recorded answers gives the same model."""
+    import json
+
     from lafite_core.feedback.advice import advise
 
     opts = {"budget": 1000, "warmup": 10, "steps": 300}
     asker = make_asker(LIFT, opts, BUILTIN, seed=0, advice=True)
     assert make_asker(LIFT, opts, BUILTIN, seed=0).advice is None  # advice off: nothing more to learn
+    records = []
     for tr, s in approach_motions(400, 0):
-        asker.asked(
-            np.asarray(transition_features(LIFT, tr), dtype=np.float32), Verdict(s, advice=advise(LIFT, tr.after))
-        )
+        advice = advise(LIFT, tr.after)
+        asker.asked(np.asarray(transition_features(LIFT, tr), dtype=np.float32), Verdict(s, advice=advice))
+        records.append({"before": tr.before.to_dict(), "after": tr.after.to_dict(), "score": s, "advice": advice})
     asker.end_round()
+    (tmp_path / "feedback.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    reused = make_asker(LIFT, {**opts, "init_from": str(tmp_path)}, BUILTIN, seed=0, advice=True)
+    assert reused.n_reused == 400 and reused.advice.fitted_at == 400
     test = approach_motions(200, 1)
     x = np.asarray([transition_features(LIFT, tr) for tr, _ in test], dtype=np.float32)
     given = asker.answered([0] * len(test), by_teacher={0}, x=x)
@@ -209,6 +220,9 @@ def test_with_advice_on_the_model_learns_the_teachers_advice_and_gives_it_where_
     restored = make_asker(LIFT, opts, BUILTIN, seed=0, advice=True)
     restored.load_state_dict(asker.state_dict())
     assert restored.answered([0] * len(test), set(), x) == asker.answered([0] * len(test), set(), x)
+    assert reused.answered([0] * len(test), set(), x) == asker.answered([0] * len(test), set(), x)
+    asker.asked(x[0], Verdict(1))  # an answer without advice (e.g. a solved task) teaches 0 on every axis
+    assert asker.advice.y[-1] == [1, 1, 1, 1]  # the index of 0 in CLASSES (-1, 0, +1)
 
 
 def test_model_answered_queries_carry_the_models_advice_through_the_loop():
