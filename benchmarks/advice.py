@@ -19,9 +19,9 @@ every arm gets the same teacher answers; one change each:
   ``noisy_loss_200``): the arm with a feedback model and 200 teacher answers
   (``feedback.model: {budget: 200}``), the model answering the other queries, its advice learned
   from the teacher's (the issue's goal: >= 90% with <= 200 answers, with noisy advice).
-* ``advice_w03``, ``advice_w10``, ``noisy_advice_w03``, ``noisy_advice_w10``: the reward arms with
-  ``advice_weight`` 0.3 or 1.0 instead of 0.1 (against the goal of noisy advice halving the steps to
-  50% training success).
+* a suffix ``_w<tenths>`` / ``_s<tenths>`` on any arm sets ``advice_weight`` / ``advice_step``
+  (``noisy_advice_w03``: weight 0.3 instead of 0.1; ``loss_200_s05``: step 0.5 instead of 0.2),
+  for probes on the tuning seed.
 
 Each finished run's small files go to ``benchmarks/results/advice_lift/`` (``--commit`` commits
 them), so the sweep continues where it stopped, on any machine. Prints a markdown table (eval
@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -49,23 +50,25 @@ ARMS = {
     "noisy_loss": {"feedback.advice": "loss", "feedback.sources": {"rule_oracle": {"advice_mistake": 0.2}}},
 }
 ARMS.update({f"{arm}_200": {**s, "feedback.model": {"budget": 200}} for arm, s in list(ARMS.items())})
-# the advice term's weight (0.1 above), probed on the tuning seed: w03 = 0.3, w10 = 1.0
-ARMS.update(
-    {
-        f"{arm}_w{w:02d}": {**ARMS[arm], "feedback.advice_weight": w / 10}
-        for arm in ("advice", "noisy_advice")
-        for w in (3, 10)
-    }
-)
+TUNING = {"w": "feedback.advice_weight", "s": "feedback.advice_step"}
+"""Suffixes that set one number, in tenths: ``_w03`` advice_weight 0.3, ``_s05`` advice_step 0.5."""
+
+
+def arm_set(name: str) -> dict:
+    """The ``--set`` overrides of arm ``name``: an arm of :data:`ARMS`, then any :data:`TUNING` suffixes."""
+    base, *tuned = name.split("_")
+    while tuned and not re.fullmatch(r"[ws]\d+", tuned[0]):
+        base, tuned = f"{base}_{tuned[0]}", tuned[1:]
+    if base not in ARMS or not all(re.fullmatch(r"[ws]\d+", t) for t in tuned):
+        raise SystemExit(f"unknown arm {name!r}: use one of {sorted(ARMS)}, optionally + _w<tenths> / _s<tenths>")
+    return {**ARMS[base], **{TUNING[t[0]]: int(t[1:]) / 10 for t in tuned}}
 
 
 def run(a: argparse.Namespace) -> dict:
     from lafite_core.experiments.compare import run_compare
     from lafite_core.experiments.compare_report import code_note
 
-    unknown = [arm for arm in a.arms if arm not in ARMS]
-    if unknown:
-        raise SystemExit(f"unknown arm {unknown[0]!r}: valid arms are {sorted(ARMS)}")
+    sets = {arm: arm_set(arm) for arm in a.arms}
     results = Path(a.results) / "advice_lift"
     runs: dict[str, list[dict]] = {}
     notes = set()
@@ -74,7 +77,7 @@ def run(a: argparse.Namespace) -> dict:
             "base": str(ROOT / "configs" / "lift_oracle.yaml"),
             "seeds": [seed],
             "set": {"train.total_steps": a.steps, "eval.episodes": a.eval_episodes},
-            "arms": [{"name": arm, "set": ARMS[arm]} for arm in a.arms],
+            "arms": [{"name": arm, "set": sets[arm]} for arm in a.arms],
         }
         out = Path(a.out) / f"s{seed}"
         out.mkdir(parents=True, exist_ok=True)
