@@ -13,7 +13,7 @@ Example:
     >>> b = SceneState(objects={"gripper": (0, 0, 0.95), "cube": (0, 0, 0.83), "goal": (0, 0, 0.9)}, step=4)
     >>> text = format_facts(lift, measure(lift, Transition(a, b)))
     >>> print(text.splitlines()[3])
-    - gripper -> cube: 17.00 cm -> 12.00 cm (5.00 cm closer); within 3.0 cm of cube: no -> no
+    - gripper -> cube: 17.00 cm -> 12.00 cm (5.00000 cm closer); within 3.0 cm of cube: no -> no
     >>> parse_facts(lift, text).reach
     (0.17, 0.12)
 """
@@ -30,6 +30,10 @@ if TYPE_CHECKING:
 
 HEADER = "Rule check (from the reference state to now):"
 """The first line of the rule check in every scene text."""
+DIGITS = 5
+"""Decimals of every number the rules compare with a threshold (changes in cm: 0.1 um). At 0.1 mm
+(2 decimals) a judge reading the text parted from the oracle on ~1 query in 1,000, those within
+rounding of a threshold, and one differing verdict sends PPO down another trajectory."""
 
 
 def _yes(flag: bool) -> str:
@@ -37,10 +41,11 @@ def _yes(flag: bool) -> str:
 
 
 def _cm(pair: tuple[float, float]) -> str:
+    """``before -> after`` to 0.1 mm, and the change to 0.001 mm (:data:`DIGITS`): the rules compare
+    the change with their thresholds, and a judge reading it must reach the oracle's verdict."""
     d = pair[0] - pair[1]
-    return (
-        f"{pair[0] * 100:.2f} cm -> {pair[1] * 100:.2f} cm ({abs(d) * 100:.2f} cm {'closer' if d >= 0 else 'farther'})"
-    )
+    word = "closer" if d >= 0 else "farther"
+    return f"{pair[0] * 100:.2f} cm -> {pair[1] * 100:.2f} cm ({abs(d) * 100:.{DIGITS}f} cm {word})"
 
 
 def format_facts(task: TaskSpec, f: Facts) -> str:
@@ -54,7 +59,9 @@ def format_facts(task: TaskSpec, f: Facts) -> str:
     if f.measure is not None:
         d = f.measure[1] - f.measure[0]
         word = "grew" if d >= 0 else "shrank"
-        lines.append(f"- {task.goal_measure}: {f.measure[0]:.4f} -> {f.measure[1]:.4f} ({word} by {abs(d):.4f})")
+        lines.append(
+            f"- {task.goal_measure}: {f.measure[0]:.4f} -> {f.measure[1]:.4f} ({word} by {abs(d):.{DIGITS + 2}f})"
+        )
     lines.append(
         f"- gripper -> {task.reach}: {_cm(f.reach)}; within {near * 100:.1f} cm of {task.reach}: "
         f"{_yes(f.at_reach[0])} -> {_yes(f.at_reach[1])}"
@@ -71,7 +78,7 @@ def format_facts(task: TaskSpec, f: Facts) -> str:
     state = {True: "close", False: "open"}
     lines.append(f"- gripper command: {state[f.closed[0]]} -> {state[f.closed[1]]}")
     if f.closed_off_axis is not None:
-        lines.append(f"- fingers closed {f.closed_off_axis * 100:.2f} cm off {task.reach}'s vertical axis")
+        lines.append(f"- fingers closed {f.closed_off_axis * 100:.{DIGITS}f} cm off {task.reach}'s vertical axis")
     lines.append(f"- a move counts from {_thresholds(task)} of progress; less is too little to tell")
     return "\n".join(lines)
 
@@ -87,7 +94,8 @@ def _thresholds(task: TaskSpec) -> str:
 
 
 _NUM = r"(-?\d+(?:\.\d+)?)"
-_PAIR = rf"{_NUM} cm -> {_NUM} cm"
+_PAIR = rf"{_NUM} cm -> {_NUM} cm \({_NUM} cm (closer|farther)\)"
+"""``before -> after (change closer|farther)``: four groups."""
 
 
 def _find(pattern: str, text: str) -> re.Match[str] | None:
@@ -112,17 +120,20 @@ def parse_facts(task: TaskSpec, text: str) -> Facts:
         return m
 
     def pair(m: re.Match[str], first: int = 1) -> tuple[float, float]:
-        return float(m.group(first)) / 100, float(m.group(first + 1)) / 100
+        """(before, after) in metres, the change as stated (the rules compare the change)."""
+        before, change = float(m.group(first)), float(m.group(first + 2))  # cm
+        return before / 100, (before - (change if m.group(first + 3) == "closer" else -change)) / 100
 
     yes = {"yes": True, "no": False}
     phase = need(r"phase at the reference state: (\S+)", "phase").group(1)
     solved = yes[need(r"task solved in this motion: (yes|no)", "solved").group(1)]
-    reach = need(rf"gripper -> {r}: {_PAIR} \(.*\); within [\d.]+ cm of {r}: (yes|no) -> (yes|no)", "reach")
+    reach = need(rf"gripper -> {r}: {_PAIR}; within [\d.]+ cm of {r}: (yes|no) -> (yes|no)", "reach")
     measure = None
     if task.goal_measure is not None:
-        m = need(rf"{re.escape(task.goal_measure)}: {_NUM} -> {_NUM} \(.*\)", task.goal_measure)
-        measure = (float(m.group(1)), float(m.group(2)))
-    way_m = _find(rf"gripper's way in to {r} \(from above, fingers open\): {_PAIR} \(.*\)", text)
+        m = need(rf"{re.escape(task.goal_measure)}: {_NUM} -> {_NUM} \((grew|shrank) by {_NUM}\)", task.goal_measure)
+        grew = float(m.group(4)) if m.group(3) == "grew" else -float(m.group(4))
+        measure = (float(m.group(1)), float(m.group(1)) + grew)
+    way_m = _find(rf"gripper's way in to {r} \(from above, fingers open\): {_PAIR}", text)
     tipped = _find(rf"{r} knocked over: yes", text) is not None
     grasped = (False, False)
     if task.grasp:
@@ -133,14 +144,14 @@ def parse_facts(task: TaskSpec, text: str) -> Facts:
         at_goal = yes[need(rf"{re.escape(task.carry)} over the .* at the reference state: (yes|no)", "goal").group(1)]
     carry_m = None
     if task.carry and task.goal:
-        carry_m = _find(rf"{re.escape(task.carry)} -> {re.escape(task.goal)}: {_PAIR} \(.*\)", text)
+        carry_m = _find(rf"{re.escape(task.carry)} -> {re.escape(task.goal)}: {_PAIR}", text)
     cmd = need(r"gripper command: (open|close) -> (open|close)", "gripper command")
     off = _find(rf"fingers closed {_NUM} cm off {r}'s vertical axis", text)
     return Facts(
         phase=phase,
         solved=solved,
         reach=pair(reach),
-        at_reach=(yes[reach.group(3)], yes[reach.group(4)]),
+        at_reach=(yes[reach.group(5)], yes[reach.group(6)]),
         grasped=grasped,
         closed=(cmd.group(1) == "close", cmd.group(2) == "close"),
         way=pair(way_m) if way_m else None,

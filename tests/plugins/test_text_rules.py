@@ -39,6 +39,21 @@ def test_move_changes_the_oracle_the_prompt_and_the_scene_text():
     )
 
 
+def test_at_a_threshold_the_text_judge_gives_the_oracles_verdict():
+    """Motions a few micrometres either side of the 2 cm (approach) and 1 cm (at the cube) thresholds,
+    inside the 0.1 mm that the text once rounded to: the text judge and the oracle agree on each."""
+    cases = []
+    for start, threshold in (((0.0, 0.0, 1.1), 0.02), ((0.0, 0.0, 0.853), None)):
+        for um in (-3, 3):
+            for sign in (1, -1):
+                step = sign * ((threshold or LIFT.rules.near_move or LIFT.rules.move) + um * 1e-6)
+                cases.append(Transition(_scene(start), _scene((0.0, 0.0, start[2] - step), step=4)))
+    queries = [Query(i, 4, "lift", tr, describe_transition(LIFT, tr), "approach") for i, tr in enumerate(cases)]
+    oracle = [v.score for v in RuleOracle(LIFT).judge(queries)]
+    assert oracle.count(0) == 4 and oracle.count(1) == 2 and oracle.count(-1) == 2
+    assert [v.score for v in TextRulesJudge(LIFT).judge(queries)] == oracle
+
+
 def test_the_text_judge_reads_the_text_not_the_scene_state():
     toward = Transition(_scene((0.0, 0.0, 1.03)), _scene((0.0, 0.0, 0.98), step=4))  # 5 cm closer: good
     away = Transition(toward.after, toward.before)  # bad
