@@ -87,17 +87,18 @@ def lift_transitions():
     return label(LIFT, collect(LIFT, 6, seed=0), RuleOracle(LIFT), describe_transition)
 
 
-def test_a_run_through_http_gives_the_in_process_verdicts(tmp_path):
+def test_a_run_through_http_gives_the_in_process_verdicts_and_the_oracles(tmp_path):
     runs = {}
     with TextJudgeServer("lift", models=("gpt-4o-mini",)) as url:
         for name, feedback in [
+            ("oracle", {"source": "rule_oracle"}),
             ("in_process", {"source": "text_rules"}),
             ("http", {"source": "llm_openai", "options": {"base_url": url, "model": "gpt-4o-mini", "tools": "native"}}),
         ]:
             train(config_from_dict({**BASE, "feedback": feedback}), tmp_path / name, progress=False)
             runs[name] = read_jsonl(tmp_path / name / "feedback.jsonl")
     scores = {name: [(r["step"], r["env"], r["score"]) for r in rows] for name, rows in runs.items()}
-    assert scores["http"] == scores["in_process"]
+    assert scores["http"] == scores["in_process"] == scores["oracle"]  # the text carries the oracle's verdicts
     assert {s for _, _, s in scores["http"]} >= {1, 0}
     assert all(r["response"].startswith(("good move (", "bad move (", "cannot tell (")) for r in runs["http"])
     assert all(r["info"]["prompt_tokens"] > 0 and r["error"] is None for r in runs["http"])
