@@ -14,6 +14,10 @@ Per task, over ``--seeds`` (all from ``configs/lift_oracle.yaml`` with the task 
   text-only judge answers after 0.05 s.
 * ``llm_http_0.5s``: the same at 0.5 s per answer, on the first seed only (training speed).
 
+``--arms`` runs some of them only. ``--results benchmarks/results/text_judge_v2`` holds the runs since
+the rule check states each compared change to 0.001 mm (the runs before it, with 0.1 mm, stay in
+``benchmarks/results/text_judge_<task>/``: a run is matched by its config, not its code).
+
 Every finished run's small files are archived in ``benchmarks/results/text_judge_<task>/`` (each
 committed with ``--commit``), so the sweep continues where it stopped on any machine. Prints a
 markdown table (eval success mean ± std with the per-seed values, episode length, training
@@ -51,7 +55,8 @@ def shipped_llm_options() -> dict:
     return llm["feedback"]["sources"]["llm_openai"]
 
 
-def arms(seed: int, first: int) -> list[dict]:
+def arms(seed: int, first: int, names: list[str] | None = None) -> list[dict]:
+    """The arms on ``seed`` (``llm_http_0.5s`` on the ``first`` seed only), those in ``names`` if given."""
     llm = shipped_llm_options()
     out = [
         {"name": "oracle", "set": {"feedback.source": "rule_oracle"}},
@@ -64,7 +69,7 @@ def arms(seed: int, first: int) -> list[dict]:
         out.append(
             {"name": name, "set": {"feedback.source": "llm_openai", "feedback.options": {**llm, "base_url": url}}}
         )
-    return out
+    return [arm for arm in out if names is None or arm["name"] in names]
 
 
 def run_task(task: str, a: argparse.Namespace) -> dict:
@@ -83,7 +88,7 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
                 "seeds": [seed],
                 "set": {"task": task, "train.total_steps": a.steps, "eval.episodes": a.eval_episodes}
                 | TASK_SET.get(task, {}),
-                "arms": arms(seed, a.seeds[0]),
+                "arms": arms(seed, a.seeds[0], a.arms),
             }
             out = Path(a.out) / task / f"s{seed}"
             out.mkdir(parents=True, exist_ok=True)
@@ -132,6 +137,7 @@ def table(per_task: dict, a: argparse.Namespace) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", nargs="+", default=["lift", "door"])
+    ap.add_argument("--arms", nargs="+", choices=["oracle", "text_rules", *PORTS], help="some arms only (default: all)")
     ap.add_argument("--steps", type=int, default=200_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--eval-episodes", type=int, default=100)
