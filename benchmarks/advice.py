@@ -20,8 +20,9 @@ every arm gets the same teacher answers; one change each:
   (``feedback.model: {budget: 200}``), the model answering the other queries, its advice learned
   from the teacher's (the issue's goal: >= 90% with <= 200 answers, with noisy advice).
 * a suffix ``_w<tenths>`` / ``_s<tenths>`` on any arm sets ``advice_weight`` / ``advice_step``
-  (``noisy_advice_w03``: weight 0.3 instead of 0.1; ``loss_200_s05``: step 0.5 instead of 0.2),
-  for probes on the tuning seed.
+  (``noisy_advice_w03``: weight 0.3 instead of 0.1; ``loss_200_s05``: step 0.5 instead of 0.2), and
+  ``_phase`` on a ``_200`` arm asks the teacher about the phase with the fewest answers first
+  (``feedback.model.balance: phase``), for probes on the tuning seed.
 
 Each finished run's small files go to ``benchmarks/results/advice_lift/`` (``--commit`` commits
 them), so the sweep continues where it stopped, on any machine. Prints a markdown table (eval
@@ -51,17 +52,26 @@ ARMS = {
 }
 ARMS.update({f"{arm}_200": {**s, "feedback.model": {"budget": 200}} for arm, s in list(ARMS.items())})
 TUNING = {"w": "feedback.advice_weight", "s": "feedback.advice_step"}
-"""Suffixes that set one number, in tenths: ``_w03`` advice_weight 0.3, ``_s05`` advice_step 0.5."""
+"""Suffixes that set one number, in tenths: ``_w03`` advice_weight 0.3, ``_s05`` advice_step 0.5;
+``_phase`` on a ``_200`` arm sets ``feedback.model.balance: phase``."""
+SUFFIX = r"[ws]\d+|phase"
 
 
 def arm_set(name: str) -> dict:
     """The ``--set`` overrides of arm ``name``: an arm of :data:`ARMS`, then any :data:`TUNING` suffixes."""
     base, *tuned = name.split("_")
-    while tuned and not re.fullmatch(r"[ws]\d+", tuned[0]):
+    while tuned and not re.fullmatch(SUFFIX, tuned[0]):
         base, tuned = f"{base}_{tuned[0]}", tuned[1:]
-    if base not in ARMS or not all(re.fullmatch(r"[ws]\d+", t) for t in tuned):
-        raise SystemExit(f"unknown arm {name!r}: use one of {sorted(ARMS)}, optionally + _w<tenths> / _s<tenths>")
-    return {**ARMS[base], **{TUNING[t[0]]: int(t[1:]) / 10 for t in tuned}}
+    model = ARMS.get(base, {}).get("feedback.model")
+    if base not in ARMS or not all(re.fullmatch(SUFFIX, t) for t in tuned) or ("phase" in tuned and not model):
+        raise SystemExit(
+            f"unknown arm {name!r}: use one of {sorted(ARMS)}, optionally + _w<tenths> / _s<tenths> "
+            "(+ _phase on a _200 arm)"
+        )
+    out = {**ARMS[base], **{TUNING[t[0]]: int(t[1:]) / 10 for t in tuned if t != "phase"}}
+    if "phase" in tuned:
+        out["feedback.model"] = {**model, "balance": "phase"}
+    return out
 
 
 def run(a: argparse.Namespace) -> dict:
