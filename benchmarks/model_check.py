@@ -11,7 +11,8 @@ windows (k of the run's ``every_k``) of scripted, perturbed, reversed and random
 (advice from the motion's end state). Per phase: the share of the oracle's decisive verdicts the
 model gives (it says neutral where it is unsure: ``answered``), the share of its own decisive
 verdicts that are wrong, and per advised axis the share the model signs as the oracle does (0 or
-no advice counts as a miss). Prints a markdown table; ``--json`` writes the numbers.
+no advice counts as a miss). Prints a markdown table; ``--json FILE`` writes the numbers and the
+table beside them (``FILE`` with ``.md``).
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def check(run: Path, episodes: int, seed: int) -> dict:
     verdicts, _ = asker.predict(x)
     advice = asker.advice.predict(x) if asker.advice is not None else [None] * len(trs)
     per: dict[str, dict] = defaultdict(lambda: {"n": 0, "decisive": 0, "answered": 0, "wrong": 0, "axes": [0, 0]})
-    for tr, v, a in zip(trs, verdicts, advice, strict=True):
+    for tr, v, a in zip(trs, (int(v) for v in verdicts), advice, strict=True):
         p = per[task.phase(tr.before)]
         want = decide(task, measure(task, tr))[0]
         p["n"] += 1
@@ -98,6 +99,7 @@ def main() -> int:
     print(table(results))
     if a.json:
         a.json.write_text(json.dumps({"episodes": a.episodes, "seed": a.seed, "runs": results}, indent=1))
+        a.json.with_suffix(".md").write_text(table(results))
     return 0
 
 
