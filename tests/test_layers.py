@@ -111,3 +111,18 @@ def test_modules_and_functions_stay_small():
                     if size > 60:
                         big.append(f"{where}:{node.lineno} {node.name}(): {size} lines")
     assert not big, "split along jobs: " + "; ".join(big)
+
+
+def test_a_saved_config_parses_without_torch_or_rsl_rl():
+    """Reading a run's ``config.yaml`` (compare, reports, ``lafite eval``'s checks) is the config layer
+    alone: a fresh interpreter that loads a shipped config has imported neither torch nor rsl-rl."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from lafite_core.config import load_config; load_config(sys.argv[1]); "
+        "print(sorted(m for m in ('torch', 'rsl_rl') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code, str(REPO / "configs" / "lift_oracle.yaml")],
+                         capture_output=True, text=True, check=True)  # fmt: skip
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
