@@ -108,7 +108,8 @@ def table(entry: dict, a: argparse.Namespace) -> str:
     import numpy as np
 
     lines = [
-        f"{a.task.capitalize()}, {a.steps} env steps, {a.eval_episodes} deterministic eval episodes per seed (teacher off)",
+        f"{a.task.capitalize()}, {a.steps} env steps, "
+        f"{a.eval_episodes} deterministic eval episodes per seed (teacher off)",
         "",
         "| arm | teacher answers (mean) | eval success (mean ± std) | per seed |",
         "|---|---|---|---|",
