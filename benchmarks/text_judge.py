@@ -15,7 +15,7 @@ Per task, over ``--seeds`` (all from ``configs/lift_oracle.yaml`` with the task 
 * ``llm_http_0.5s``: the same at 0.5 s per answer, on the first seed only (training speed).
 
 ``--arms`` runs some of them only. ``--results benchmarks/results/text_judge_v2`` holds the runs since
-the rule check states each compared change to 0.001 mm (the runs before it, with 0.1 mm, stay in
+the rule check states each compared change to 0.1 um (the runs before it, with 0.1 mm, stay in
 ``benchmarks/results/text_judge_<task>/``: a run is matched by its config, not its code).
 
 Every finished run's small files are archived in ``benchmarks/results/text_judge_<task>/`` (each

@@ -41,7 +41,7 @@ def _yes(flag: bool) -> str:
 
 
 def _cm(pair: tuple[float, float]) -> str:
-    """``before -> after`` to 0.1 mm, and the change to 0.001 mm (:data:`DIGITS`): the rules compare
+    """``before -> after`` to 0.1 mm, and the change to 0.1 um (:data:`DIGITS`): the rules compare
     the change with their thresholds, and a judge reading it must reach the oracle's verdict."""
     d = pair[0] - pair[1]
     word = "closer" if d >= 0 else "farther"
