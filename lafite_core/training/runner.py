@@ -147,6 +147,8 @@ class LafiteRunner(OnPolicyRunner):
     """
 
     current_learning_iteration: int
+    rollout_start: int = 0
+    """The vector step the last :meth:`rollout` began at (credits and the advice weight count from it)."""
 
     def attach(self, run: Run, progress: Any = None, stop_flag: dict[str, str] | None = None) -> None:
         """The run this runner trains (:class:`~lafite_core.training.run.Run`: its files, loop, teacher).
@@ -223,8 +225,8 @@ class LafiteRunner(OnPolicyRunner):
             self.logger.process_env_step(rewards, dones, extras, None)
             if self.stop_flag:
                 raise Interrupted(self.stop_flag["signal"])
-        rollout_start = env.steps - self.cfg["num_steps_per_env"]  # type: ignore[attr-defined]
-        alg.add_credits(self.loop.pop_credits(), rollout_start)  # type: ignore[attr-defined]
+        self.rollout_start = env.steps - self.cfg["num_steps_per_env"]  # type: ignore[attr-defined]
+        alg.add_credits(self.loop.pop_credits(), self.rollout_start)  # type: ignore[attr-defined]
         return obs
 
     def update(self) -> dict[str, float]:
@@ -233,8 +235,7 @@ class LafiteRunner(OnPolicyRunner):
         loss = self.alg.update()
         if self.loop.advice == "loss":
             fb = self.run_cfg.feedback
-            start = self.env.steps - self.cfg["num_steps_per_env"]  # type: ignore[attr-defined]  # this rollout's
-            left = max(0.0, 1.0 - start / max(self.loop.total_steps, 1))
+            left = max(0.0, 1.0 - self.rollout_start / max(self.loop.total_steps, 1))
             loss["advice"] = self.alg.advice_update(fb.advice_weight * left, fb.advice_step)  # type: ignore[attr-defined]
         return loss
 
