@@ -71,7 +71,8 @@ class Clock:
         parent = self.tree.get(part)
 
         def wrapper(*args: Any, **kwargs: Any) -> Any:
-            if parent is not None and not self.active[parent]:
+            # outside its parent, or inside itself (``step`` calls ``send``, both a vector step): not again
+            if (parent is not None and not self.active[parent]) or self.active[part]:
                 return fn(*args, **kwargs)
             t0, c0 = time.perf_counter(), time.thread_time()
             self.active[part] += 1
@@ -132,7 +133,13 @@ def learner_targets() -> list[tuple[Any, str, str]]:
         (LafitePPO, "process_env_step", "storage"),
         (Logger, "process_env_step", "logging"),
         (LafiteRslEnv, "step", "env_adapter"),
+        (LafiteRslEnv, "send", "env_adapter"),  # env.groups > 1: a step in parts
+        (LafiteRslEnv, "receive", "env_adapter"),
+        (LafiteRslEnv, "finish", "env_adapter"),
         (PandaVectorEnv, "step", "vector_step"),
+        (PandaVectorEnv, "send", "vector_step"),
+        (PandaVectorEnv, "receive", "vector_step"),
+        (PandaVectorEnv, "gather", "vector_step"),
         (Connection, "recv", "receive"),
         (Connection, "_recv_bytes", "worker_wait"),
         (StepResult, "from_infos", "unpack"),

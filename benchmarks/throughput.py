@@ -22,6 +22,10 @@ Parts (all in one run, so the ratios compare like with like on the same machine 
   (``configs/lift_oracle.yaml``: PPO; ``configs/lift_oracle_offpolicy.yaml``: SAC, and the same with
   ``critic_anchor`` and with TQC), env steps and gradient steps per second, from the ``metrics.csv``
   rows after the off-policy warm-up (``learning_starts``).
+- ``accounting``: where a Lift run's time goes, part by part, in the learner and in the workers
+  (:mod:`learner_timing`), with each ``--account-teachers`` at each ``--account-envs``, bare
+  stepping of the same envs and workers beside; ``--account-groups 1 2`` also with ``env.groups: 2``
+  (the learner's work overlapped with stepping). docs/physics.md, "Where the learner's time goes".
 - ``--full-run``: wall time of ``lafite train configs/lift_oracle.yaml`` at 200k steps (fast), split
   into collection (env stepping + feedback) and PPO update.
 
@@ -347,13 +351,14 @@ ships it against a loopback stand-in server (``lafite_rule_oracle.text_server``,
 process per latency) answering in 0.05 s and 0.5 s; ``_async``: with ``feedback.asynchronous``."""
 
 
-def _account_cfg(teacher: str, num_envs: int, steps: int, url: str | None) -> Any:
+def _account_cfg(teacher: str, num_envs: int, steps: int, url: str | None, groups: int = 1) -> Any:
     import yaml
 
     from lafite_core.config import config_from_dict
 
     data = yaml.safe_load(open("configs/lift_oracle.yaml"))
     data["env"]["num_envs"] = num_envs
+    data["env"]["groups"] = groups
     data["train"]["total_steps"] = steps
     data.setdefault("eval", {})["episodes"] = 0
     if teacher == "none":
@@ -366,13 +371,13 @@ def _account_cfg(teacher: str, num_envs: int, steps: int, url: str | None) -> An
     return config_from_dict(data)
 
 
-def _accounted_run(teacher: str, num_envs: int, steps: int, url: str | None) -> dict:
+def _accounted_run(teacher: str, num_envs: int, steps: int, url: str | None, groups: int = 1) -> dict:
     """One timed ``train()``: the learner's and the workers' seconds per vector step, by part."""
     from learner_timing import LEARNER_PARTS, exclusive, timed_run, worker_totals
 
     from lafite_core.training.train import train
 
-    cfg = _account_cfg(teacher, num_envs, steps, url)
+    cfg = _account_cfg(teacher, num_envs, steps, url, groups)
     with tempfile.TemporaryDirectory() as d:
         with timed_run(Path(d) / "workers") as clock:
             t0 = time.perf_counter()
@@ -380,7 +385,7 @@ def _accounted_run(teacher: str, num_envs: int, steps: int, url: str | None) -> 
             wall = time.perf_counter() - t0
         workers = worker_totals(Path(d) / "workers")
         rows = list(csv.DictReader(open(Path(d) / "run" / "metrics.csv")))
-    vsteps = clock.calls["vector_step"]
+    vsteps = int(rows[-1]["env_steps"]) // num_envs  # with env.groups a step is several calls
     own, own_cpu = exclusive(clock.seconds, LEARNER_PARTS), exclusive(clock.cpu, LEARNER_PARTS)
     rollout_parts = [k for k, parent in LEARNER_PARTS.items() if parent is not None or k == "rollout"]
     serial = clock.seconds["rollout"] - clock.seconds["worker_wait"]
@@ -388,7 +393,8 @@ def _accounted_run(teacher: str, num_envs: int, steps: int, url: str | None) -> 
     w = workers["seconds"]
     busy = sum(w.get(k, 0.0) for k in ("step", "reset", "send")) / workers["workers"]
     return {
-        "teacher": teacher,
+        "teacher": teacher if groups == 1 else f"{teacher}_groups{groups}",
+        "groups": groups,
         "num_envs": num_envs,
         "workers": workers["workers"],
         "vector_steps": vsteps,
@@ -429,7 +435,7 @@ def _bare(num_envs: int, vsteps: int) -> float:
         venv.close()
 
 
-def part_accounting(steps: int, env_counts: list[int], teachers: list[str]) -> dict:
+def part_accounting(steps: int, env_counts: list[int], teachers: list[str], groups: tuple[int, ...] = (1,)) -> dict:
     """Per part, where a Lift run's time goes, with every teacher at every env count; bare stepping beside."""
     import subprocess
 
@@ -451,7 +457,7 @@ def part_accounting(steps: int, env_counts: list[int], teachers: list[str]) -> d
             bare = [_bare(n, steps // n) / (steps // n)]
             # at 0.5 s an answer, a full-length run would take most of an hour: a quarter of it
             lengths = {t: steps // 4 if ACCOUNT_TEACHERS[t] == 0.5 else steps for t in teachers}
-            runs = [_accounted_run(t, n, lengths[t], urls.get(t)) for t in teachers]
+            runs = [_accounted_run(t, n, lengths[t], urls.get(t), g) for t in teachers for g in groups]
             bare.append(_bare(n, steps // n) / (steps // n))
             for r in runs:
                 r["bare_ms_per_vector_step"] = [1e3 * b for b in bare]
@@ -563,6 +569,7 @@ def main() -> None:
     ap.add_argument("--learner-steps", type=int, default=24576, help="env steps per learner run (SAC warms up 5k)")
     ap.add_argument("--account-envs", type=int, nargs="+", default=[16, 32], help="env counts accounted")
     ap.add_argument("--account-teachers", nargs="+", default=list(ACCOUNT_TEACHERS), choices=list(ACCOUNT_TEACHERS))
+    ap.add_argument("--account-groups", type=int, nargs="+", default=[1], help="env.groups values accounted")
     ap.add_argument(
         "--accounting-report", nargs="+", metavar="JSON", help="print the accounting tables of saved runs, side by side"
     )
@@ -586,7 +593,7 @@ def main() -> None:
     if "render" in a.parts:
         res["render"] = part_render(a.train_steps)
     if "accounting" in a.parts:
-        res["accounting"] = part_accounting(a.account_steps, a.account_envs, a.account_teachers)
+        res["accounting"] = part_accounting(a.account_steps, a.account_envs, a.account_teachers, a.account_groups)
     if "learners" in a.parts:
         res["learners"] = part_learners(a.learner_steps)
     if a.full_run:

@@ -70,6 +70,10 @@ class EnvConfig:
     stagger: bool = False
     """Start env ``i``'s first episode ``i * horizon / num_envs`` steps short, so that resets and
     every-k queries do not all fall on the same vector step (rsl-rl's ``init_at_random_ep_len`` idea)."""
+    groups: int = option(1, ge=1)
+    """PPO's rollout overlaps the learner's work with stepping: the workers step in this many groups,
+    each sent its next actions while the others step (:mod:`lafite_core.training.grouped`); 1: not.
+    At most ``workers``; the ``ppo`` learner only."""
     success_reward: float = option(100.0, ge=0)
     """Reward on the step that solves the task (the episode then terminates)."""
     horizon: int | None = option(None, ge=1)

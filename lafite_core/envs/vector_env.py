@@ -160,6 +160,8 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self.frames: list[np.ndarray | None] | None = None
         """With rendering on, each env's frame after the last :meth:`reset` (else ``None``)."""
         self._shown: list[np.ndarray | None] = [None] * num_envs
+        self._replies: dict[int, tuple[list[EnvStep], bool]] = {}  # worker: (its rows of this step, restarted)
+        self._failed: dict[int, str] = {}
 
     def _spawn(self, idx: list[int]) -> tuple[Any, Any]:
         parent, child = self._ctx.Pipe()
@@ -230,28 +232,73 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step every env once (see the module docstring for ``infos``); ended envs are reset at once."""
+        self.send(actions)
+        return self.gather()
+
+    # -- a step in parts: the learner works on one group of workers while another steps -----------
+    def worker_groups(self, groups: int) -> list[list[int]]:
+        """The workers split into ``groups`` runs of consecutive workers (``env.groups``).
+
+        Example:
+            >>> venv.worker_groups(2)  # doctest: +SKIP
+            [[0], [1]]
+        """
+        if groups < 1 or groups > self.workers:
+            raise ValueError(
+                f"env.groups must be between 1 and env.workers ({self.workers}); received {groups}: "
+                "each group is stepped by its own workers (raise env.workers or lower env.groups)"
+            )
+        return [list(map(int, g)) for g in np.array_split(np.arange(self.workers), groups)]
+
+    def group_envs(self, workers: Sequence[int]) -> list[int]:
+        """The envs that ``workers`` step, in order."""
+        return [i for w in workers for i in self._slices[w]]
+
+    def send(self, actions: np.ndarray, workers: Sequence[int] | None = None) -> None:
+        """Send ``actions`` (every env's row) to ``workers`` (default: all), which start stepping;
+        :meth:`receive` and :meth:`gather` collect the step."""
         actions = np.asarray(actions, dtype=np.float32)
-        failed: dict[int, str] = {}
-        for w, (conn, idx) in enumerate(zip(self._conns, self._slices)):
+        for w in range(self.workers) if workers is None else workers:
             try:
-                conn.send(("step", actions[idx]))
+                self._conns[w].send(("step", actions[self._slices[w]]))
             except (BrokenPipeError, OSError) as exc:
-                failed[w] = f"{type(exc).__name__} sending to the worker"
-        rows: list[EnvStep] = []
-        crashed = np.zeros(self.num_envs, dtype=bool)
-        for w, (conn, idx) in enumerate(zip(self._conns, self._slices)):
-            if w not in failed:
+                self._failed[w] = f"{type(exc).__name__} sending to the worker"
+
+    def receive(self, workers: Sequence[int]) -> np.ndarray:
+        """Wait for ``workers``' replies to their last :meth:`send` (a crashed worker is replaced: its
+        envs start new episodes); the observations of their envs (:meth:`group_envs` order).
+
+        A reply is kept until :meth:`gather`, so a worker may be sent its next step before the
+        step of every worker is gathered (one step in flight and one kept per worker)."""
+        self._await(workers)
+        return np.stack([r.obs for w in workers for r in self._replies[w][0]])
+
+    def _await(self, workers: Sequence[int]) -> None:
+        for w in workers:
+            if w in self._replies:
+                continue
+            conn = self._conns[w]
+            if w not in self._failed:
                 try:
                     status, payload = conn.recv()
                 except (EOFError, OSError):
-                    failed[w] = f"worker process exited (exit code {self._procs[w].exitcode})"
+                    self._failed[w] = f"worker process exited (exit code {self._procs[w].exitcode})"
                 else:
                     if status == "ok":
-                        rows.extend(payload)
+                        self._replies[w] = (payload, False)
                         continue
-                    failed[w] = str(payload).strip().splitlines()[-1]
-            rows.extend(self._restart(w, failed[w]))
-            crashed[idx] = True
+                    self._failed[w] = str(payload).strip().splitlines()[-1]
+            self._replies[w] = (self._restart(w, self._failed.pop(w)), True)
+
+    def gather(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """The step that every worker was sent (the oldest not yet gathered), as :meth:`step` returns it."""
+        self._await(range(self.workers))
+        rows: list[EnvStep] = []
+        crashed = np.zeros(self.num_envs, dtype=bool)
+        for w, idx in enumerate(self._slices):
+            replies, restarted = self._replies.pop(w)
+            rows.extend(replies)
+            crashed[idx] = restarted
         obs = np.stack([r.obs for r in rows])
         rewards = np.array([r.reward for r in rows], dtype=np.float32)
         terminated = np.array([r.terminated for r in rows], dtype=bool)

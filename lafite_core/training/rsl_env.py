@@ -53,8 +53,26 @@ class LafiteRslEnv(VecEnv):
         return TensorDict({"policy": self._obs}, batch_size=[self.num_envs], device=self.device)
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        act = actions.detach().clamp(-1.0, 1.0).cpu().numpy()
-        res = StepResult.from_infos(*self.venv.step(act))
+        act = _actions(actions)
+        self.venv.send(act)
+        return self._finish(act)
+
+    # -- a step in parts (``env.groups``: the runner acts for one group while the others step) ------
+    def send(self, actions: torch.Tensor, workers: list[int]) -> None:
+        """Start ``workers``' step: their envs' rows of ``actions`` (every env's row) go to them."""
+        self.venv.send(_actions(actions), workers)
+
+    def receive(self, workers: list[int]) -> TensorDict:
+        """The observations after the step of ``workers``' envs (waiting for them)."""
+        obs = torch.as_tensor(self.venv.receive(workers), device=self.device)
+        return TensorDict({"policy": obs}, batch_size=[len(obs)], device=self.device)
+
+    def finish(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """The step every worker was sent (with these ``actions``), as :meth:`step` returns it."""
+        return self._finish(_actions(actions))
+
+    def _finish(self, act: np.ndarray) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        res = StepResult.from_infos(*self.venv.gather())
         done = res.terminated | res.truncated
         rewards = self.loop.process(
             self.steps,
@@ -98,3 +116,8 @@ class LafiteRslEnv(VecEnv):
 
     def close(self) -> None:
         self.venv.close()
+
+
+def _actions(actions: torch.Tensor) -> np.ndarray:
+    """The actions the envs get: clipped to the action space's [-1, 1]."""
+    return actions.detach().clamp(-1.0, 1.0).cpu().numpy()

@@ -28,6 +28,7 @@ from rsl_rl.runners import OnPolicyRunner
 
 from lafite_core.config import Config, ConfigError
 from lafite_core.feedback.sources import StopTraining
+from lafite_core.training.grouped import check_groups, grouped_rollout
 from lafite_core.training.resume import RESUME_FILE, rng_state, save_checkpoint, teacher_state
 from lafite_core.training.rsl_rl_keys import runner_keys, unknown_keys
 from lafite_core.training.run import Run
@@ -126,6 +127,7 @@ def check_rsl_rl(cfg: Config) -> None:
             raise NotImplementedError
 
     alg = make_runner(SettingsProbe(), cfg, None, None).alg
+    check_groups(cfg, alg)
     if cfg.feedback.advice == "loss":
         if not callable(getattr(alg, "advice_update", None)) or not callable(getattr(alg, "store_advice", None)):
             raise ConfigError(
@@ -169,6 +171,9 @@ class LafiteRunner(OnPolicyRunner):
         self.outcome: dict[str, str] = {}
         """``stopped`` (a source's StopTraining), ``interrupted`` (a signal) or ``failing`` (error rate)."""
         self.errors = TeacherErrors(run.cfg, run.loop, progress)
+        groups = run.cfg.env.groups
+        self.groups: list[list[int]] = run.venv.worker_groups(groups) if groups > 1 else []
+        """``env.groups`` > 1: the workers of each group (:mod:`lafite_core.training.grouped`)."""
 
     # -- the loop ------------------------------------------------------------------------------
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
@@ -214,19 +219,25 @@ class LafiteRunner(OnPolicyRunner):
     def rollout(self, obs: Any) -> Any:
         """``num_steps_per_env`` steps of every env; returns the last observations."""
         alg, env = self.alg, self.env
-        for _ in range(self.cfg["num_steps_per_env"]):
+        if self.groups:
+            obs = grouped_rollout(self, obs, self.groups)
+        for _ in range(0 if self.groups else self.cfg["num_steps_per_env"]):
             actions = alg.act(obs)
             env.policy_stats = alg.policy_stats()  # type: ignore[attr-defined]
-            obs, rewards, dones, extras = env.step(actions.to(env.device))
-            obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
-            if self.loop.advice == "loss":
-                alg.store_advice(self.loop.last_advice_dirs)  # type: ignore[attr-defined]
-            alg.process_env_step(obs, rewards, dones, extras)
-            self.logger.process_env_step(rewards, dones, extras, None)
-            if self.stop_flag:
-                raise Interrupted(self.stop_flag["signal"])
+            obs = self.record_step(*env.step(actions.to(env.device)))
         self.rollout_start = env.steps - self.cfg["num_steps_per_env"]  # type: ignore[attr-defined]
         alg.add_credits(self.loop.pop_credits(), self.rollout_start)  # type: ignore[attr-defined]
+        return obs
+
+    def record_step(self, obs: Any, rewards: Any, dones: Any, extras: dict) -> Any:
+        """rsl-rl's storage and logging of the step just taken (with its advice); the observations."""
+        obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
+        if self.loop.advice == "loss":
+            self.alg.store_advice(self.loop.last_advice_dirs)  # type: ignore[attr-defined]
+        self.alg.process_env_step(obs, rewards, dones, extras)
+        self.logger.process_env_step(rewards, dones, extras, None)
+        if self.stop_flag:
+            raise Interrupted(self.stop_flag["signal"])
         return obs
 
     def update(self) -> dict[str, float]:
