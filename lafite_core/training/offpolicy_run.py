@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecNormalize
 
 from lafite_core.config import Config, ConfigError
@@ -263,6 +264,8 @@ class LafiteCallback(BaseCallback):
 
     def learn(self, total: int) -> None:
         """The model's ``learn`` to ``total`` env steps; how it ended goes to :attr:`outcome`."""
+        # SB3's own logger would make an empty /tmp/SB3-<time> folder per run: one that writes nowhere
+        self.model.set_logger(Logger(folder=None, output_formats=[]))
         try:
             # log_interval None: SB3 never clears its logged losses, and each row reads the latest
             self.model.learn(total - self.model.num_timesteps, callback=self, reset_num_timesteps=False,

@@ -11,7 +11,9 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -55,7 +57,9 @@ def _untimed(rows):
 
 def test_sac_trains_through_the_teacher_writes_a_run_and_the_same_seed_gives_the_same_run(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
+    sb3_dirs = set(Path(tempfile.gettempdir()).glob("SB3-*"))
     proc = lafite("train", "--out", str(a), "--no-progress", *sets(SAC_RUN))
+    assert set(Path(tempfile.gettempdir()).glob("SB3-*")) == sb3_dirs  # SB3's logger writes no folder of its own
     assert "eval success" in proc.stderr
     for name in ("config.yaml", "metrics.csv", "feedback.jsonl", "resume.pt", "eval.json", "curves.png"):
         assert (a / name).is_file(), name
