@@ -27,9 +27,11 @@ speed against the oracle's) and writes ``benchmarks/results/text_judge.json`` / 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -72,6 +74,29 @@ def arms(seed: int, first: int, names: list[str] | None = None) -> list[dict]:
     return [arm for arm in out if names is None or arm["name"] in names]
 
 
+SAME_RUN = (
+    "env_steps", "episodes", "success_rate", "mean_env_return", "mean_episode_length", "mean_feedback",
+    "queries", "good", "bad", "neutral", "learning_rate", "action_std", "value_loss", "surrogate_loss",
+)  # fmt: skip
+"""The ``metrics.csv`` columns that say two runs trained alike (not timing, not the LLM's token counts)."""
+
+
+def same_run(run: Path, oracle: Path) -> bool | None:
+    """Whether ``run`` trained exactly as ``oracle`` did (every :data:`SAME_RUN` column of every
+    row equal, and the same evaluation episodes); ``None`` when either is not archived."""
+    if not (run / "metrics.csv").is_file() or not (oracle / "metrics.csv").is_file():
+        return None
+
+    def rows(d: Path) -> list[list[str]]:
+        with open(d / "metrics.csv", newline="") as fh:
+            return [[r[k] for k in SAME_RUN] for r in csv.DictReader(fh)]
+
+    def episodes(d: Path) -> Any:
+        return json.loads((d / "eval.json").read_text()).get("per_episode")
+
+    return rows(run) == rows(oracle) and episodes(run) == episodes(oracle)
+
+
 def run_task(task: str, a: argparse.Namespace) -> dict:
     from lafite_core.experiments.compare import run_compare
     from lafite_core.experiments.compare_report import code_note
@@ -79,7 +104,8 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
 
     results = Path(a.results) / f"text_judge_{task}"
     llm = shipped_llm_options()
-    servers = [TextJudgeServer(task, models=(llm["model"],), latency_s=LATENCY[n], port=p) for n, p in PORTS.items()]
+    wanted = [n for n in PORTS if not a.report and (a.arms is None or n in a.arms)]  # a report asks nothing
+    servers = [TextJudgeServer(task, models=(llm["model"],), latency_s=LATENCY[n], port=PORTS[n]) for n in wanted]
     runs: dict[str, list[dict]] = {}
     try:
         for seed in a.seeds:
@@ -99,6 +125,7 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
                 for r in s["runs"]:
                     wall = results / f"{arm}-s{r['seed']}" / "wall.json"
                     r["wall_s"] = json.loads(wall.read_text())["wall_s"] if wall.is_file() else None
+                    r["same_as_oracle"] = same_run(results / f"{arm}-s{r['seed']}", results / f"oracle-s{r['seed']}")
                     runs.setdefault(arm, []).append(r)
     finally:
         for s in servers:
@@ -112,8 +139,9 @@ def table(per_task: dict, a: argparse.Namespace) -> str:
     lines = [
         f"{a.eval_episodes} deterministic eval episodes per seed (teacher off), {a.steps} env steps, seeds {a.seeds}",
         "",
-        "| task | arm | eval success (mean ± std) | per seed | eval episode length | wall time vs oracle (same seed) |",
-        "|---|---|---|---|---|---|",
+        "| task | arm | eval success (mean ± std) | per seed | eval episode length | wall time vs oracle (same seed) "
+        "| the oracle's run exactly (same seed) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for task, entry in per_task.items():
         oracle_wall = {r["seed"]: r["wall_s"] for r in entry["arms"].get("oracle", [])}
@@ -125,13 +153,18 @@ def table(per_task: dict, a: argparse.Namespace) -> str:
                 for r in rs
                 if r.get("wall_s") and oracle_wall.get(r["seed"])
             )
+            same = "-" if arm == "oracle" else ", ".join(f"s{r['seed']} {_yes(r.get('same_as_oracle'))}" for r in rs)
             lines.append(
                 f"| {task} | {arm} | {np.mean(succ):.1%} ± {np.std(succ):.1%} | {seeds} "
-                f"| {np.mean([r['eval_length'] for r in rs]):.1f} | {speed or '-'} |"
+                f"| {np.mean([r['eval_length'] for r in rs]):.1f} | {speed or '-'} | {same} |"
             )
     lines.append("")
     lines += [f"- {task}: {entry['code']}" for task, entry in per_task.items() if entry.get("code")]
     return "\n".join(lines) + "\n"
+
+
+def _yes(same: bool | None) -> str:
+    return "?" if same is None else "yes" if same else "no"
 
 
 def main() -> int:
