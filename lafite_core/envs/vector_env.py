@@ -162,6 +162,7 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._shown: list[np.ndarray | None] = [None] * num_envs
         self._replies: dict[int, tuple[list[EnvStep], bool]] = {}  # worker: (its rows of this step, restarted)
         self._failed: dict[int, str] = {}
+        self._in_flight: set[int] = set()  # workers sent a step whose reply is not received yet
 
     def _spawn(self, idx: list[int]) -> tuple[Any, Any]:
         parent, child = self._ctx.Pipe()
@@ -192,6 +193,7 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         episode is ``i * horizon / num_envs`` steps short (unless ``options`` sets ``episode_steps``).
         """
         super().reset(seed=seed)
+        self.drain()
         if seed is not None:
             self._seed = seed
         horizon = self.horizon
@@ -259,6 +261,9 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         :meth:`receive` and :meth:`gather` collect the step."""
         actions = np.asarray(actions, dtype=np.float32)
         for w in range(self.workers) if workers is None else workers:
+            if w in self._in_flight:
+                raise RuntimeError(f"env worker {w} was sent a step before its last one was received")
+            self._in_flight.add(w)
             try:
                 self._conns[w].send(("step", actions[self._slices[w]]))
             except (BrokenPipeError, OSError) as exc:
@@ -289,6 +294,13 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                         continue
                     self._failed[w] = str(payload).strip().splitlines()[-1]
             self._replies[w] = (self._restart(w, self._failed.pop(w)), True)
+        self._in_flight.difference_update(workers)
+
+    def drain(self) -> None:
+        """Drop every reply kept or still coming (a step left in flight when a rollout stopped early)."""
+        self._replies.clear()
+        self._await(sorted(self._in_flight))
+        self._replies.clear()
 
     def gather(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """The step that every worker was sent (the oldest not yet gathered), as :meth:`step` returns it."""

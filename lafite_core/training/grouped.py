@@ -18,15 +18,13 @@ recorded in the run's config either way, so archives never mix the two.
 
 from __future__ import annotations
 
+import contextlib
 from typing import TYPE_CHECKING, Any
 
 import torch
 
 if TYPE_CHECKING:
     from lafite_core.training.runner import LafiteRunner
-
-FIELDS = ("observations", "actions", "values", "actions_log_prob", "distribution_params", "hidden_states")
-"""What rsl-rl's ``PPO.act`` puts in its transition."""
 
 
 def grouped_rollout(runner: LafiteRunner, obs: Any, groups: list[list[int]]) -> Any:
@@ -36,23 +34,37 @@ def grouped_rollout(runner: LafiteRunner, obs: Any, groups: list[list[int]]) -> 
     rows = [slice(idx[0], idx[-1] + 1) for idx in envs]  # a group's envs are consecutive
     pending: tuple[torch.Tensor, dict[str, Any]] | None = None  # the step in flight: actions, transition
     steps = runner.cfg["num_steps_per_env"]
-    for k in range(steps + 1):
-        actions = torch.zeros((env.num_envs, env.num_actions), device=runner.device)
-        parts = []
-        for workers, rows_g in zip(groups, rows):
-            obs_g = obs[rows_g] if pending is None else env.receive(workers).to(runner.device)  # type: ignore[attr-defined]
-            if k == steps:
-                continue
-            actions[rows_g] = alg.act(obs_g)
-            parts.append({f: getattr(alg.transition, f) for f in FIELDS})
-            env.send(actions, workers)  # type: ignore[attr-defined]
-        if pending is not None:  # every group's previous step is in: its feedback and storage
-            for f, value in pending[1].items():
-                setattr(alg.transition, f, value)
-            env.policy_stats = alg.policy_stats()  # type: ignore[attr-defined]
-            obs = runner.record_step(*env.finish(pending[0]))  # type: ignore[attr-defined]
-        pending = (actions, _joined(parts)) if k < steps else None
+    try:
+        for k in range(steps + 1):
+            actions = torch.zeros((env.num_envs, env.num_actions), device=runner.device)
+            parts = []
+            for workers, rows_g in zip(groups, rows):
+                obs_g = obs[rows_g] if pending is None else env.receive(workers).to(runner.device)  # type: ignore[attr-defined]
+                if k == steps:
+                    continue
+                actions[rows_g] = alg.act(obs_g)
+                parts.append(dict(vars(alg.transition)))  # every field act() set (a subclass's too)
+                env.send(actions, workers)  # type: ignore[attr-defined]
+            if pending is not None:  # every group's previous step is in: its feedback and storage
+                vars(alg.transition).update(pending[1])
+                env.policy_stats = alg.policy_stats()  # type: ignore[attr-defined]
+                obs = runner.record_step(*env.finish(pending[0]))  # type: ignore[attr-defined]
+            pending = (actions, {f: _joined([p[f] for p in parts]) for f in parts[0]}) if k < steps else None
+    except BaseException:  # a quit, a signal, a teacher's failure: no worker keeps an unread step
+        with contextlib.suppress(Exception):
+            env.venv.drain()  # type: ignore[attr-defined]
+        raise
     return obs
+
+
+def _joined(values: list[Any]) -> Any:
+    """One transition field of the groups as one over every env (in env order): tensors and
+    ``TensorDict``s concatenated, tuples field by field, ``None`` (unset) kept."""
+    if all(v is None for v in values):
+        return None
+    if isinstance(values[0], tuple):
+        return tuple(_joined(list(vs)) for vs in zip(*values))
+    return torch.cat(values)
 
 
 def check_groups(cfg: Any, alg: Any) -> None:
@@ -65,26 +77,14 @@ def check_groups(cfg: Any, alg: Any) -> None:
         return
     workers = resolve_workers(cfg.env.workers, cfg.env.num_envs)
     if groups > workers:
+        cap = "env.num_envs" if workers == cfg.env.num_envs else "env.workers"  # never more workers than envs
+        how = "'auto': one per core here" if cfg.env.workers == "auto" else f"{cfg.env.workers!r}"
         raise ConfigError(
-            f"env.groups: {groups} groups need at least as many env workers; env.workers gives {workers} "
-            f"({cfg.env.workers!r} for {cfg.env.num_envs} envs): raise env.workers or lower env.groups"
+            f"env.groups: {groups} groups need at least as many env workers; env.workers resolves to {workers} "
+            f"here ({how}, at most env.num_envs = {cfg.env.num_envs}): raise {cap} or lower env.groups"
         )
     if alg.actor.is_recurrent or alg.critic.is_recurrent:
         raise ConfigError(
             f"env.groups: {groups} takes feed-forward networks (a recurrent state is kept for every env at "
             f"once); train.rsl_rl's actor or critic is recurrent: use MLPModel networks, or env.groups: 1"
         )
-
-
-def _joined(parts: list[dict[str, Any]]) -> dict[str, Any]:
-    """The groups' transitions as one over every env (in env order)."""
-    out: dict[str, Any] = {}
-    for f in FIELDS:
-        values = [p[f] for p in parts]
-        if f == "hidden_states":  # feed-forward networks only (a recurrent actor is refused)
-            out[f] = values[0]
-        elif f == "distribution_params":
-            out[f] = tuple(torch.cat(ps) for ps in zip(*values))
-        else:
-            out[f] = torch.cat(values)
-    return out

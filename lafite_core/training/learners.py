@@ -50,6 +50,19 @@ class Learner:
     check: Callable[[Any], None] = _nothing
     """``check(cfg)``: raise :class:`~lafite_core.config.ConfigError` (one line) for settings it
     cannot train with (its options, a missing extra) before any worker starts or file is written."""
+    groups: bool = False
+    """Whether it steps the envs in ``env.groups`` (only ``ppo``'s rollout does); others refuse ``groups`` > 1."""
+
+    def verify(self, cfg: Any) -> None:
+        """:attr:`check`, after refusing an ``env.groups`` this learner does not step in."""
+        if cfg.env.groups != 1 and not self.groups:
+            from lafite_core.config import ConfigError
+
+            raise ConfigError(
+                f"env.groups: {cfg.env.groups} overlaps PPO's rollout; the {self.name} learner steps every env "
+                "at once: set env.groups: 1 (or train.learner: ppo)"
+            )
+        self.check(cfg)
 
 
 def _ppo_train(setup: Any, out: Path, progress: bool, evaluate_after: bool, resume: bool, on_start: Any) -> Any:
@@ -95,7 +108,7 @@ def _offpolicy_check(cfg: Any) -> None:
     check_offpolicy(cfg)
 
 
-PPO = Learner("ppo", _ppo_train, _ppo_policy, _ppo_check)
+PPO = Learner("ppo", _ppo_train, _ppo_policy, _ppo_check, groups=True)
 BUILTIN = (
     PPO,
     *(Learner(name, _offpolicy_train, _offpolicy_policy, _offpolicy_check) for name in ALGORITHMS),

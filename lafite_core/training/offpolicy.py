@@ -205,11 +205,6 @@ def check_offpolicy(cfg: Config) -> None:
             "train.options.critic_anchor: the actor and the critics read different inputs; set "
             "train.options.policy_kwargs.share_features_extractor: false (or critic_anchor: false)"
         )
-    if cfg.env.groups != 1:
-        raise ConfigError(
-            f"env.groups: {cfg.env.groups} overlaps PPO's rollout; the {learner} learner steps every env at once: "
-            "set env.groups: 1 (or train.learner: ppo)"
-        )
     if cfg.feedback.schedule.get("name") == "uncertainty":
         raise ConfigError(
             f"feedback.schedule.name: uncertainty reads PPO's value estimates, which the {learner} learner "

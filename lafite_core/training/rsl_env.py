@@ -54,10 +54,9 @@ class LafiteRslEnv(VecEnv):
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         act = _actions(actions)
-        self.venv.send(act)
-        return self._finish(act)
+        return self._finish(act, self.venv.step(act))  # any Gymnasium vector env with same-step autoreset
 
-    # -- a step in parts (``env.groups``: the runner acts for one group while the others step) ------
+    # -- a step in parts (``env.groups``, a PandaVectorEnv: the runner acts for one group while the others step)
     def send(self, actions: torch.Tensor, workers: list[int]) -> None:
         """Start ``workers``' step: their envs' rows of ``actions`` (every env's row) go to them."""
         self.venv.send(_actions(actions), workers)
@@ -69,10 +68,10 @@ class LafiteRslEnv(VecEnv):
 
     def finish(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """The step every worker was sent (with these ``actions``), as :meth:`step` returns it."""
-        return self._finish(_actions(actions))
+        return self._finish(_actions(actions), self.venv.gather())
 
-    def _finish(self, act: np.ndarray) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        res = StepResult.from_infos(*self.venv.gather())
+    def _finish(self, act: np.ndarray, stepped: tuple) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        res = StepResult.from_infos(*stepped)
         done = res.terminated | res.truncated
         rewards = self.loop.process(
             self.steps,

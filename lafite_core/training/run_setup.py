@@ -122,7 +122,7 @@ def check_run_config(cfg: Config, pm: Any = None) -> None:
     teacher that starts a server (``llm_vllm`` with ``serve``) starts it here.
     """
     setup = resolve(cfg, pm)
-    setup.registry.learners[cfg.train.learner].check(cfg)
+    setup.registry.learners[cfg.train.learner].verify(cfg)
     unknown = sorted(set(cfg.feedback.sources) - set(setup.registry.sources))
     if unknown:
         raise ConfigError(

@@ -152,7 +152,7 @@ def train(
     try:
         setup = resolve(cfg, pm)
         learner = setup.registry.learners[cfg.train.learner]
-        learner.check(cfg)
+        learner.verify(cfg)
         return learner.train(setup, Path(out_dir), progress, evaluate_after, resume, on_start)
     finally:
         torch.set_num_threads(threads)

@@ -6,6 +6,7 @@ import signal
 import time
 
 import numpy as np
+import pytest
 import yaml
 from conftest import lafite, sets
 
@@ -23,9 +24,35 @@ SMALL = [
 TIMING = {"steps_per_s", "wall_s", "collect_s", "learn_s", "mean_latency_s", "model_train_s", "model_predict_s"}
 
 
+def _rows_do_not_depend_on_the_batch() -> bool:
+    """Whether this machine's float32 matrix products and Gaussian sampler give a group of 4 envs the
+    rows that the whole batch of 8 gives (what makes ``groups: 2`` bit-identical to ``groups: 1``)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as training runs
+    try:
+        torch.manual_seed(0)
+        layers = [torch.nn.Linear(40, 256), torch.nn.ELU(), torch.nn.Linear(256, 256), torch.nn.ELU()]
+        net = torch.nn.Sequential(*layers, torch.nn.Linear(256, 4))
+        x = torch.randn(8, 40)
+        with torch.inference_mode():
+            whole, parts = net(x), torch.cat([net(x[:4]), net(x[4:])])
+        torch.manual_seed(1)
+        drawn = torch.normal(whole, torch.ones_like(whole))
+        torch.manual_seed(1)
+        drawn_parts = torch.cat([torch.normal(h, torch.ones_like(h)) for h in (whole[:4], whole[4:])])
+        return torch.equal(whole, parts) and torch.equal(drawn, drawn_parts)
+    finally:
+        torch.set_num_threads(threads)
+
+
 def test_two_groups_give_the_run_of_one(tmp_path):
-    runs = {g: tmp_path / f"groups{g}" for g in (1, 2)}
-    for g, out in runs.items():
+    """Where a group's rows are the whole batch's (this machine, CI's), the grouped run is the run
+    of ``groups: 1``; elsewhere it must at least be reproducible with itself."""
+    same_rows = _rows_do_not_depend_on_the_batch()
+    runs = {"one": (tmp_path / "one", 1 if same_rows else 2), "two": (tmp_path / "two", 2)}
+    for out, g in runs.values():
         lafite("train", "configs/lift_oracle.yaml", *sets([*SMALL, f"env.groups={g}"]), "--out", str(out))
 
     def metrics(run):
@@ -34,7 +61,7 @@ def test_two_groups_give_the_run_of_one(tmp_path):
     def feedback(run):
         return [{k: v for k, v in r.items() if k != "latency_s"} for r in read_jsonl(run / "feedback.jsonl")]
 
-    one, two = runs[1], runs[2]
+    one, two = runs["one"][0], runs["two"][0]
     assert len(metrics(two)) == 4 and metrics(two) == metrics(one)  # losses and action std included
     assert len(feedback(two)) == 4 * 32 and feedback(two) == feedback(one)
     assert (two / "eval.json").read_text() == (one / "eval.json").read_text()
@@ -76,6 +103,11 @@ def test_a_group_steps_while_the_other_is_kept_and_a_dead_worker_is_replaced():
         _, _, terminated, truncated, infos = parts.gather()
         assert infos["crashed"].tolist() == [False, False, True, True]
         assert truncated[2:].all() and parts.restarts == 1
+        # a step left in flight (a rollout stopped early) is dropped: a reset reads a reset's reply
+        parts.send(acts[1])
+        with pytest.raises(RuntimeError, match="env worker 0 was sent a step before its last one was received"):
+            parts.send(acts[1], [0])
+        assert np.array_equal(parts.reset(seed=3)[0], whole.reset(seed=3)[0])
     finally:
         whole.close()
         parts.close()
