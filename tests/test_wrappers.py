@@ -137,8 +137,9 @@ def test_the_wrappers_refuse_other_envs_and_spread_credit():
         FeedbackWrapper(gym.make("lafite/PandaLift-v0"), source="oracle")
 
 
-def test_stable_baselines3_trains_through_the_teacher(tmp_path):
+def test_stable_baselines3_trains_through_the_teacher(tmp_path, monkeypatch):
     pytest.importorskip("stable_baselines3")
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))  # SB3's default logger makes a folder: not in /tmp
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor
 
