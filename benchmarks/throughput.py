@@ -24,8 +24,10 @@ Parts (all in one run, so the ratios compare like with like on the same machine 
   rows after the off-policy warm-up (``learning_starts``).
 - ``accounting``: where a Lift run's time goes, part by part, in the learner and in the workers
   (:mod:`learner_timing`), with each ``--account-teachers`` at each ``--account-envs``, bare
-  stepping of the same envs and workers beside; ``--account-groups 1 2`` also with ``env.groups: 2``
-  (the learner's work overlapped with stepping). docs/physics.md, "Where the learner's time goes".
+  stepping of the same envs and workers before the first run and after each; ``--account-groups 1 2``
+  also with ``env.groups: 2`` (the learner's work overlapped with stepping); ``--account-abba`` the
+  runs again in reverse order, so the machine's drift favours neither. docs/physics.md, "Where the
+  learner's time goes".
 - ``--full-run``: wall time of ``lafite train configs/lift_oracle.yaml`` at 200k steps (fast), split
   into collection (env stepping + feedback) and PPO update.
 
@@ -435,8 +437,13 @@ def _bare(num_envs: int, vsteps: int) -> float:
         venv.close()
 
 
-def part_accounting(steps: int, env_counts: list[int], teachers: list[str], groups: tuple[int, ...] = (1,)) -> dict:
-    """Per part, where a Lift run's time goes, with every teacher at every env count; bare stepping beside."""
+def part_accounting(
+    steps: int, env_counts: list[int], teachers: list[str], groups: tuple[int, ...] = (1,), abba: bool = False
+) -> dict:
+    """Per part, where a Lift run's time goes, with every teacher at every env count; bare stepping
+    before the first run and after each, so a run is set against the two measurements around it (the
+    machine drifts). ``abba``: the runs again in reverse order (A B B A), so drift does not favour
+    whichever comes second; :func:`_print_repeats` gives each setting's mean."""
     import subprocess
 
     import yaml
@@ -453,15 +460,16 @@ def part_accounting(steps: int, env_counts: list[int], teachers: list[str], grou
     try:
         _wait_ready(set(urls.values()))
         for n in env_counts:
-            # bare stepping per vector step, before and after the teachers' runs (the machine drifts)
-            bare = [_bare(n, steps // n) / (steps // n)]
             # at 0.5 s an answer, a full-length run would take most of an hour: a quarter of it
             lengths = {t: steps // 4 if ACCOUNT_TEACHERS[t] == 0.5 else steps for t in teachers}
-            runs = [_accounted_run(t, n, lengths[t], urls.get(t), g) for t in teachers for g in groups]
-            bare.append(_bare(n, steps // n) / (steps // n))
-            for r in runs:
-                r["bare_ms_per_vector_step"] = [1e3 * b for b in bare]
-                r["bare_s"] = float(np.mean(bare)) * r["vector_steps"]
+            order = [(t, g) for t in teachers for g in groups]
+            order += order[::-1] if abba else []
+            bare = [_bare(n, steps // n) / (steps // n)]  # per vector step
+            for t, g in order:
+                r = _accounted_run(t, n, lengths[t], urls.get(t), g)
+                bare.append(_bare(n, steps // n) / (steps // n))
+                r["bare_ms_per_vector_step"] = [1e3 * b for b in bare[-2:]]  # just before and just after
+                r["bare_s"] = float(np.mean(bare[-2:])) * r["vector_steps"]
                 r["collection_vs_bare"] = r["collection_s"] / r["bare_s"]
                 r["extrapolation"] = extrapolate(r)
                 out["runs"].append(r)
@@ -471,7 +479,32 @@ def part_accounting(steps: int, env_counts: list[int], teachers: list[str], grou
             p.terminate()
             p.wait(timeout=10)
     _print_accounting(out["runs"])
+    out["repeats"] = _print_repeats(out["runs"])
     return out
+
+
+def _print_repeats(runs: list[dict]) -> list[dict]:
+    """Each accounted setting (teacher, envs, groups) over its runs: mean and per-run values."""
+    by: dict[tuple, list[dict]] = {}
+    for r in runs:
+        by.setdefault((r["teacher"], r["num_envs"], r.get("groups", 1)), []).append(r)
+    rows = []
+    if any(len(rs) > 1 for rs in by.values()):
+        print("\nEach setting over its runs (mean; per run in order)")
+    for (teacher, n, g), rs in by.items():
+        row = {"teacher": teacher, "num_envs": n, "groups": g, "runs": len(rs)}
+        for key in ("collection_vs_bare", "steps_per_s", "learner_cpu_ms_per_env_step"):
+            row[key] = [r[key] for r in rs]
+            row[f"{key}_mean"] = float(np.mean(row[key]))
+        rows.append(row)
+        if len(rs) > 1:
+            ratios = ", ".join(f"{x:.2f}x" for x in row["collection_vs_bare"])
+            speeds = ", ".join(f"{x:.0f}" for x in row["steps_per_s"])
+            print(
+                f"{teacher}/{n} groups {g}: collection / bare {row['collection_vs_bare_mean']:.2f}x ({ratios}); "
+                f"env-steps/s {row['steps_per_s_mean']:.0f} ({speeds})"
+            )
+    return rows
 
 
 def extrapolate(run: dict, cores: tuple[int, ...] = (4, 8, 16)) -> dict:
@@ -570,6 +603,7 @@ def main() -> None:
     ap.add_argument("--account-envs", type=int, nargs="+", default=[16, 32], help="env counts accounted")
     ap.add_argument("--account-teachers", nargs="+", default=list(ACCOUNT_TEACHERS), choices=list(ACCOUNT_TEACHERS))
     ap.add_argument("--account-groups", type=int, nargs="+", default=[1], help="env.groups values accounted")
+    ap.add_argument("--account-abba", action="store_true", help="the accounted runs again in reverse order (A B B A)")
     ap.add_argument(
         "--accounting-report", nargs="+", metavar="JSON", help="print the accounting tables of saved runs, side by side"
     )
@@ -593,7 +627,9 @@ def main() -> None:
     if "render" in a.parts:
         res["render"] = part_render(a.train_steps)
     if "accounting" in a.parts:
-        res["accounting"] = part_accounting(a.account_steps, a.account_envs, a.account_teachers, a.account_groups)
+        res["accounting"] = part_accounting(
+            a.account_steps, a.account_envs, a.account_teachers, a.account_groups, a.account_abba
+        )
     if "learners" in a.parts:
         res["learners"] = part_learners(a.learner_steps)
     if a.full_run:
