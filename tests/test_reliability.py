@@ -243,7 +243,7 @@ BAD_INPUT = [
     (None, ["env.success_reward=-1"], "env.success_reward: must be >= 0, received -1.0"),
     (None, ["env.max_worker_restarts=-1"], "env.max_worker_restarts: must be >= 0, received -1"),
     (None, ["env.groups=0"], "env.groups: must be >= 1, received 0"),
-    (None, ["env.workers=2", "env.groups=3"], "3 groups need at least as many env workers; env.workers resolves to 2"),
+    (None, ["env.workers=2", "env.groups=3"], "env.workers resolves to 2 here: raise env.workers (2) to at least 3,"),
     (None, ["train.learner=sac", "env.groups=2"], "env.groups: 2 overlaps PPO's rollout; the sac learner steps"),
     (None, ["feedback.weight=-1"], "feedback.weight: must be >= 0, received -1.0"),
     (None, ["feedback.weight=high"], "feedback.weight: expected a number, received 'high'"),

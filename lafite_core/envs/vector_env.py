@@ -279,6 +279,8 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         return np.stack([r.obs for w in workers for r in self._replies[w][0]])
 
     def _await(self, workers: Sequence[int]) -> None:
+        # a worker leaves _in_flight only when its reply is read (or its process is given up): one whose
+        # reply is kept may have its next step in flight, and one interrupted in recv() still owes a reply
         for w in workers:
             if w in self._replies:
                 continue
@@ -289,15 +291,17 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                 except (EOFError, OSError):
                     self._failed[w] = f"worker process exited (exit code {self._procs[w].exitcode})"
                 else:
+                    self._in_flight.discard(w)
                     if status == "ok":
                         self._replies[w] = (payload, False)
                         continue
                     self._failed[w] = str(payload).strip().splitlines()[-1]
+            self._in_flight.discard(w)  # nothing more comes from a dead worker; _restart may raise
             self._replies[w] = (self._restart(w, self._failed.pop(w)), True)
-        self._in_flight.difference_update(workers)
 
     def drain(self) -> None:
-        """Drop every reply kept or still coming (a step left in flight when a rollout stopped early)."""
+        """Drop every reply kept or still coming (a step left in flight when a rollout stopped early):
+        the next :meth:`reset` or :meth:`send` starts from workers that owe nothing."""
         self._replies.clear()
         self._await(sorted(self._in_flight))
         self._replies.clear()

@@ -77,11 +77,14 @@ def check_groups(cfg: Any, alg: Any) -> None:
         return
     workers = resolve_workers(cfg.env.workers, cfg.env.num_envs)
     if groups > workers:
-        cap = "env.num_envs" if workers == cfg.env.num_envs else "env.workers"  # never more workers than envs
-        how = "'auto': one per core here" if cfg.env.workers == "auto" else f"{cfg.env.workers!r}"
+        uncapped = resolve_workers(cfg.env.workers, groups)  # what env.workers gives before num_envs caps it
+        how = f"'auto': one per core, {uncapped} here" if cfg.env.workers == "auto" else f"{cfg.env.workers!r}"
+        caps = [f"env.workers ({how})"] * (uncapped < groups) + [f"env.num_envs ({cfg.env.num_envs})"] * (
+            cfg.env.num_envs < groups
+        )  # never more workers than envs
         raise ConfigError(
             f"env.groups: {groups} groups need at least as many env workers; env.workers resolves to {workers} "
-            f"here ({how}, at most env.num_envs = {cfg.env.num_envs}): raise {cap} or lower env.groups"
+            f"here: raise {' and '.join(caps)} to at least {groups}, or lower env.groups"
         )
     if alg.actor.is_recurrent or alg.critic.is_recurrent:
         raise ConfigError(

@@ -3,6 +3,7 @@
 import csv
 import os
 import signal
+import threading
 import time
 
 import numpy as np
@@ -70,7 +71,7 @@ def test_two_groups_give_the_run_of_one(tmp_path):
 
 def test_a_group_steps_while_the_other_is_kept_and_a_dead_worker_is_replaced():
     from lafite_core.envs.tasks import BUILTIN_TASKS
-    from lafite_core.envs.vector_env import PandaVectorEnv
+    from lafite_core.envs.vector_env import PandaVectorEnv, WorkerCrashed
 
     kwargs = {"task": BUILTIN_TASKS["lift"], "horizon": 50}
     whole, parts = (PandaVectorEnv(kwargs, num_envs=4, workers=2) for _ in range(2))
@@ -103,11 +104,28 @@ def test_a_group_steps_while_the_other_is_kept_and_a_dead_worker_is_replaced():
         _, _, terminated, truncated, infos = parts.gather()
         assert infos["crashed"].tolist() == [False, False, True, True]
         assert truncated[2:].all() and parts.restarts == 1
-        # a step left in flight (a rollout stopped early) is dropped: a reset reads a reset's reply
+        # a rollout stopped early, after a gather with every group's next step already sent: those steps
+        # are still owed (a further send is refused) and dropped, so a reset reads a reset's reply
         parts.send(acts[1])
+        parts.receive([0])
+        parts.send(acts[2], [0])
+        parts.receive([1])
+        parts.send(acts[2], [1])
+        parts.gather()
         with pytest.raises(RuntimeError, match="env worker 0 was sent a step before its last one was received"):
             parts.send(acts[1], [0])
         assert np.array_equal(parts.reset(seed=3)[0], whole.reset(seed=3)[0])
+        # one crash too many while a group waits: the run fails, and the drain on its way out owes
+        # nothing to the worker whose reply was already read (it returns instead of blocking)
+        parts.max_restarts = parts.restarts
+        parts.send(acts[0])
+        os.kill(parts.worker_pids[1], signal.SIGKILL)
+        with pytest.raises(WorkerCrashed, match="more than env.max_worker_restarts=1"):
+            parts.receive([0, 1])
+        drain = threading.Thread(target=parts.drain, daemon=True)
+        drain.start()
+        drain.join(timeout=30)
+        assert not drain.is_alive()
     finally:
         whole.close()
         parts.close()
