@@ -4,11 +4,12 @@ It really speaks HTTP and the protocol; ``behaviours`` is a queue of what to do 
 requests (the ``default`` applies when it is empty):
 
 - ``("reply", text)``: a normal completion with usage counts
-- ``("status", code, headers)``: an error status (e.g. 500, or 429 with Retry-After)
+- ``("status", code, headers[, body])``: an error status (e.g. 500, or 429 with Retry-After)
 - ``("hang", seconds)``: sleep before replying (past the client's timeout)
 - ``("malformed",)``: HTTP 200 with a body that is not JSON
 - ``("empty",)``: HTTP 200 with ``"choices": []``
-- ``("tool", name, arguments_json)``: a native tool call
+- ``("tool", name, arguments)``: a native tool call (``arguments`` as given: JSON text, or an object)
+- ``("json", obj)``: HTTP 200 with ``obj`` as the whole body (replies of shapes a server might send)
 - ``("logprobs", text, [(token, logprob, {alternative: logprob, ...}), ...])``: a completion whose
   ``choices[0].logprobs`` is in the Chat Completions format
 - ``("raw_logprobs", text, obj)``: a completion whose ``choices[0].logprobs`` is ``obj`` as given
@@ -93,12 +94,14 @@ class FakeOpenAI:
                     for k, v in (b[2] if len(b) > 2 else {}).items():
                         self.send_header(k, v)
                     self.end_headers()
-                    self.wfile.write(b'{"error": {"message": "scripted failure"}}')
+                    self.wfile.write(b[3].encode() if len(b) > 3 else b'{"error": {"message": "scripted failure"}}')
                     return
                 if kind == "malformed":
                     return self._send(200, b"{not json")
                 if kind == "empty":
                     return self._send(200, json.dumps({"choices": []}).encode())
+                if kind == "json":
+                    return self._send(200, json.dumps(b[1]).encode())
                 if kind == "tool":
                     message = {
                         "role": "assistant",

@@ -44,6 +44,20 @@ def reply_message(data: Any, name: str) -> dict[str, Any]:
     return message
 
 
+def content_text(message: dict[str, Any]) -> str:
+    """A reply message's text: ``content`` as a string, or the text of its parts when a server sends
+    a list of them (``[{"type": "text", "text": ...}]``); ``""`` for none or anything else.
+
+    Example:
+        >>> content_text({"content": [{"type": "text", "text": "good "}, {"type": "text", "text": "move"}]})
+        'good move'
+    """
+    content = message.get("content")
+    if isinstance(content, list):
+        return "".join(p["text"] for p in content if isinstance(p, dict) and isinstance(p.get("text"), str))
+    return content if isinstance(content, str) else ""
+
+
 class ResponseCache:
     """Responses by request, at most ``size`` of them: the least recently used go first.
 
@@ -154,6 +168,8 @@ class ChatClient:
         self.opts = opts
         self.base_urls = base_urls
         key = read_api_key(opts)
+        self._key = key or None  # only to blank it out of server text that echoes it
+        self._rng = random.Random()  # backoff jitter: never the global generator a run's seeding owns
         self._headers = {"Content-Type": "application/json"}
         if key:
             self._headers["Authorization"] = f"Bearer {key}"
@@ -169,11 +185,16 @@ class ChatClient:
         return self._client is not None
 
     def open(self) -> None:
-        """Make the HTTP client (once): at most ``concurrency`` connections, ``timeout_s`` per request."""
+        """Make the HTTP client (once): at most ``concurrency`` connections, ``timeout_s`` per request.
+
+        A request waiting for a free connection waits as long as it takes (``pool=None``): with
+        questions of several steps in flight (``feedback.asynchronous``) that wait is the client's
+        queue, not the server's slowness, and must not count as a timeout."""
         if self._client is None:
             n = self.opts.concurrency
             limits = self._httpx.Limits(max_connections=n, max_keepalive_connections=n)
-            self._client = self._httpx.AsyncClient(headers=self._headers, limits=limits, timeout=self.opts.timeout_s)
+            timeout = self._httpx.Timeout(self.opts.timeout_s, pool=None)
+            self._client = self._httpx.AsyncClient(headers=self._headers, limits=limits, timeout=timeout)
 
     async def aclose(self) -> None:
         if self._client is not None:
@@ -205,8 +226,10 @@ class ChatClient:
             result = await self._attempt(url, body)
             if result.ok:
                 self._account(result.data, info)
+                for other in failed - {url}:  # a server that another rescued still failed this query
+                    self.breakers[other].record(False)
                 self.breakers[url].record(True)
-                if key is not None:
+                if key is not None and _has_message(result.data):  # a reply without one is never reused
                     self.cache.put(key, result.data)
                 return result.data
             last = result.error
@@ -232,11 +255,10 @@ class ChatClient:
     def _backoff(self, attempt: int) -> float:
         """Seconds to wait after attempt ``attempt`` (from 0): doubling from ``backoff_s``, at most
         ``max_backoff_s``, times a random factor in [0.5, 1)."""
-        return min(self.opts.max_backoff_s, self.opts.backoff_s * 2**attempt) * (0.5 + random.random() / 2)
+        return min(self.opts.max_backoff_s, self.opts.backoff_s * 2**attempt) * (0.5 + self._rng.random() / 2)
 
     async def _attempt(self, url: str, body: dict[str, Any]) -> Attempt:
-        """One POST of ``body`` to ``url``. A 200 whose body is not JSON records a failure on the
-        server's breaker and raises :class:`TeacherError` at once (retrying would not help)."""
+        """One POST of ``body`` to ``url``. A 200 whose body is not JSON is a failure not retried."""
         httpx = self._httpx
         self.outstanding[url] += 1
         try:
@@ -252,18 +274,24 @@ class ChatClient:
             try:
                 return Attempt(True, data=resp.json())
             except ValueError:
-                self.breakers[url].record(False)
-                raise TeacherError(f"{self.name}: malformed JSON from server: {resp.text[:120]!r}") from None
-        error = f"HTTP {resp.status_code}: {resp.text[:120]!r}"
+                return Attempt(False, error=f"malformed JSON from server: {self._scrub(resp.text)}", retryable=False)
+        error = f"HTTP {resp.status_code}: {self._scrub(resp.text)}"
         if resp.status_code != 429 and resp.status_code < 500:
             return Attempt(False, error=error, retryable=False)
         return Attempt(False, error=error, retry_after=_seconds(resp.headers.get("retry-after")))
 
+    def _scrub(self, text: str) -> str:
+        """The start of a server's text for an error, with the API key blanked if the server echoed it."""
+        if self._key:
+            text = text.replace(self._key, "***")
+        return repr(text[:120])
+
     def _account(self, data: Any, info: dict[str, Any]) -> None:
-        """Add the response's token usage to ``info``."""
-        usage = data.get("usage") or {} if isinstance(data, dict) else {}
-        info["prompt_tokens"] += int(usage.get("prompt_tokens") or 0)
-        info["completion_tokens"] += int(usage.get("completion_tokens") or 0)
+        """Add the response's token usage to ``info`` (a count that is not a number counts 0)."""
+        usage = data.get("usage") if isinstance(data, dict) else None
+        for k in ("prompt_tokens", "completion_tokens"):
+            n = usage.get(k) if isinstance(usage, dict) else None
+            info[k] += int(n) if isinstance(n, (int, float)) and not isinstance(n, bool) else 0
 
     def pick(self, failed: set[str], fresh_only: bool = False) -> str | None:
         """The server for the next attempt: one whose breaker is closed and that has not failed this
@@ -312,3 +340,11 @@ def _seconds(value: str | None) -> float | None:
         return float(value)
     except ValueError:
         return None
+
+
+def _has_message(data: Any) -> bool:
+    try:
+        reply_message(data, "")
+    except TeacherError:
+        return False
+    return True

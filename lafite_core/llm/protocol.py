@@ -32,6 +32,7 @@ from collections.abc import Callable
 from typing import Any
 
 from lafite_core.feedback.tools import ToolSpec
+from lafite_core.llm.client import TeacherError, content_text
 from lafite_core.values import SceneState, Verdict
 
 ANSWERS = ("good move", "bad move")
@@ -98,7 +99,9 @@ class ToolProtocol:
         """The messages that answer the tool calls in the reply ``message`` (the reply itself first);
         ``None`` when it calls no tool, so its text is the answer. Counts ``info["tool_calls"]``."""
         calls = message.get("tool_calls") or []
-        text = message.get("content") or ""
+        text = content_text(message)
+        if not isinstance(calls, list) or not all(isinstance(c, dict) for c in calls):
+            raise TeacherError(f"tool_calls must be a list of objects; received {calls!r:.120}")
         if calls:
             out = [{"role": "assistant", "content": text, "tool_calls": calls}]
             out += [self.run_native_call(call, scene, info) for call in calls]
@@ -116,14 +119,16 @@ class ToolProtocol:
     def run_native_call(self, call: dict[str, Any], scene: SceneState, info: dict[str, Any]) -> dict[str, Any]:
         """One native tool call, answered as a ``tool`` message."""
         info["tool_calls"] += 1
-        fn = call.get("function") or {}
+        fn = call.get("function")
+        fn = fn if isinstance(fn, dict) else {}
         name = fn.get("name", "")
-        try:
-            args = json.loads(fn.get("arguments") or "{}")
+        raw = fn.get("arguments") or "{}"
+        try:  # a JSON text, as the API sends it; some servers send the object itself
+            args = json.loads(raw) if isinstance(raw, str) else raw
             if not isinstance(args, dict):
                 raise ValueError
         except ValueError:
-            result = f"error: arguments must be a JSON object; received {fn.get('arguments')!r}"
+            result = f"error: arguments must be a JSON object; received {raw!r}"
         else:
             result = self.call(name, args, scene)
         return {"role": "tool", "tool_call_id": call.get("id", ""), "content": result}

@@ -28,7 +28,7 @@ from lafite_core.feedback.advice import parse_advice
 from lafite_core.feedback.sources import FeedbackSource, TeacherUnavailable
 from lafite_core.feedback.tools import ToolSpec
 from lafite_core.feedback.verdicts import answer_probabilities, why_neutral
-from lafite_core.llm.client import ChatClient, TeacherError, reply_message
+from lafite_core.llm.client import ChatClient, TeacherError, content_text, reply_message
 from lafite_core.llm.options import LLMOptions
 from lafite_core.llm.prompts import question_messages, system_prompt, with_test_frames, worked_examples
 from lafite_core.llm.protocol import ANSWERS, ToolProtocol, constrain_body
@@ -142,9 +142,8 @@ class LLMTeacher(FeedbackSource):
         return self._run(self._judge_all(queries))
 
     def submit(self, queries: list[Query]) -> Future:
-        """Send ``queries`` and return at once (``feedback.asynchronous``): the future's result is
-        their verdicts. The teacher's event loop then runs in a background thread, so the questions
-        of many steps are in flight together (at most ``concurrency`` requests)."""
+        """Send ``queries`` and return at once (``feedback.asynchronous``): the future's result is their verdicts.
+        The event loop then runs in a background thread: many steps' questions in flight, ``concurrency`` at a time."""
         if self._thread is None:
             self._thread = threading.Thread(target=self._loop.run_forever, name="lafite-llm", daemon=True)
             self._thread.start()
@@ -276,17 +275,16 @@ class LLMTeacher(FeedbackSource):
                 final = r == rounds
                 data = await self.client.post(self._body(chat, final), info)
                 message = reply_message(data, self.name)
-                text = message.get("content") or ""
+                text = content_text(message)
                 follow_up = None if final else self.protocol.follow_up(message, q.transition.after, info, self.parse)
                 if follow_up is None:
                     break
                 chat = chat + follow_up
-        except TeacherError as exc:
+            return self._finish(text, data["choices"][0], info, t0)
+        except Exception as exc:  # a failed query, or a reply of a shape no parser foresaw: this query's 0 only
             info["llm_errors"] = 1
-            return Verdict(
-                0, text=text, source=self.name, latency_s=time.perf_counter() - t0, error=str(exc), info=info
-            )
-        return self._finish(text, data["choices"][0], info, t0)
+            why = str(exc) if isinstance(exc, TeacherError) else f"{self.name}: unreadable reply ({exc!r:.160})"
+            return Verdict(0, text=text, source=self.name, latency_s=time.perf_counter() - t0, error=why, info=info)
 
     async def _sample_choices(self, q: Query, n: int) -> list[Verdict]:
         """``n`` answers from one request with the API's ``n``; fewer (or none) when the server
@@ -305,7 +303,7 @@ class LLMTeacher(FeedbackSource):
         for k, choice in enumerate(choices[:n]):
             # the request's tokens are booked on its first answer
             own = info if k == 0 else _fresh_info()
-            out.append(self._finish(choice["message"].get("content") or "", choice, own, t0))
+            out.append(self._finish(content_text(choice["message"]), choice, own, t0))
         return out
 
     # -- from answers to verdicts -----------------------------------------------------------
@@ -337,6 +335,8 @@ class LLMTeacher(FeedbackSource):
         if probs is None:
             return Verdict(0, error=f"no token of the answer starts 'good' or 'bad': {text[:60]!r}")
         good, bad, position = probs
+        if good + bad == 0:  # every listed log-probability underflows (a server's -9999 for masked tokens)
+            return Verdict(0, error=f"the answer's 'good' and 'bad' tokens both have probability 0: {text[:60]!r}")
         # the model's choice between the two answers: P(good | good or bad) against P(bad | ...)
         p_good, p_bad = good / (good + bad), bad / (good + bad)
         margin = p_good - p_bad

@@ -86,6 +86,8 @@ def make_source(task: Any, options: dict[str, Any], ctx: Any = None) -> VLLMTeac
     server = None
     if serve is not None:
         serve = parse_options(ServeOptions, serve, "feedback.options.serve")
+        # a bad option fails now, not after the minutes a vLLM server takes to start
+        LLMOptions.from_dict("feedback.options", {"base_url": "http://127.0.0.1/v1", "model": serve.model, **options})
         log_path = os.path.join(ctx.run_dir, "vllm_server.log") if getattr(ctx, "run_dir", None) else None
         server = VLLMServer(
             serve.model,
@@ -95,9 +97,14 @@ def make_source(task: Any, options: dict[str, Any], ctx: Any = None) -> VLLMTeac
         )
         options.setdefault("base_url", server.base_url)
         options.setdefault("model", serve.model)
-    teacher = make_llm_teacher(
-        VLLMTeacher, "llm_vllm", DEFAULT_BASE_URL, task, options, ctx, constrain="structured_outputs"
-    )
+    try:
+        teacher = make_llm_teacher(
+            VLLMTeacher, "llm_vllm", DEFAULT_BASE_URL, task, options, ctx, constrain="structured_outputs"
+        )
+    except BaseException:  # a bad option: the server started for the run must not outlive it
+        if server is not None:
+            server.stop()
+        raise
     assert isinstance(teacher, VLLMTeacher)
     teacher.server = server
     return teacher

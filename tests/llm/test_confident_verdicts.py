@@ -80,6 +80,14 @@ def test_margin_decides_and_abstains(server, good, bad, chosen, score):
     assert body["logprobs"] is True and body["top_logprobs"] == 20
 
 
+def test_answers_whose_probabilities_underflow_abstain_with_the_reason(server):
+    server.behaviours.append(("logprobs", "good move", first_token(-9999.0, -9999.0, "good")))  # vLLM's masked tokens
+    t = teacher(server)
+    (v,) = t.judge([query()])
+    t.close()
+    assert v.score == 0 and "'good' and 'bad' tokens both have probability 0" in v.error
+
+
 def test_an_answer_missing_from_the_alternatives_is_bounded_by_the_least_likely_listed():
     # llama.cpp's pre-grammar alternatives for a constrained "good move": no "bad" among them
     alts = [{"token": t, "logprob": lp} for t, lp in [("A", -2.19), ("The", -2.5), ("Good", -3.49), ("good", -7.46)]]

@@ -196,6 +196,52 @@ def test_native_tool_calls_including_unknown_tool(server):
     assert "error: unknown tool 'teleport'; available tools are ['distance']" in tool_msgs[1]["content"]
 
 
+def test_replies_of_shapes_no_parser_foresaw_cost_their_own_query_only(server):
+    """One step's three questions: tool_calls that is not a list (that query's 0, with the reason),
+    content sent as a list of text parts with usage not an object (read), and a tool call whose
+    arguments come as an object rather than JSON text (answered)."""
+    bad_calls = {"choices": [{"message": {"role": "assistant", "content": None, "tool_calls": "distance"}}]}
+    parts = {"choices": [{"message": {"content": [{"type": "text", "text": "good move"}]}}], "usage": "n/a"}
+    args = {"objectA": "gripper", "objectB": "cube"}
+    server.behaviours.extend([("json", bad_calls), ("json", parts), ("tool", "distance", args), ("reply", "bad move")])
+    t = teacher(server, tools="native", concurrency=1)  # one at a time: the behaviours in this order
+    out = t.judge([query(0), query(1, z=0.96), query(2, z=0.97)])
+    t.close()
+    assert [v.score for v in out] == [0, 1, -1]
+    assert "tool_calls must be a list of objects; received 'distance'" in out[0].error
+    assert out[0].info["llm_errors"] == 1 and out[1].error is None and out[1].info["prompt_tokens"] == 0
+    assert [m["content"] for m in server.requests[3]["messages"] if m["role"] == "tool"] == ["0.1400"]
+
+
+def test_a_reply_without_a_message_is_not_cached(server):
+    server.behaviours.extend([("empty",), ("reply", "good move")])
+    t = teacher(server, tools="none", retries=0)
+    first, second = t.judge([query()]) + t.judge([query()])  # the same question twice, temperature 0
+    t.close()
+    assert "no choices[0].message" in first.error and second.score == 1 and len(server.requests) == 2
+
+
+def test_a_server_that_another_rescues_still_opens_its_breaker(server):
+    dead = FakeOpenAI()
+    dead.default = ("status", 503)
+    options = {"base_url": [dead.base_url, server.base_url], "breaker_failures": 2, "cache": False}
+    t = teacher(server, tools="none", retries=1, **options)
+    out = [t.judge([query(i, z=0.95 - i * 0.001)])[0] for i in range(4)]
+    t.close()
+    dead.close()
+    assert [v.score for v in out] == [1] * 4  # the live server answered every one
+    assert len(dead.requests) == 2  # tried first twice, then left out while its breaker is open
+
+
+def test_a_key_that_a_server_echoes_never_reaches_the_error(server, monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-echoed-secret-123")
+    server.default = ("status", 401, {}, '{"error": "invalid key sk-echoed-secret-123"}')
+    t = teacher(server, tools="none")
+    (v,) = t.judge([query()])
+    t.close()
+    assert "HTTP 401" in v.error and "sk-echoed-secret-123" not in v.error and "***" in v.error
+
+
 @pytest.mark.parametrize(
     "behaviour,error",
     [

@@ -79,7 +79,14 @@ def test_vllm_serve_uses_it(tmp_path):
     assert "vllm" in (tmp_path / "vllm_server.log").read_text()
 
 
-def test_llama_cpp_server_uses_it():
-    from lafite_openai.local_server import LlamaCppServer
+def test_llama_cpp_server_uses_it(tmp_path):
+    """llm_openai's llama.cpp server starts through the helper: a model file that is not one makes
+    it exit at once, reported by the helper (or, without llama-cpp-python, the install line)."""
+    from lafite_openai.local_server import LlamaCppServer, llama_cpp_available
 
     assert issubclass(LlamaCppServer, ServerProcess)
+    bad = tmp_path / "not_a_model.gguf"
+    bad.write_text("not a GGUF file")
+    match = r"^llama\.cpp server exited with code \d+" if llama_cpp_available() else "is not installed"
+    with pytest.raises(RuntimeError, match=match):
+        LlamaCppServer(bad, startup_timeout_s=60.0)
