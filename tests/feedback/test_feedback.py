@@ -217,3 +217,24 @@ def test_asynchronous_asking_steps_on_and_credits_each_verdict_to_the_step_it_ju
     assert loop.pop_stats().queries == 2
     with pytest.raises(ConfigError, match="asynchronous: true does not combine with credit: spread"):
         config_from_dict({"feedback": {"asynchronous": True, "credit": "spread"}})
+
+
+def test_an_asynchronous_verdict_on_an_ended_episode_is_credited_but_moves_no_anchor_of_the_next():
+    src = Gated([1, -1])
+    loop = FeedbackLoop(
+        LIFT, source=src, scheduler=EveryK(1, k=1), describe=describe_transition, num_envs=1, weight=0.5,
+        asynchronous=True,
+    )  # fmt: skip
+    loop.start([scene(1.0)])
+
+    def step(t, z, reset=None):
+        loop.process(t, np.zeros((1, 4)), np.zeros(1), [scene(z, t + 1)], np.array([reset is not None]), [reset])
+
+    step(0, 0.95)  # asked about 1.0 -> 0.95; the teacher thinks
+    step(1, 0.9, reset=scene(1.2))  # the episode ends meanwhile; the next one starts at 1.2
+    src.release.set()
+    assert loop.pop_credits() == [(0, 0, 0, 0.5)]  # its +1 still pays the step it judged
+    step(2, 1.15)
+    loop.pop_credits()
+    # the next episode's question starts from its own first scene, not from the old episode's 0.95
+    assert src.seen[1].transition.before.position("gripper")[2] == 1.2
