@@ -19,6 +19,18 @@ def _default_out(cfg_path: str | None, source: str) -> Path:
     return Path("runs") / f"{stem}-{source}-{datetime.now():%Y%m%d-%H%M%S}"
 
 
+def _holds_run(out: Path) -> bool:
+    """Whether ``out`` holds a run to continue: a checkpoint, or metrics rows beyond the header (a run
+    killed while starting, before its first checkpoint, holds nothing yet and may start again)."""
+    if (out / "resume.pt").exists():
+        return True
+    metrics = out / "metrics.csv"
+    if not metrics.is_file():
+        return False
+    with open(metrics, encoding="utf-8") as fh:
+        return sum(1 for _ in fh) > 1
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from lafite_core.training.resume import resume_config
     from lafite_core.training.train import train
@@ -40,7 +52,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     else:
         cfg = load_config(args.config, args.set or [])
         out = Path(args.out) if args.out else _default_out(args.config, cfg.feedback.source)
-        if (out / "metrics.csv").exists():
+        if _holds_run(out):
             raise ConfigError(
                 f"--out {out}: already holds a run (metrics.csv); continue it with --resume or choose another directory"
             )

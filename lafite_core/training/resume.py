@@ -8,9 +8,11 @@ survives which fault.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +22,31 @@ from lafite_core.config import Config, ConfigError, differing_keys, flat_keys, l
 
 RESUME_FILE = "resume.pt"
 """Written after every iteration: what ``--resume`` continues from."""
+
+
+@contextlib.contextmanager
+def hold_run_dir(out: Path) -> Iterator[None]:
+    """Hold run directory ``out`` (it must exist) for one run's life: an exclusive ``flock`` on the
+    directory itself, released when the run ends or its process dies (``kill -9`` included). A second
+    run on it, fresh or ``--resume``, is refused at once rather than writing its files beside this one's.
+    Without ``fcntl`` (not on Linux or macOS) nothing is held."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(
+                f"--out {out}: another lafite run is training in it now; wait for it to end (or stop it), "
+                "or choose another directory"
+            ) from None
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def save_checkpoint(runner: Any, path: Path, infos: dict[str, Any]) -> None:

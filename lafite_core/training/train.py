@@ -29,6 +29,7 @@ from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, probe_query
 from lafite_core.training.questions import say_answered, say_questions
 from lafite_core.training.resume import (
     RESUME_FILE,
+    hold_run_dir,
     restore_teacher,
     rng_state,
     save_checkpoint,
@@ -149,11 +150,20 @@ def train(
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small networks, cores busy with env workers; the caller's setting comes back
+    out = Path(out_dir)
+    created = not out.exists()
     try:
         setup = resolve(cfg, pm)
         learner = setup.registry.learners[cfg.train.learner]
         learner.verify(cfg)
-        return learner.train(setup, Path(out_dir), progress, evaluate_after, resume, on_start)
+        out.mkdir(parents=True, exist_ok=True)
+        with hold_run_dir(out):  # one run at a time in a directory
+            return learner.train(setup, out, progress, evaluate_after, resume, on_start)
+    except ConfigError:
+        if created:  # a config mistake leaves no run directory behind
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
     finally:
         torch.set_num_threads(threads)
 

@@ -9,6 +9,7 @@ import pytest
 import yaml
 from conftest import lafite, sets
 
+from lafite_core.config import ConfigError
 from lafite_core.feedback.loop import read_jsonl
 
 TINY = [
@@ -127,6 +128,31 @@ def test_refuses_to_overwrite_a_run(oracle_run):
         [sys.executable, "-m", "lafite_core.cli", "train", "--out", str(oracle_run)], capture_output=True, text=True
     )
     assert proc.returncode == 2 and "already holds a run" in proc.stderr
+
+
+def test_a_directory_in_use_by_a_run_is_refused_to_a_second(tmp_path):
+    from lafite_core.cli import _holds_run
+    from lafite_core.training.resume import hold_run_dir
+
+    out = tmp_path / "run"
+    out.mkdir()
+    with hold_run_dir(out):  # as a run training in it holds it
+        proc = subprocess.run(
+            [sys.executable, "-m", "lafite_core.cli", "train", "configs/lift_oracle.yaml", "--out", str(out)],
+            capture_output=True,
+            text=True,
+        )
+        assert proc.returncode == 2 and "another lafite run is training in it now" in proc.stderr
+        with pytest.raises(ConfigError, match="another lafite run"), hold_run_dir(out):
+            pass
+    with hold_run_dir(out):  # released when the holder ends
+        pass
+    assert list(out.iterdir()) == []  # the refused run wrote nothing
+    # a run killed while starting (metrics.csv's header, no checkpoint) holds nothing yet: start it again
+    (out / "metrics.csv").write_text("iteration,env_steps\n")
+    assert not _holds_run(out)
+    (out / "metrics.csv").write_text("iteration,env_steps\n0,1024\n")
+    assert _holds_run(out)
 
 
 TIMING = {"steps_per_s", "wall_s", "collect_s", "learn_s", "mean_latency_s", "model_train_s", "model_predict_s"}
