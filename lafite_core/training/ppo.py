@@ -12,8 +12,8 @@ subclasses :class:`LafitePPO` (or rsl-rl's ``PPO`` and adds these two methods, a
   before returns are computed.
 
 With ``feedback.advice: loss`` the runner also calls :meth:`LafitePPO.store_advice` every step and
-:meth:`LafitePPO.advice_update` after rsl-rl's update: a pass of :func:`advice_loss` with PPO's own
-optimizer over the rollout's advised states (rsl-rl's update itself is unchanged).
+:meth:`LafitePPO.advice_update` after rsl-rl's update: a pass of :func:`advice_loss` over the rollout's
+advised states with its own Adam over the actor (rsl-rl's update and its optimizer are unchanged).
 """
 
 from __future__ import annotations
@@ -50,10 +50,15 @@ class LafitePPO(PPO):
             self.advice = torch.zeros((*self.storage.actions.shape[:2], dirs.shape[1]), device=self.device)
         self.advice[self.storage.step] = torch.as_tensor(dirs, device=self.device)
 
+    advice_optimizer: torch.optim.Optimizer | None = None
+    """The advice pass's own Adam over the actor, at PPO's current learning rate (made on first use,
+    saved in checkpoints). Not PPO's optimizer: PPO's momentum would drive the pass at full step size
+    however small its weight, and the pass's would carry into PPO's next update."""
+
     def advice_update(self, weight: float, step: float) -> float:
         """After :meth:`update`: ``num_learning_epochs`` x ``num_mini_batches`` steps of ``weight *``
         :func:`advice_loss` over the rollout's advised states (the actor's gradient only, clipped as
-        PPO's); the mean loss (0 when nothing was advised or ``weight`` is 0)."""
+        PPO's, by :attr:`advice_optimizer`); the mean loss (0 when nothing was advised or ``weight`` is 0)."""
         if self.advice is None:
             return 0.0
         dirs, self.advice = self.advice.flatten(0, 1).clone(), None  # a fresh buffer for the next rollout
@@ -65,16 +70,39 @@ class LafitePPO(PPO):
             self.storage.actions.flatten(0, 1)[keep],
             dirs[keep],
         )
+        opt = self._advice_optimizer()
+        for group in opt.param_groups:
+            group["lr"] = self.learning_rate  # PPO's schedule (adaptive: moved by the KL) applies
         losses = []
         for _ in range(self.num_learning_epochs):
             for idx in torch.randperm(len(dirs), device=self.device).chunk(self.num_mini_batches):
                 loss = weight * advice_loss(self.actor(obs[idx]), acts[idx], dirs[idx], step)
-                self.optimizer.zero_grad(set_to_none=True)  # the critic's grads stay None: Adam skips them
+                opt.zero_grad(set_to_none=True)
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
-                self.optimizer.step()
+                opt.step()
                 losses.append(loss.item())
+        opt.zero_grad(set_to_none=True)  # no advice gradient is left on the actor for PPO's next update
         return float(np.mean(losses))
+
+    def _advice_optimizer(self) -> torch.optim.Optimizer:
+        if self.advice_optimizer is None:
+            self.advice_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.learning_rate)
+        return self.advice_optimizer
+
+    def save(self) -> dict:
+        """rsl-rl's checkpoint dict, with the advice pass's optimizer once it has one."""
+        saved = super().save()
+        if self.advice_optimizer is not None:
+            saved["advice_optimizer_state_dict"] = self.advice_optimizer.state_dict()
+        return saved
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        """rsl-rl's :meth:`load`, and the advice pass's optimizer where the checkpoint holds one."""
+        resumed = super().load(loaded_dict, load_cfg, strict)
+        if "advice_optimizer_state_dict" in loaded_dict and (load_cfg is None or load_cfg.get("optimizer")):
+            self._advice_optimizer().load_state_dict(loaded_dict["advice_optimizer_state_dict"])
+        return resumed
 
 
 def advice_loss(mean: torch.Tensor, actions: torch.Tensor, dirs: torch.Tensor, step: float) -> torch.Tensor:

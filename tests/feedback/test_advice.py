@@ -191,6 +191,15 @@ def test_the_advice_pass_pulls_the_policy_mean_along_the_advice_and_leaves_the_c
     assert loss > 0 and alg.advice is None  # the next rollout stores its own advice
     assert sign * (after[:, 0] - before[:, 0]).mean() > 0.005  # toward the taken action + 0.5 x the advice
     assert all(torch.equal(a, b) for a, b in zip(critic, alg.critic.parameters()))
+    # its own optimizer: PPO's Adam holds no moment of the pass (nor would it steer the pass), and
+    # the pass's Adam is in the checkpoint, back after a load
+    assert alg.optimizer.state_dict()["state"] == {} and all(p.grad is None for p in alg.actor.parameters())
+    saved = alg.save()
+    other, _ = _ppo_with_a_rollout((sign, 0, 0, 0))
+    other.load(saved, None, strict=True)
+    theirs, ours = other.advice_optimizer.state_dict()["state"], alg.advice_optimizer.state_dict()["state"]
+    assert theirs.keys() == ours.keys() and len(ours) > 0
+    assert all(torch.equal(theirs[k]["exp_avg"], ours[k]["exp_avg"]) for k in ours)
 
 
 def test_the_advice_pass_does_nothing_without_weight_or_advice():
