@@ -84,6 +84,11 @@ class Teacher:
         try:
             self.scheduler = make_scheduler(setup) if self.source is not None else None
             setup.model = make_model(setup)
+            if setup.model is not None and int(total_steps) < num_envs:  # its budget is paced by the run's length
+                raise ConfigError(
+                    f"feedback.model spreads its {setup.model.options.budget} teacher answers over the run: "
+                    f"pass total_steps= (the env steps the run will take, at least {num_envs}); received {total_steps}"
+                )
             describe = setup.pm.hook.describe_scene
             if self.source is not None and cfg.feedback.check:
                 self.source.check(probe_query(setup.task, lambda t, tr: describe(task=t, transition=tr)))

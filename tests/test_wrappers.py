@@ -135,6 +135,9 @@ def test_the_wrappers_refuse_other_envs_and_spread_credit():
         FeedbackWrapper(gym.make("lafite/PandaLift-v0"), advice="loss")
     with pytest.raises(ConfigError, match="unknown source 'oracle'"):
         FeedbackWrapper(gym.make("lafite/PandaLift-v0"), source="oracle")
+    # a feedback model paces its answers by the run's length: without one it would never ask
+    with pytest.raises(ConfigError, match=r"feedback.model spreads its 200 teacher answers over the run: pass total_"):
+        FeedbackWrapper(gym.make("lafite/PandaLift-v0"), model={"budget": 200})
 
 
 def test_stable_baselines3_trains_through_the_teacher(tmp_path, monkeypatch):

@@ -271,16 +271,13 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
 
     def receive(self, workers: Sequence[int]) -> np.ndarray:
         """Wait for ``workers``' replies to their last :meth:`send` (a crashed worker is replaced: its
-        envs start new episodes); the observations of their envs (:meth:`group_envs` order).
-
-        A reply is kept until :meth:`gather`, so a worker may be sent its next step before the
-        step of every worker is gathered (one step in flight and one kept per worker)."""
+        envs start new episodes); their envs' observations (:meth:`group_envs` order). A reply is kept
+        until :meth:`gather`: a worker may be sent its next step first (one in flight, one kept)."""
         self._await(workers)
         return np.stack([r.obs for w in workers for r in self._replies[w][0]])
 
     def _await(self, workers: Sequence[int]) -> None:
-        # a worker leaves _in_flight only when its reply is read (or its process is given up): one whose
-        # reply is kept may have its next step in flight, and one interrupted in recv() still owes a reply
+        # leaving _in_flight = a reply read (or a dead worker given up); a kept reply's worker may owe the next
         for w in workers:
             if w in self._replies:
                 continue
@@ -296,12 +293,11 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                         self._replies[w] = (payload, False)
                         continue
                     self._failed[w] = str(payload).strip().splitlines()[-1]
-            self._in_flight.discard(w)  # nothing more comes from a dead worker; _restart may raise
+            self._in_flight.discard(w)  # nothing more comes from a dead worker (and _restart may raise)
             self._replies[w] = (self._restart(w, self._failed.pop(w)), True)
 
     def drain(self) -> None:
-        """Drop every reply kept or still coming (a step left in flight when a rollout stopped early):
-        the next :meth:`reset` or :meth:`send` starts from workers that owe nothing."""
+        """Drop every reply kept or still coming (a step left in flight when a rollout stopped early)."""
         self._replies.clear()
         self._await(sorted(self._in_flight))
         self._replies.clear()

@@ -32,6 +32,12 @@ class FeedbackLog:
             self._fh.write(json.dumps(rec, default=str) + "\n")
         self._fh.flush()
 
+    def sync(self) -> None:
+        """Flush and fsync what was written (before a checkpoint vouches for it)."""
+        if self._fh is not None:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+
     def close(self) -> None:
         if self._fh is not None:
             self._fh.close()

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from lafite_core.config import Config, ConfigError, differing_keys, flat_keys, load_config, write_atomic
+from lafite_core.feedback.jsonl import FeedbackLog
 
 RESUME_FILE = "resume.pt"
 """Written after every iteration: what ``--resume`` continues from."""
@@ -47,6 +48,17 @@ def hold_run_dir(out: Path) -> Iterator[None]:
         yield
     finally:
         os.close(fd)  # releases the lock
+
+
+def sync_to_disk(*logs: Any) -> None:
+    """Flush and fsync open log files (a file object, or a :class:`FeedbackLog`; ``None``: skipped),
+    so a checkpoint written next never vouches for rows a power loss could still take."""
+    for log in logs:
+        if isinstance(log, FeedbackLog):
+            log.sync()
+        elif log is not None and not log.closed:
+            log.flush()
+            os.fsync(log.fileno())
 
 
 def save_checkpoint(runner: Any, path: Path, infos: dict[str, Any]) -> None:

@@ -29,7 +29,7 @@ from rsl_rl.runners import OnPolicyRunner
 from lafite_core.config import Config, ConfigError
 from lafite_core.feedback.sources import StopTraining
 from lafite_core.training.grouped import check_groups, grouped_rollout
-from lafite_core.training.resume import RESUME_FILE, rng_state, save_checkpoint, teacher_state
+from lafite_core.training.resume import RESUME_FILE, rng_state, save_checkpoint, sync_to_disk, teacher_state
 from lafite_core.training.rsl_rl_keys import runner_keys, unknown_keys
 from lafite_core.training.run import Run
 
@@ -306,9 +306,9 @@ class LafiteRunner(OnPolicyRunner):
     def checkpoint(self, it: int, row: dict[str, Any]) -> None:
         """``resume.pt`` after every iteration; ``model_<it>.pt`` every ``save_interval`` and at the end.
 
-        The metrics row is written first: a crash in between leaves a row that ``--resume`` moves
-        aside (the iteration is redone), never a missing one.
-        """
+        The metrics row and the feedback records are on disk first (fsynced): a crash in between leaves
+        rows that ``--resume`` moves aside (the iteration is redone), never missing ones."""
+        sync_to_disk(self.metrics_file, self.loop.log)
         infos = {"lafite": self.resume_state(row)}
         save_checkpoint(self, self.out / RESUME_FILE, infos)
         if (it + 1) % self.cfg["save_interval"] == 0 or it == self.total_it - 1:

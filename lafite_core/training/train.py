@@ -206,7 +206,9 @@ def _load_resume(cfg: Config, out: Path, progress: bool) -> dict[str, Any]:
 
     if not (out / RESUME_FILE).is_file():
         raise ConfigError(f"--resume {out}: no {RESUME_FILE}; start the run again without --resume")
-    state: dict[str, Any] = torch.load(out / RESUME_FILE, weights_only=False, map_location=cfg.train.device)
+    # on the CPU: Lafite's part holds RNG states, which torch restores from CPU tensors only (the
+    # networks are loaded onto train.device by runner.load)
+    state: dict[str, Any] = torch.load(out / RESUME_FILE, weights_only=False, map_location="cpu")
     moved = trim_to_checkpoint(out, int(state["iter"]), int(state["infos"]["lafite"]["vector_steps"]))
     if any(moved.values()) and progress:
         print(

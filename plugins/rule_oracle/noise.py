@@ -63,14 +63,15 @@ class Noise:
     rng: random.Random = field(init=False, repr=False)
     advice_rng: random.Random = field(init=False, repr=False)
     pending: dict[int, deque[tuple[int, int, str]]] = field(init=False, repr=False)
-    last_step: dict[int, int] = field(init=False, repr=False)
+    episode: dict[int, int] = field(init=False, repr=False)
+    """Per env, the run step its current episode started at (``Query.step`` minus the episode step)."""
 
     def __post_init__(self) -> None:
         check_fields(self, "feedback.options", BOUNDS)
         self.rng = random.Random(self.seed)
         self.advice_rng = random.Random(self.seed + 1)  # its own draws: the verdicts' noise is the same with advice
         self.pending = {}
-        self.last_step = {}
+        self.episode = {}
 
     def apply(self, q: Query | None, score: int, reason: str, progress: float) -> tuple[int, str, dict[str, Any]]:
         """Noisy ``(score, reason, info)`` for the oracle's judgement of query ``q``."""
@@ -104,9 +105,10 @@ class Noise:
     def _delayed(self, q: Query, score: int, reason: str, info: dict[str, Any]) -> tuple[int, str, dict[str, Any]]:
         env, step = q.env_index, q.transition.after.step
         queue = self.pending.setdefault(env, deque())
-        if step <= self.last_step.get(env, -1):  # a new episode: what was pending is lost
+        start = q.step - step  # constant within one episode of one env, whatever steps are asked about
+        if self.episode.get(env) != start:  # a new episode: what was pending is lost
             queue.clear()
-        self.last_step[env] = step
+        self.episode[env] = start
         queue.append((step, score, reason))
         due = None
         while queue and step - queue[0][0] >= self.delay:

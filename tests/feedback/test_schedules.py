@@ -357,9 +357,12 @@ def test_delay_delivers_each_verdict_d_steps_late():
     # the query at episode step 4k gets the verdict of episode step 4k - 8
     assert [g[0] for g in got[2:]] == truth[:-2]
     assert all(g[1] == {"delayed": 1} for g in got[2:])
-    # a new episode: pending verdicts are dropped
-    v = oracle.judge([query(scene(1.0), scene(0.98, 4))])[0]
-    assert v.score == 0 and v.info == {"pending": 1}
+    # a new episode: pending verdicts are dropped, also when its first question is about a later
+    # episode step than the last one asked (few questions: a budget, a feedback model)
+    for run_step, episode_step in ((40, 4), (160, 30)):
+        tr = Transition(scene(1.0, episode_step - 4), scene(0.98, episode_step))
+        v = oracle.judge([Query(0, run_step, "lift", tr, "")])[0]
+        assert v.score == 0 and v.info == {"pending": 1}
 
 
 def test_noise_models_combine_and_are_logged():
