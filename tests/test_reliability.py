@@ -127,6 +127,9 @@ def test_sigint_stops_cleanly_with_a_resumable_checkpoint(tmp_path):
     # the resumed run may train longer than planned: only train.total_steps may change
     lafite("train", "--out", str(out), "--resume", "--no-progress", "--set", f"train.total_steps={16 * 11}")
     assert_complete(out, 11)
+    # the run says its new length; the old config is kept beside it
+    assert load_config(out / "config.yaml").train.total_steps == 16 * 11
+    assert load_config(out / f"config.{16 * 10}.yaml").train.total_steps == 16 * 10
 
 
 def test_sigterm_exits_143(tmp_path):

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from lafite_core.config import Config, ConfigError, differing_keys, flat_keys, load_config, write_atomic
+from lafite_core.config import Config, ConfigError, differing_keys, dump_config, flat_keys, load_config, write_atomic
 from lafite_core.feedback.jsonl import FeedbackLog
 
 RESUME_FILE = "resume.pt"
@@ -169,6 +169,20 @@ def trim_to_checkpoint(run_dir: Path, last_iteration: int, vector_steps: int) ->
             write_atomic(feedback, "".join(keep))
         moved["feedback"] = len(drop)
     return moved
+
+
+def extend_run(out: Path, cfg: Config) -> None:
+    """A resumed run told to train for another ``train.total_steps``: ``config.yaml`` says the new
+    length (the old one kept as ``config.<steps>.yaml``), and an evaluation of the shorter run is kept
+    as ``eval.<steps>.json``, so neither a later ``--resume`` nor ``lafite compare`` takes the run for
+    one of its old length."""
+    held = load_config(out / "config.yaml").train.total_steps
+    if cfg.train.total_steps == held:
+        return
+    write_atomic(out / f"config.{held}.yaml", (out / "config.yaml").read_text(encoding="utf-8"))
+    if (out / "eval.json").is_file():
+        os.replace(out / "eval.json", out / f"eval.{held}.json")
+    write_atomic(out / "config.yaml", dump_config(cfg))
 
 
 def resume_config(run_dir: str | os.PathLike[str], cfg: Config | None, given: str = "the config") -> Config:

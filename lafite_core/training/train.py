@@ -29,6 +29,7 @@ from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, probe_query
 from lafite_core.training.questions import say_answered, say_questions
 from lafite_core.training.resume import (
     RESUME_FILE,
+    extend_run,
     hold_run_dir,
     restore_teacher,
     rng_state,
@@ -225,7 +226,9 @@ def start_run(
     """Every learner's start: the teacher built and checked (:func:`build_teacher`), ``config.yaml``
     written (a fresh run), ``on_start(out)`` called. Returns the source and its scheduler."""
     source, scheduler = build_teacher(setup, out, created, files)
-    if not resume:
+    if resume:
+        extend_run(out, setup.cfg)  # (a length the user changed)
+    else:
         write_atomic(out / "config.yaml", dump_config(setup.cfg))
     if on_start is not None:
         on_start(out)
