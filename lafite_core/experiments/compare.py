@@ -124,9 +124,22 @@ def _copy_archived(src: Path, dst: Path) -> None:
             write_atomic(dst / name, (src / name).read_text(encoding="utf-8"))
 
 
+def _differs(archived: Path, run_dir: Path) -> bool:
+    """Whether the archived run's results (``eval.json``, ``metrics.csv``) are not ``run_dir``'s."""
+    for name in ("eval.json", "metrics.csv"):
+        a, b = archived / name, run_dir / name
+        if a.is_file() != b.is_file() or (a.is_file() and a.read_bytes() != b.read_bytes()):
+            return True
+    return False
+
+
 def _move_aside(path: Path, why: str) -> Path:
     """Rename ``path`` to ``<name>.<why>-<time>`` beside it (never deleted) and return the new path."""
-    aside = path.with_name(f"{path.name}.{why}-{datetime.now():%Y%m%d-%H%M%S}")
+    stamp = f"{path.name}.{why}-{datetime.now():%Y%m%d-%H%M%S}"
+    aside, n = path.with_name(stamp), 1
+    while aside.exists():  # another moved aside in the same second
+        n += 1
+        aside = path.with_name(f"{stamp}-{n}")
     path.rename(aside)
     return aside
 
@@ -138,11 +151,14 @@ def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool)
     dst = _archived(results, arm, seed)
     paths = [dst]
     held = dst / "config.yaml"
-    if held.is_file() and not _same_config(held.read_text(), (run_dir / "config.yaml").read_text()):
-        # the archive held another config's run (a default changed since): keep it beside the new one
-        aside = _move_aside(dst, "other-config")
+    other = held.is_file() and not _same_config(held.read_text(), (run_dir / "config.yaml").read_text())
+    if other or (held.is_file() and _differs(dst, run_dir)):
+        # the archive held another config's run (a default changed since), or another run of this one
+        # (trained again elsewhere): kept beside the new one, never overwritten
+        aside = _move_aside(dst, "other-config" if other else "replaced")
         paths.append(aside)
-        print(f"lafite compare: {dst} held a run of another config; moved to {aside}", file=sys.stderr)
+        what = "a run of another config" if other else "another run of this config"
+        print(f"lafite compare: {dst} held {what}; moved to {aside}", file=sys.stderr)
     _copy_archived(run_dir, dst)
     ev = json.loads((run_dir / "eval.json").read_text())
     line = {"arm": arm, "seed": seed, "eval_success": ev.get("success_rate"), "episodes": ev.get("episodes")}

@@ -260,11 +260,11 @@ def test_archive_run_commits_and_keeps_another_configs_run(tmp_path):
     git("config", "user.email", "t@example.com")
     git("config", "user.name", "t")
 
-    def finished(name, weight):
+    def finished(name, weight, success=None):
         run = tmp_path / "runs" / name
         run.mkdir(parents=True)
         (run / "config.yaml").write_text(dump_config(config_from_dict({"feedback": {"weight": weight}})))
-        (run / "eval.json").write_text(json.dumps({"success_rate": weight / 2, "episodes": 2}))
+        (run / "eval.json").write_text(json.dumps({"success_rate": success or weight / 2, "episodes": 2}))
         (run / "metrics.csv").write_text("env_steps\n512\n")
         return run
 
@@ -273,8 +273,8 @@ def test_archive_run_commits_and_keeps_another_configs_run(tmp_path):
     assert git("ls-files", "results").split() == [
         f"results/sweep/oracle-s0/{n}" for n in ("config.yaml", "eval.json", "metrics.csv", "summary.json")
     ]
-    archive_run(results, "oracle", 0, finished("b", 1.0), commit=True)  # the same config: replaced in place
-    assert not list(results.glob("oracle-s0.other-config-*"))
+    archive_run(results, "oracle", 0, finished("b", 1.0), commit=True)  # the same run again: nothing moves
+    assert not list(results.glob("oracle-s0.*"))
     archive_run(results, "oracle", 0, finished("c", 0.5), commit=True)
     (aside,) = results.glob("oracle-s0.other-config-*")
     assert json.loads((aside / "eval.json").read_text())["success_rate"] == 0.5
@@ -282,6 +282,11 @@ def test_archive_run_commits_and_keeps_another_configs_run(tmp_path):
     assert git("status", "--porcelain") == "?? runs/\n"  # both committed
     assert len(git("log", "--oneline").splitlines()) == 2  # the same run again changed nothing to commit
     assert f"results/sweep/{aside.name}/eval.json" in git("ls-files").split()
+    # another run of the same config (trained again elsewhere): the archived one is kept beside it
+    archive_run(results, "oracle", 0, finished("d", 0.5, success=0.9), commit=True)
+    (replaced,) = results.glob("oracle-s0.replaced-*")
+    assert json.loads((replaced / "eval.json").read_text())["success_rate"] == 0.25
+    assert json.loads((results / "oracle-s0" / "eval.json").read_text())["success_rate"] == 0.9
 
 
 def test_the_source_hash_follows_the_code_not_where_it_is_installed(tmp_path):
