@@ -33,7 +33,6 @@ import dataclasses
 import json
 import os
 import sys
-from datetime import datetime
 from pathlib import Path
 from typing import Any, Literal
 
@@ -42,7 +41,7 @@ import yaml
 from lafite_core.config import Config, ConfigError, differing_keys, flat_keys, load_config, write_atomic
 from lafite_core.experiments.compare_spec import CompareSpec, load_compare, run_overrides
 from lafite_core.experiments.executors import EXECUTORS
-from lafite_core.experiments.jobs import Job
+from lafite_core.experiments.jobs import Job, move_aside
 
 ARCHIVED = ("config.yaml", "metrics.csv", "eval.json", "wall.json", "code.json")
 """A finished run's files that a results archive keeps (no checkpoints, logs or TensorBoard)."""
@@ -133,17 +132,6 @@ def _differs(archived: Path, run_dir: Path) -> bool:
     return False
 
 
-def _move_aside(path: Path, why: str) -> Path:
-    """Rename ``path`` to ``<name>.<why>-<time>`` beside it (never deleted) and return the new path."""
-    stamp = f"{path.name}.{why}-{datetime.now():%Y%m%d-%H%M%S}"
-    aside, n = path.with_name(stamp), 1
-    while aside.exists():  # another moved aside in the same second
-        n += 1
-        aside = path.with_name(f"{stamp}-{n}")
-    path.rename(aside)
-    return aside
-
-
 def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool) -> Path:
     """Copy a finished run's small files to ``results/<arm>-s<seed>/`` (and ``git commit`` them)."""
     import subprocess
@@ -155,7 +143,7 @@ def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool)
     if other or (held.is_file() and _differs(dst, run_dir)):
         # the archive held another config's run (a default changed since), or another run of this one
         # (trained again elsewhere): kept beside the new one, never overwritten
-        aside = _move_aside(dst, "other-config" if other else "replaced")
+        aside = move_aside(dst, "other-config" if other else "replaced")
         paths.append(aside)
         what = "a run of another config" if other else "another run of this config"
         print(f"lafite compare: {dst} held {what}; moved to {aside}", file=sys.stderr)
@@ -311,11 +299,11 @@ def carry_out(
     for p in plan:
         who = f"{p.job.arm} seed {p.job.seed}"
         if p.aside == OTHER_CONFIG:
-            _say(f"{who}: finished earlier with another config, moved to {_move_aside(p.job.run_dir, p.aside)}")
+            _say(f"{who}: finished earlier with another config, moved to {move_aside(p.job.run_dir, p.aside)}")
         if p.note:
             _say(p.note)
         if p.aside == INCOMPLETE:
-            _say(f"{who}: unfinished run moved to {_move_aside(p.job.run_dir, p.aside)}")
+            _say(f"{who}: unfinished run moved to {move_aside(p.job.run_dir, p.aside)}")
         if p.action in ("restore", "reported"):
             assert p.source is not None  # (both name the archived run)
             if p.action == "restore":

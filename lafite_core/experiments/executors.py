@@ -38,7 +38,7 @@ from typing import Any
 
 from lafite_core.config import ConfigError, write_atomic
 from lafite_core.envs.vector_env import AUTO_WORKERS_ENV
-from lafite_core.experiments.jobs import CompareInterrupted, Job, run_local, train_job
+from lafite_core.experiments.jobs import CompareInterrupted, Job, move_aside, run_local, train_job
 
 INSTALL = 'pip install "lafite[ray]"'
 STORAGE = ("auto", "shared", "driver")
@@ -248,11 +248,17 @@ def _collect(
 
 def _land(ray: Any, res: dict[str, Any], job: Job, monitor: Any) -> None:
     """A finished task's result into ``job.run_dir``: the files it sent back (driver storage) and
-    ``ray.json`` (node, attempts, nodes, storage)."""
-    for rel, data in res["files"].items():
-        dst = job.run_dir / rel
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        dst.write_bytes(data)
+    ``ray.json`` (node, attempts, nodes, storage). Driver storage lands in a staging folder renamed
+    into place, so a crash mid-landing leaves no half run; what the folder held before (a run
+    interrupted here, which the task did not continue) is moved aside, never overwritten."""
+    where = job.run_dir
+    if not res["shared"]:
+        where = job.run_dir.with_name(f".{job.run_dir.name}.landing")
+        shutil.rmtree(where, ignore_errors=True)
+        for rel, data in res["files"].items():
+            dst = where / rel
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.write_bytes(data)
     runs = ray.get(monitor.snapshot.remote())
     info = runs.get(f"{job.arm}/seed{job.seed}", {})
     record = {
@@ -262,7 +268,14 @@ def _land(ray: Any, res: dict[str, Any], job: Job, monitor: Any) -> None:
         "nodes": info.get("nodes", [res["node"]]),
         "storage": "shared" if res["shared"] else "driver",
     }
-    write_atomic(job.run_dir / "ray.json", json.dumps(record, indent=2))
+    where.mkdir(parents=True, exist_ok=True)
+    write_atomic(where / "ray.json", json.dumps(record, indent=2))
+    if where != job.run_dir:
+        if job.run_dir.exists() and any(job.run_dir.iterdir()):
+            print(f"lafite compare: {job.run_dir} held files; moved to {move_aside(job.run_dir, 'before-ray')}")
+        elif job.run_dir.exists():
+            job.run_dir.rmdir()
+        where.rename(job.run_dir)
 
 
 def _default_cpus(config_text: str) -> int:

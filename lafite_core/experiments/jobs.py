@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -82,3 +83,14 @@ def run_local(jobs: list[Job], parallel: int, finished: Callable[[Job], None]) -
                 fut.result()
                 finished(job)
                 print(f"lafite compare: [{k + 1}/{len(jobs)}] {job.arm} seed {job.seed} done", file=sys.stderr)
+
+
+def move_aside(path: Path, why: str) -> Path:
+    """Rename ``path`` to ``<name>.<why>-<time>`` beside it (never deleted) and return the new path."""
+    stamp = f"{path.name}.{why}-{datetime.now():%Y%m%d-%H%M%S}"
+    aside, n = path.with_name(stamp), 1
+    while aside.exists():  # another moved aside in the same second
+        n += 1
+        aside = path.with_name(f"{stamp}-{n}")
+    path.rename(aside)
+    return aside

@@ -104,9 +104,17 @@ def test_driver_only_storage_brings_every_file_back(cluster, tmp_path):
     for f in (*small, "resume.pt"):
         assert (run / f).stat().st_size > 0, f
     assert list(run.glob("model_*.pt")) and json.loads((run / "ray.json").read_text())["storage"] == "driver"
-    # without --checkpoints, only the small files come back
+    # without --checkpoints, only the small files come back; a run interrupted here before (which a
+    # task does not continue: it trains from the start elsewhere) is moved aside, never overwritten
+    here = tmp_path / "small" / "rule_oracle" / "seed0"
+    here.mkdir(parents=True)
+    (here / "config.yaml").write_text((run / "config.yaml").read_text())
+    (here / "resume.pt").write_bytes(b"an interrupted run's checkpoint")
+    (here / "feedback.jsonl").write_text('{"paid": "answers"}\n')
     run_compare(cfg, tmp_path / "small", executor="ray", ray_options={"storage": "driver"})
-    assert not list((tmp_path / "small" / "rule_oracle" / "seed0").glob("*.pt"))
+    assert not list(here.glob("*.pt")) and (here / "eval.json").is_file()
+    (before,) = here.parent.glob("seed0.before-ray-*")
+    assert (before / "feedback.jsonl").read_text() == '{"paid": "answers"}\n' and (before / "resume.pt").is_file()
 
 
 def test_a_run_whose_node_dies_is_retried_and_resumes(cluster, tmp_path):
