@@ -129,5 +129,11 @@ class Verdict:
             object.__setattr__(self, "advice", tuple(int(v) for v in a))
 
     @property
+    def answered(self) -> bool:
+        """Whether the teacher answered: no ``error``, and not a person's timeout (``info["timeout"]``).
+        What is not an answer moves no reference state and trains no feedback model."""
+        return self.error is None and not self.info.get("timeout")
+
+    @property
     def label(self) -> str:
         return {1: "good", -1: "bad", 0: "neutral"}[self.score]

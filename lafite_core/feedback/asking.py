@@ -197,8 +197,8 @@ class ModelAsker:
         """The teacher returned ``verdict`` for a question with features ``x`` (in task phase
         ``phase``): spend it, learn from it."""
         self.spent += 1
-        if verdict.error is not None or verdict.info.get("timeout"):
-            return  # not an answer
+        if not verdict.answered:
+            return
         self.phases[phase] = self.phases.get(phase, 0) + 1
         predicted = int(self._predict(x[None])[0][0]) if self.fitted_at else 0
         self.recent.append(predicted == verdict.score)

@@ -1,11 +1,10 @@
 """The reward-combination loop: ask the teacher on schedule, turn verdicts into reward.
 
 Read top to bottom: :func:`combine_rewards` is the whole reward rule; :class:`FeedbackLoop`
-decides, per step, which envs are queried (scheduler), what each query compares against
-(the *reference state*, :mod:`lafite_core.feedback.reference`), asks the teacher, logs every
-answer and returns the rewards. :meth:`FeedbackLoop.process` is one step, in its jobs' order:
-keep each env's actions and frames, select the envs to ask, ask them, place the credit, end
-episodes.
+decides, per step, which envs are queried (scheduler), what each query compares against (the
+*reference state*, :mod:`lafite_core.feedback.reference`), asks the teacher, logs every answer and
+returns the rewards. :meth:`FeedbackLoop.process` is one step, in its jobs' order: keep each env's
+actions and frames, select the envs to ask, ask them, place the credit, end episodes.
 
 Beyond the paper's ``r_env + w * score``: ``feedback.weight_schedule`` anneals ``w`` (e.g. to 0
 by the end of training, :class:`WeightSchedule`), and ``feedback.credit: spread`` divides a
@@ -326,11 +325,13 @@ class FeedbackLoop(AsynchronousAsking):
         t0 = time.perf_counter()
         verdicts = self._judge(queries) if queries else []
         latency = (time.perf_counter() - t0) / len(queries) if queries else 0.0
-        records, by_teacher = [], set()
+        records, by_teacher, failed = [], set(), set()
         for j, q, v in zip(chosen, queries, verdicts):
             if v is None:  # not asked (e.g. a person is shown one env per step): the model's verdict stays
                 continue
             by_teacher.add(j)
+            if not v.answered:  # a failure's 0 pays nothing and moves no reference state
+                failed.add(j)
             out[j] = v.score
             records.append(self._take(q, v, latency, reasons))
             if self.model is not None and x is not None:
@@ -339,7 +340,7 @@ class FeedbackLoop(AsynchronousAsking):
             for j, given in self.model.answered(out, by_teacher, x if self.advice != "off" else None).items():
                 self.envs[idx[j]].advice = given
         for j, i in enumerate(idx):
-            if (j in by_teacher or self.model is not None) and self.reference_rule.moves(out[j]):
+            if (j in by_teacher or self.model is not None) and j not in failed and self.reference_rule.moves(out[j]):
                 self.envs[i].rebase(transitions[j].after)
         if self.log is not None:
             self.log.write(records)
@@ -363,14 +364,13 @@ class FeedbackLoop(AsynchronousAsking):
 
     def _record(self, q: Query, v: Verdict, latency: float, reasons: list[str] | None) -> dict[str, Any]:
         """One ``feedback.jsonl`` line."""
-        assert self.source is not None
         return {
             "step": q.step,
             "env": q.env_index,
             "episode_step": q.transition.after.step,
             "phase": q.phase,
             "schedule_reason": reasons[q.env_index] if reasons else None,
-            "source": v.source or self.source.name,
+            "source": v.source or self.source.name,  # type: ignore[union-attr]  # a record is of an asked teacher
             "score": v.score,
             "verdict": v.label,
             "response": v.text,

@@ -171,7 +171,7 @@ class AsynchronousAsking:
                 records.append(self._take(q, v, latency, b.reasons))
                 if not same:  # the episode ended while the teacher thought: its advice is stale
                     self.envs[i].advice = advice
-                elif self.reference_rule.moves(v.score):
+                elif v.answered and self.reference_rule.moves(v.score):
                     self.envs[i].rebase(tr.after)
                 if v.score:
                     self.credits.append((i, b.step, b.step, weight * v.score))

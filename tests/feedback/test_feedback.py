@@ -71,6 +71,26 @@ def test_since_last_query_moves_every_time():
     assert [q.transition.before.position("gripper")[2] for q in src.seen] == [1.0, 0.99, 0.98]
 
 
+class FailsSecond(Recorder):
+    """Answers, then fails one query (a timeout), then answers."""
+
+    def judge(self, queries):
+        self.seen.extend(queries)
+        failed = len(self.seen) == 2
+        return [Verdict(0, error="timed out", source=self.name) if failed else Verdict(0, source=self.name)]
+
+
+def test_a_failed_query_is_no_answer_and_moves_no_reference():
+    src = FailsSecond([])
+    loop = FeedbackLoop(
+        LIFT, source=src, scheduler=EveryK(1, k=1), reference="since_last_query", describe=describe_transition,
+        num_envs=1,
+    )  # fmt: skip
+    drive(loop, [1.0, 0.99, 0.98, 0.97])
+    # answered at 0.99 (moves to it), failed at 0.98 (stays): the third question starts from 0.99
+    assert [q.transition.before.position("gripper")[2] for q in src.seen] == [1.0, 0.99, 0.99]
+
+
 def test_weight_and_schedule():
     src = Recorder([1, -1])
     loop = FeedbackLoop(
