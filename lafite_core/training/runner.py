@@ -9,9 +9,8 @@ One PPO iteration has three named phases, as in rsl-rl's own ``learn()``:
    scalars, ``resume.pt`` and ``model_<it>.pt`` checkpoints, the progress bar, and the teacher's
    error rate (a warning; the ``feedback.max_error_rate`` stop).
 
-What ends a run early is kept in :attr:`LafiteRunner.outcome`: a source's ``StopTraining``
-(a person pressing quit), a signal, or a failing teacher.
-"""
+What ends a run early is kept in :attr:`LafiteRunner.outcome`: a source's ``StopTraining`` (a person
+pressing quit), a signal, or a failing teacher."""
 
 from __future__ import annotations
 
@@ -208,7 +207,8 @@ class LafiteRunner(OnPolicyRunner):
             # the rollout in progress is dropped; the policy is the one after the last full update
             self.outcome["stopped"] = str(exc)
             last = int(self.last_row["iteration"]) if self.last_row else 0
-            save_checkpoint(self, self.out / f"model_{last}.pt", {})
+            if not (self.out / f"model_{last}.pt").exists():  # one of that iteration (infos too) is this policy
+                save_checkpoint(self, self.out / f"model_{last}.pt", {})
         except (Interrupted, KeyboardInterrupt) as exc:
             # resume.pt already holds the last full iteration; the rollout in progress is dropped
             self.outcome["interrupted"] = str(exc) or "SIGINT"
