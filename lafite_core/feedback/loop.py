@@ -243,6 +243,9 @@ class FeedbackLoop(AsynchronousAsking):
         """The envs the scheduler asks about this step (never a crashed one), and its reasons."""
         if self.source is None or self.scheduler is None:
             return [], None
+        can = np.ones(self.num_envs, dtype=bool) if crashed is None else ~np.asarray(crashed, dtype=bool)
+        if self.pending is not None:  # an env whose last question is unanswered is not asked again yet
+            can &= ~self.pending.in_flight(self.num_envs)
         ctx = ScheduleContext(
             step=step,
             episode_steps=np.array([t.episode_steps for t in self.envs], dtype=np.int64),
@@ -251,6 +254,7 @@ class FeedbackLoop(AsynchronousAsking):
             phases=[self.task.phase(sc) for sc in scenes],
             total_steps=self.total_steps,
             policy=dict(policy or {}),
+            available=can,
         )
         decision = self.scheduler.select(ctx)
         reasons: list[str] | None = None
@@ -259,11 +263,7 @@ class FeedbackLoop(AsynchronousAsking):
         ask = np.asarray(decision, dtype=bool)
         if ask.shape != (self.num_envs,):
             raise RuntimeError(f"scheduler returned shape {ask.shape}; expected ({self.num_envs},)")
-        if crashed is not None:
-            ask = ask & ~crashed
-        if self.pending is not None:  # an env whose last question is unanswered is not asked again yet
-            ask = ask & ~self.pending.in_flight(self.num_envs)
-        return [int(i) for i in np.flatnonzero(ask)], reasons
+        return [int(i) for i in np.flatnonzero(ask & can)], reasons
 
     def _place_credit(self, step: int, scores: np.ndarray) -> np.ndarray:
         """The scores credited at this step: all of them (``queried_step``), or none with the

@@ -48,6 +48,9 @@ class ScheduleContext:
         policy: per-env statistics of the policy at this step: ``value`` (critic estimate of the
             state the action was taken in) and ``log_prob`` (of the sampled action), when the
             training loop provides them.
+        available: per env, whether it can be asked this step (its worker did not crash, no
+            question about it is in flight); the loop never asks the others, so a scheduler
+            that counts what it asks (a budget) picks among these. ``None``: every env.
     """
 
     step: int
@@ -57,6 +60,7 @@ class ScheduleContext:
     phases: list[str] = field(default_factory=list)
     total_steps: int = 0
     policy: dict[str, np.ndarray] = field(default_factory=dict)
+    available: np.ndarray | None = None
 
 
 class Scheduler(ABC):
@@ -148,7 +152,8 @@ class Budget(Scheduler):
         self.gaps.tick()
         allowance = min(int(self.target((ctx.step + 1) / ctx.total_steps)) - self.used, self.budget - self.used)
         ask = np.zeros(len(ctx.done), dtype=bool)
-        eligible = np.flatnonzero(self.gaps.since >= self.min_gap)
+        free = self.gaps.since >= self.min_gap
+        eligible = np.flatnonzero(free if ctx.available is None else free & ctx.available)
         if allowance > 0 and eligible.size:
             order = eligible[np.argsort(-self.gaps.since[eligible], kind="stable")]
             ask[order[:allowance]] = True

@@ -94,6 +94,19 @@ def test_budget_needs_the_run_length():
         sched.select(ctx)
 
 
+def test_budget_spends_nothing_on_an_env_the_loop_cannot_ask():
+    """A crashed env's (or one whose question is in flight): the budget goes to another env."""
+    from lafite_core.feedback.describe import describe_transition
+
+    src = RuleOracle(LIFT)
+    sched = BUILTIN["budget"](2, {"budget": 100})
+    loop = FeedbackLoop(LIFT, source=src, scheduler=sched, describe=describe_transition, num_envs=2, total_steps=2)
+    loop.start([scene(1.0), scene(1.0)])
+    acts, zero = np.zeros((2, 4)), np.zeros(2)
+    loop.process(0, acts, zero, [scene(0.98, 1)] * 2, np.zeros(2, bool), [None] * 2, crashed=np.array([True, False]))
+    assert loop.last_queried == [1] and sched.used == 1  # env 0 crashed: not asked, not counted
+
+
 def test_phase_change_asks_at_phase_changes_and_every_k():
     sched = BUILTIN["phase_change"](1, {"k": 10})
     asked, reasons = [], []
