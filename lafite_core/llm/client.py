@@ -30,7 +30,13 @@ from lafite_core.llm.options import LLMOptions, read_api_key
 
 
 class TeacherError(Exception):
-    """A query failed (after retries); the message is safe to log (no headers, no key)."""
+    """A query failed (after retries); the message is safe to log (no headers, no key). ``refused``:
+    the server refused the request itself (HTTP 4xx but 429, a body that is not JSON), so asking the
+    same again would fail again; else it may pass another time (a timeout, 5xx, the server down)."""
+
+    def __init__(self, message: str, refused: bool = False) -> None:
+        super().__init__(message)
+        self.refused = refused
 
 
 def reply_message(data: Any, name: str) -> dict[str, Any]:
@@ -215,7 +221,7 @@ class ChatClient:
             return self.cache.get(key)
         if not any(b.allow() for b in self.breakers.values()):
             raise TeacherError(f"{self.name}: circuit open after repeated failures; retrying later")
-        last = ""
+        last, refused = "", False
         failed: set[str] = set()
         for attempt in range(self.opts.retries + 1):
             wait = self._backoff(attempt)
@@ -232,9 +238,9 @@ class ChatClient:
                 if key is not None and _has_message(result.data):  # a reply without one is never reused
                     self.cache.put(key, result.data)
                 return result.data
-            last = result.error
+            last, refused = result.error, not result.retryable
             failed.add(url)
-            if not result.retryable:
+            if refused:
                 break
             if result.retry_after is not None:
                 wait = min(self.opts.max_backoff_s, result.retry_after)
@@ -244,7 +250,7 @@ class ChatClient:
                     await asyncio.sleep(wait)
         for url in failed:  # one failed query per server it failed on (single server: as before)
             self.breakers[url].record(False)
-        raise TeacherError(f"{self.name}: {last}")
+        raise TeacherError(f"{self.name}: {last}", refused=refused)
 
     def _cache_key(self, body: dict[str, Any]) -> str | None:
         """The key of ``body`` in the cache; ``None`` when responses are not cached (off, or temperature > 0)."""

@@ -4,13 +4,11 @@ One :class:`LLMTeacher` query is a short chat: the static prompts first (scene o
 motion evaluator, so that servers reuse the cached prefix), then the scene text
 (:mod:`~lafite_core.llm.prompts`). The model may call tools, natively or by writing
 ``distance(gripper, cube)`` (:mod:`~lafite_core.llm.protocol`); the core runs them on the
-transition's geometry and answers. Its final reply becomes a verdict: parsed by the
-``parse_verdict`` hook, or read from the answer's log-probabilities, or voted over several
-samples. Requests go through a :class:`~lafite_core.llm.client.ChatClient` (cache, breakers,
-retries, server choice, accounting). All queries of a step go out concurrently; failures
-(timeouts, 429/5xx after retries, garbage) give a neutral verdict with ``error`` set, never an
-exception.
-"""
+transition's geometry and answers. Its final reply becomes a verdict: parsed by the ``parse_verdict``
+hook, or read from the answer's log-probabilities, or voted over several samples. Requests go through
+a :class:`~lafite_core.llm.client.ChatClient` (cache, breakers, retries, server choice, accounting).
+All queries of a step go out concurrently; failures (timeouts, 429/5xx after retries, garbage) give a
+neutral verdict with ``error`` set, never an exception."""
 
 from __future__ import annotations
 
@@ -257,8 +255,7 @@ class LLMTeacher(FeedbackSource):
         t0 = time.perf_counter()
         drawn: list[Verdict] = []
         if not self.tools and self._n_supported is not False:
-            drawn = await self._sample_choices(q, self.opts.samples)
-            self._n_supported = self._n_supported is not False and len(drawn) == self.opts.samples
+            drawn = await self._sample_choices(q, self.opts.samples)  # (it learns whether n is honoured)
         rest = self.opts.samples - len(drawn)
         drawn += await asyncio.gather(*(self._sample_one(q) for _ in range(rest)))
         return self.vote(drawn, time.perf_counter() - t0)
@@ -287,18 +284,19 @@ class LLMTeacher(FeedbackSource):
             return Verdict(0, text=text, source=self.name, latency_s=time.perf_counter() - t0, error=why, info=info)
 
     async def _sample_choices(self, q: Query, n: int) -> list[Verdict]:
-        """``n`` answers from one request with the API's ``n``; fewer (or none) when the server
-        ignores or refuses it, which is then remembered and the caller draws the rest one by one."""
+        """``n`` answers from one request with the API's ``n``; fewer (or none) when the server ignores or
+        refuses it (remembered) or the request fails (not: a timeout says nothing of ``n``); the caller
+        draws the rest one by one."""
         t0 = time.perf_counter()
         info = _fresh_info()
         try:
             data = await self.client.post(self._body(self.messages(q), final=True, n=n), info)
             choices = [c for c in data["choices"] if isinstance(c, dict) and isinstance(c.get("message"), dict)]
-        except (TeacherError, KeyError, TypeError):
-            self._n_supported = False
+        except (TeacherError, KeyError, TypeError) as exc:  # refused or malformed: remembered; a timeout: not
+            if not isinstance(exc, TeacherError) or exc.refused:
+                self._n_supported = False
             return []
-        if len(choices) < n:
-            self._n_supported = False
+        self._n_supported = self._n_supported is not False and len(choices) >= n
         out = []
         for k, choice in enumerate(choices[:n]):
             # the request's tokens are booked on its first answer

@@ -404,6 +404,17 @@ def test_self_consistency_falls_back_to_separate_requests(server):
         assert v.error and "HTTP 400" in v.error
     finally:
         refused.close()
+    # a request with n that merely failed (a 503) says nothing about n: the next query asks with n again
+    flaky = FakeOpenAI(supports_n=True)
+    try:
+        flaky.behaviours.extend([("status", 503)] + [("reply", "good move")] * 6)
+        t = teacher(flaky, tools="none", temperature=0.7, samples=3, retries=0)
+        t.judge([query(0)])
+        t.judge([query(1, z=0.96)])
+        t.close()
+        assert [r.get("n") for r in flaky.requests] == [3, None, None, None, 3]
+    finally:
+        flaky.close()
 
 
 def test_self_consistency_needs_temperature():
