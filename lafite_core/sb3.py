@@ -23,6 +23,7 @@ from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
 from lafite_core.feedback.sources import MissingExtra
 from lafite_core.wrappers import FeedbackVectorWrapper
@@ -47,6 +48,13 @@ class LafiteVecEnv(VecEnv):
     def __init__(self, venv: Any, **feedback: Any) -> None:
         if _MISSING is not None:
             raise _MISSING
+        mode = getattr(venv, "metadata", {}).get("autoreset_mode")
+        if mode != AutoresetMode.SAME_STEP:  # SB3 stores every step as a transition: no reset-only step
+            raise ValueError(
+                f"LafiteVecEnv: expected a vector env with same-step autoreset; received autoreset_mode {mode!r}: "
+                "use lafite_core.envs.vector_env.PandaVectorEnv, or a Gymnasium vector env made with "
+                "autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP"
+            )
         self.venv = venv
         self.feedback = FeedbackVectorWrapper(venv, **feedback)
         self._actions: np.ndarray | None = None

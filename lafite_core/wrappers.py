@@ -84,23 +84,30 @@ class Teacher:
         try:
             self.scheduler = make_scheduler(setup) if self.source is not None else None
             setup.model = make_model(setup)
-            if setup.model is not None and int(total_steps) < num_envs:  # its budget is paced by the run's length
+            paced = [  # what is paced by the run's length: without one it never asks, or never anneals
+                f"feedback.model spreads its {setup.model.options.budget} teacher answers over the run"
+                if setup.model is not None else "",
+                "a budget schedule spreads its questions over the run" if cfg.feedback.schedule["name"] == "budget"
+                else "",
+                "weight_schedule anneals over the run" if cfg.feedback.weight_schedule else "",
+            ]  # fmt: skip
+            if int(total_steps) < num_envs and any(paced):
                 raise ConfigError(
-                    f"feedback.model spreads its {setup.model.options.budget} teacher answers over the run: "
-                    f"pass total_steps= (the env steps the run will take, at least {num_envs}); received {total_steps}"
+                    f"{next(p for p in paced if p)}: pass total_steps= (the env steps the run will take, at least "
+                    f"{num_envs}); received {total_steps}"
                 )
             describe = setup.pm.hook.describe_scene
             if self.source is not None and cfg.feedback.check:
                 self.source.check(probe_query(setup.task, lambda t, tr: describe(task=t, transition=tr)))
+            self.log = FeedbackLog(Path(out) / "feedback.jsonl") if out is not None else None
+            self.loop = FeedbackLoop.from_config(
+                cfg, setup.task, self.source, self.scheduler, lambda t, tr: describe(task=t, transition=tr), self.log,
+                setup.model,
+            )  # fmt: skip
         except BaseException:
             self.close()
             raise
-        self.log = FeedbackLog(Path(out) / "feedback.jsonl") if out is not None else None
         self.name = cfg.feedback.source
-        self.loop = FeedbackLoop.from_config(
-            cfg, setup.task, self.source, self.scheduler, lambda t, tr: describe(task=t, transition=tr), self.log,
-            setup.model,
-        )  # fmt: skip
         self.loop.total_steps = int(total_steps) // num_envs if total_steps else 0
         self.steps = 0
         """Vector steps so far (the loop's step index)."""
@@ -141,8 +148,10 @@ class Teacher:
         return shaped, {**info, "queried": queried, "source": self.name}
 
     def close(self) -> None:
-        if not getattr(self, "_owned", True):
+        """Close the log and the teacher (once: a second call does nothing)."""
+        if not getattr(self, "_owned", True) or getattr(self, "_closed", False):
             return
+        self._closed = True
         if getattr(self, "log", None) is not None:
             self.log.close()  # type: ignore[union-attr]
         if self.source is not None:
@@ -289,7 +298,11 @@ class FeedbackVectorWrapper(gym.vector.VectorWrapper):
         self._resetting = np.zeros(env.num_envs, dtype=bool)
         self.observe_anchor = observe_anchor
         if observe_anchor:
-            self._observe_anchor(task)
+            try:
+                self._observe_anchor(task)
+            except BaseException:  # the teacher (a server, a terminal) is not left open
+                teacher.close()
+                raise
 
     def _observe_anchor(self, task: TaskSpec) -> None:
         space = self.env.single_observation_space

@@ -138,6 +138,17 @@ def test_the_wrappers_refuse_other_envs_and_spread_credit():
     # a feedback model paces its answers by the run's length: without one it would never ask
     with pytest.raises(ConfigError, match=r"feedback.model spreads its 200 teacher answers over the run: pass total_"):
         FeedbackWrapper(gym.make("lafite/PandaLift-v0"), model={"budget": 200})
+    with pytest.raises(ConfigError, match=r"a budget schedule spreads its questions over the run: pass total_steps="):
+        FeedbackWrapper(gym.make("lafite/PandaLift-v0"), schedule={"name": "budget", "budget": 100})
+    with pytest.raises(ConfigError, match=r"weight_schedule anneals over the run: pass total_steps= .* received 0"):
+        FeedbackWrapper(gym.make("lafite/PandaLift-v0"), weight_schedule={"final": 0.0})
+    # close() closes the teacher once: a second call does nothing
+    closes = []
+    env = FeedbackWrapper(gym.make("lafite/PandaLift-v0"))
+    env.teacher.source.close = lambda: closes.append(1)
+    env.close()
+    env.close()
+    assert closes == [1]
 
 
 def test_stable_baselines3_trains_through_the_teacher(tmp_path, monkeypatch):
@@ -149,6 +160,10 @@ def test_stable_baselines3_trains_through_the_teacher(tmp_path, monkeypatch):
     from lafite_core.envs.vector_env import PandaVectorEnv
     from lafite_core.sb3 import LafiteVecEnv
 
+    nextstep = gym.vector.SyncVectorEnv([lambda: gym.make("lafite/PandaLift-v0")])  # Gymnasium's default
+    with pytest.raises(ValueError, match="expected a vector env with same-step autoreset; received autoreset_mode"):
+        LafiteVecEnv(nextstep)  # SB3 would store its reset-only steps as transitions
+    nextstep.close()
     venv = PandaVectorEnv({"task": "lift", "horizon": HORIZON}, num_envs=2, workers=1)
     env = VecMonitor(LafiteVecEnv(venv, source="rule_oracle", total_steps=128, out=tmp_path))
     model = PPO("MlpPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")

@@ -272,7 +272,7 @@ class Uncertainty(Scheduler):
         scored = ctx.episode_steps > 1 if self.signal == "value_change" else np.ones(len(score), dtype=bool)
         self.window.extend(float(s) for s in score[scored])
         ask = np.zeros(len(score), dtype=bool)
-        eligible = self.gaps.since >= self.min_gap
+        eligible = (self.gaps.since >= self.min_gap) & (True if ctx.available is None else ctx.available)
         waited = eligible & (self.gaps.since >= self.max_gap) if self.max_gap is not None else ask.copy()
         overdue = np.flatnonzero(waited)
         overdue = overdue[np.argsort(-self.gaps.since[overdue], kind="stable")]

@@ -38,6 +38,7 @@ from lafite_core.training.resume import (
     rng_state,
     set_rng_state,
     state_of,
+    sync_to_disk,
     teacher_state,
     write_torch,
 )
@@ -302,7 +303,8 @@ class LafiteCallback(BaseCallback):
         steps = self.model.num_timesteps
         if steps >= self.next_row:
             self.row()
-        if self.outcome.get("failing"):
+        if self.outcome.get("failing"):  # resumably: the answers since the last checkpoint are kept
+            self.checkpoint()
             raise _Stop
         if self.flag:
             self.outcome["interrupted"] = self.flag["signal"]
@@ -389,6 +391,7 @@ class LafiteCallback(BaseCallback):
             "last_row": self.last_row,
         }
         norm = model.get_vec_normalize_env()
+        sync_to_disk(self.fh, loop.log)  # the rows and records resume.pt vouches for are on disk first
         saved = {"sb3": sb3.getvalue(), "replay": replay.getvalue(), "lafite": lafite}
         write_torch(self.out / RESUME_FILE, {**saved, "obs_norm": norm_bytes(norm) if norm is not None else None})
         save_zip(model, self.out / f"model_{steps}.zip", norm)

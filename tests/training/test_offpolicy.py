@@ -132,6 +132,14 @@ def test_a_sac_run_killed_with_sigkill_resumes_from_its_checkpoint_with_nothing_
     assert max(r["step"] for r in records) < 2400 // 4  # 600 vector steps
     # as many as a run never killed records (the checkpoint falls on an episode boundary here)
     assert len(records) == 2400 // 4 + 2400 // 50 // 2
+    # the replay buffer came back with the run: at the end it holds every transition since the start
+    import io
+
+    import torch
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    buffer = load_from_pkl(io.BytesIO(torch.load(run / "resume.pt", weights_only=False)["replay"]))
+    assert buffer.size() * buffer.n_envs == 2400
 
 
 def test_sigint_stops_a_sac_run_at_once_with_a_checkpoint_of_where_it_stopped(tmp_path):
