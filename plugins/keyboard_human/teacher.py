@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
 import select
 import sys
@@ -26,8 +28,10 @@ from lafite_core.feedback.sources import FeedbackSource, StopTraining
 from lafite_core.options import declare_options
 from lafite_core.values import Query, Verdict
 
-ARROWS = {b"[A": "up", b"[B": "down", b"[C": "right", b"[D": "left"}
-"""The escape sequences (after ESC) of the arrow keys, as terminals send them."""
+ARROWS = {b"A": "up", b"B": "down", b"C": "right", b"D": "left"}
+"""The final bytes of the arrow keys' escape sequences: ``ESC [ A`` (or ``ESC O A`` in a terminal's
+application cursor mode); any other sequence (Ctrl+arrow ``ESC [ 1 ; 5 A``, F5, Delete) is read whole
+and ignored."""
 ESCAPE_WAIT_S = 0.05
 """How long the rest of an escape sequence may take to arrive after its ESC."""
 
@@ -93,24 +97,49 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
         self.out.write(text + "\n")
         self.out.flush()
 
-    def _read_key(self, timeout: float | None) -> str | None:
-        old = termios.tcgetattr(self.fd)
+    @contextlib.contextmanager
+    def _keys(self) -> Any:
+        """The terminal in cbreak mode for one question: keys typed before it was shown are dropped
+        (``TCSAFLUSH``), keys that arrive together are all read, and the terminal's own mode comes
+        back however the question ends. A terminal that hung up stops training (resumably)."""
         try:
-            tty.setcbreak(self.fd)
-            ready, _, _ = select.select([self.fd], [], [], timeout)
-            if not ready:
-                return None
-            ch = os.read(self.fd, 1)
-            if not ch:
-                raise StopTraining("keyboard_human: the terminal closed")
-            if ch == b"\x1b":  # an arrow key arrives as ESC [ A..D, in one burst
-                more = b""
-                while len(more) < 2 and select.select([self.fd], [], [], ESCAPE_WAIT_S)[0]:
-                    more += os.read(self.fd, 1)
-                return ARROWS.get(more, "escape")
-            return ch.decode(errors="replace")
+            old = termios.tcgetattr(self.fd)
+            tty.setcbreak(self.fd, termios.TCSAFLUSH)
+        except termios.error as exc:
+            raise StopTraining(f"keyboard_human: the terminal is gone ({exc})") from None
+        try:
+            yield
         finally:
-            termios.tcsetattr(self.fd, termios.TCSADRAIN, old)
+            with contextlib.suppress(termios.error):  # a terminal that hung up has no mode to restore
+                termios.tcsetattr(self.fd, termios.TCSADRAIN, old)
+
+    def _byte(self, timeout: float | None) -> bytes | None:
+        if not select.select([self.fd], [], [], timeout)[0]:
+            return None
+        try:
+            ch = os.read(self.fd, 1)
+        except OSError as exc:
+            if exc.errno != errno.EIO:
+                raise
+            ch = b""  # EIO: the terminal hung up
+        if not ch:
+            raise StopTraining("keyboard_human: the terminal closed")
+        return ch
+
+    def _read_key(self, timeout: float | None) -> str | None:
+        """One key (inside :meth:`_keys`): a character, an arrow's name, or ``"escape"``; ``None`` at timeout."""
+        ch = self._byte(timeout)
+        if ch != b"\x1b":
+            return None if ch is None else ch.decode(errors="replace")
+        lead = self._byte(ESCAPE_WAIT_S)  # an arrow arrives as ESC [ A..D (or ESC O A..D) in one burst
+        if lead not in (b"[", b"O"):
+            return "escape"
+        seq = b""
+        while len(seq) < 16 and (b := self._byte(ESCAPE_WAIT_S)) is not None:
+            seq += b
+            if 0x40 <= b[0] <= 0x7E:  # the sequence's final byte
+                break
+        return ARROWS.get(seq, "escape")
 
     def judge(self, queries: list[Query]) -> list[Verdict | None]:
         out: list[Verdict | None] = [None] * len(queries)
@@ -135,6 +164,12 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
             f"[{k['pause']}] pause  [{k['quit']}] quit"
             + (f"  (neutral after {self.timeout_s:g} s)" if self.timeout_s else "")
         )
+        with self._keys():
+            return self._answer(q, label)
+
+    def _answer(self, q: Query, label: dict[str, str]) -> Verdict:
+        """Read keys until the verdict (or the timeout, a quit)."""
+        k = self.keys
         t0 = time.perf_counter()
         paused = 0.0
         pressed: dict[int, int] = {}

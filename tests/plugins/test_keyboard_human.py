@@ -93,14 +93,15 @@ def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_pat
 
 def test_a_person_gives_advice_with_arrow_keys_before_the_verdict(tmp_path):
     out = tmp_path / "advice"
-    # up + close, then good; the viewer's left, then bad; no advice, then skip; quit
-    script = [[b"\x1b[A", b"c", b"g"], [b"\x1b[D", b"b"], b" ", b"q"]
+    # up + close, then good; the viewer's left, then bad; in one burst (fast typing, a paste): down as a
+    # terminal in application cursor mode sends it, a Ctrl+up (ignored), good; no advice, then skip; quit
+    script = [[b"\x1b[A", b"c", b"g"], [b"\x1b[D", b"b"], [b"\x1bOB\x1b[1;5Ag"], b" ", b"q"]
     status, text = person(out, script, [*HUMAN, "feedback.advice=reward"])
     assert os.WEXITSTATUS(status) == 0, text[-2000:]
     assert "[arrows] up/down/left/right" in text and "advice: up" in text and "advice: close" in text
     rows = read_jsonl(out / "feedback.jsonl")
-    assert [r["score"] for r in rows] == [1, -1, 0]
-    assert [r.get("advice") for r in rows] == [[0, 0, 1, 1], [0, -1, 0, 0], None]
+    assert [r["score"] for r in rows] == [1, -1, 1, 0]
+    assert [r.get("advice") for r in rows] == [[0, 0, 1, 1], [0, -1, 0, 0], [0, 0, -1, 0], None]
 
 
 def test_a_person_teaches_through_the_feedback_model(tmp_path):
