@@ -240,6 +240,8 @@ def build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.Exit
     cfg = setup.cfg
     try:
         source = make_source(setup, str(out))
+        if source is not None:  # closed however the run ends from here (a web teacher's port, a terminal)
+            files.callback(source.close)
         scheduler = make_scheduler(setup) if source is not None else None
         setup.model = make_model(setup)
     except ConfigError:
@@ -248,7 +250,6 @@ def build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.Exit
                 out.rmdir()
         raise
     if source is not None:
-        files.callback(source.close)
         if cfg.feedback.check:
             describe = setup.pm.hook.describe_scene
             source.check(probe_query(setup.task, lambda task, tr: describe(task=task, transition=tr)))

@@ -101,17 +101,18 @@ class Handler(BaseHTTPRequestHandler):
         if ctype != "application/json":
             self._json(415, {"error": f"Content-Type: expected application/json, received {ctype!r}"})
             return
+        given = self.headers.get("Content-Length")
         try:
-            length = int(self.headers.get("Content-Length") or 0)
+            length = int(given or 0)
         except ValueError:
             length = -1
         if not 0 <= length <= MAX_BODY:
-            self._json(413, {"error": f"Content-Length: expected 0 to {MAX_BODY} bytes"})
+            self._json(413, {"error": f"Content-Length: expected 0 to {MAX_BODY} bytes, received {given!r}"})
             return
         try:
             body = json.loads(self.rfile.read(length) or b"{}")
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            self._json(400, {"error": f"body: expected JSON, received invalid JSON ({exc})"})
+        except (ValueError, RecursionError) as exc:  # (JSONDecodeError, a bad encoding; nesting too deep)
+            self._json(400, {"error": f"body: expected JSON, received invalid JSON ({type(exc).__name__}: {exc})"})
             return
         if not isinstance(body, dict):
             self._json(400, {"error": f"body: expected a JSON object, received {type(body).__name__}"})

@@ -197,6 +197,8 @@ def test_bad_requests_get_one_line_errors(teacher, clip):
     assert status == 415 and b"expected application/json" in raw  # a cross-site form cannot answer
     assert request(t, "/api/answer", b"{not json")[0] == 400
     assert request(t, "/api/answer", b"[1]")[0] == 400
+    status, _, raw = request(t, "/api/answer", b"[" * 16_000)  # nested past Python's recursion limit
+    assert status == 400 and b"RecursionError" in raw
     status, _, raw = request(t, "/api/state", host="evil.example:80")  # DNS rebinding: refused
     assert status == 403 and b"evil.example" in raw
     assert request(t, "/api/state?since=-1", host="localhost:9000")[0] == 200  # an SSH tunnel's local port
