@@ -161,7 +161,8 @@ class PageSession:
 
     # ---- training's side ----
     def ask(self, question: dict[str, Any], frames: Sequence[bytes]) -> Answer | None:
-        """Open ``question`` on the page and wait for its answer; ``None`` when :attr:`timeout_s` ran out.
+        """Open ``question`` on the page and wait for its answer; ``None`` when :attr:`timeout_s` ran out
+        or the teacher was closed meanwhile.
 
         The tally and the page's last outcome are updated here. Raises :class:`StopTraining` when
         the page asks to quit (before or while the question is open).
@@ -182,6 +183,8 @@ class PageSession:
                     if self.quit:
                         self.last = {"id": qid, "text": "quit: saving a checkpoint and stopping"}
                         raise StopTraining("web_human: the teacher pressed quit")
+                    if self.closed:  # the run is ending (a signal, an error): nobody can answer any more
+                        return None
                     if self.answer is not None:
                         self.tally[self.answer.action] += 1
                         self.last = {"id": qid, "text": _outcome(self.answer.action)}

@@ -244,6 +244,16 @@ def test_no_answer_in_timeout_s_is_neutral_and_counted(teacher, clip):
     assert state(t)["last"]["text"] == "no answer in 0.6 s: neutral"
 
 
+def test_closing_the_teacher_ends_an_open_question_without_an_answer(teacher, clip):
+    t = teacher(timeout_s=0)  # no timeout: only an answer, a quit or the run's end closes a question
+    judging = Judging(t, [make_query(clip)])
+    open_question(t)
+    t0 = time.monotonic()
+    t.close()  # the run ends (a signal, an error) while a question is open
+    (v,) = judging.wait(timeout=10)
+    assert time.monotonic() - t0 < 10 and v is not None and v.score == 0 and not v.answered
+
+
 def test_pause_stops_the_clock_and_is_not_counted_in_the_reaction_time(teacher, clip):
     t = teacher(timeout_s=1.0)
     judging = Judging(t, [make_query(clip)])
