@@ -83,8 +83,15 @@ class HumanOptions:
 class PersonAsked:
     """What both human teachers keep of their :class:`HumanOptions`."""
 
-    def configure(self, options: HumanOptions) -> None:
+    def configure(self, options: HumanOptions, advise: bool = False) -> None:
+        """Read ``options``; with ``advise`` (advice keys in use) a verdict key may not be one of them."""
         self.keys = key_map(options.keys)
+        taken = sorted(set(self.keys.values()) & set(DIRECTION_KEYS)) if advise else []
+        if taken:
+            raise ValueError(
+                f"feedback.options.keys: {taken} are advice keys when feedback.advice is on "
+                f"({sorted(k for k in DIRECTION_KEYS if len(k) == 1)}); choose others for the verdicts"
+            )
         self.timeout_s = float(options.timeout_s)
         self.envs: set[int] | AllEnvs = (
             AllEnvs() if options.envs == "all" else set(options.envs if isinstance(options.envs, list) else [0])

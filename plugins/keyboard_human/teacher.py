@@ -63,7 +63,7 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
         advise: bool = False,
     ) -> None:
         self.task = task
-        self.configure(options or HumanOptions())
+        self.configure(options or HumanOptions(), advise)
         self.stdin = stdin or sys.stdin
         self.out = out or sys.stderr
         try:
@@ -79,12 +79,6 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
         self.fd = fd
         self.tally = {"good": 0, "bad": 0, "skip": 0, "timeout": 0}
         self.advise = advise
-        taken = sorted(set(self.keys.values()) & set(DIRECTION_KEYS)) if advise else []
-        if taken:
-            raise ValueError(
-                f"feedback.options.keys: {taken} are advice keys when feedback.advice is on "
-                f"({sorted(k for k in DIRECTION_KEYS if len(k) == 1)}); choose others for the verdicts"
-            )
 
     def state_dict(self) -> dict[str, Any]:
         """The tally, so that a resumed session goes on counting from where it stopped."""

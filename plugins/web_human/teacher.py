@@ -58,7 +58,7 @@ class WebTeacher(PersonAsked, FeedbackSource):
     ) -> None:
         self.task = task
         options = options or WebOptions()
-        self.configure(options)
+        self.configure(options, advise)
         self.out = out or sys.stderr
         about = {"name": task.name, "description": task.description}
         self.session = PageSession(options.port, self.keys, self.timeout_s, options.fps, about, advise)

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+import types
 import urllib.error
 import urllib.request
 from typing import Any
@@ -344,6 +345,9 @@ def test_options_are_checked_with_one_line_errors():
         with pytest.raises(ValueError) as err:
             make_source(LIFT, {option: value, "port": 0} if option != "port" else {option: value})
         assert str(err.value).startswith(message), str(err.value)
+    # with advice on, a verdict key may not be an advice key (the page would take it as advice first)
+    with pytest.raises(ValueError, match=r"feedback.options.keys: \['c'\] are advice keys when feedback.advice is on"):
+        make_source(LIFT, {"keys": {"good": "c"}, "port": 0}, types.SimpleNamespace(advice=True))
 
 
 def test_it_is_a_registered_source_that_wants_frames():
