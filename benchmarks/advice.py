@@ -81,7 +81,6 @@ def run(a: argparse.Namespace) -> dict:
     sets = {arm: arm_set(arm) for arm in a.arms}
     results = Path(a.results) / "advice_lift"
     runs: dict[str, list[dict]] = {}
-    notes = set()
     for seed in a.seeds:
         spec = {
             "base": str(ROOT / "configs" / "lift_oracle.yaml"),
@@ -93,10 +92,10 @@ def run(a: argparse.Namespace) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         (out / "compare.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
         summary = run_compare(out / "compare.yaml", out, results=results, commit=a.commit, report=a.report)
-        notes.add(code_note(summary))
         for arm, s in summary["arms"].items():
             runs.setdefault(arm, []).extend(s["runs"])
-    return {"arms": runs, "code": sorted(n for n in notes if n)}
+    note = code_note({"arms": {arm: {"runs": rs} for arm, rs in runs.items()}})  # once, over every seed's runs
+    return {"arms": runs, "code": [note] if note else []}
 
 
 def table(entry: dict, a: argparse.Namespace) -> str:

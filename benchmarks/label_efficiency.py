@@ -85,7 +85,6 @@ def run(a: argparse.Namespace) -> dict:
 
     results = Path(a.results) / f"label_efficiency_{a.task}"
     runs: dict[str, list[dict]] = {}
-    notes = set()
     for seed in a.seeds:
         spec = {
             "base": str(ROOT / "configs" / "lift_oracle.yaml"),
@@ -97,11 +96,11 @@ def run(a: argparse.Namespace) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         (out / "compare.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
         summary = run_compare(out / "compare.yaml", out, results=results, commit=a.commit, report=a.report)
-        notes.add(code_note(summary))
         for arm, s in summary["arms"].items():
             for r in s["runs"]:
                 runs.setdefault(arm, []).append({**r, "answers": r.get("queries")})
-    return {"arms": runs, "code": sorted(n for n in notes if n)}
+    note = code_note({"arms": {arm: {"runs": rs} for arm, rs in runs.items()}})  # once, over every seed's runs
+    return {"arms": runs, "code": [note] if note else []}
 
 
 def table(entry: dict, a: argparse.Namespace) -> str:
@@ -140,7 +139,10 @@ def main() -> int:
     text = table(entry, a)
     print(text)
     res = Path(a.results)
-    name = "label_efficiency" if a.seeds == [0, 1, 2] else f"label_efficiency_tuning_s{'_'.join(map(str, a.seeds))}"
+    # seeds 0-2 are held out; seed 3 chose the settings ("tuning"); a partial held-out set says its seeds
+    which = "_".join(map(str, a.seeds))
+    held = "label_efficiency" if sorted(a.seeds) == [0, 1, 2] else f"label_efficiency_s{which}"
+    name = f"label_efficiency_tuning_s{which}" if 3 in a.seeds else held
     if a.task != "lift":
         name = name.replace("label_efficiency", f"label_efficiency_{a.task}")
     (res / f"{name}.json").write_text(json.dumps({**entry, "seeds": a.seeds, "steps": a.steps}, indent=2))

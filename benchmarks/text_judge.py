@@ -107,7 +107,6 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
     wanted = [n for n in PORTS if not a.report and (a.arms is None or n in a.arms)]  # a report asks nothing
     servers = [TextJudgeServer(task, models=(llm["model"],), latency_s=LATENCY[n], port=PORTS[n]) for n in wanted]
     runs: dict[str, list[dict]] = {}
-    notes: set[str] = set()
     try:
         for seed in a.seeds:
             spec = {
@@ -121,7 +120,6 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
             out.mkdir(parents=True, exist_ok=True)
             (out / "compare.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
             summary = run_compare(out / "compare.yaml", out, results=results, commit=a.commit, report=a.report)
-            notes.add(code_note(summary))  # per seed: a seed with no finished run has none
             for arm, s in summary["arms"].items():
                 for r in s["runs"]:
                     wall = results / f"{arm}-s{r['seed']}" / "wall.json"
@@ -131,7 +129,7 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
     finally:
         for s in servers:
             s.close()
-    return {"arms": runs, "code": " ".join(sorted(n for n in notes if n))}
+    return {"arms": runs, "code": code_note({"arms": {arm: {"runs": rs} for arm, rs in runs.items()}})}
 
 
 def table(per_task: dict, a: argparse.Namespace) -> str:
