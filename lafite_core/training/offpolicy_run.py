@@ -54,12 +54,10 @@ def train_offpolicy(
 
     cfg = setup.cfg
     opts, kwargs = offpolicy_settings(cfg)
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
     state = _load_resume(out, progress) if resume else None
     vector_steps = math.ceil(cfg.train.total_steps / cfg.env.num_envs)
     with contextlib.ExitStack() as files:
-        source, scheduler = start_run(setup, out, created, resume, on_start, files)
+        source, scheduler = start_run(setup, out, resume, on_start, files)
         _say_start(cfg, out, vector_steps, resume, progress)
         seed_everything(cfg.train.seed)
         lafite = state["lafite"] if state else {}

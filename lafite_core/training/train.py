@@ -180,11 +180,9 @@ def train_ppo(
     """The ``ppo`` learner's run (:mod:`lafite_core.training.learners`): rsl-rl's PPO through
     :class:`~lafite_core.training.runner.LafiteRunner`."""
     cfg = setup.cfg
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
     state = _load_resume(cfg, out, progress) if resume else None
     with contextlib.ExitStack() as files:
-        source, scheduler = start_run(setup, out, created, resume, on_start, files)
+        source, scheduler = start_run(setup, out, resume, on_start, files)
         if progress:
             verb = "resuming" if resume else "training"
             print(f"lafite: {verb} {cfg.task} with teacher {cfg.feedback.source} -> {out}", file=sys.stderr)
@@ -221,11 +219,11 @@ def _load_resume(cfg: Config, out: Path, progress: bool) -> dict[str, Any]:
 
 
 def start_run(
-    setup: Setup, out: Path, created: bool, resume: bool, on_start: Callable[[Path], None] | None, files: Any
+    setup: Setup, out: Path, resume: bool, on_start: Callable[[Path], None] | None, files: Any
 ) -> tuple[Any, Any]:
     """Every learner's start: the teacher built and checked (:func:`build_teacher`), ``config.yaml``
     written (a fresh run), ``on_start(out)`` called. Returns the source and its scheduler."""
-    source, scheduler = build_teacher(setup, out, created, files)
+    source, scheduler = build_teacher(setup, out, files)
     if resume:
         extend_run(out, setup.cfg)  # (a length the user changed)
     else:
@@ -235,20 +233,15 @@ def start_run(
     return source, scheduler
 
 
-def build_teacher(setup: Setup, out: Path, created: bool, files: contextlib.ExitStack) -> tuple[Any, Any]:
-    """The source (closed with ``files``) and its scheduler; the source's start-up check."""
+def build_teacher(setup: Setup, out: Path, files: contextlib.ExitStack) -> tuple[Any, Any]:
+    """The source (closed with ``files``) and its scheduler; the source's start-up check. (A config
+    error leaves no run directory behind: :func:`train` made ``out`` and removes it if still empty.)"""
     cfg = setup.cfg
-    try:
-        source = make_source(setup, str(out))
-        if source is not None:  # closed however the run ends from here (a web teacher's port, a terminal)
-            files.callback(source.close)
-        scheduler = make_scheduler(setup) if source is not None else None
-        setup.model = make_model(setup)
-    except ConfigError:
-        if created:  # a config mistake leaves no run directory behind
-            with contextlib.suppress(OSError):
-                out.rmdir()
-        raise
+    source = make_source(setup, str(out))
+    if source is not None:  # closed however the run ends from here (a web teacher's port, a terminal)
+        files.callback(source.close)
+    scheduler = make_scheduler(setup) if source is not None else None
+    setup.model = make_model(setup)
     if source is not None:
         if cfg.feedback.check:
             describe = setup.pm.hook.describe_scene
