@@ -37,6 +37,7 @@ def main() -> int:
     p.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     a = p.parse_args()
     from lafite_core.experiments.judge_bench import run_judge_bench
+    from lafite_core.experiments.judge_bench_report import percent
     from lafite_openai.local_server import LlamaCppServer, gemma3_gguf, llama_cpp_available, smollm2_gguf
     from lafite_rule_oracle.text_server import TextJudgeServer
 
@@ -94,9 +95,9 @@ def main() -> int:
 
             def cell(x: dict) -> str:
                 if x["accuracy"] is None:
-                    return f"- / {x['coverage']:.0%}" if x["coverage"] is not None else "-"
+                    return f"- / {percent(x['coverage'])}" if x["coverage"] is not None else "-"
                 lo, hi = x["accuracy_ci95"]
-                return f"{x['accuracy']:.1%} [{lo:.0%}-{hi:.0%}] ({x['answered']}) / {x['coverage']:.0%}"
+                return f"{x['accuracy']:.1%} [{lo:.0%}-{hi:.0%}] ({x['answered']}) / {percent(x['coverage'])}"
 
             phases = "; ".join(f"{ph} {cell(x)}" for ph, x in r["per_phase"].items())
             lines.append(f"| {task} | {name} | {cell(r)} | {phases} |")

@@ -37,16 +37,22 @@ def tolerance_curve(path: str | os.PathLike[str]) -> list[tuple[float, float]]:
     return sorted(out)
 
 
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{x:.0%}"
+def percent(x: float | None) -> str:
+    """A whole percent, except that a fraction strictly between 0 and 1 never shows as 0% or 100%
+    (239 of 240 is 99.6%, not 100%)."""
+    if x is None:
+        return "-"
+    if 0 < x < 1 and round(x * 100) in (0, 100):
+        return f"{x:.1%}" if 0.001 <= x <= 0.999 else ("<0.1%" if x < 0.5 else ">99.9%")
+    return f"{x:.0%}"
 
 
 def _acc(point: dict[str, Any]) -> str:
     """Accuracy with its 95% interval and the number of answers it is over: ``90% [86-93%] (n=240)``."""
     acc, ci, n = point.get("accuracy"), point.get("accuracy_ci95"), point.get("answered")
     if acc is None or ci is None:
-        return _pct(acc)
-    return f"{acc:.0%} [{ci[0]:.0%}-{ci[1]:.0%}] (n={n})"
+        return percent(acc)
+    return f"{percent(acc)} [{ci[0]:.0%}-{ci[1]:.0%}] (n={n})"
 
 
 def report(results: dict[str, Any]) -> str:
@@ -85,15 +91,15 @@ def report(results: dict[str, Any]) -> str:
             ]
         for name, point, bal, cov, per in rows:
             acc = point.get("accuracy")
-            cells = " | ".join(f"{_acc(per[p])} / {_pct(per[p]['coverage'])}" for p in phases)
+            cells = " | ".join(f"{_acc(per[p])} / {percent(per[p]['coverage'])}" for p in phases)
             lat = f"{r['latency_p50_s']:.3f} s" if r["latency_p50_s"] is not None else "-"
             extra = ""
             if "tolerance_curve" in results:
                 exp = expected_success(acc, results["tolerance_curve"]) if acc is not None else None
-                extra = f" {_pct(exp)} |"
+                extra = f" {percent(exp)} |"
             lines.append(
-                f"| {name} | {_acc(point)} | {_pct(bal)} | {_pct(cov)} | {r['errors']} "
-                f"| {_pct(r['signed_on_neutral'])} | {cells} "
+                f"| {name} | {_acc(point)} | {percent(bal)} | {percent(cov)} | {r['errors']} "
+                f"| {percent(r['signed_on_neutral'])} | {cells} "
                 f"| {lat} | {r['tokens_per_query']:.0f} |{extra}"
             )
     advised = {label: r["advice"] for label, r in results["sources"].items() if "advice" in r}
@@ -103,8 +109,8 @@ def report(results: dict[str, Any]) -> str:
                   "advised signs that are the oracle's where both advised that axis [n]", "",
                   "| source | advised | " + " | ".join(axes) + " |", "|---|---|" + "---|" * len(axes)]  # fmt: skip
         for label, a in advised.items():
-            cells = " | ".join(f"{_pct(a['per_axis'][x]['agreement'])} [{a['per_axis'][x]['n']}]" for x in axes)
-            lines.append(f"| {label} | {_pct(a['given'])} | {cells} |")
+            cells = " | ".join(f"{percent(a['per_axis'][x]['agreement'])} [{a['per_axis'][x]['n']}]" for x in axes)
+            lines.append(f"| {label} | {percent(a['given'])} | {cells} |")
     return "\n".join(lines) + "\n"
 
 

@@ -187,3 +187,13 @@ def test_advice_is_scored_per_axis_against_the_oracles(tmp_path):
     assert 0.3 < half["per_axis"]["dz"]["agreement"] < 0.7  # half its signs flipped
     assert text["given"] == 0.0  # the text-only judge does not advise
     assert "| half |" in (tmp_path / "judge_bench.md").read_text().split("Advice (`--advice`)")[1]
+
+
+def test_percent_never_rounds_a_partial_fraction_to_all_or_none():
+    from lafite_core.experiments.judge_bench_report import percent
+
+    assert percent(239 / 240) == "99.6%"  # coverage 239 of 240 is not 100%
+    assert percent(1 / 240) == "0.4%"
+    assert percent(1.0) == "100%" and percent(0.0) == "0%" and percent(0.5) == "50%"
+    assert percent(1 - 1e-5) == ">99.9%" and percent(1e-5) == "<0.1%"
+    assert percent(None) == "-"
