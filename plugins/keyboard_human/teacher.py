@@ -123,8 +123,14 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
     def _read_key(self, timeout: float | None) -> str | None:
         """One key (inside :meth:`_keys`): a character, an arrow's name, or ``"escape"``; ``None`` at timeout."""
         ch = self._byte(timeout)
+        if ch is None:
+            return None
         if ch != b"\x1b":
-            return None if ch is None else ch.decode(errors="replace")
+            # a non-ASCII key (e.g. "ü" as a verdict key) arrives as its 2-4 UTF-8 bytes in one burst
+            size = 4 if ch[0] >= 0xF0 else 3 if ch[0] >= 0xE0 else 2 if ch[0] >= 0xC0 else 1
+            while len(ch) < size and (b := self._byte(ESCAPE_WAIT_S)) is not None:
+                ch += b
+            return ch.decode(errors="replace")
         lead = self._byte(ESCAPE_WAIT_S)  # an arrow arrives as ESC [ A..D (or ESC O A..D) in one burst
         if lead not in (b"[", b"O"):
             return "escape"

@@ -227,3 +227,18 @@ def test_replay_asks_only_what_the_recorded_person_was_asked(tmp_path):
     # (1, 3) and (0, 7): the person answered about another env at that step; env 2 and 3: never shown
     assert scores == [(1, None), None, None, (-1, None), None, None, (0, "no recorded verdict")]
     assert (replay.asked, replay.misses) == (3, 1)
+
+
+def test_a_non_ascii_key_is_read_whole():
+    from lafite_core.envs.tasks import builtin_task
+    from lafite_core.feedback.human import HumanOptions
+    from lafite_keyboard_human.teacher import KeyboardTeacher
+
+    master, slave = os.openpty()
+    with os.fdopen(slave, "r") as tty_in:
+        teacher = KeyboardTeacher(builtin_task("lift"), HumanOptions(keys={"good": "ü", "bad": "é"}), stdin=tty_in)
+        with teacher._keys():
+            os.write(master, "üé€g".encode())  # 2, 2, 3 and 1 bytes
+            assert [teacher._read_key(1.0) for _ in range(4)] == ["ü", "é", "€", "g"]
+            assert teacher._read_key(0.05) is None
+    os.close(master)
