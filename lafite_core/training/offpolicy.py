@@ -295,3 +295,34 @@ def write_bytes(path: Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_bytes(data)
     tmp.replace(path)
+
+
+def resize_replay(model: Any, size: int) -> None:
+    """``model``'s replay buffer made to hold ``size`` transitions, every one it holds kept in order
+    (the oldest dropped first where ``size`` is smaller): a run extended with ``--resume`` (a longer
+    ``train.total_steps``, ``buffer_size`` not set) gets the buffer a fresh run of its new length has."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    old = model.replay_buffer
+    if max(size // old.n_envs, 1) == old.buffer_size:
+        return
+    if type(old) is not ReplayBuffer or old.optimize_memory_usage:
+        raise ConfigError(
+            f"train.options.buffer_size: this run's replay buffer ({type(old).__name__}) holds "
+            f"{old.buffer_size * old.n_envs} transitions and cannot be resized to {size}; set "
+            f"train.options.buffer_size={old.buffer_size * old.n_envs} to go on with it"
+        )
+    new = ReplayBuffer(
+        size,
+        old.observation_space,
+        old.action_space,
+        device=old.device,
+        n_envs=old.n_envs,
+        handle_timeout_termination=old.handle_timeout_termination,
+    )
+    held = np.r_[old.pos : old.buffer_size, : old.pos] if old.full else np.arange(old.pos)
+    held = held[len(held) - min(len(held), new.buffer_size) :]
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        getattr(new, name)[: len(held)] = getattr(old, name)[held]
+    new.pos, new.full = len(held) % new.buffer_size, len(held) == new.buffer_size
+    model.replay_buffer, model.buffer_size = new, size

@@ -30,6 +30,7 @@ from lafite_core.training.offpolicy import (
     norm_bytes,
     offpolicy_settings,
     policy_of,
+    resize_replay,
     save_zip,
 )
 from lafite_core.training.resume import (
@@ -67,6 +68,7 @@ def train_offpolicy(
         norm = _normalizer(env, opts, state)
         learned = norm if norm is not None else env
         model = _restore(cfg, out, state, learned, loop) if state else _new_model(cfg, kwargs, learned, opts, loop)
+        resize_replay(model, kwargs["buffer_size"])  # (an extended run's: a longer total_steps)
         if not state and source is not None:
             from lafite_core.training.questions import say_questions
 

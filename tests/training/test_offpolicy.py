@@ -138,8 +138,15 @@ def test_a_sac_run_killed_with_sigkill_resumes_from_its_checkpoint_with_nothing_
     import torch
     from stable_baselines3.common.save_util import load_from_pkl
 
-    buffer = load_from_pkl(io.BytesIO(torch.load(run / "resume.pt", weights_only=False)["replay"]))
-    assert buffer.size() * buffer.n_envs == 2400
+    def replay():
+        return load_from_pkl(io.BytesIO(torch.load(run / "resume.pt", weights_only=False)["replay"]))
+
+    assert replay().size() * replay().n_envs == 2400
+    # extended by 400 env steps: the buffer grows to the new length (buffer_size: null) and keeps them all
+    lafite("train", "--out", str(run), "--resume", "--set", "train.total_steps=2800")
+    buffer = replay()
+    assert buffer.buffer_size * buffer.n_envs == 2800 and buffer.size() * buffer.n_envs == 2800
+    assert int(_rows(run)[-1]["env_steps"]) == 2800
 
 
 def test_sigint_stops_a_sac_run_at_once_with_a_checkpoint_of_where_it_stopped(tmp_path):
