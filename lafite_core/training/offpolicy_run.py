@@ -294,7 +294,8 @@ class LafiteCallback(BaseCallback):
                 for key, value in zip(self.eps, ended):
                     self.eps[key].append(float(value))
                 self.ret[i] = self.fb[i] = self.len[i] = 0
-        return True
+        self.teacher_state = self._teacher_state()  # SB3 stores this step's transitions next: a quit in
+        return True  # the next step is checkpointed with them and this scheduler state (any train_freq)
 
     def _on_rollout_start(self) -> None:
         now = time.perf_counter()
@@ -312,7 +313,6 @@ class LafiteCallback(BaseCallback):
             raise _Stop
         if steps >= self.next_ckpt:
             self.checkpoint()
-        self.teacher_state = self._teacher_state()
 
     def _on_rollout_end(self) -> None:
         now = time.perf_counter()
