@@ -148,9 +148,9 @@ def table(per_task: dict, a: argparse.Namespace) -> str:
             for arm, s in entry.get(learner, {}).items():
                 runs = s["runs"]
                 succ = [r["eval_success"] for r in runs]
-                seeds = ", ".join(f"{x:.0%}" for x in succ)
+                seeds = ", ".join(f"s{r['seed']} {r['eval_success']:.0%}" for r in runs)
                 reach = ", ".join(
-                    f"{r.get('steps_to_50pct_train_success') or 'never'} / "
+                    f"s{r['seed']} {r.get('steps_to_50pct_train_success') or 'never'} / "
                     f"{r.get('steps_to_90pct_train_success', '-') or 'never'}"
                     for r in runs
                 )
@@ -159,7 +159,9 @@ def table(per_task: dict, a: argparse.Namespace) -> str:
                 speeds = f"{_mean_of(env_s)} | {_mean_of(grad_s)}"
                 if a.eval_at:
                     at = [r.get(f"eval_success_at_{a.eval_at}") for r in runs]
-                    speeds += " | " + ", ".join("-" if x is None else f"{x:.0%}" for x in at)
+                    speeds += " | " + ", ".join(
+                        f"s{r['seed']} " + ("-" if x is None else f"{x:.0%}") for r, x in zip(runs, at)
+                    )
                 lines.append(
                     f"| {task} | {learner} | {arm} | {mean(succ):.1%} ± {pstdev(succ):.1%} | {seeds} | {reach} "
                     f"| {speeds} |"

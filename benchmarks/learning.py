@@ -104,8 +104,8 @@ def main() -> int:
     for task, entry in per_task.items():
         arms = {k: v for k, v in entry.items() if k not in ("settings", "code")}
         for arm, s in arms.items():
-            seeds = ", ".join(f"{r['eval_success']:.0%}" for r in s["runs"])
-            reach = ", ".join(str(r["steps_to_50pct_train_success"] or "never") for r in s["runs"])
+            seeds = ", ".join(f"s{r['seed']} {r['eval_success']:.0%}" for r in s["runs"])
+            reach = ", ".join(f"s{r['seed']} {r['steps_to_50pct_train_success'] or 'never'}" for r in s["runs"])
             lines.append(
                 f"| {task} | {arm} | {s['eval_success_mean']:.1%} ± {s['eval_success_std']:.1%} | {seeds} "
                 f"| {s['eval_length_mean']:.1f} | {reach} |"
