@@ -197,3 +197,9 @@ def answer_verdict(
 def timeout_verdict(source: str, timeout_s: float) -> Verdict:
     """No answer within ``timeout_s``: neutral, flagged ``info.timeout`` (summed into metrics)."""
     return Verdict(0, text="", source=source, latency_s=timeout_s, info={"timeout": 1})
+
+
+def stopped_verdict(source: str, waited_s: float) -> Verdict:
+    """The run was told to stop while the question was open (:func:`~lafite_core.feedback.sources.run_stopping`):
+    neutral and unanswered like a timeout, flagged ``info.stopped`` too."""
+    return Verdict(0, text="", source=source, latency_s=round(waited_s, 3), info={"timeout": 1, "stopped": 1})

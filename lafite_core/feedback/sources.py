@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -48,6 +49,24 @@ class MissingExtra(ImportError):
 
 class StopTraining(Exception):
     """Raised by a source to end training cleanly (checkpoint, flushed logs), e.g. a person pressing quit."""
+
+
+_STOPPING = threading.Event()
+
+
+def run_stopping() -> bool:
+    """Whether this process's run was told to stop (a first SIGINT / SIGTERM: it stops after the
+    current step). A teacher that waits for a person polls it and ends the open question neutral
+    (:func:`~lafite_core.feedback.human.stopped_verdict`), so the stop waits for no answer or timeout."""
+    return _STOPPING.is_set()
+
+
+def set_run_stopping(stopping: bool) -> None:
+    """Set or clear :func:`run_stopping` (``lafite train``'s signal handler does)."""
+    if stopping:
+        _STOPPING.set()
+    else:
+        _STOPPING.clear()
 
 
 class TeacherUnavailable(RuntimeError):

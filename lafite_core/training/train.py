@@ -26,6 +26,7 @@ import numpy as np
 
 from lafite_core.config import Config, ConfigError, dump_config, write_atomic
 from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, probe_query
+from lafite_core.feedback.sources import set_run_stopping
 from lafite_core.training.questions import say_answered, say_questions
 from lafite_core.training.resume import (
     RESUME_FILE,
@@ -109,12 +110,14 @@ def stop_on_signals() -> Iterator[dict[str, str]]:
         if flag:
             raise KeyboardInterrupt
         flag["signal"] = name
+        set_run_stopping(True)  # a person's open question ends neutral
         print(f"lafite: {name}: stopping after this step (send it again to stop at once)", file=sys.stderr)
 
     old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield flag
     finally:
+        set_run_stopping(False)
         for sig, h in old.items():
             signal.signal(sig, h)
 

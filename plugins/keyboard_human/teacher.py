@@ -22,9 +22,10 @@ from lafite_core.feedback.human import (
     asked_indices,
     direction_legend,
     show_key,
+    stopped_verdict,
     timeout_verdict,
 )
-from lafite_core.feedback.sources import FeedbackSource, StopTraining
+from lafite_core.feedback.sources import FeedbackSource, StopTraining, run_stopping
 from lafite_core.options import declare_options
 from lafite_core.values import Query, Verdict
 
@@ -34,6 +35,8 @@ application cursor mode); any other sequence (Ctrl+arrow ``ESC [ 1 ; 5 A``, F5, 
 and ignored."""
 ESCAPE_WAIT_S = 0.05
 """How long the rest of an escape sequence may take to arrive after its ESC."""
+POLL_S = 0.2
+"""How often a wait for a key checks whether the run is stopping."""
 
 
 class KeyboardTeacher(PersonAsked, FeedbackSource):
@@ -108,8 +111,13 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
                 termios.tcsetattr(self.fd, termios.TCSADRAIN, old)
 
     def _byte(self, timeout: float | None) -> bytes | None:
-        if not select.select([self.fd], [], [], timeout)[0]:
-            return None
+        """One byte; ``None`` at ``timeout`` or once the run is stopping (polled every ``POLL_S``)."""
+        end = None if timeout is None else time.monotonic() + timeout
+        while not select.select(
+            [self.fd], [], [], POLL_S if end is None else max(0, min(POLL_S, end - time.monotonic()))
+        )[0]:
+            if run_stopping() or (end is not None and time.monotonic() >= end):
+                return None
         try:
             ch = os.read(self.fd, 1)
         except OSError as exc:
@@ -180,6 +188,9 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
                 if remaining <= 0:
                     break
             key = self._read_key(remaining)
+            if key is None and run_stopping():
+                self._say("-> the run is stopping: no answer, neutral")
+                return stopped_verdict(self.name, time.perf_counter() - t0 - paused)
             if key is None:
                 break
             if key in label:
@@ -201,10 +212,11 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
             if key == k["pause"]:
                 p0 = time.perf_counter()
                 self._say(f"paused; press [{k['pause']}] to resume")
-                while self._read_key(None) != k["pause"]:
+                while self._read_key(None) not in (k["pause"], None):  # None: the run is stopping
                     pass
                 paused += time.perf_counter() - p0
-                self._say("resumed")
+                if not run_stopping():
+                    self._say("resumed")
                 continue
             self._say(
                 f"key {key!r} ignored; use [{k['good']}] good, [{k['bad']}] bad, [{show_key(k['skip'])}] skip, "

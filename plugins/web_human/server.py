@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from lafite_core.feedback.human import ANSWERS
-from lafite_core.feedback.sources import StopTraining
+from lafite_core.feedback.sources import StopTraining, run_stopping
 from lafite_web_human.http_api import LONG_POLL_S, MAX_BODY, Handler, Server
 
 __all__ = [
@@ -184,6 +184,9 @@ class PageSession:
                         self.last = {"id": qid, "text": "quit: saving a checkpoint and stopping"}
                         raise StopTraining("web_human: the teacher pressed quit")
                     if self.closed:  # the run is ending (a signal, an error): nobody can answer any more
+                        return None
+                    if run_stopping():  # a first SIGINT / SIGTERM: the run stops after this step
+                        self.last = {"id": qid, "text": "the run is stopping: neutral"}
                         return None
                     if self.answer is not None:
                         self.tally[self.answer.action] += 1

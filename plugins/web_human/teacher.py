@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import dataclass
 from typing import IO, Any
 
@@ -12,9 +13,10 @@ from lafite_core.feedback.human import (
     PersonAsked,
     answer_verdict,
     asked_indices,
+    stopped_verdict,
     timeout_verdict,
 )
-from lafite_core.feedback.sources import FeedbackSource, StopTraining
+from lafite_core.feedback.sources import FeedbackSource, StopTraining, run_stopping
 from lafite_core.options import declare_options, option
 from lafite_core.values import Query, Verdict
 from lafite_web_human.server import PageSession, encode_png
@@ -116,11 +118,15 @@ class WebTeacher(PersonAsked, FeedbackSource):
             self._warned_no_page = True
             wait = f"neutral after {self.timeout_s:g} s" if self.timeout_s else "it waits until you answer"
             self._say(f"web_human: a question is waiting and no page is open: open {self.url} ({wait})")
+        asked_at = time.monotonic()
         try:
             answer = self.session.ask(question, frames)
         except StopTraining:
             self._say("web_human: quit: saving a checkpoint and stopping")
             raise
+        if answer is None and run_stopping():
+            self._say(f"web_human: env {q.env_index} run step {q.step + 1}: the run is stopping: neutral")
+            return stopped_verdict(self.name, time.monotonic() - asked_at)
         if answer is None:
             self._say(f"web_human: env {q.env_index} run step {q.step + 1}: no answer in {self.timeout_s:g} s: neutral")
             return timeout_verdict(self.name, self.timeout_s)

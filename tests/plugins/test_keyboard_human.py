@@ -91,6 +91,18 @@ def test_keys_become_verdicts_invalid_ignored_timeout_neutral_quit_saves(tmp_pat
     assert not (out / "eval.json").exists()
 
 
+def test_ctrl_c_ends_the_open_question_neutral_and_stops_after_the_step(tmp_path):
+    out = tmp_path / "stop"
+    long_wait = "feedback.options={timeout_s: 300, envs: [0], max_per_step: 1}"  # a stop must not wait for it
+    status, text = person(out, [b"g", b"\x03"], [*HUMAN, long_wait])
+    assert os.WEXITSTATUS(status) == 130, text[-2000:]
+    assert "the run is stopping: no answer, neutral" in text
+    rows = read_jsonl(out / "feedback.jsonl")
+    assert [r["score"] for r in rows] == [1, 0]
+    assert rows[1]["info"] == {"timeout": 1, "stopped": 1} and rows[1]["latency_s"] < 300
+    assert (out / "resume.pt").exists()
+
+
 def test_a_person_gives_advice_with_arrow_keys_before_the_verdict(tmp_path):
     out = tmp_path / "advice"
     # up + close, then good; the viewer's left, then bad; in one burst (fast typing, a paste): down as a

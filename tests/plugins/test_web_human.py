@@ -286,6 +286,21 @@ def test_a_pause_ends_when_no_page_is_open(teacher, clip, monkeypatch):
     assert v is not None and v.info == {"timeout": 1} and time.monotonic() - t0 < 5
 
 
+def test_a_stopping_run_ends_the_open_question_neutral(teacher, clip):
+    from lafite_core.feedback.sources import set_run_stopping
+
+    t = teacher(timeout_s=300)
+    judging = Judging(t, [make_query(clip)])
+    open_question(t)
+    set_run_stopping(True)  # what lafite train's first SIGINT / SIGTERM does
+    try:
+        (v,) = judging.wait(10)  # within a second or so, not after 300 s
+    finally:
+        set_run_stopping(False)
+    assert v is not None and v.score == 0 and v.info == {"timeout": 1, "stopped": 1}
+    assert "the run is stopping: neutral" in t.out.getvalue()
+
+
 def test_quit_stops_training(teacher, clip):
     t = teacher(timeout_s=30)
     judging = Judging(t, [make_query(clip)])
