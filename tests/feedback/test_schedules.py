@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import lafite, sets
@@ -182,6 +184,13 @@ def test_uncertainty_asks_the_most_uncertain_envs_of_a_step_first():
     mask, reasons = sched.select(ctx)
     assert mask.tolist() == [False, True, False, False]  # one token: the largest |V(s_t) - V(s_t-1)|
     assert reasons[1] == "value_change 3 > 0"
+    # the same step with env 1 unaskable (a crashed worker, a question in flight): the token goes to
+    # the most uncertain env that can be asked, not to env 1 (where the loop would drop it)
+    sched = BUILTIN["uncertainty"](4, {"rate": 0.25, "window": 16})
+    sched.window.extend([0.0] * 16)
+    sched.prev_value = np.zeros(4)
+    ctx = dataclasses.replace(ctx, available=np.array([True, False, True, True]))
+    assert sched.select(ctx)[0].tolist() == [False, False, False, True] and sched.tokens == 0
 
 
 def test_uncertainty_keeps_episode_starts_out_of_its_window():
