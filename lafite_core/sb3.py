@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from lafite_core.feedback.sources import MissingExtra
+from lafite_core.feedback.sources import MissingExtra, StopTraining, run_stopping
 from lafite_core.wrappers import FeedbackVectorWrapper
 
 try:
@@ -69,6 +69,8 @@ class LafiteVecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
+        if run_stopping():  # lafite train was told to stop: not one more step (a person's questions would end neutral)
+            raise StopTraining("the run was told to stop")
         self._actions = np.asarray(actions, dtype=np.float32)
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:

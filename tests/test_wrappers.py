@@ -168,6 +168,14 @@ def test_stable_baselines3_trains_through_the_teacher(tmp_path, monkeypatch):
     env = VecMonitor(LafiteVecEnv(venv, source="rule_oracle", total_steps=128, out=tmp_path))
     model = PPO("MlpPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
     model.learn(128)
+    from lafite_core.feedback.sources import StopTraining, set_run_stopping
+
+    set_run_stopping(True)  # lafite train's first signal: not one more step
+    try:
+        with pytest.raises(StopTraining, match="told to stop"):
+            env.step_async(np.zeros((2, 4)))
+    finally:
+        set_run_stopping(False)
     env.close()
     assert model.num_timesteps == 128
     assert len(model.ep_info_buffer) == 128 // HORIZON  # whole episodes reached SB3's monitor

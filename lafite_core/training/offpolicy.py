@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import copy
 import inspect
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -297,21 +298,24 @@ def write_bytes(path: Path, data: bytes) -> None:
     tmp.replace(path)
 
 
-def resize_replay(model: Any, size: int) -> None:
-    """``model``'s replay buffer made to hold ``size`` transitions, every one it holds kept in order
-    (the oldest dropped first where ``size`` is smaller): a run extended with ``--resume`` (a longer
-    ``train.total_steps``, ``buffer_size`` not set) gets the buffer a fresh run of its new length has."""
+def grow_replay(model: Any, size: int) -> None:
+    """``model``'s replay buffer made to hold ``size`` transitions where it holds fewer, every one
+    it holds kept in order: a run extended with ``--resume`` (a longer ``train.total_steps``,
+    ``buffer_size`` not set) gets the buffer a fresh run of its new length has. A buffer is never
+    shrunk (a shorter ``total_steps`` keeps it whole), and one that cannot be copied (another
+    buffer class, ``optimize_memory_usage``) is kept as it is, with a line saying so."""
     from stable_baselines3.common.buffers import ReplayBuffer
 
     old = model.replay_buffer
-    if max(size // old.n_envs, 1) == old.buffer_size:
+    if max(size // old.n_envs, 1) <= old.buffer_size:
         return
     if type(old) is not ReplayBuffer or old.optimize_memory_usage:
-        raise ConfigError(
-            f"train.options.buffer_size: this run's replay buffer ({type(old).__name__}) holds "
-            f"{old.buffer_size * old.n_envs} transitions and cannot be resized to {size}; set "
-            f"train.options.buffer_size={old.buffer_size * old.n_envs} to go on with it"
+        print(
+            f"lafite: the replay buffer ({type(old).__name__}) keeps its {old.buffer_size * old.n_envs} transitions "
+            f"(it cannot be grown to {size}): the oldest go first as before",
+            file=sys.stderr,
         )
+        return
     new = ReplayBuffer(
         size,
         old.observation_space,
@@ -321,8 +325,7 @@ def resize_replay(model: Any, size: int) -> None:
         handle_timeout_termination=old.handle_timeout_termination,
     )
     held = np.r_[old.pos : old.buffer_size, : old.pos] if old.full else np.arange(old.pos)
-    held = held[len(held) - min(len(held), new.buffer_size) :]
     for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
         getattr(new, name)[: len(held)] = getattr(old, name)[held]
-    new.pos, new.full = len(held) % new.buffer_size, len(held) == new.buffer_size
+    new.pos, new.full = len(held), False
     model.replay_buffer, model.buffer_size = new, size

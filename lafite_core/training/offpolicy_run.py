@@ -27,10 +27,10 @@ from lafite_core.training.offpolicy import (
     EXTRA_FIELDS,
     OffPolicyOptions,
     algorithm_class,
+    grow_replay,
     norm_bytes,
     offpolicy_settings,
     policy_of,
-    resize_replay,
     save_zip,
 )
 from lafite_core.training.resume import (
@@ -68,7 +68,7 @@ def train_offpolicy(
         norm = _normalizer(env, opts, state)
         learned = norm if norm is not None else env
         model = _restore(cfg, out, state, learned, loop) if state else _new_model(cfg, kwargs, learned, opts, loop)
-        resize_replay(model, kwargs["buffer_size"])  # (an extended run's: a longer total_steps)
+        grow_replay(model, kwargs["buffer_size"])  # (an extended run's: a longer total_steps)
         if not state and source is not None:
             from lafite_core.training.questions import say_questions
 
@@ -275,8 +275,8 @@ class LafiteCallback(BaseCallback):
             self.checkpoint()
         except _Stop:
             pass
-        except StopTraining as exc:  # a person quit: keep every answer given (resumable)
-            self.outcome["stopped"] = str(exc)
+        except StopTraining as exc:  # a person quit, or a signal before a step: keep every answer (resumable)
+            self.outcome.update({"interrupted": self.flag["signal"]} if self.flag else {"stopped": str(exc)})
             self.checkpoint(self.teacher_state)
         except KeyboardInterrupt:  # a second signal: resume.pt holds the last checkpoint
             self.outcome["interrupted"] = self.flag.get("signal", "SIGINT")

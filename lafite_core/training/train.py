@@ -113,13 +113,14 @@ def stop_on_signals() -> Iterator[dict[str, str]]:
         set_run_stopping(True)  # a person's open question ends neutral
         print(f"lafite: {name}: stopping after this step (send it again to stop at once)", file=sys.stderr)
 
+    set_run_stopping(False)
     old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield flag
     finally:
-        set_run_stopping(False)
         for sig, h in old.items():
             signal.signal(sig, h)
+        set_run_stopping(False)  # after the handlers: a late signal cannot leave it set for the next run
 
 
 def train(

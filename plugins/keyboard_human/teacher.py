@@ -82,6 +82,7 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
         self.fd = fd
         self.tally = {"good": 0, "bad": 0, "skip": 0, "timeout": 0}
         self.advise = advise
+        self._pending: bytes | None = None  # a byte read ahead (after a broken UTF-8 sequence)
 
     def state_dict(self) -> dict[str, Any]:
         """The tally, so that a resumed session goes on counting from where it stopped."""
@@ -104,6 +105,7 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
             tty.setcbreak(self.fd, termios.TCSAFLUSH)
         except termios.error as exc:
             raise StopTraining(f"keyboard_human: the terminal is gone ({exc})") from None
+        self._pending = None  # dropped with the rest of what was typed before
         try:
             yield
         finally:
@@ -112,6 +114,9 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
 
     def _byte(self, timeout: float | None) -> bytes | None:
         """One byte; ``None`` at ``timeout`` or once the run is stopping (polled every ``POLL_S``)."""
+        if self._pending is not None:
+            ch, self._pending = self._pending, None
+            return ch
         end = None if timeout is None else time.monotonic() + timeout
         while not select.select(
             [self.fd], [], [], POLL_S if end is None else max(0, min(POLL_S, end - time.monotonic()))
@@ -135,8 +140,12 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
             return None
         if ch != b"\x1b":
             # a non-ASCII key (e.g. "ü" as a verdict key) arrives as its 2-4 UTF-8 bytes in one burst
-            size = 4 if ch[0] >= 0xF0 else 3 if ch[0] >= 0xE0 else 2 if ch[0] >= 0xC0 else 1
+            first = ch[0]
+            size = 2 if 0xC0 <= first < 0xE0 else 3 if 0xE0 <= first < 0xF0 else 4 if 0xF0 <= first < 0xF8 else 1
             while len(ch) < size and (b := self._byte(ESCAPE_WAIT_S)) is not None:
+                if not 0x80 <= b[0] <= 0xBF:  # not a continuation byte: the next key's, kept for the next read
+                    self._pending = b
+                    break
                 ch += b
             return ch.decode(errors="replace")
         lead = self._byte(ESCAPE_WAIT_S)  # an arrow arrives as ESC [ A..D (or ESC O A..D) in one burst

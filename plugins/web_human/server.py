@@ -185,13 +185,13 @@ class PageSession:
                         raise StopTraining("web_human: the teacher pressed quit")
                     if self.closed:  # the run is ending (a signal, an error): nobody can answer any more
                         return None
-                    if run_stopping():  # a first SIGINT / SIGTERM: the run stops after this step
-                        self.last = {"id": qid, "text": "the run is stopping: neutral"}
-                        return None
                     if self.answer is not None:
                         self.tally[self.answer.action] += 1
                         self.last = {"id": qid, "text": _outcome(self.answer.action)}
                         return self.answer
+                    if run_stopping():  # a first SIGINT / SIGTERM: the run stops after this step
+                        self.last = {"id": qid, "text": "the run is stopping: neutral"}
+                        return None
                     if self.paused and not self._page_open():
                         self._set_paused(False)  # the page that paused is gone: do not wait for it forever
                     wait = 1.0

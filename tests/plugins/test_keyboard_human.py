@@ -253,4 +253,6 @@ def test_a_non_ascii_key_is_read_whole():
             os.write(master, "üé€g".encode())  # 2, 2, 3 and 1 bytes
             assert [teacher._read_key(1.0) for _ in range(4)] == ["ü", "é", "€", "g"]
             assert teacher._read_key(0.05) is None
+            os.write(master, b"\xe9g")  # Latin-1 "é" then "g": the "g" is not swallowed as a continuation
+            assert [teacher._read_key(1.0) for _ in range(2)] == ["\ufffd", "g"]
     os.close(master)

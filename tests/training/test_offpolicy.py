@@ -254,3 +254,33 @@ def test_a_missing_stable_baselines3_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "sb3_contrib", None)
     with pytest.raises(ConfigError, match=r'train.learner: tqc needs sb3-contrib: pip install "lafite\[sb3\]"'):
         check_run_config(config_from_dict({"train": {"learner": "tqc"}}))
+
+
+def test_an_extended_runs_replay_buffer_grows_in_order_and_never_shrinks():
+    from types import SimpleNamespace
+
+    import gymnasium as gym
+    import numpy as np
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    from lafite_core.training.offpolicy import grow_replay
+
+    space = gym.spaces.Box(-10, 10, (1,), np.float32)
+    buf = ReplayBuffer(10, space, space, device="cpu", n_envs=2)  # 5 rows of 2 envs
+    for t in range(7):  # wraps: rows 2-6 are kept, the oldest at pos 2
+        x = np.full((2, 1), t, np.float32)
+        buf.add(x, x + 1, x, np.full(2, t, np.float32), np.zeros(2), [{}, {}])
+    model = SimpleNamespace(replay_buffer=buf, buffer_size=10)
+    grow_replay(model, 4)  # a shorter run: kept whole
+    assert model.replay_buffer is buf
+    grow_replay(model, 20)
+    new = model.replay_buffer
+    assert (new.buffer_size, new.pos, new.full, model.buffer_size) == (10, 5, False, 20)
+    assert new.observations[:5, :, 0].tolist() == [[t, t] for t in range(2, 7)]
+    assert new.next_observations[:5, 0, 0].tolist() == [3, 4, 5, 6, 7] and new.rewards[:5, 1].tolist() == [
+        2,
+        3,
+        4,
+        5,
+        6,
+    ]
