@@ -12,6 +12,7 @@ from lafite_core.config import ConfigError, load_config
 from lafite_core.envs.render import RenderError
 from lafite_core.feedback.sources import TeacherUnavailable
 from lafite_core.plugins import PluginError, collect_registry, make_plugin_manager
+from lafite_core.training.resume import usable_dir
 
 
 def _default_out(cfg_path: str | None, source: str) -> Path:
@@ -51,7 +52,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             return 0
     else:
         cfg = load_config(args.config, args.set or [])
-        out = Path(args.out) if args.out else _default_out(args.config, cfg.feedback.source)
+        out = usable_dir(args.out or _default_out(args.config, cfg.feedback.source))
         if _holds_run(out):
             raise ConfigError(
                 f"--out {out}: already holds a run (metrics.csv); continue it with --resume or choose another directory"
@@ -168,7 +169,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from lafite_core.experiments.compare import run_compare
     from lafite_core.experiments.jobs import CompareInterrupted
 
-    out = Path(args.out) if args.out else Path("runs") / f"compare-{Path(args.config).stem}"
+    out = usable_dir(args.out or Path("runs") / f"compare-{Path(args.config).stem}")
     if args.executor != "ray" and (args.address or args.cpus_per_run or args.storage != "auto"):
         raise ConfigError("--address, --cpus-per-run and --storage need --executor ray")
     ray_options = {
@@ -206,7 +207,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def cmd_judge_bench(args: argparse.Namespace) -> int:
     from lafite_core.experiments.judge_bench import run_judge_bench
 
-    out = Path(args.out) if args.out else Path("runs") / f"judge-bench-{args.task}"
+    out = usable_dir(args.out or Path("runs") / f"judge-bench-{args.task}")
     run_judge_bench(
         args.task,
         args.source,
@@ -230,7 +231,7 @@ def cmd_new_plugin(args: argparse.Namespace) -> int:
     from lafite_core.scaffold import new_plugin
 
     try:
-        root = new_plugin(args.name, args.kind, args.dir)
+        root = new_plugin(args.name, args.kind, usable_dir(args.dir, "--dir"))
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     print(f"lafite: wrote {root}; next: pip install -e {root} && lafite plugins")

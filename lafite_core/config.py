@@ -33,7 +33,7 @@ from lafite_core.feedback.rules import RULE_KEYS, Rules
 from lafite_core.feedback.weights import CREDITS, WeightSchedule
 from lafite_core.options import CONFIG, option, parse_options
 from lafite_core.plugins import get_task
-from lafite_core.rsl_rl_defaults import default_rsl_rl, merge_rsl_rl
+from lafite_core.rsl_rl_defaults import check_rsl_rl, default_rsl_rl, merge_rsl_rl
 
 
 class ConfigError(ValueError):
@@ -47,7 +47,9 @@ def _any(value: Any, path: str) -> Any:
 def _rsl_rl(value: Any, path: str) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise ConfigError(f"{path}: expected a mapping, received {value!r}")
-    return merge_rsl_rl(value)
+    merged = merge_rsl_rl(value)
+    check_rsl_rl(merged, path)
+    return merged
 
 
 def _schedule(value: Any, path: str) -> dict[str, Any]:

@@ -84,3 +84,48 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 def merge_rsl_rl(block: dict[str, Any]) -> dict[str, Any]:
     """A config's ``train.rsl_rl`` over :func:`default_rsl_rl` (rsl-rl's plain PPO read as Lafite's)."""
     return deep_merge(default_rsl_rl(), _lafite_ppo(block))
+
+
+_VALUES: dict[str, tuple[type, float, float | None]] = {
+    "num_steps_per_env": (int, 1, None),
+    "save_interval": (int, 1, None),
+    "algorithm.num_learning_epochs": (int, 1, None),
+    "algorithm.num_mini_batches": (int, 1, None),
+    "algorithm.clip_param": (float, 0, None),
+    "algorithm.gamma": (float, 0, 1),
+    "algorithm.lam": (float, 0, 1),
+    "algorithm.value_loss_coef": (float, 0, None),
+    "algorithm.entropy_coef": (float, 0, None),
+    "algorithm.learning_rate": (float, 0, None),
+    "algorithm.max_grad_norm": (float, 0, None),
+    "algorithm.desired_kl": (float, 0, None),
+    "actor.distribution_cfg.init_std": (float, 0, None),
+}
+"""The numbers of the merged block that rsl-rl reads only once it trains (or fails on obscurely):
+their kind and range, checked when the config is read."""
+
+
+def check_rsl_rl(block: dict[str, Any], path: str = "train.rsl_rl") -> None:
+    """A one-line ``ValueError`` naming the key and the value where a number of :data:`_VALUES` in
+    the merged ``block`` has the wrong kind or range (other keys are rsl-rl's to judge)."""
+    for key, (kind, low, high) in _VALUES.items():
+        node: Any = block
+        for part in key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if node is None:
+            continue
+        number = isinstance(node, (int, float)) and not isinstance(node, bool)
+        ok = number and (kind is float or isinstance(node, int)) and node >= low and (high is None or node <= high)
+        if not ok:
+            what = "an integer" if kind is int else "a number"
+            bound = f">= {low}" if high is None else f"in [{low}, {high}]"
+            raise ValueError(f"{path}.{key}: expected {what} {bound}, received {node!r}")
+    for net in ("actor", "critic"):
+        dims = block.get(net, {}).get("hidden_dims") if isinstance(block.get(net), dict) else None
+        if dims is not None and (
+            not isinstance(dims, list)
+            or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 1 for d in dims)
+        ):
+            raise ValueError(
+                f"{path}.{net}.hidden_dims: expected a list of layer sizes (integers >= 1), received {dims!r}"
+            )

@@ -2,7 +2,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import REPO
+from conftest import REPO, lafite
 
 from lafite_core.config import ConfigError, config_from_dict, load_config
 
@@ -24,6 +24,14 @@ CASES = [
     ({"feedback": {"schedule": {"name": 4}}}, "feedback.schedule.name: expected a scheduler name, received 4"),
     ({"train": {"total_steps": -5}}, "train.total_steps: must be >= 1, received -5"),
     ({"train": {"rsl_rl": [1]}}, "train.rsl_rl: expected a mapping, received [1]"),
+    ({"train": {"rsl_rl": {"num_steps_per_env": 0}}}, "train.rsl_rl.num_steps_per_env: expected an integer >= 1"),
+    ({"train": {"rsl_rl": {"save_interval": "abc"}}}, "train.rsl_rl.save_interval: expected an integer >= 1, received"),
+    (
+        {"train": {"rsl_rl": {"algorithm": {"learning_rate": "fast"}}}},
+        "train.rsl_rl.algorithm.learning_rate: expected a number >= 0, received 'fast'",
+    ),
+    ({"train": {"rsl_rl": {"algorithm": {"gamma": 1.5}}}}, "train.rsl_rl.algorithm.gamma: expected a number in [0, 1]"),
+    ({"train": {"rsl_rl": {"actor": {"hidden_dims": [64, "x"]}}}}, "train.rsl_rl.actor.hidden_dims: expected a list"),
     ({"eval": {"episodes": "all"}}, "eval.episodes: expected an integer, received 'all'"),
     ({"task": 3}, "task: expected a string, received 3"),
     ({"env": 3}, "env: expected a mapping, received 3"),
@@ -82,6 +90,8 @@ def test_overrides_and_yaml_errors(tmp_path):
         ("feedback.sources.rule_oracle.mistake=2", "feedback.sources.rule_oracle.mistake must be in [0, 1]"),
         ("feedback.options.mistake=2", "feedback.options.mistake must be in [0, 1]"),
         ("env.num_envs=zero", "env.num_envs: expected an integer, received 'zero'"),
+        ("feedback.sources.rule_oracel.mistake=0.1", "feedback.sources.rule_oracel: unknown source; valid sources"),
+        ("train.device=gpu", "train.device: expected a torch device such as 'cpu', 'cuda' or 'cuda:1', received 'gpu'"),
     ],
 )
 def test_cli_reports_one_line_without_traceback(override, message, tmp_path):
@@ -213,3 +223,15 @@ def test_the_shipped_few_answers_and_human_configs_are_the_benchmark_arms():
     assert few == AskOptions(budget=1000) and few_cfg == oracle
     advised = arm("configs/lift_oracle.yaml", "feedback.advice=loss", "feedback.advice_weight=0.3")[1]
     assert person == AskOptions(budget=200) and person_cfg == advised != oracle
+
+
+def test_an_out_under_a_file_is_refused_before_anything_runs(tmp_path):
+    f = tmp_path / "notes.txt"
+    f.write_text("kept")
+    for args in (
+        ["train", "configs/lift_oracle.yaml", "--out", str(f / "run")],
+        ["new-plugin", "my_teacher", "--dir", str(f)],
+    ):
+        proc = lafite(*args, expect=2)
+        assert f"{f} is a file, not a folder; choose another path" in proc.stderr and "Traceback" not in proc.stderr
+    assert f.read_text() == "kept"

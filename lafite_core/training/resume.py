@@ -25,6 +25,18 @@ RESUME_FILE = "resume.pt"
 """Written after every iteration: what ``--resume`` continues from."""
 
 
+def usable_dir(path: str | os.PathLike[str], flag: str = "--out") -> Path:
+    """``path`` as a folder to write in, or a one-line :class:`ConfigError` where it, or a folder
+    above it, is a file (before anything runs, rather than a traceback when the results are made)."""
+    p = Path(path)
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise ConfigError(f"{flag} {path}: {q} is a file, not a folder; choose another path")
+            break
+    return p
+
+
 @contextlib.contextmanager
 def hold_run_dir(out: Path) -> Iterator[None]:
     """Hold run directory ``out`` (it must exist) for one run's life: an exclusive ``flock`` on the

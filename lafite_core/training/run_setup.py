@@ -51,8 +51,42 @@ def resolve(cfg: Config, pm: Any = None) -> Setup:
         raise ConfigError(
             f"train.learner: unknown learner {cfg.train.learner!r}; valid learners are {sorted(registry.learners)}"
         )
+    check_device(cfg.train.device)
     # every teacher, the scene text and the prompt judge by the run's rules (feedback.rules)
     return Setup(cfg, registry.tasks[cfg.task].with_rules(cfg.feedback.rules), registry, pm)
+
+
+def check_device(device: str) -> None:
+    """``train.device`` names a torch device this machine has, or a one-line :class:`ConfigError`."""
+    import torch
+
+    try:
+        kind = torch.device(device).type
+    except (RuntimeError, TypeError):
+        raise ConfigError(
+            f"train.device: expected a torch device such as 'cpu', 'cuda' or 'cuda:1', received {device!r}"
+        ) from None
+    present = {"cuda": torch.cuda.is_available(), "mps": torch.backends.mps.is_available()}.get(kind, True)
+    if not present:
+        raise ConfigError(
+            f"train.device: {device!r}, but this torch ({torch.__version__}) sees no {kind} device; "
+            "use train.device=cpu, or install a torch build for it"
+        )
+
+
+def check_sources(setup: Setup) -> None:
+    """Every ``feedback.sources`` entry names a registered source or an installed plugin (one
+    inactive for a missing extra, or left out by ``LAFITE_LOAD_PLUGINS``): a misspelt one would be ignored."""
+    from importlib.metadata import entry_points
+
+    from lafite_core.plugins import ENTRY_POINT_GROUP
+
+    installed = {ep.name for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    unknown = sorted(set(setup.cfg.feedback.sources) - set(setup.registry.sources) - installed)
+    if unknown:
+        raise ConfigError(
+            f"feedback.sources.{unknown[0]}: unknown source; valid sources are {sorted(setup.registry.sources)}"
+        )
 
 
 def make_source(setup: Setup, run_dir: str | None = None) -> FeedbackSource | None:
@@ -122,12 +156,8 @@ def check_run_config(cfg: Config, pm: Any = None) -> None:
     teacher that starts a server (``llm_vllm`` with ``serve``) starts it here.
     """
     setup = resolve(cfg, pm)
+    check_sources(setup)
     setup.registry.learners[cfg.train.learner].verify(cfg)
-    unknown = sorted(set(cfg.feedback.sources) - set(setup.registry.sources))
-    if unknown:
-        raise ConfigError(
-            f"feedback.sources.{unknown[0]}: unknown source; valid sources are {sorted(setup.registry.sources)}"
-        )
     source = make_source(setup)
     try:
         if source is not None:

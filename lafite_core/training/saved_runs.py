@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from lafite_core.config import Config, ConfigError, load_config, write_atomic
+from lafite_core.training.resume import usable_dir
 from lafite_core.training.runner import make_runner
 from lafite_core.training.train import Setup, _quiet_imports, env_kwargs, resolve
 
@@ -96,6 +97,7 @@ def evaluate_run(
     kwargs = env_kwargs(cfg, setup.task)
     n_eps = cfg.eval.episodes if episodes is None else episodes
     path = Path(output) if output else Path(run_dir) / f"eval-{ckpt.stem}-{n_eps}ep.json"
+    usable_dir(path.parent, "--output")  # checked before the episodes are run, not after
     if path.resolve() == (Path(run_dir) / "eval.json").resolve():
         raise ConfigError(f"--output {path}: that is the training's own eval.json; choose another file name")
     ev = evaluate(policy, kwargs, n_eps, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)

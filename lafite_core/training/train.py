@@ -43,6 +43,7 @@ from lafite_core.training.run import Run, RunResult
 from lafite_core.training.run_setup import (
     Setup,
     check_run_config,
+    check_sources,
     env_kwargs,
     make_model,
     make_scheduler,
@@ -159,6 +160,7 @@ def train(
     created = not out.exists()
     try:
         setup = resolve(cfg, pm)
+        check_sources(setup)
         learner = setup.registry.learners[cfg.train.learner]
         learner.verify(cfg)
         out.mkdir(parents=True, exist_ok=True)
