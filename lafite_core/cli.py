@@ -223,7 +223,8 @@ def cmd_judge_bench(args: argparse.Namespace) -> int:
         model_answers=tuple(args.model_answers or ()),
         advice=args.advice,
     )
-    print(f"lafite: judge_bench.md, judge_bench.json, judge_bench.png and transitions.jsonl in {out}", file=sys.stderr)
+    made = "judge_bench.md, judge_bench.json, judge_bench.png" + ("" if args.transitions else " and transitions.jsonl")
+    print(f"lafite: {made} in {out}", file=sys.stderr)
     return 0
 
 

@@ -13,6 +13,7 @@ Writes ``judge_bench.json``, ``judge_bench.md`` and ``judge_bench.png`` (the tab
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -42,6 +43,7 @@ from lafite_core.experiments.judge_bench_set import (
     solver_options,
 )
 from lafite_core.feedback.loop import read_jsonl
+from lafite_core.options import parse_options
 from lafite_core.values import SceneState
 
 __all__ = [
@@ -233,6 +235,7 @@ def run_judge_bench(
     setup = resolve(config_from_dict({"task": task_name, "feedback": {"source": "none"}}))
     if "rule_oracle" not in setup.registry.sources:
         raise ConfigError("judge-bench labels its transitions with the rule_oracle source, which is not registered")
+    _check_inputs(setup, specs, transitions, tolerance)
     rows = _bench_rows(setup, task_name, out, episodes, seed, transitions, limit, decisive, neutral)
     results: dict[str, Any] = {
         "task": task_name,
@@ -247,6 +250,43 @@ def run_judge_bench(
         results["sources"][name_shown] = scored
     _write_results(results, out, tolerance, model)
     return results
+
+
+def _check_inputs(setup: Any, specs: list[str], transitions: str | None, tolerance: str | None) -> None:
+    """Every ``--source`` spec (name, options, label) and file, before any episode is collected or
+    teacher asked: a mistake found after an LLM's answers would lose them."""
+    from lafite_core.config import config_from_dict
+
+    labels: set[str] = set()
+    for spec in specs:
+        shown, name, options = parse_source_spec(spec)
+        factory = setup.registry.sources.get(name)
+        if factory is None:
+            raise ConfigError(
+                f"--source {spec!r}: unknown source {name!r}; valid sources are {sorted(setup.registry.sources)}"
+            )
+        declared = getattr(factory, "options", None)
+        if isinstance(declared, type) and dataclasses.is_dataclass(declared):
+            try:  # as _score_spec reads them (the oracle's rule thresholds become feedback.rules)
+                fb = config_from_dict(
+                    {"task": setup.cfg.task, "feedback": {"source": name, "options": options}}
+                ).feedback
+                parse_options(declared, fb.source_options(), f"--source {spec!r}")
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+        if shown in labels:
+            raise ConfigError(f"--source {spec!r}: the label {shown!r} is taken; give each source its own LABEL=")
+        labels.add(shown)
+    for flag, path in (("--transitions", transitions), ("--tolerance", tolerance)):
+        if path and not Path(path).is_file():
+            raise ConfigError(f"{flag} {path}: no such file")
+    if tolerance:
+        try:
+            tolerance_curve(tolerance)
+        except (ValueError, AttributeError, TypeError) as exc:
+            raise ConfigError(
+                f"--tolerance {tolerance}: not a teachers.json of benchmarks/teachers.py ({exc})"
+            ) from None
 
 
 def _bench_rows(

@@ -197,3 +197,18 @@ def test_percent_never_rounds_a_partial_fraction_to_all_or_none():
     assert percent(1.0) == "100%" and percent(0.0) == "0%" and percent(0.5) == "50%"
     assert percent(1 - 1e-5) == ">99.9%" and percent(1e-5) == "<0.1%"
     assert percent(None) == "-"
+
+
+def test_bad_sources_and_files_are_refused_before_any_episode_is_collected(tmp_path):
+    from conftest import lafite
+
+    cases = [
+        (["--source", "rule_oracel"], "--source 'rule_oracel': unknown source 'rule_oracel'; valid sources are"),
+        (["--source", "rule_oracle {mistak: 0.2}"], "unknown option 'mistak'; valid options are"),
+        (["--source", "a=rule_oracle", "--source", "a=rule_oracle {mistake: 0.1}"], "the label 'a' is taken"),
+        (["--source", "rule_oracle", "--tolerance", str(tmp_path / "none.json")], "none.json: no such file"),
+    ]
+    for args, message in cases:
+        proc = lafite("judge-bench", "--task", "lift", *args, "--out", str(tmp_path / "jb"), expect=2)
+        assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "jb" / "transitions.jsonl").exists()  # nothing was collected
