@@ -211,6 +211,11 @@ def run_compare(
         if jobs and len(jobs) == total and (out / "summary.json").is_file():
             print(f"lafite compare: --report: no run matches; {out / 'summary.md'} left as it was", file=sys.stderr)
             return dict(json.loads((out / "summary.json").read_text()))
+        if jobs and len(jobs) == total:
+            where = f"{out}" + (f" or {archive}" if archive is not None else "")
+            raise ConfigError(
+                f"--report: no finished run of this config in {where}; train them first (without --report)"
+            )
     else:
         EXECUTORS[executor](jobs, out, finished, spec.parallel, ray_options or {})
     from lafite_core.experiments.compare_report import record_clips, summarize

@@ -75,6 +75,14 @@ def test_report_summarises_the_finished_runs_and_touches_nothing(tmp_path):
     cfg = tmp_path / "compare.yaml"
     cfg.write_text(TINY.format(base=REPO / "configs" / "lift_oracle.yaml").replace("seeds: [0, 1]", "seeds: [0]"))
     out = tmp_path / "sweep"
+    empty = subprocess.run(  # nothing finished yet: an error, not an empty summary
+        [sys.executable, "-m", "lafite_core.cli", "compare", str(cfg), "--out", str(out), "--report"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert empty.returncode == 2 and "--report: no finished run of this config in" in empty.stderr
+    assert not (out / "summary.json").exists()
     compare(cfg, out)
     running = out / "none" / "seed1"  # a run in progress: no eval.json yet
     running.mkdir(parents=True)
