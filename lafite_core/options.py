@@ -189,6 +189,9 @@ def check_value(
     if meta.get("convert") is not None:
         return meta["convert"](value, path)
     if not _type_ok(value, t):
+        if meta.get("choices") is not None:  # the valid values say more than their type
+            yaml_bool = " (YAML reads yes/no/on/off as true/false: quote the word)" if isinstance(value, bool) else ""
+            raise ValueError(wording.choice.format(choices=list(meta["choices"]), **fill) + yaml_bool)
         raise ValueError(wording.wrong_type.format(expected=_type_name(t, wording), **fill))
     bases = [_base(m) for m in _members(t)]
     if float in bases and int not in bases and isinstance(value, int) and not isinstance(value, bool):

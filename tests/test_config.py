@@ -34,6 +34,7 @@ CASES = [
     ({"train": {"rsl_rl": {"actor": {"hidden_dims": [64, "x"]}}}}, "train.rsl_rl.actor.hidden_dims: expected a list"),
     ({"eval": {"episodes": "all"}}, "eval.episodes: expected an integer, received 'all'"),
     ({"task": 3}, "task: expected a string, received 3"),
+    ({"feedback": {"advice": True}}, "feedback.advice: expected one of ['off', 'reward', 'loss'], received True (YAML"),
     ({"env": 3}, "env: expected a mapping, received 3"),
 ]
 

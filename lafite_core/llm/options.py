@@ -111,11 +111,17 @@ class LLMOptions:
 
 
 def _urls(value: Any, path: str) -> str | list[str] | None:
-    if value is None or isinstance(value, str):
+    if value is None:
         return value
-    if not isinstance(value, list) or not value or not all(isinstance(u, str) and u for u in value):
+    urls = [value] if isinstance(value, str) else value
+    if not isinstance(urls, list) or not urls or not all(isinstance(u, str) and u for u in urls):
         raise ValueError(f"{path}: expected a URL or a non-empty list of URLs, received {value!r}")
-    return list(value)
+    for url in urls:
+        if not url.startswith(("http://", "https://")):
+            raise ValueError(
+                f"{path}: expected an http:// or https:// URL such as http://127.0.0.1:8080/v1, received {url!r}"
+            )
+    return value if isinstance(value, str) else list(value)
 
 
 def read_api_key(opts: LLMOptions) -> str | None:

@@ -324,6 +324,7 @@ def test_constrained_answers(server):
         ({"concurrency": 0}, "feedback.options.concurrency: must be >= 1, received 0"),
         ({"timeout_s": "fast"}, "feedback.options.timeout_s: expected float, received 'fast'"),
         ({"modle": "x"}, "feedback.options: unknown option 'modle'"),
+        ({"base_url": "127.0.0.1:8080/v1"}, "feedback.options.base_url: expected an http:// or https:// URL such as"),
         ({"key_file": "/nonexistent/key"}, "feedback.options.key_file: '/nonexistent/key' does not exist"),
     ],
 )
