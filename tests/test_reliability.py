@@ -314,6 +314,8 @@ def test_bad_input_table_is_large():
         (["train", "--resume"], "lafite: error: --resume needs --out DIR: the run directory to continue"),
         (["train", "--resume", "--out", "{tmp}"], "not a run directory (the run stopped before its first"),
         (["eval", "{tmp}"], "not a run directory (no config.yaml)"),
+        (["train", "--resume", "--out", "{tmp}/nope"], "/nope: no such directory; give the --out directory"),
+        (["eval", "{tmp}/nope"], "not a run directory (it does not exist)"),
         (["eval", "{tmp}", "--episodes", "0"], "lafite: error: --episodes: must be >= 1, received 0"),
         (["compare", "{tmp}/none.yaml"], "compare config"),
     ],

@@ -204,6 +204,8 @@ def resume_config(run_dir: str | os.PathLike[str], cfg: Config | None, given: st
     """
     run = Path(run_dir)
     if not (run / RESUME_FILE).is_file():
+        if not run.is_dir():
+            raise ConfigError(f"--resume {run}: no such directory; give the --out directory of the run to continue")
         what = "not a run directory" if not (run / "config.yaml").is_file() else f"no {RESUME_FILE} in it"
         raise ConfigError(
             f"--resume {run}: {what} (the run stopped before its first iteration ended); "

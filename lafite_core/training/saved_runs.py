@@ -51,7 +51,8 @@ def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config
     _quiet_imports()
     run = Path(run_dir)
     if not (run / "config.yaml").is_file():
-        raise ConfigError(f"{run}: not a run directory (no config.yaml); pass the --out directory of `lafite train`")
+        what = "no config.yaml" if run.is_dir() else "it does not exist"
+        raise ConfigError(f"{run}: not a run directory ({what}); pass the --out directory of `lafite train`")
     cfg = load_config(run / "config.yaml")
     # evaluation runs with the teacher off: its plugin need not be installed here
     teacherless = copy.deepcopy(cfg)
