@@ -154,6 +154,8 @@ def load_compare(
     if file.base is not None:
         cand = Path(file.base) if Path(file.base).is_absolute() else p.parent / file.base
         base = str(cand if cand.is_file() else Path(file.base))
+        if not Path(base).is_file():
+            raise ConfigError(f"base: {file.base}: no such config file (looked beside {p} and in {Path.cwd()})")
     arms = [Arm(a.name, [*file.set, *a.set, *(overrides or [])]) for a in file.arms]
     spec = CompareSpec(base=base, seeds=file.seeds, arms=arms, parallel=file.parallel, results=file.results)
     _check_runs(spec)
@@ -166,9 +168,12 @@ def _check_runs(spec: CompareSpec) -> None:
     from lafite_core.training.train import resolve
 
     pm = make_plugin_manager()
-    for arm in spec.arms:
+    for i, arm in enumerate(spec.arms):
         for seed in spec.seeds:
-            resolve(load_config(spec.base, run_overrides(arm, seed)), pm)
+            try:
+                resolve(load_config(spec.base, run_overrides(arm, seed)), pm)
+            except ConfigError as exc:  # which arm: the same key may be set by several
+                raise ConfigError(f"arms[{i}] {arm.name!r}, seed {seed}: {exc}") from None
 
 
 def run_overrides(arm: Arm, seed: int) -> list[str]:

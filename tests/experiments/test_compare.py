@@ -190,7 +190,8 @@ def test_compare_results_archive_continues_a_sweep_elsewhere(tmp_path):
     [
         ("arms: []", "arms: expected a list"),
         ("arms: [{name: a, set: {feedback.source: nope}}]", "feedback.source: unknown source 'nope'"),
-        ("arms: [{name: a, set: {env.num_envs: 0}}]", "env.num_envs: must be >= 1"),
+        ("arms: [{name: a, set: {env.num_envs: 0}}]", "arms[0] 'a', seed 0: env.num_envs: must be >= 1"),
+        ("base: nope.yaml\narms: [{name: a}]", "base: nope.yaml: no such config file (looked beside"),
         ("seeds: [a]\narms: [{name: a}]", "seeds: expected a list of integers"),
         ("arm: []", "arm: unknown key"),
         ("arms: [{name: a}, {name: a}]", "arms[1].name: 'a' is repeated"),
