@@ -26,7 +26,7 @@ import numpy as np
 
 from lafite_core.config import Config, ConfigError, dump_config, write_atomic
 from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, probe_query
-from lafite_core.feedback.sources import set_run_stopping
+from lafite_core.feedback.sources import TeacherUnavailable, set_run_stopping
 from lafite_core.training.questions import say_answered, say_questions
 from lafite_core.training.resume import (
     RESUME_FILE,
@@ -166,8 +166,8 @@ def train(
         out.mkdir(parents=True, exist_ok=True)
         with hold_run_dir(out):  # one run at a time in a directory
             return learner.train(setup, out, progress, evaluate_after, resume, on_start)
-    except ConfigError:
-        if created:  # a config mistake leaves no run directory behind
+    except (ConfigError, TeacherUnavailable):
+        if created:  # a config mistake or a teacher that cannot answer leaves no empty run directory behind
             with contextlib.suppress(OSError):
                 out.rmdir()
         raise

@@ -50,7 +50,7 @@ def test_no_server_stops_before_training_with_one_line(tmp_path):
     msg = str(exc.value)
     assert msg.startswith(f"llm_openai at {DEAD} (model 'judge'): no server answers (ConnectError)")
     assert "feedback.check: false" in msg and "\n" not in msg
-    assert not (out / "metrics.csv").exists() and not (out / "config.yaml").exists()
+    assert not out.exists()  # no empty run directory left behind
 
 
 def test_cli_names_the_url_and_exits_2(tmp_path):
