@@ -85,6 +85,13 @@ def test_only_loads_named_plugins(monkeypatch):
     monkeypatch.setenv("LAFITE_LOAD_PLUGINS", "nothing_here")
     reg = collect_registry(make_plugin_manager())
     assert "rule_oracle" not in reg.sources and "lift" in reg.tasks
+    from lafite_core.config import ConfigError, config_from_dict
+    from lafite_core.training.run_setup import resolve
+
+    with pytest.raises(
+        ConfigError, match=r"unknown source 'rule_oracle' \(LAFITE_LOAD_PLUGINS=nothing_here loads only"
+    ):
+        resolve(config_from_dict({"feedback": {"source": "rule_oracle"}}))
 
 
 def test_missing_extra_is_reported_inactive(monkeypatch):

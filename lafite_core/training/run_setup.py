@@ -7,6 +7,7 @@ judge-bench`` and ``lafite eval`` use them too.
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass
 from typing import Any
@@ -39,6 +40,8 @@ def resolve(cfg: Config, pm: Any = None) -> Setup:
     if src != "none" and src not in registry.sources:
         inactive = {p.name: p for p in getattr(pm, "lafite_inactive", [])}
         hint = f" (plugin {src!r} is installed but inactive: {inactive[src].reason})" if src in inactive else ""
+        if not hint and os.environ.get("LAFITE_LOAD_PLUGINS"):
+            hint = f" (LAFITE_LOAD_PLUGINS={os.environ['LAFITE_LOAD_PLUGINS']} loads only those plugins)"
         raise ConfigError(
             f"feedback.source: unknown source {src!r}{hint}; valid sources are {['none', *sorted(registry.sources)]}"
         )
