@@ -70,7 +70,13 @@ def ppo_policy(cfg: Config, run: Path, task: Any) -> tuple[Any, Path]:
 
     ckpt = latest_checkpoint(run, (".pt",))
     if ckpt is None:
-        raise ConfigError(f"{run}: no checkpoint model_<iteration>.pt found")
+        why = (
+            f"it stopped before its first save (every train.rsl_rl.save_interval={cfg.train.rsl_rl['save_interval']} "
+            f"iterations, and at the end); continue it with: lafite train --out {run} --resume"
+            if (run / "resume.pt").is_file()
+            else "it has no checkpoint of its own"
+        )
+        raise ConfigError(f"{run}: no checkpoint model_<iteration>.pt found: {why}")
     n = min(cfg.env.num_envs, 16)
     venv = PandaVectorEnv(env_kwargs(cfg, task), n, cfg.env.workers)
     try:
