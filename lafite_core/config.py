@@ -34,6 +34,7 @@ from lafite_core.feedback.weights import CREDITS, WeightSchedule
 from lafite_core.options import CONFIG, option, parse_options
 from lafite_core.plugins import get_task
 from lafite_core.rsl_rl_defaults import check_rsl_rl, default_rsl_rl, merge_rsl_rl
+from lafite_core.yaml_strict import load_yaml
 
 
 class ConfigError(ValueError):
@@ -361,7 +362,7 @@ def load_config(path: str | os.PathLike[str] | None, overrides: list[str] = ()) 
         if not p.is_file():
             raise ConfigError(f"config file {str(p)!r} not found")
         try:
-            loaded = yaml.safe_load(p.read_text(encoding="utf-8"))
+            loaded = load_yaml(p.read_text(encoding="utf-8"))  # a key given twice is an error
         except yaml.MarkedYAMLError as exc:
             mark = exc.problem_mark
             where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"

@@ -236,3 +236,10 @@ def test_an_out_under_a_file_is_refused_before_anything_runs(tmp_path):
         proc = lafite(*args, expect=2)
         assert f"{f} is a file, not a folder; choose another path" in proc.stderr and "Traceback" not in proc.stderr
     assert f.read_text() == "kept"
+
+
+def test_a_key_given_twice_is_refused_with_its_lines(tmp_path):
+    p = tmp_path / "twice.yaml"
+    p.write_text("feedback:\n  weight: 1.0\ntask: lift\nfeedback:\n  weight: 2.0\n")  # PyYAML would keep the last
+    with pytest.raises(ConfigError, match=r"line 4, column 1: key 'feedback' is given twice \(first on line 1\)"):
+        load_config(p)
