@@ -11,8 +11,8 @@ with one change:
   no model): the control without a model.
 * ``random_<n>``: the model, with the ``n`` questions chosen at random (``choose: random``).
 * ``noisy_<n>`` / ``stochastic_<n>`` / ``text_<n>``: the model learning from the noisy oracle
-  (``mistake: 0.2``), from B-Pref's stochastic teacher (``rationality: 10``) or from the text-only
-  judge (``text_rules``).
+  (``mistake: 0.2``), from B-Pref's stochastic teacher (``stochastic: 100``, its rationality per
+  metre) or from the text-only judge (``text_rules``).
 * ``every_k``: the reference, the oracle asked every query (~50,000 answers).
 * a suffix ``_<variant>`` (e.g. ``model_200_early``) adds the :data:`VARIANTS` settings of
   ``feedback.model`` to a model arm: how its few answers are spread over the run.
@@ -43,7 +43,8 @@ TEACHERS = {
     "model": {},
     "random": {"feedback.model.choose": "random"},
     "noisy": {"feedback.sources": {"rule_oracle": {"mistake": 0.2}}},
-    "stochastic": {"feedback.sources": {"rule_oracle": {"rationality": 10.0}}},
+    # rationality per metre: 2 cm of progress is judged good 88% of the time, 5 cm 99%
+    "stochastic": {"feedback.sources": {"rule_oracle": {"stochastic": 100.0}}},
     "text": {"feedback.source": "text_rules"},
 }
 

@@ -61,6 +61,9 @@ class ServeOptions:
 class VLLMOptions(LLMOptions):
     """``feedback.options`` of ``llm_vllm``: every :class:`LLMOptions` key, plus ``serve``."""
 
+    constrain: str = option("structured_outputs", choices=("none", "grammar", "structured_outputs"))
+    """As :class:`LLMOptions`' ``constrain``, with vLLM's default: its ``structured_outputs`` force the
+    answer to "good move" / "bad move" (``make_source`` passes it unless the config sets another)."""
     serve: ServeOptions | None = None
     """Start a vLLM server for the run (``None``: use the one at ``base_url``)."""
 
