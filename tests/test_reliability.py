@@ -222,6 +222,9 @@ def test_resume_refuses_a_changed_config_and_a_dir_without_checkpoint(tmp_path):
     with pytest.raises(ConfigError) as exc:
         resume_config(tmp_path, load_config(None, [*SMALL, "feedback.weight=2"]))
     assert "differs from the run's in ['feedback.weight']; e.g. feedback.weight was 1.0, now 2.0" in str(exc.value)
+    (tmp_path / "metrics.csv").write_text("iteration,env_steps\n0,512\n1,1024\n")
+    with pytest.raises(ConfigError, match=r"train.total_steps=999 is below the 1024 env steps this run has logged"):
+        resume_config(tmp_path, load_config(None, [*SMALL, "train.total_steps=999"]))
 
 
 # ---------------------------------------------------------------- malformed input, one line each

@@ -222,4 +222,22 @@ def resume_config(run_dir: str | os.PathLike[str], cfg: Config | None, given: st
             f"--resume {run}: the config differs from the run's in {diff}; e.g. {k} was {a.get(k)!r}, now "
             f"{b.get(k)!r} (only train.total_steps may change; drop {given} to use the run's own)"
         )
+    done = _logged_env_steps(run)
+    if cfg.train.total_steps < done:
+        raise ConfigError(
+            f"--resume {run}: train.total_steps={cfg.train.total_steps} is below the {done} env steps this run "
+            "has logged; give at least that many, or start a new run"
+        )
     return cfg
+
+
+def _logged_env_steps(run: Path) -> int:
+    """The ``env_steps`` of the last row of the run's ``metrics.csv`` (0 without one)."""
+    import csv
+
+    try:
+        with open(run / "metrics.csv", newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+        return int(float(rows[-1]["env_steps"])) if rows else 0
+    except (OSError, KeyError, ValueError):
+        return 0
