@@ -34,7 +34,7 @@ from lafite_core.feedback.weights import CREDITS, WeightSchedule
 from lafite_core.options import CONFIG, option, parse_options
 from lafite_core.plugins import get_task
 from lafite_core.rsl_rl_defaults import check_rsl_rl, default_rsl_rl, merge_rsl_rl
-from lafite_core.yaml_strict import load_yaml
+from lafite_core.yaml_strict import load_yaml, yaml_error
 
 
 class ConfigError(ValueError):
@@ -363,12 +363,8 @@ def load_config(path: str | os.PathLike[str] | None, overrides: list[str] = ()) 
             raise ConfigError(f"config file {str(p)!r} not found")
         try:
             loaded = load_yaml(p.read_text(encoding="utf-8"))  # a key given twice is an error
-        except yaml.MarkedYAMLError as exc:
-            mark = exc.problem_mark
-            where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"
-            raise ConfigError(f"{p}: YAML syntax error at {where}: {exc.problem}") from None
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+            raise ConfigError(f"{p}: {yaml_error(exc)}") from None
         if loaded is None:
             loaded = {}
         if not isinstance(loaded, dict):

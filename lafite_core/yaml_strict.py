@@ -49,3 +49,11 @@ _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _m
 def load_yaml(text: str) -> Any:
     """``text`` parsed as :func:`yaml.safe_load` would, a repeated key refused (a ``MarkedYAMLError``)."""
     return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
+
+
+def yaml_error(exc: yaml.YAMLError) -> str:
+    """A YAML error in one line, with its line and column where PyYAML marks them."""
+    mark = getattr(exc, "problem_mark", None)
+    if isinstance(exc, yaml.MarkedYAMLError) and mark is not None:
+        return f"YAML syntax error at line {mark.line + 1}, column {mark.column + 1}: {exc.problem}"
+    return f"not valid YAML: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"

@@ -14,7 +14,7 @@ import yaml
 
 from lafite_core.config import ConfigError, load_config
 from lafite_core.options import CONFIG, option, parse_options
-from lafite_core.yaml_strict import load_yaml
+from lafite_core.yaml_strict import load_yaml, yaml_error
 
 _ARMS_EXPECTED = "expected a list of {name, set} mappings"
 
@@ -119,12 +119,8 @@ def _read(p: Path) -> Any:
         raise ConfigError(f"compare config {str(p)!r} not found")
     try:
         return load_yaml(p.read_text(encoding="utf-8")) or {}
-    except yaml.MarkedYAMLError as exc:  # with where, as a train config's error says it
-        mark = exc.problem_mark
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(f"{p}: YAML error{where}: {exc.problem}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML: {str(exc).splitlines()[0]}") from None
+    except yaml.YAMLError as exc:  # with line and column, as a train config's error gives them
+        raise ConfigError(f"{p}: {yaml_error(exc)}") from None
 
 
 def _in_check_order(data: Any, order: tuple[str, ...], required: tuple[str, ...] = ()) -> Any:
