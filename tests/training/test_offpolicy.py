@@ -284,3 +284,61 @@ def test_an_extended_runs_replay_buffer_grows_in_order_and_never_shrinks():
         5,
         6,
     ]
+
+
+def test_a_person_quitting_inside_a_rollout_resumes_with_the_budget_spent_exactly_once(tmp_path):
+    """``train_freq: 20``: a quit raised inside a 20-step rollout is checkpointed with the
+    scheduler's state after the last finished step, not the rollout's first: the resumed run asks
+    the rest of its budget, never a question twice."""
+    import torch
+
+    from lafite_core import FeedbackSource, StopTraining, Verdict, hookimpl
+    from lafite_core.config import load_config
+    from lafite_core.plugins import make_plugin_manager, register_plugin
+    from lafite_core.training.train import train
+
+    quits = [130]  # the person quits once, at the 130th question (asked mid-rollout)
+
+    class Quitter(FeedbackSource):
+        name = "quitter"
+
+        def __init__(self, task, options, ctx=None):
+            self.asked = 0
+
+        def judge(self, queries):
+            self.asked += len(queries)
+            if quits and self.asked >= quits[0]:
+                quits.clear()
+                raise StopTraining("the person quit")
+            return [Verdict(1, source=self.name) for _ in queries]
+
+    class Plugin:
+        @hookimpl
+        def register_feedback_sources(self, register):
+            register("quitter", Quitter)
+
+    pm = make_plugin_manager()
+    register_plugin(pm, Plugin(), "quitter")
+    overrides = [
+        *SAC_RUN,
+        "train.total_steps=2400",
+        "train.options.train_freq=20",
+        "train.options.gradient_steps=1",
+        "train.options.checkpoint_every=800",
+        "feedback.source=quitter",
+        "feedback.schedule={name: budget, budget: 300}",
+        "eval.episodes=0",
+    ]
+    cfg = load_config(None, overrides)
+    run = tmp_path / "run"
+    stopped = train(cfg, run, pm=pm, progress=False)
+    assert stopped.outcome == "stopped" and not quits
+    state = torch.load(run / "resume.pt", weights_only=False)["lafite"]
+    assert state["vector_steps"] % 20 != 0  # the quit came inside a rollout
+    assert state["scheduler"]["used"] == len(_records(run))  # its answers, all recorded
+    done = train(load_config(run / "config.yaml"), run, pm=pm, progress=False, resume=True)
+    assert done.outcome in ("trained", "evaluated"), done.outcome
+    records = _records(run)
+    steps = [(r["step"], r["env"]) for r in records]
+    assert len(steps) == len(set(steps)), "a query is recorded twice"
+    assert len(records) == 300 == sum(int(r["queries"]) for r in _rows(run))
