@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import keyword
 import re
+from importlib.metadata import entry_points
 from pathlib import Path
 
 KINDS = ("source", "scheduler", "tool", "describer", "parser")
@@ -248,12 +249,32 @@ _USAGE = {
 }
 
 
+def _taken(name: str, kind: str) -> str | None:
+    """What already holds ``name``: an installed plugin of that name, or a registered name of ``kind``."""
+    from lafite_core.plugins import ENTRY_POINT_GROUP, collect_registry, make_plugin_manager
+
+    installed = {ep.name for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    if name in installed | {"core"}:
+        return f"an installed plugin is called {name!r}"
+    reg = collect_registry(make_plugin_manager(only=installed))  # all of them, whatever LAFITE_LOAD_PLUGINS says
+    table = {"source": reg.sources, "scheduler": reg.schedulers, "tool": reg.tools}.get(kind, {})
+    if name in table:
+        return f"{kind} {name!r} is registered already, by plugin {reg.owners[(kind + 's', name)]!r}"
+    return None
+
+
 def new_plugin(name: str, kind: str = "source", where: str | Path = ".") -> Path:
     """Write ``lafite-plugin-<name>/`` (pyproject, module, a passing test, README) and return its path."""
     if not re.fullmatch(r"[a-z][a-z0-9_]*", name) or keyword.iskeyword(name):
         raise ValueError(f"plugin name {name!r}: use lower-case letters, digits and _, starting with a letter")
     if kind not in KINDS:
         raise ValueError(f"--kind {kind!r}: valid kinds are {list(KINDS)}")
+    clash = _taken(name, kind)
+    if clash:
+        raise ValueError(
+            f"plugin name {name!r}: {clash}; choose another name (installed beside it, one of the two "
+            "would be skipped or every lafite command would stop with a duplicate-name error)"
+        )
     dash = name.replace("_", "-")
     root = Path(where) / f"lafite-plugin-{dash}"
     if root.exists():

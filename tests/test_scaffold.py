@@ -28,3 +28,20 @@ def test_scaffold_is_ruff_clean_public_api_only_and_its_test_passes(tmp_path, ki
         env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin", "GIT_PYTHON_REFRESH": "quiet"},
     )
     assert proc.returncode == 0 and "passed" in proc.stdout, proc.stdout[-2000:] + proc.stderr[-2000:]
+
+
+@pytest.mark.parametrize(
+    "name, kind, message",
+    [
+        ("rule_oracle", "parser", r"plugin name 'rule_oracle': an installed plugin is called 'rule_oracle'; choose"),
+        ("core", "describer", r"an installed plugin is called 'core'"),
+        ("budget", "scheduler", r"plugin name 'budget': scheduler 'budget' is registered already, by plugin 'core'"),
+        ("distance", "tool", r"tool 'distance' is registered already, by plugin 'core'"),
+        ("text_rules", "source", r"source 'text_rules' is registered already"),
+    ],
+)
+def test_a_name_that_clashes_with_an_installed_one_is_refused_and_writes_nothing(tmp_path, name, kind, message):
+    with pytest.raises(ValueError, match=message):
+        new_plugin(name, kind, tmp_path)
+    assert list(tmp_path.iterdir()) == []
+    new_plugin("budget", "tool", tmp_path)  # a name is taken per kind: a tool may be called budget
