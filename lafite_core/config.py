@@ -342,9 +342,10 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
     if not key or any(not part for part in key.split(".")):
         raise ConfigError(f"--set {assignment!r}: expected a dotted key such as feedback.weight")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = load_yaml(raw) if raw.strip() else ""  # a key given twice inside the value too
     except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {key}: value {raw!r} is not valid YAML ({exc.__class__.__name__})") from None
+        why = getattr(exc, "problem", None) or exc.__class__.__name__
+        raise ConfigError(f"--set {key}: value {raw!r} is not valid YAML ({why})") from None
     node = data
     parts = key.split(".")
     for part in parts[:-1]:

@@ -281,6 +281,12 @@ BAD_INPUT = [
     (None, ["train.total_steps"], "--set 'train.total_steps': expected KEY=VALUE, e.g. train.total_steps=4000"),
     (None, ["=4"], "--set '=4': expected a dotted key such as feedback.weight"),
     (None, ["env.num_envs=[1,"], "--set env.num_envs: value '[1,' is not valid YAML"),
+    (
+        None,
+        ["feedback.schedule={name: budget, budget: 200, budget: 2000}"],
+        "--set feedback.schedule: value '{name: budget, budget: 200, budget: 2000}' is not valid YAML (key 'budget' "
+        "is given twice",
+    ),
     ("task: lift\n", ["task.name=lift"], "--set task.name: 'task' is not a mapping"),
 ]
 
