@@ -52,6 +52,9 @@ def cmd_train(args: argparse.Namespace) -> int:
             return 0
     else:
         cfg = load_config(args.config, args.set or [])
+        if args.config is None:  # a run of the built-in defaults: say what they are before it starts
+            what = f"task {cfg.task}, teacher {cfg.feedback.source}, {cfg.train.total_steps:,} env steps"
+            print(f"lafite: no config file: the built-in defaults ({what}) and the --set values", file=sys.stderr)
         out = usable_dir(args.out or _default_out(args.config, cfg.feedback.source))
         if _holds_run(out):
             raise ConfigError(
