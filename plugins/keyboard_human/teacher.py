@@ -166,6 +166,8 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
         return out
 
     def _ask(self, q: Query) -> Verdict:
+        if run_stopping():  # the run ends after this step: not a question the person could answer
+            return stopped_verdict(self.name, 0.0)
         k = self.keys
         label = {k["good"]: "good", k["bad"]: "bad", k["skip"]: "skip"}
         t = self.tally

@@ -256,3 +256,31 @@ def test_a_non_ascii_key_is_read_whole():
             os.write(master, b"\xe9g")  # Latin-1 "é" then "g": the "g" is not swallowed as a continuation
             assert [teacher._read_key(1.0) for _ in range(2)] == ["\ufffd", "g"]
     os.close(master)
+
+
+def test_a_question_due_while_the_run_is_stopping_is_neither_shown_nor_waited_for():
+    import io
+
+    from lafite_core.envs.tasks import builtin_task
+    from lafite_core.feedback.human import HumanOptions
+    from lafite_core.feedback.sources import set_run_stopping
+    from lafite_core.values import Query, SceneState, Transition
+    from lafite_keyboard_human.teacher import KeyboardTeacher
+
+    scene = SceneState(objects={"gripper": (0, 0, 1), "cube": (0, 0, 0.8)}, gripper_opening=0.08, step=3)
+    queries = [Query(env, 7, "lift", Transition(scene, scene), "the scene") for env in (0, 1)]
+    master, slave = os.openpty()
+    shown = io.StringIO()
+    with os.fdopen(slave, "r") as tty_in:
+        options = HumanOptions(envs="all", max_per_step=2)
+        teacher = KeyboardTeacher(builtin_task("lift"), options, stdin=tty_in, out=shown)
+        set_run_stopping(True)
+        try:
+            t0 = time.monotonic()
+            verdicts = teacher.judge(queries)
+        finally:
+            set_run_stopping(False)
+    os.close(master)
+    assert time.monotonic() - t0 < 5  # the default timeout is not waited for
+    assert [(v.score, v.info) for v in verdicts] == [(0, {"timeout": 1, "stopped": 1})] * 2
+    assert shown.getvalue() == ""  # no question printed for a person who already pressed Ctrl-C
