@@ -23,8 +23,9 @@ ones chosen on Lift's seed 3, so every Door seed is held out.
 Each finished run's small files go to ``benchmarks/results/label_efficiency_<task>/`` (committed
 with ``--commit``), so the sweep continues where it stopped, on any machine. Prints a markdown
 table (eval success mean ± std with the per-seed values, answers) and writes
-``benchmarks/results/label_efficiency.json`` (per arm and seed: ``eval_success``, ``answers``)
-and ``.md`` (``label_efficiency_<task>.json`` / ``.md`` for a task other than Lift).
+``benchmarks/results/label_efficiency.json`` (per arm and seed: ``eval_success``, ``answers``),
+``.md`` and ``.png`` (eval success against answers; ``label_efficiency_<task>.*`` for a task
+other than Lift).
 """
 
 from __future__ import annotations
@@ -124,6 +125,53 @@ def table(entry: dict, a: argparse.Namespace) -> str:
     return "\n".join(lines) + "\n"
 
 
+def figure(entry: dict, a: argparse.Namespace, png: Path) -> None:
+    """Eval success against teacher answers (log axis): a line of means per ``model_<n>`` and
+    ``budget_<n>`` series, every seed a dot; the other teachers at their budget; ``every_k`` dashed."""
+    import os
+
+    import numpy as np
+    from matplotlib.figure import Figure  # no pyplot: nothing global is touched
+
+    fig = Figure(figsize=(6.4, 4.0))
+    ax = fig.subplots()
+    series: dict[str, list[tuple[int, list[float]]]] = {}
+    for arm, rs in entry["arms"].items():
+        succ = [100 * r["eval_success"] for r in rs]
+        if arm == "every_k":
+            ax.axhline(
+                np.mean(succ), color="grey", ls="--", lw=1, label=f"every_k (~{rs[0]['answers'] or 0:,} answers)"
+            )
+            continue
+        m = re.fullmatch(r"([a-z]+)_(\d+)(?:_([a-z]+))?", arm)
+        if m:
+            series.setdefault(m.group(1) + (f"_{m.group(3)}" if m.group(3) else ""), []).append((int(m.group(2)), succ))
+    for i, (kind, pts) in enumerate(sorted(series.items(), key=lambda kv: (kv[0] not in ("model", "budget"), kv[0]))):
+        pts.sort()
+        xs = [n for n, _ in pts]
+        mark = "o" if len(pts) > 1 else "s"
+        ax.plot(xs, [np.mean(v) for _, v in pts], f"-{mark}", color=f"C{i}", label=kind, ms=6)
+        for n, v in pts:
+            if len(v) < len(a.seeds):  # a mean of fewer seeds than asked for is hollow
+                ax.plot(n, np.mean(v), mark, color=f"C{i}", ms=6, mfc="white")
+            ax.plot([n] * len(v), v, ".", color=f"C{i}", alpha=0.5, ms=4)
+    ax.set_xscale("log")
+    ticks = sorted({n for pts in series.values() for n, _ in pts})
+    ax.set_xticks(ticks, [f"{n:,}" for n in ticks])
+    ax.minorticks_off()
+    ax.set_ylim(-3, 103)
+    ax.set_xlabel("teacher answers (log)")
+    ax.set_ylabel("eval success % (mean line; dots: seeds)")
+    seeds = ", ".join(map(str, a.seeds))
+    title = f"{a.task.capitalize()}, {a.steps:,} env steps, seeds {seeds} (hollow: not every seed yet)"
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    tmp = png.with_name(f".{png.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, png)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--task", default="lift", help="the task swapped into configs/lift_oracle.yaml")
@@ -148,6 +196,8 @@ def main() -> int:
         name = name.replace("label_efficiency", f"label_efficiency_{a.task}")
     (res / f"{name}.json").write_text(json.dumps({**entry, "seeds": a.seeds, "steps": a.steps}, indent=2))
     (res / f"{name}.md").write_text(text)
+    if entry["arms"]:
+        figure(entry, a, res / f"{name}.png")
     return 0
 
 
