@@ -98,6 +98,8 @@ class WebTeacher(PersonAsked, FeedbackSource):
         return out
 
     def _ask(self, q: Query, n: int, of: int) -> Verdict:
+        if run_stopping():  # the run ends after this step: the page is not shown a question it cannot answer
+            return stopped_verdict(self.name, 0.0)
         frames = [encode_png(f) for f in q.transition.frames]
         h, w = (q.transition.frames[0].shape[:2]) if q.transition.frames else (0, 0)
         question = {
