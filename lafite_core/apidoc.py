@@ -136,6 +136,12 @@ def render() -> str:
         "`window` answers before training on it), `model_train_s` and `model_predict_s` (seconds in this row)."
     ]
     out += ["", "### `eval.json` (after training; `lafite eval` writes `eval-<checkpoint>-<N>ep.json`)", ""]
+    out += [
+        "`lafite eval`'s files add `checkpoint` (the file evaluated) and `policy` (`deterministic`, or with "
+        "`--stochastic` `stochastic`: actions sampled from the policy, torch seeded with `eval.seed`; written to "
+        "`eval-<checkpoint>-<N>ep-stochastic.json`).",
+        "",
+    ]
     out += ["| field | meaning |", "|---|---|"] + [f"| `{k}` | {v} |" for k, v in EVAL_FIELDS.items()]
     return "\n".join(out).rstrip() + "\n"
 

@@ -99,14 +99,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.episodes is not None and args.episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, received {args.episodes}")
     if args.video is not None:
-        res = video_run(args.run_dir, args.video or None, args.episodes or 3)
+        res = video_run(args.run_dir, args.video or None, args.episodes or 3, stochastic=args.stochastic)
         wins = sum(r["success"] for r in res["episodes"])
         print(
             f"lafite: {res['path']}: {len(res['episodes'])} episodes ({wins} successful), {res['frames']} frames",
             file=sys.stderr,
         )
         return 0
-    result = evaluate_run(args.run_dir, args.episodes, output=args.output)
+    result = evaluate_run(args.run_dir, args.episodes, output=args.output, stochastic=args.stochastic)
     summary = {k: v for k, v in result.items() if k not in ("per_episode", "path")}
     print(json.dumps(summary, indent=2))
     print(f"lafite: wrote {result['path']}", file=sys.stderr)
@@ -262,18 +262,12 @@ def _add_eval_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     p = sub.add_parser("eval", help="re-evaluate a saved run")
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=int, help="episodes (default: the run's eval.episodes; 3 with --video)")
-    p.add_argument(
-        "--video",
-        nargs="?",
-        const="",
-        metavar="PATH",
-        help="write the evaluation episodes as a video instead (.mp4 or .gif; default RUN_DIR/eval.mp4)",
-    )
-    p.add_argument(
-        "--output",
-        metavar="PATH",
-        help="where the results go (default RUN_DIR/eval-<checkpoint>-<N>ep.json; the training's eval.json is kept)",
-    )
+    video = "write the evaluation episodes as a video instead (.mp4 or .gif; default RUN_DIR/eval.mp4)"
+    p.add_argument("--video", nargs="?", const="", metavar="PATH", help=video)
+    output = "where the results go (default RUN_DIR/eval-<checkpoint>-<N>ep.json; the training's eval.json is kept)"
+    p.add_argument("--output", metavar="PATH", help=output)
+    sampled = "sample the policy's actions (seeded with eval.seed) instead of its mean; writes ...ep-stochastic.json"
+    p.add_argument("--stochastic", action="store_true", help=sampled)
     p.set_defaults(func=cmd_eval)
 
 

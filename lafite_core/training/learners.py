@@ -26,7 +26,7 @@ from typing import Any
 from lafite_core.training.offpolicy import ALGORITHMS
 
 Policy = Callable[[Any], Any]
-"""A deterministic policy: a ``TensorDict`` with group ``policy`` (observations) to actions (a tensor)."""
+"""A policy: a ``TensorDict`` with group ``policy`` (observations) to actions (a tensor)."""
 
 
 def _nothing(cfg: Any) -> None:
@@ -43,10 +43,11 @@ class Learner:
     """``train(setup, out, progress, evaluate_after, resume, on_start) -> RunResult``: the whole run
     into the directory ``out`` (:func:`lafite_core.training.train.train` has set torch to one thread
     and checked ``setup``'s names)."""
-    load_policy: Callable[[Any, Path, Any], tuple[Policy, Path]]
+    load_policy: Callable[..., tuple[Policy, Path]]
     """``load_policy(cfg, run_dir, task) -> (policy, checkpoint)``: the deterministic policy of the
     run's latest checkpoint (``lafite eval``, ``--video``, ``compare --clips``); ``task`` is the
-    run's ``TaskSpec``, its rules applied."""
+    run's ``TaskSpec``, its rules applied. A learner that can also sample its policy's actions
+    takes ``stochastic=True`` (``lafite eval --stochastic``), drawing them from torch's generator."""
     check: Callable[[Any], None] = _nothing
     """``check(cfg)``: raise :class:`~lafite_core.config.ConfigError` (one line) for settings it
     cannot train with (its options, a missing extra) before any worker starts or file is written."""
@@ -71,10 +72,10 @@ def _ppo_train(setup: Any, out: Path, progress: bool, evaluate_after: bool, resu
     return train_ppo(setup, out, progress, evaluate_after, resume, on_start)
 
 
-def _ppo_policy(cfg: Any, run_dir: Path, task: Any) -> tuple[Policy, Path]:
+def _ppo_policy(cfg: Any, run_dir: Path, task: Any, stochastic: bool = False) -> tuple[Policy, Path]:
     from lafite_core.training.saved_runs import ppo_policy
 
-    return ppo_policy(cfg, run_dir, task)
+    return ppo_policy(cfg, run_dir, task, stochastic)
 
 
 def _ppo_check(cfg: Any) -> None:
@@ -96,10 +97,10 @@ def _offpolicy_train(setup: Any, out: Path, progress: bool, evaluate_after: bool
     return train_offpolicy(setup, out, progress, evaluate_after, resume, on_start)
 
 
-def _offpolicy_policy(cfg: Any, run_dir: Path, task: Any) -> tuple[Policy, Path]:
+def _offpolicy_policy(cfg: Any, run_dir: Path, task: Any, stochastic: bool = False) -> tuple[Policy, Path]:
     from lafite_core.training.offpolicy import load_offpolicy
 
-    return load_offpolicy(cfg, run_dir)
+    return load_offpolicy(cfg, run_dir, stochastic)
 
 
 def _offpolicy_check(cfg: Any) -> None:

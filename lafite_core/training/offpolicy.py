@@ -242,9 +242,9 @@ def check_offpolicy(cfg: Config) -> None:
         ) from None
 
 
-def policy_of(model: Any, norm: Any = None) -> Any:
-    """``model``'s deterministic actions as the evaluation and the videos call a policy; ``norm``:
-    its ``VecNormalize`` (observations scaled by the statistics it has, not updated)."""
+def policy_of(model: Any, norm: Any = None, stochastic: bool = False) -> Any:
+    """``model``'s deterministic actions (``stochastic``: sampled) as the evaluation and the videos
+    call a policy; ``norm``: its ``VecNormalize`` (observations scaled by the statistics it has, not updated)."""
     import torch
 
     size = model.observation_space.shape[0]
@@ -253,14 +253,16 @@ def policy_of(model: Any, norm: Any = None) -> Any:
         obs = td["policy"].cpu().numpy()
         if obs.shape[-1] < size:  # critic_anchor: the critics' entries, which the actor never reads
             obs = np.concatenate([obs, np.zeros((*obs.shape[:-1], size - obs.shape[-1]), obs.dtype)], -1)
-        actions, _ = model.predict(norm.normalize_obs(obs) if norm is not None else obs, deterministic=True)
+        obs = norm.normalize_obs(obs) if norm is not None else obs
+        actions, _ = model.predict(obs, deterministic=not stochastic)
         return torch.as_tensor(actions)
 
     return act
 
 
-def load_offpolicy(cfg: Config, run: Path) -> tuple[Any, Path]:
-    """The policy of the run's latest ``model_<env steps>.zip`` (with its ``.obs_norm.pkl``, if written)."""
+def load_offpolicy(cfg: Config, run: Path, stochastic: bool = False) -> tuple[Any, Path]:
+    """The policy of the run's latest ``model_<env steps>.zip`` (with its ``.obs_norm.pkl``, if
+    written); ``stochastic``: its actions sampled."""
     algo = algorithm_class(cfg.train.learner)
     import pickle
 
@@ -273,7 +275,7 @@ def load_offpolicy(cfg: Config, run: Path) -> tuple[Any, Path]:
         )
     stats = ckpt.with_suffix(".obs_norm.pkl")
     norm = pickle.loads(stats.read_bytes()) if stats.is_file() else None
-    return policy_of(algo.load(ckpt, device=cfg.train.device), norm), ckpt
+    return policy_of(algo.load(ckpt, device=cfg.train.device), norm, stochastic), ckpt
 
 
 def save_zip(model: Any, path: Path, norm: Any = None) -> None:

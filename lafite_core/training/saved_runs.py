@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import glob
+import inspect
 import json
 import os
 import re
@@ -46,8 +47,11 @@ def latest_checkpoint(run_dir: str | os.PathLike[str], suffixes: tuple[str, ...]
 
 
 @_one_thread()
-def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config, Setup, Any, Path]:
-    """A run's config, its setup and the inference policy of its latest checkpoint (its learner's)."""
+def load_policy(
+    run_dir: str | os.PathLike[str], pm: Any = None, stochastic: bool = False
+) -> tuple[Config, Setup, Any, Path]:
+    """A run's config, its setup and the inference policy of its latest checkpoint (its learner's);
+    ``stochastic``: one that samples its actions, where the learner has one."""
     _quiet_imports()
     run = Path(run_dir)
     if not (run / "config.yaml").is_file():
@@ -58,12 +62,21 @@ def load_policy(run_dir: str | os.PathLike[str], pm: Any = None) -> tuple[Config
     teacherless = copy.deepcopy(cfg)
     teacherless.feedback.source = "none"
     setup = resolve(teacherless, pm)
-    policy, ckpt = setup.registry.learners[cfg.train.learner].load_policy(cfg, run, setup.task)
+    learner = setup.registry.learners[cfg.train.learner]
+    if not stochastic:
+        policy, ckpt = learner.load_policy(cfg, run, setup.task)
+        return cfg, setup, policy, ckpt
+    if "stochastic" not in inspect.signature(learner.load_policy).parameters:
+        raise ConfigError(
+            f"--stochastic: the {learner.name} learner's load_policy has no stochastic policy; evaluate without it"
+        )
+    policy, ckpt = learner.load_policy(cfg, run, setup.task, stochastic=True)
     return cfg, setup, policy, ckpt
 
 
-def ppo_policy(cfg: Config, run: Path, task: Any) -> tuple[Any, Path]:
-    """The ``ppo`` learner's policy from the run's latest ``model_<iteration>.pt``."""
+def ppo_policy(cfg: Config, run: Path, task: Any, stochastic: bool = False) -> tuple[Any, Path]:
+    """The ``ppo`` learner's policy from the run's latest ``model_<iteration>.pt`` (``stochastic``:
+    its actions sampled from the policy's Gaussian, as in training)."""
     from lafite_core.envs.vector_env import PandaVectorEnv
     from lafite_core.feedback.loop import FeedbackLoop
     from lafite_core.training.rsl_env import LafiteRslEnv
@@ -84,7 +97,8 @@ def ppo_policy(cfg: Config, run: Path, task: Any) -> tuple[Any, Path]:
         env = LafiteRslEnv(venv, loop, venv.horizon, cfg.train.seed, cfg.train.device)
         runner = make_runner(env, cfg, None, None)  # (it copies train.rsl_rl: the config is left as it was)
         runner.load(str(ckpt), map_location=cfg.train.device)
-        return runner.get_inference_policy(device=cfg.train.device), ckpt
+        policy = runner.get_inference_policy(device=cfg.train.device)
+        return (lambda td: policy(td, stochastic_output=True)) if stochastic else policy, ckpt
     finally:
         venv.close()
 
@@ -95,21 +109,29 @@ def evaluate_run(
     episodes: int | None = None,
     pm: Any = None,
     output: str | os.PathLike[str] | None = None,
+    stochastic: bool = False,
 ) -> dict[str, Any]:
     """Evaluate a run's latest checkpoint; write ``eval-<checkpoint>-<episodes>ep.json`` in the run
-    (or ``output``). The training's own ``eval.json`` is never overwritten."""
+    (or ``output``). The training's own ``eval.json`` is never overwritten. ``stochastic``: the
+    policy's actions sampled (torch's generator seeded with ``eval.seed``, so a second call repeats
+    it), written to ``eval-<checkpoint>-<episodes>ep-stochastic.json``."""
+    import torch
+
     from lafite_core.training.evaluation import evaluate
 
-    cfg, setup, policy, ckpt = load_policy(run_dir, pm)
+    cfg, setup, policy, ckpt = load_policy(run_dir, pm, stochastic)
     kwargs = env_kwargs(cfg, setup.task)
     n_eps = cfg.eval.episodes if episodes is None else episodes
-    path = Path(output) if output else Path(run_dir) / f"eval-{ckpt.stem}-{n_eps}ep.json"
+    name = f"eval-{ckpt.stem}-{n_eps}ep{'-stochastic' if stochastic else ''}.json"
+    path = Path(output) if output else Path(run_dir) / name
     usable_dir(path.parent, "--output")  # checked before the episodes are run, not after
     if path.resolve() == (Path(run_dir) / "eval.json").resolve():
         raise ConfigError(f"--output {path}: that is the training's own eval.json; choose another file name")
+    if stochastic:
+        torch.manual_seed(cfg.eval.seed)
     ev = evaluate(policy, kwargs, n_eps, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
     result = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
-    result["checkpoint"] = ckpt.name
+    result.update(checkpoint=ckpt.name, policy="stochastic" if stochastic else "deterministic")
     write_atomic(path, json.dumps(result, indent=2))
     return {**result, "path": str(path)}
 
@@ -121,11 +143,14 @@ def video_run(
     episodes: int = 3,
     pm: Any = None,
     size: int | None = None,
+    stochastic: bool = False,
 ) -> dict[str, Any]:
     """Record ``episodes`` evaluation episodes of a run's latest checkpoint (the first ones
     ``evaluate`` runs, same seeds) to ``path`` (default ``RUN/eval.mp4``; a bare file name goes into
     ``RUN/`` too, a path with a directory is used as given), ``size`` pixels square
-    (default the run's ``eval.video_size``)."""
+    (default the run's ``eval.video_size``); ``stochastic`` as :func:`evaluate_run`."""
+    import torch
+
     from lafite_core.training.video import record_video
 
     if episodes < 1:
@@ -135,7 +160,9 @@ def video_run(
         out = Path(run_dir) / out
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise ConfigError(f"--video {out}: expected a .mp4 or .gif file name")
-    cfg, setup, policy, ckpt = load_policy(run_dir, pm)
+    cfg, setup, policy, ckpt = load_policy(run_dir, pm, stochastic)
+    if stochastic:
+        torch.manual_seed(cfg.eval.seed)
     options = {**cfg.eval.video_options(), **({"size": size} if size else {})}
     result = record_video(policy, env_kwargs(cfg, setup.task), episodes, cfg.eval.seed, out, **options)
     return {**result, "checkpoint": ckpt.name}

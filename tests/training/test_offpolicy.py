@@ -86,6 +86,16 @@ def test_sac_trains_through_the_teacher_writes_a_run_and_the_same_seed_gives_the
     # lafite eval reads the run's latest model_<env steps>.zip with the teacher off
     out = lafite("eval", str(a), "--episodes", "2")
     assert json.loads(out.stdout)["checkpoint"] == "model_800.zip"
+    import torch
+    from tensordict import TensorDict
+
+    from lafite_core.training.saved_runs import evaluate_run, load_policy
+
+    sampled = evaluate_run(a, 2, stochastic=True)  # SAC's squashed Gaussian, sampled
+    assert sampled["path"].endswith("eval-model_800-2ep-stochastic.json") and sampled["policy"] == "stochastic"
+    mean, sample = load_policy(a)[2], load_policy(a, stochastic=True)[2]
+    td = TensorDict({"policy": torch.randn(3, 60)}, batch_size=[3])  # Lift's 60 observation entries
+    assert torch.equal(mean(td), mean(td)) and not torch.allclose(sample(td), sample(td))
 
     # same seed, same run (in this process this time)
     from lafite_core.config import load_config

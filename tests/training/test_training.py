@@ -84,6 +84,24 @@ def test_lafite_eval_loads_checkpoint(oracle_run):
     refused = lafite("eval", str(oracle_run), "--output", str(oracle_run / "eval.json"), expect=2)
     assert "that is the training's own eval.json" in refused.stderr
 
+    # --stochastic: actions sampled from the policy's Gaussian, seeded, into a file of its own
+    proc = lafite("eval", str(oracle_run), "--episodes", "2", "--stochastic")
+    sampled = json.loads((oracle_run / "eval-model_3-2ep-stochastic.json").read_text())
+    assert json.loads(proc.stdout)["policy"] == sampled["policy"] == "stochastic" and after["policy"] == "deterministic"
+    assert [e["seed"] for e in sampled["per_episode"]] == [e["seed"] for e in after["per_episode"]]
+    import torch
+    from tensordict import TensorDict
+
+    from lafite_core.training.saved_runs import load_policy
+
+    mean, sample = load_policy(oracle_run)[2], load_policy(oracle_run, stochastic=True)[2]
+    td = TensorDict({"policy": torch.randn(3, mean.obs_dim)}, batch_size=[3])
+    assert torch.equal(mean(td), mean(td)) and not torch.allclose(sample(td), sample(td))
+    torch.manual_seed(7)
+    first = sample(td)
+    torch.manual_seed(7)
+    assert torch.equal(sample(td), first)  # seeded, the same samples (evaluate_run seeds with eval.seed)
+
 
 def test_eval_needs_no_teacher_plugin(oracle_run, tmp_path):
     import shutil
