@@ -60,21 +60,27 @@ VARIANTS = {
 """Named ``feedback.model`` settings an arm's suffix adds (``model_200_early``)."""
 
 
+def parse_arm(name: str) -> tuple[str, int, str] | None:
+    """``model_200_early`` -> ``("model", 200, "early")``; None for a name of another shape."""
+    m = re.fullmatch(r"([a-z]+)_(\d+)(?:_([a-z]+))?", name)
+    return (m.group(1), int(m.group(2)), m.group(3) or "") if m else None
+
+
 def arm_set(name: str) -> dict:
     """The ``--set`` overrides of arm ``name`` (``model_1000``, ``budget_200``, ``every_k`` ...)."""
     if name == "every_k":
         return {}
-    m = re.fullmatch(r"([a-z]+)_(\d+)(?:_([a-z]+))?", name)
-    kinds_ok = m and (m.group(1) in TEACHERS or (m.group(1) == "budget" and not m.group(3)))
-    if not m or not kinds_ok or (m.group(3) and m.group(3) not in VARIANTS):
+    parsed = parse_arm(name)
+    ok = parsed and (parsed[0] in TEACHERS or (parsed[0] == "budget" and not parsed[2]))
+    if not parsed or not ok or (parsed[2] and parsed[2] not in VARIANTS):
         raise SystemExit(
             f"unknown arm {name!r}: use every_k, budget_<n> or one of {sorted(TEACHERS)} + _<n>, "
             f"optionally + _<variant> of {sorted(VARIANTS)}"
         )
-    kind, n = m.group(1), int(m.group(2))
+    kind, n, variant = parsed
     if kind == "budget":
         return {"feedback.schedule": {"name": "budget", "budget": n}}
-    model: dict = {"budget": n, **VARIANTS.get(m.group(3) or "", {})}
+    model: dict = {"budget": n, **VARIANTS.get(variant, {})}
     extra = dict(TEACHERS[kind])
     if "feedback.model.choose" in extra:
         model["choose"] = extra.pop("feedback.model.choose")
@@ -126,26 +132,32 @@ def table(entry: dict, a: argparse.Namespace) -> str:
 
 
 def figure(entry: dict, a: argparse.Namespace, png: Path) -> None:
-    """Eval success against teacher answers (log axis): a line of means per ``model_<n>`` and
-    ``budget_<n>`` series, every seed a dot; the other teachers at their budget; ``every_k`` dashed."""
+    """Eval success against the arms' answer budgets (log axis): a line of means per ``model_<n>``
+    and ``budget_<n>`` series, every seed a dot; the other teachers at their budget; ``every_k``
+    dashed. Nothing is drawn without a budgeted arm."""
     import os
 
     import numpy as np
     from matplotlib.figure import Figure  # no pyplot: nothing global is touched
 
-    fig = Figure(figsize=(6.4, 4.0))
-    ax = fig.subplots()
     series: dict[str, list[tuple[int, list[float]]]] = {}
     for arm, rs in entry["arms"].items():
-        succ = [100 * r["eval_success"] for r in rs]
-        if arm == "every_k":
-            ax.axhline(
-                np.mean(succ), color="grey", ls="--", lw=1, label=f"every_k (~{rs[0]['answers'] or 0:,} answers)"
+        parsed = parse_arm(arm)
+        if parsed:
+            kind, n, variant = parsed
+            series.setdefault(kind + (f"_{variant}" if variant else ""), []).append(
+                (n, [100 * r["eval_success"] for r in rs])
             )
-            continue
-        m = re.fullmatch(r"([a-z]+)_(\d+)(?:_([a-z]+))?", arm)
-        if m:
-            series.setdefault(m.group(1) + (f"_{m.group(3)}" if m.group(3) else ""), []).append((int(m.group(2)), succ))
+    if not series:
+        return
+    fig = Figure(figsize=(6.4, 4.0))
+    ax = fig.subplots()
+    if entry["arms"].get("every_k"):
+        rs = entry["arms"]["every_k"]
+        answers = np.mean([r["answers"] for r in rs if r["answers"]] or [0])
+        ref = f"every_k (~{answers:,.0f} answers)" if answers else "every_k"
+        ax.axhline(np.mean([100 * r["eval_success"] for r in rs]), color="grey", ls="--", lw=1, label=ref)
+    partial = False
     for i, (kind, pts) in enumerate(sorted(series.items(), key=lambda kv: (kv[0] not in ("model", "budget"), kv[0]))):
         pts.sort()
         xs = [n for n, _ in pts]
@@ -153,6 +165,7 @@ def figure(entry: dict, a: argparse.Namespace, png: Path) -> None:
         ax.plot(xs, [np.mean(v) for _, v in pts], f"-{mark}", color=f"C{i}", label=kind, ms=6)
         for n, v in pts:
             if len(v) < len(a.seeds):  # a mean of fewer seeds than asked for is hollow
+                partial = True
                 ax.plot(n, np.mean(v), mark, color=f"C{i}", ms=6, mfc="white")
             ax.plot([n] * len(v), v, ".", color=f"C{i}", alpha=0.5, ms=4)
     ax.set_xscale("log")
@@ -160,12 +173,12 @@ def figure(entry: dict, a: argparse.Namespace, png: Path) -> None:
     ax.set_xticks(ticks, [f"{n:,}" for n in ticks])
     ax.minorticks_off()
     ax.set_ylim(-3, 103)
-    ax.set_xlabel("teacher answers (log)")
+    ax.set_xlabel("teacher answers: the arm's budget (log)")
     ax.set_ylabel("eval success % (mean line; dots: seeds)")
     seeds = ", ".join(map(str, a.seeds))
-    title = f"{a.task.capitalize()}, {a.steps:,} env steps, seeds {seeds} (hollow: not every seed yet)"
+    title = f"{a.task.capitalize()}, {a.steps:,} env steps, seeds {seeds}" + (" (hollow: not every seed yet)" * partial)
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     tmp = png.with_name(f".{png.name}.tmp.png")
     fig.savefig(tmp, dpi=110)

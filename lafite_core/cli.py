@@ -52,9 +52,6 @@ def cmd_train(args: argparse.Namespace) -> int:
             return 0
     else:
         cfg = load_config(args.config, args.set or [])
-        if args.config is None:  # a run of the built-in defaults: say what they are before it starts
-            what = f"task {cfg.task}, teacher {cfg.feedback.source}, {cfg.train.total_steps:,} env steps"
-            print(f"lafite: no config file: the built-in defaults ({what}) and the --set values", file=sys.stderr)
         out = usable_dir(args.out or _default_out(args.config, cfg.feedback.source))
         if _holds_run(out):
             raise ConfigError(
@@ -62,7 +59,14 @@ def cmd_train(args: argparse.Namespace) -> int:
             )
     from lafite_core.experiments.fingerprint import record_code
 
-    result = train(cfg, out, progress=not args.no_progress, resume=args.resume, on_start=record_code)
+    def on_start(run: Path) -> None:  # the config checked: a run of the built-in defaults says what they are
+        if args.config is None and not args.resume:
+            sets = f" with {len(args.set)} --set" if args.set else ""
+            what = f"task {cfg.task}, teacher {cfg.feedback.source}, {cfg.train.total_steps:,} env steps"
+            print(f"lafite: no config file: the built-in defaults{sets}: {what}", file=sys.stderr)
+        record_code(run)
+
+    result = train(cfg, out, progress=not args.no_progress, resume=args.resume, on_start=on_start)
     last = result.final_metrics.get("iteration", "none")
     if result.outcome == "interrupted":
         how = (

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -344,7 +345,7 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
     try:
         value = load_yaml(raw) if raw.strip() else ""  # a key given twice inside the value too
     except yaml.YAMLError as exc:
-        why = getattr(exc, "problem", None) or exc.__class__.__name__
+        why = re.sub(r" \(first on line \d+\)$", "", getattr(exc, "problem", None) or exc.__class__.__name__)
         raise ConfigError(f"--set {key}: value {raw!r} is not valid YAML ({why})") from None
     node = data
     parts = key.split(".")

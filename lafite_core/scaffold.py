@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import keyword
 import re
-from importlib.metadata import entry_points
+from importlib.metadata import PackageNotFoundError, distribution, entry_points
 from pathlib import Path
 
 KINDS = ("source", "scheduler", "tool", "describer", "parser")
@@ -250,16 +251,22 @@ _USAGE = {
 
 
 def _taken(name: str, kind: str) -> str | None:
-    """What already holds ``name``: an installed plugin of that name, or a registered name of ``kind``."""
+    """What already holds ``name`` and what installing a second one would do: an installed plugin or
+    package of that name, or a registered name of the same ``kind``."""
     from lafite_core.plugins import ENTRY_POINT_GROUP, collect_registry, make_plugin_manager
 
     installed = {ep.name for ep in entry_points(group=ENTRY_POINT_GROUP)}
     if name in installed | {"core"}:
-        return f"an installed plugin is called {name!r}"
+        return f"an installed plugin is called {name!r} (lafite would load only one of the two)"
+    package = f"lafite-plugin-{name.replace('_', '-')}"
+    with contextlib.suppress(PackageNotFoundError):
+        distribution(package)
+        return f"the package {package} is installed (pip would replace it)"
     reg = collect_registry(make_plugin_manager(only=installed))  # all of them, whatever LAFITE_LOAD_PLUGINS says
     table = {"source": reg.sources, "scheduler": reg.schedulers, "tool": reg.tools}.get(kind, {})
     if name in table:
-        return f"{kind} {name!r} is registered already, by plugin {reg.owners[(kind + 's', name)]!r}"
+        owner = reg.owners[(kind + "s", name)]
+        return f"{kind} {name!r} is registered already, by plugin {owner!r} (every lafite command would stop)"
     return None
 
 
@@ -271,10 +278,7 @@ def new_plugin(name: str, kind: str = "source", where: str | Path = ".") -> Path
         raise ValueError(f"--kind {kind!r}: valid kinds are {list(KINDS)}")
     clash = _taken(name, kind)
     if clash:
-        raise ValueError(
-            f"plugin name {name!r}: {clash}; choose another name (installed beside it, one of the two "
-            "would be skipped or every lafite command would stop with a duplicate-name error)"
-        )
+        raise ValueError(f"plugin name {name!r}: {clash}; choose another name")
     dash = name.replace("_", "-")
     root = Path(where) / f"lafite-plugin-{dash}"
     if root.exists():

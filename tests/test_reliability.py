@@ -285,7 +285,7 @@ BAD_INPUT = [
         None,
         ["feedback.schedule={name: budget, budget: 200, budget: 2000}"],
         "--set feedback.schedule: value '{name: budget, budget: 200, budget: 2000}' is not valid YAML (key 'budget' "
-        "is given twice",
+        "is given twice)",
     ),
     ("task: lift\n", ["task.name=lift"], "--set task.name: 'task' is not a mapping"),
 ]

@@ -33,15 +33,34 @@ def test_scaffold_is_ruff_clean_public_api_only_and_its_test_passes(tmp_path, ki
 @pytest.mark.parametrize(
     "name, kind, message",
     [
-        ("rule_oracle", "parser", r"plugin name 'rule_oracle': an installed plugin is called 'rule_oracle'; choose"),
+        ("rule_oracle", "parser", r"plugin name 'rule_oracle': an installed plugin is called 'rule_oracle' \(lafite"),
         ("core", "describer", r"an installed plugin is called 'core'"),
         ("budget", "scheduler", r"plugin name 'budget': scheduler 'budget' is registered already, by plugin 'core'"),
         ("distance", "tool", r"tool 'distance' is registered already, by plugin 'core'"),
         ("text_rules", "source", r"source 'text_rules' is registered already"),
     ],
 )
-def test_a_name_that_clashes_with_an_installed_one_is_refused_and_writes_nothing(tmp_path, name, kind, message):
+def test_a_name_that_clashes_with_an_installed_one_is_refused_and_writes_nothing(
+    tmp_path, monkeypatch, name, kind, message
+):
+    monkeypatch.setenv("LAFITE_LOAD_PLUGINS", "keyboard_human")  # what is installed counts, not what is loaded
     with pytest.raises(ValueError, match=message):
         new_plugin(name, kind, tmp_path)
     assert list(tmp_path.iterdir()) == []
     new_plugin("budget", "tool", tmp_path)  # a name is taken per kind: a tool may be called budget
+
+
+def test_a_name_whose_package_is_installed_is_refused(tmp_path, monkeypatch):
+    import importlib.metadata
+
+    import lafite_core.scaffold as scaffold
+
+    def installed(name):
+        if name == "lafite-plugin-my-thing":  # e.g. an earlier scaffold of the same name, pip-installed
+            return object()
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(scaffold, "distribution", installed)
+    with pytest.raises(ValueError, match=r"the package lafite-plugin-my-thing is installed \(pip would replace it\)"):
+        new_plugin("my_thing", "source", tmp_path)
+    assert list(tmp_path.iterdir()) == []

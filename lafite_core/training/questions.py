@@ -37,12 +37,16 @@ def say_answered(
     """On ``--resume``: the questions answered before the interruption and about how many are left."""
     from lafite_core.feedback.loop import read_jsonl
 
-    done = len(read_jsonl(out / "feedback.jsonl")) if (out / "feedback.jsonl").is_file() else 0
+    records = read_jsonl(out / "feedback.jsonl") if (out / "feedback.jsonl").is_file() else []
+    done = len(records)
+    unanswered = sum(1 for r in records if (r.get("info") or {}).get("timeout"))  # timed out, or the run stopping
     _, total = _planned(cfg, source, scheduler, steps, model)
     left = f"; about {max(0, total - done):,} of {total:,} to go" if total is not None else ""
     if say:
         print(
-            f"lafite: {cfg.feedback.source} answered {done:,} questions before the interruption{left}", file=sys.stderr
+            f"lafite: {cfg.feedback.source} was asked {done:,} questions before the interruption "
+            f"({done - unanswered:,} answered){left}",
+            file=sys.stderr,
         )
 
 

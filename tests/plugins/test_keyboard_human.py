@@ -140,7 +140,7 @@ def test_a_quit_session_resumes_with_its_tally_and_says_what_is_left(tmp_path):
     assert os.WEXITSTATUS(status) == 0 and f"resume with: lafite train --out {out} --resume" in text, text[-1500:]
     status, text = person(out, [b"g", b"q"], resume=True)
     assert os.WEXITSTATUS(status) == 0, text[-2000:]
-    assert "keyboard_human answered 2 questions before the interruption; about " in text
+    assert "keyboard_human was asked 2 questions before the interruption (2 answered); about " in text
     assert "so far: 1 good, 1 bad, 0 skipped, 0 timed out" in text  # the tally goes on from the first session
     assert "| question 3 of about " in text and "step/s" not in text  # no progress bar over the questions
     assert [r["score"] for r in read_jsonl(out / "feedback.jsonl")] == [1, -1, 1]
@@ -281,6 +281,6 @@ def test_a_question_due_while_the_run_is_stopping_is_neither_shown_nor_waited_fo
         finally:
             set_run_stopping(False)
     os.close(master)
-    assert time.monotonic() - t0 < 5  # the default timeout is not waited for
+    assert time.monotonic() - t0 < 0.5  # neither the 30 s timeout nor a key poll is waited for
     assert [(v.score, v.info) for v in verdicts] == [(0, {"timeout": 1, "stopped": 1})] * 2
     assert shown.getvalue() == ""  # no question printed for a person who already pressed Ctrl-C

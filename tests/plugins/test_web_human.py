@@ -306,13 +306,14 @@ def test_a_question_due_while_the_run_is_stopping_is_not_posted(teacher, clip):
 
     t = teacher(timeout_s=300, envs="all", max_per_step=2)
     said = t.out.getvalue()  # the page's address
+    assert t.session.qid == 0
     set_run_stopping(True)
     try:
         verdicts = Judging(t, [make_query(clip, env=0), make_query(clip, env=1)]).wait(10)
     finally:
         set_run_stopping(False)
     assert [(v.score, v.info) for v in verdicts] == [(0, {"timeout": 1, "stopped": 1})] * 2
-    assert state(t)["query"] is None and t.out.getvalue() == said  # the page never showed them
+    assert t.session.qid == 0 and t.out.getvalue() == said  # the page was never given them
 
 
 def test_quit_stops_training(teacher, clip):

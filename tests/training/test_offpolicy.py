@@ -61,7 +61,8 @@ def test_sac_trains_through_the_teacher_writes_a_run_and_the_same_seed_gives_the
     proc = lafite("train", "--out", str(a), "--no-progress", *sets(SAC_RUN))
     assert set(Path(tempfile.gettempdir()).glob("SB3-*")) == sb3_dirs  # SB3's logger writes no folder of its own
     assert "eval success" in proc.stderr
-    assert "no config file: the built-in defaults (task lift, teacher rule_oracle, 800 env steps)" in proc.stderr
+    said = f"no config file: the built-in defaults with {len(SAC_RUN)} --set: task lift, teacher rule_oracle, 800 env"
+    assert said in proc.stderr
     for name in ("config.yaml", "metrics.csv", "feedback.jsonl", "resume.pt", "eval.json", "curves.png"):
         assert (a / name).is_file(), name
     assert sorted(p.name for p in a.glob("model_*.zip")) == ["model_0.zip", "model_400.zip", "model_800.zip"]
