@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from datetime import datetime
 from pathlib import Path
 
-from lafite_core.config import ConfigError, load_config
+from lafite_core.config import Config, ConfigError, load_config
 from lafite_core.envs.render import RenderError
+from lafite_core.experiments.fingerprint import record_code
 from lafite_core.feedback.sources import TeacherUnavailable
 from lafite_core.plugins import PluginError, collect_registry, make_plugin_manager
 from lafite_core.training.resume import usable_dir
@@ -21,8 +23,7 @@ def _default_out(cfg_path: str | None, source: str) -> Path:
 
 
 def _holds_run(out: Path) -> bool:
-    """Whether ``out`` holds a run to continue: a checkpoint, or metrics rows beyond the header (a run
-    killed while starting, before its first checkpoint, holds nothing yet and may start again)."""
+    """Whether ``out`` holds a run to continue: a checkpoint, or metrics rows past the header (else start anew)."""
     if (out / "resume.pt").exists():
         return True
     metrics = out / "metrics.csv"
@@ -30,6 +31,15 @@ def _holds_run(out: Path) -> bool:
         return False
     with open(metrics, encoding="utf-8") as fh:
         return sum(1 for _ in fh) > 1
+
+
+def _on_start(args: argparse.Namespace, cfg: Config, run: Path) -> None:
+    """The config checked: a run of the built-in defaults says what they are; ``code.json``."""
+    if args.config is None and not args.resume:
+        sets = f" with {len(args.set)} --set" if args.set else ""
+        what = f"task {cfg.task}, teacher {cfg.feedback.source}, {cfg.train.total_steps:,} env steps"
+        print(f"lafite: no config file: the built-in defaults{sets}: {what}", file=sys.stderr)
+    record_code(run)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -57,16 +67,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise ConfigError(
                 f"--out {out}: already holds a run (metrics.csv); continue it with --resume or choose another directory"
             )
-    from lafite_core.experiments.fingerprint import record_code
-
-    def on_start(run: Path) -> None:  # the config checked: a run of the built-in defaults says what they are
-        if args.config is None and not args.resume:
-            sets = f" with {len(args.set)} --set" if args.set else ""
-            what = f"task {cfg.task}, teacher {cfg.feedback.source}, {cfg.train.total_steps:,} env steps"
-            print(f"lafite: no config file: the built-in defaults{sets}: {what}", file=sys.stderr)
-        record_code(run)
-
-    result = train(cfg, out, progress=not args.no_progress, resume=args.resume, on_start=on_start)
+    started = functools.partial(_on_start, args, cfg)
+    result = train(cfg, out, progress=not args.no_progress, resume=args.resume, on_start=started)
     last = result.final_metrics.get("iteration", "none")
     if result.outcome == "interrupted":
         how = (
