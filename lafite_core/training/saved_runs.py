@@ -51,7 +51,8 @@ def load_policy(
     run_dir: str | os.PathLike[str], pm: Any = None, stochastic: bool = False
 ) -> tuple[Config, Setup, Any, Path]:
     """A run's config, its setup and the inference policy of its latest checkpoint (its learner's);
-    ``stochastic``: one that samples its actions, where the learner has one."""
+    ``stochastic``: one that samples its actions, where the learner has one, with torch's generator
+    seeded by ``eval.seed``."""
     _quiet_imports()
     run = Path(run_dir)
     if not (run / "config.yaml").is_file():
@@ -71,6 +72,9 @@ def load_policy(
             f"--stochastic: the {learner.name} learner's load_policy has no stochastic policy; evaluate without it"
         )
     policy, ckpt = learner.load_policy(cfg, run, setup.task, stochastic=True)
+    import torch
+
+    torch.manual_seed(cfg.eval.seed)  # its samples repeat from one evaluation (or video) to the next
     return cfg, setup, policy, ckpt
 
 
@@ -115,8 +119,6 @@ def evaluate_run(
     (or ``output``). The training's own ``eval.json`` is never overwritten. ``stochastic``: the
     policy's actions sampled (torch's generator seeded with ``eval.seed``, so a second call repeats
     it), written to ``eval-<checkpoint>-<episodes>ep-stochastic.json``."""
-    import torch
-
     from lafite_core.training.evaluation import evaluate
 
     cfg, setup, policy, ckpt = load_policy(run_dir, pm, stochastic)
@@ -127,8 +129,6 @@ def evaluate_run(
     usable_dir(path.parent, "--output")  # checked before the episodes are run, not after
     if path.resolve() == (Path(run_dir) / "eval.json").resolve():
         raise ConfigError(f"--output {path}: that is the training's own eval.json; choose another file name")
-    if stochastic:
-        torch.manual_seed(cfg.eval.seed)
     ev = evaluate(policy, kwargs, n_eps, cfg.eval.seed, min(cfg.env.num_envs, 16), cfg.env.workers)
     result = {**ev, "task": cfg.task, "source": cfg.feedback.source, "train_seed": cfg.train.seed}
     result.update(checkpoint=ckpt.name, policy="stochastic" if stochastic else "deterministic")
@@ -149,8 +149,6 @@ def video_run(
     ``evaluate`` runs, same seeds) to ``path`` (default ``RUN/eval.mp4``; a bare file name goes into
     ``RUN/`` too, a path with a directory is used as given), ``size`` pixels square
     (default the run's ``eval.video_size``); ``stochastic`` as :func:`evaluate_run`."""
-    import torch
-
     from lafite_core.training.video import record_video
 
     if episodes < 1:
@@ -161,8 +159,6 @@ def video_run(
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise ConfigError(f"--video {out}: expected a .mp4 or .gif file name")
     cfg, setup, policy, ckpt = load_policy(run_dir, pm, stochastic)
-    if stochastic:
-        torch.manual_seed(cfg.eval.seed)
     options = {**cfg.eval.video_options(), **({"size": size} if size else {})}
     result = record_video(policy, env_kwargs(cfg, setup.task), episodes, cfg.eval.seed, out, **options)
     return {**result, "checkpoint": ckpt.name}
