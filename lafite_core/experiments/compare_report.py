@@ -91,6 +91,7 @@ def _run_summary(d: Path, seed: int) -> dict[str, Any]:
         "node": placed.get("node"),
         "code": "+".join(dict.fromkeys(str(a) for a in code.get("attempts", [code.get("source")]))) if code else None,
         "libraries": code.get("versions"),
+        "machine": "+".join(dict.fromkeys(str(m) for m in code["machines"])) if code.get("machines") else None,
     }
 
 
@@ -159,7 +160,9 @@ def _summary_table(summary: dict[str, Any], seeds: list[int], clips: dict[str, s
 def code_note(summary: dict[str, Any]) -> str:
     """One line on the code behind a summary's runs (``code.json``): the one source hash, or which
     runs each of several trained, with the library versions that differ ("unrecorded": runs from
-    before ``code.json``; "a+b": a run resumed after a code change). Empty without runs.
+    before ``code.json``; "a+b": a run resumed after a code change); and, where the runs come
+    from more than one CPU type, which runs each trained on (:func:`machine_note`). Empty
+    without runs.
 
     >>> run = lambda seed, code, torch="2.13": {"seed": seed, "code": code, "libraries": {"torch": torch}}
     >>> code_note({"arms": {"a": {"runs": [run(0, "abc"), run(1, "abc")]}}})
@@ -178,10 +181,33 @@ def code_note(summary: dict[str, Any]) -> str:
         by.setdefault(label, []).append(f"{arm} s{r['seed']}")
     if not by:
         return ""
+    machines = machine_note(runs)
     if len(by) == 1:
-        return f"Code: {next(iter(by))} (every run)."
+        return f"Code: {next(iter(by))} (every run)." + machines
     parts = "; ".join(f"{code}: {', '.join(names)}" for code, names in by.items())
-    return f"Runs of {len(by)} code versions (a run is matched by its config, not its code): {parts}."
+    return f"Runs of {len(by)} code versions (a run is matched by its config, not its code): {parts}." + machines
+
+
+def machine_note(runs: list[tuple[str, dict[str, Any]]]) -> str:
+    """Where the (arm, run) pairs were trained on more than one CPU type (``code.json``'s
+    ``machines``), a sentence saying which runs each trained on, else "": the same code and seed
+    give another run on another CPU type. Runs from before ``machines`` was recorded are listed as
+    "unrecorded" beside two known types; alone beside one, they say nothing.
+
+    >>> run = lambda seed, cpu: ("a", {"seed": seed, "machine": cpu})
+    >>> machine_note([run(0, "Xeon"), run(1, "Xeon"), run(2, None)])
+    ''
+    >>> machine_note([run(0, "Xeon"), run(1, "EPYC"), run(2, None)])
+    ' Runs of 2 machine types (...): Xeon: a s0; EPYC: a s1; unrecorded: a s2.'
+    """
+    by: dict[str, list[str]] = {}
+    for arm, r in runs:
+        by.setdefault(r.get("machine") or "unrecorded", []).append(f"{arm} s{r['seed']}")
+    known = len(set(by) - {"unrecorded"})
+    if known < 2:
+        return ""
+    parts = "; ".join(f"{cpu}: {', '.join(names)}" for cpu, names in by.items())
+    return f" Runs of {known} machine types (the same seed gives another run on another CPU type): {parts}."
 
 
 def _where(out: Path, arm: str, seed: int, runs: dict[tuple[str, int], Path | None] | None = None) -> Path | None:

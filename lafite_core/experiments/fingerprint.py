@@ -1,5 +1,11 @@
-"""The code behind a run: a hash per package of Lafite and its installed plugins, and the library
-versions that decide the physics and the learning (``code.json`` in every run of a sweep).
+"""The code behind a run: a hash per package of Lafite and its installed plugins, the library
+versions that decide the physics and the learning, and the machine type (``code.json`` in every
+run of a sweep).
+
+The machine is part of a run's provenance: the same code, config and seed give the same run on one
+CPU type, but the last bits of floating point differ between CPU types (numba compiles the physics
+kernels for the host; torch picks SIMD kernels at run time), and a 200k-step run amplifies them
+into a different run.
 """
 
 from __future__ import annotations
@@ -31,10 +37,38 @@ def source_hash(root: Path) -> str:
     return digest.hexdigest()[:12]
 
 
+def machine_fingerprint() -> dict[str, str]:
+    """The machine type a run's floating point depends on: ``cpu`` (the model name from
+    ``/proc/cpuinfo``, else :func:`platform.processor`), ``arch`` and ``simd`` (torch's CPU
+    capability, e.g. ``AVX512``; empty without torch).
+
+    >>> sorted(machine_fingerprint())
+    ['arch', 'cpu', 'simd']
+    """
+    import platform
+
+    cpu = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        import torch
+
+        simd = str(torch.backends.cpu.get_cpu_capability())
+    except Exception:  # noqa: BLE001 - no torch, or one too old to say: the CPU name still tells
+        simd = ""
+    return {"cpu": cpu or platform.processor() or "unknown", "arch": platform.machine(), "simd": simd}
+
+
 def code_fingerprint() -> dict[str, Any]:
     """What code a run is trained with: ``packages``, the :func:`source_hash` of ``lafite_core`` and of
     each installed ``lafite`` entry point's module or package (``"not found"`` where it cannot be
-    found); ``source``, one hash over those; and ``versions``, of Lafite, Python and :data:`VERSIONED`.
+    found); ``source``, one hash over those; ``versions``, of Lafite, Python and :data:`VERSIONED`;
+    and ``machine`` (:func:`machine_fingerprint`).
 
     >>> fp = code_fingerprint()
     >>> import lafite_core, pathlib
@@ -72,7 +106,7 @@ def code_fingerprint() -> dict[str, Any]:
         except PackageNotFoundError:
             versions[dist] = None
     whole = hashlib.sha256("".join(f"{k}={v}\n" for k, v in sorted(packages.items())).encode()).hexdigest()[:12]
-    return {"source": whole, "packages": packages, "versions": versions}
+    return {"source": whole, "packages": packages, "versions": versions, "machine": machine_fingerprint()}
 
 
 def record_code(out: Path) -> None:
@@ -84,9 +118,14 @@ def record_code(out: Path) -> None:
     except Exception as exc:  # noqa: BLE001 - a record of what went wrong is the whole point here
         fp = {"source": None, "error": f"{type(exc).__name__}: {exc}"}
     attempts: list[Any] = []
+    machines: list[Any] = []
     try:
-        attempts = list(json.loads((out / "code.json").read_text()).get("attempts", []))
+        before = json.loads((out / "code.json").read_text())
+        attempts = list(before.get("attempts", []))
+        # attempts recorded before machines were: their machine is unknown
+        machines = list(before.get("machines", [])) or [None] * len(attempts)
     except (OSError, ValueError, AttributeError):
         pass  # a first attempt (or an unreadable record, replaced)
     fp["attempts"] = [*attempts, fp["source"]]
+    fp["machines"] = [*machines, (fp.get("machine") or {}).get("cpu")]
     write_atomic(out / "code.json", json.dumps(fp, indent=2))

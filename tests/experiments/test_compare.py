@@ -9,7 +9,7 @@ from conftest import REPO, lafite
 
 from lafite_core.config import ConfigError
 from lafite_core.experiments.compare import load_compare
-from lafite_core.experiments.fingerprint import code_fingerprint, record_code, source_hash
+from lafite_core.experiments.fingerprint import code_fingerprint, machine_fingerprint, record_code, source_hash
 
 TINY = """
 base: {base}
@@ -163,6 +163,14 @@ def test_compare_results_archive_continues_a_sweep_elsewhere(tmp_path):
     second = json.loads((tmp_path / "second" / "summary.json").read_text())
     assert second["arms"] == first["arms"]
     assert not list((tmp_path / "second").glob("*/seed0/model_*.pt"))  # nothing was trained
+    # a run trained on another CPU type: the table says which machine trained which run
+    here = machine_fingerprint()["cpu"]
+    assert json.loads((archive / "none-s0" / "code.json").read_text())["machines"] == [here]
+    elsewhere = archive / "rule_oracle-s0" / "code.json"
+    elsewhere.write_text(json.dumps({**json.loads(elsewhere.read_text()), "machines": ["Other CPU"]}))
+    compare(cfg, tmp_path / "machines", "--results", str(archive))
+    note = f"Runs of 2 machine types (the same seed gives another run on another CPU type): {here}: none s0; "
+    assert note + "Other CPU: rule_oracle s0." in (tmp_path / "machines" / "summary.md").read_text()
     # a run archived before code.json existed is still reused, and the table says the code is mixed
     (archive / "none-s0" / "code.json").unlink()
     compare(cfg, tmp_path / "mixed", "--results", str(archive))
@@ -357,10 +365,18 @@ def test_code_json_lists_each_attempt_and_never_stops_a_run(tmp_path, monkeypatc
     record_code(tmp_path)
     first = json.loads((tmp_path / "code.json").read_text())
     assert first["attempts"] == [first["source"]] and first["source"] == code_fingerprint()["source"]
-    # resumed after a code change: both attempts' code is on record
-    monkeypatch.setattr("lafite_core.experiments.fingerprint.code_fingerprint", lambda: {"source": "0123456789ab"})
+    assert first["machines"] == [first["machine"]["cpu"]] and first["machine"] == machine_fingerprint()
+    # resumed after a code change, on another CPU type: both attempts' code and machine are on record
+    moved = {"source": "0123456789ab", "machine": {"cpu": "Other CPU"}}
+    monkeypatch.setattr("lafite_core.experiments.fingerprint.code_fingerprint", lambda: dict(moved))
     record_code(tmp_path)
-    assert json.loads((tmp_path / "code.json").read_text())["attempts"] == [first["source"], "0123456789ab"]
+    second = json.loads((tmp_path / "code.json").read_text())
+    assert second["attempts"] == [first["source"], "0123456789ab"]
+    assert second["machines"] == [first["machine"]["cpu"], "Other CPU"]
+    # a record from before machines were kept: its attempts' machines are unknown, not guessed
+    (tmp_path / "code.json").write_text(json.dumps({"source": "a", "attempts": ["a"]}))
+    record_code(tmp_path)
+    assert json.loads((tmp_path / "code.json").read_text())["machines"] == [None, "Other CPU"]
 
     def broken():
         raise RuntimeError("no metadata")

@@ -18,12 +18,12 @@ import csv
 import json
 import math
 import os
-import platform
 from pathlib import Path
 
 from openai_server import FakeOpenAI
 
 from lafite_core.config import config_from_dict
+from lafite_core.experiments.fingerprint import machine_fingerprint
 from lafite_core.feedback.loop import read_jsonl
 from lafite_core.training.train import train
 
@@ -37,23 +37,17 @@ BASE = {
 
 
 def machine() -> dict[str, str]:
+    """The machine type the golden files were made on (the CPU decides the last bits)."""
     import mujoco
     import numba
     import numpy
     import torch
 
-    cpu = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    m = machine_fingerprint()
     versions = (
         f"torch {torch.__version__}, numpy {numpy.__version__}, mujoco {mujoco.__version__}, numba {numba.__version__}"
     )
-    return {"cpu": cpu or platform.processor(), "machine": platform.machine(), "versions": versions}
+    return {"cpu": m["cpu"], "machine": m["arch"], "versions": versions}
 
 
 def outputs(run: Path, server: str = "") -> dict:
