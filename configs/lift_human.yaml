@@ -4,9 +4,10 @@
 # (up, down, your left, your right), n / f (nearer to you / farther), o / c (open / close the fingers).
 # You answer 200 of the ~50,000 queries every_k k=4 schedules, spread over the run; a feedback model learns your
 # verdicts and directions and answers the others (docs/teachers.md, "A few answers", "Corrective advice"). The run
-# says the number before it starts: about 200 x a few seconds of your time, over the run's ~10 minutes of training.
+# says the number and the time before it starts: at 3-10 s an answer, 10-33 min of your time, on top of the run's ~10 minutes
+# of training.
 # Your directions are what teach: with the oracle in your place, 200 verdicts alone reach 9.7% and verdicts with
-# directions 87.3% (benchmarks/advice.py, arms verdicts_200 and loss_200_w03; docs/results.md, "Corrective advice").
+# directions 83.7% (benchmarks/advice.py, arms verdicts_200 and loss_200_w03; docs/results.md, "Corrective advice").
 task: lift
 env:
   num_envs: 32

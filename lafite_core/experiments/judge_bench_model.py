@@ -51,16 +51,17 @@ def model_curve(
     pool = pool_rows(task, max(answers), seed)
     order = np.random.default_rng(seed).permutation(len(pool))
     pool = [pool[i] for i in order]
+    features_of = task.features or transition_features  # what the task's runs train their model on
     xs, ys, phases = [], [], []
     for i in range(0, len(pool), batch):
         chunk = [row_query(i + j, r) for j, r in enumerate(pool[i : i + batch])]
         for q, v in zip(chunk, source.judge(chunk)):
             if v is None or v.error is not None or v.info.get("timeout"):
                 continue
-            xs.append(transition_features(task, q.transition))
+            xs.append(features_of(task, q.transition))
             ys.append(CLASSES.index(v.score))
             phases.append(task.phase(q.transition.before))
-    x_bench = np.asarray([transition_features(task, row_query(i, r).transition) for i, r in enumerate(bench)])
+    x_bench = np.asarray([features_of(task, row_query(i, r).transition) for i, r in enumerate(bench)])
     oracle = np.asarray([r["oracle"] for r in bench])
     bench_phases = [r["phase"] for r in bench]
     decisive = oracle != 0

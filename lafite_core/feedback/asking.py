@@ -336,6 +336,7 @@ def make_asker(
     ask = parse_options(AskOptions, {k: v for k, v in spec.items() if k in ASK_KEYS}, "feedback.model")
     if ask.name not in models:
         raise ValueError(f"feedback.model.name: unknown feedback model {ask.name!r}; valid models are {sorted(models)}")
+    check_features(task)
     own = {k: v for k, v in spec.items() if k not in ASK_KEYS}
     model = models[ask.name](task, own, seed)
     asker = ModelAsker(task, model, ask, seed)
@@ -348,13 +349,40 @@ def make_asker(
     return asker
 
 
+def check_features(task: TaskSpec) -> None:
+    """The task's features (its own :attr:`TaskSpec.features`, else :func:`transition_features`)
+    of a made-up motion of its scene are a flat list of finite numbers, or one line saying what
+    they are: a model's features that fail mid-run would end the run."""
+    from lafite_core.feedback.track import probe_query
+
+    features_of = task.features or transition_features
+    try:
+        x = np.asarray(features_of(task, probe_query(task, lambda t, tr: "").transition), dtype=np.float64)
+    except Exception as exc:  # noqa: BLE001 - a plugin task's function: whatever it raises is reported
+        raise ValueError(
+            f"feedback.model: task {task.name!r}'s features fail on a made-up motion of its scene "
+            f"({type(exc).__name__}: {exc}); TaskSpec.features must take any Transition of the task"
+        ) from None
+    if x.ndim != 1 or not x.size or not np.isfinite(x).all():
+        raise ValueError(
+            f"feedback.model: task {task.name!r}'s features of a made-up motion are {np.array2string(x, threshold=8)}"
+            f" (shape {x.shape}); expected a flat, non-empty list of finite numbers"
+        )
+
+
 def say_model(asker: ModelAsker, expected: int | None, file: Any = None) -> None:
     """Before training: how many of the scheduled queries the teacher gets and the model answers."""
     o = asker.options
     reused = f"; it starts from {asker.n_reused} recorded answers" if asker.n_reused else ""
     of = f" of about {expected:,} scheduled" if expected else ""
+    if asker.fitted_at and len(asker.y) >= o.warmup:
+        until = ""  # recorded answers: it answers from the first query
+    elif o.warmup:
+        until = f"; until it has {o.warmup} answers the questions are chosen at random and the model says neutral"
+    else:
+        until = "; until its first fit the model says neutral"
     print(
         f"lafite: feedback model {o.name}: the teacher is asked {o.budget:,} questions{of} ({o.profile}, "
-        f"chosen by {o.choose}); the model answers the others{reused}",
+        f"chosen by {o.choose}); the model answers the others{reused}{until}",
         file=file or sys.stderr,
     )

@@ -93,6 +93,10 @@ class FeedbackSource(ABC):
     owns_terminal: bool = False
     """Set to ``True`` by a teacher that talks to a person in this terminal (``keyboard_human``):
     ``lafite train`` then draws no progress bar over its questions (the teacher shows the progress)."""
+    answer_seconds: tuple[float, float] | None = None
+    """About how long one answer takes, fast and slow (a person: a few seconds), set by a teacher
+    whose answers cost someone's time: ``lafite train`` then says before training about how long
+    the questions will take. ``None`` (an LLM, the oracle): not said."""
     planned_questions: int | None = None
     """About how many questions this run will ask (set by ``lafite train`` before the first query,
     when the schedule can say; a person's screen shows "question n of about N")."""

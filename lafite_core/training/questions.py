@@ -70,3 +70,24 @@ def say_questions(
         line += "; at most that many: asked asynchronously, an env waiting for its answer is not asked again"
     if say:
         print(line, file=sys.stderr)
+        say_time(cfg, source, asked)
+
+
+def _span(fast: float, slow: float) -> str:
+    """``"10-33 min"``, ``"30-100 s"`` or ``"45 s-2 min"``."""
+    if slow < 90:
+        return f"{fast:.0f}-{slow:.0f} s"
+    return f"{fast / 60:.0f}-{slow / 60:.0f} min" if fast >= 90 else f"{fast:.0f} s-{slow / 60:.0f} min"
+
+
+def say_time(cfg: Config, source: FeedbackSource, asked: int) -> None:
+    """About how long a person spends on ``asked`` answers (:attr:`FeedbackSource.answer_seconds`)."""
+    seconds = getattr(source, "answer_seconds", None)
+    if not seconds or not asked:
+        return
+    fast, slow = seconds
+    print(
+        f"lafite: at {fast:g}-{slow:g} s an answer that is about {_span(asked * fast, asked * slow)} "
+        f"of answering for {cfg.feedback.source}, spread over the run (training goes on between the questions)",
+        file=sys.stderr,
+    )

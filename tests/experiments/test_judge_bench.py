@@ -212,3 +212,36 @@ def test_bad_sources_and_files_are_refused_before_any_episode_is_collected(tmp_p
         proc = lafite("judge-bench", "--task", "lift", *args, "--out", str(tmp_path / "jb"), expect=2)
         assert message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "jb" / "transitions.jsonl").exists()  # nothing was collected
+
+
+def test_the_models_learning_curve_reads_the_tasks_own_features(monkeypatch):
+    """A plugin task with its own TaskSpec.features: judge-bench's model learns what the task's runs learn."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    import numpy as np
+
+    from lafite_core.envs.tasks import BUILTIN_TASKS
+    from lafite_core.experiments import judge_bench_model
+    from lafite_core.feedback.model import transition_features
+
+    saved = Path(__file__).parents[2] / "benchmarks" / "results" / "judge_bench_transitions.jsonl"
+    rows = read_jsonl(saved)  # real Lift transitions, as judge-bench saves them
+    monkeypatch.setattr(judge_bench_model, "pool_rows", lambda task, answers, seed: rows[30:])
+    task = replace(BUILTIN_TASKS["lift"], features=lambda t, tr: transition_features(t, tr)[:7])
+    widths = []
+
+    class Widths:  # a model that records what it is given and knows nothing
+        def fit(self, x, y):
+            widths.append(x.shape[1])
+
+        def predict(self, x):
+            widths.append(x.shape[1])
+            return np.full((1, len(x), 3), 1 / 3)
+
+    class Alternating:  # any answers: what is checked is what the model reads
+        def judge(self, queries):
+            return [Verdict((-1, 1)[i % 2]) for i in range(len(queries))]
+
+    curve = judge_bench_model.model_curve(task, Alternating(), rows[:30], Widths, answers=(20,))
+    assert widths == [7, 7] and curve[0]["answers"] == 20

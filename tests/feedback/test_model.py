@@ -187,6 +187,17 @@ def test_bad_model_options_name_the_key(tmp_path):
         make_asker(LIFT, {"warmup": 3}, BUILTIN, seed=0)
     with pytest.raises(ValueError, match=r"init_from: .*not found; give a feedback.jsonl or its run directory"):
         make_asker(LIFT, {"budget": 10, "init_from": str(tmp_path / "nope")}, BUILTIN, seed=0)
+    # a task's own features that cannot be computed are found before training, not mid-run
+    from dataclasses import replace
+
+    broken = replace(LIFT, features=lambda task, tr: [tr.before.measures["door_angle"]])
+    with pytest.raises(ValueError, match=r"task 'lift'.s features fail on a made-up motion .*KeyError: 'door_angle'"):
+        make_asker(broken, {"budget": 10}, BUILTIN, seed=0)
+    nan = replace(LIFT, features=lambda task, tr: [1.0, float("nan")])
+    with pytest.raises(
+        ValueError, match=r"features of a made-up motion are \[ 1. nan\] \(shape \(2,\)\); expected a flat"
+    ):
+        make_asker(nan, {"budget": 10}, BUILTIN, seed=0)
 
 
 def test_with_advice_on_the_model_learns_the_teachers_advice_and_gives_it_where_it_answers(tmp_path):

@@ -301,7 +301,10 @@ def test_a_person_is_told_the_share_they_answer(capsys):
     say_questions(cfg, person, EveryK(32, 4), steps=6272, model=model)
     err = capsys.readouterr().err
     assert "the teacher is asked 200 questions of about 50,176 scheduled (decreasing, chosen by disagreement)" in err
+    assert "until it has 50 answers the questions are chosen at random and the model says neutral" in err
     assert "keyboard_human will be asked about 200 questions" in err
+    # a person's time, before training: 200 answers at a few seconds each
+    assert "at 3-10 s an answer that is about 10-33 min of answering for keyboard_human" in err
 
 
 def test_no_evaluation_episodes_is_said_not_crashed(tmp_path):
