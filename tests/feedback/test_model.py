@@ -277,3 +277,31 @@ def test_model_answered_queries_carry_the_models_advice_through_the_loop():
     assert (learned[-20:] == 1.0).all()  # every query answered carries advice, the model's included
     assert teacher_only[-20:].mean() < 0.5  # without learning it, only the teacher's 12 answers advise
     assert (learned >= teacher_only).all()
+
+
+def test_an_llm_teacher_over_http_trains_the_model_and_gets_only_its_budget(tmp_path):
+    """Every teacher trains the model through the same loop: here llm_openai, over loopback HTTP."""
+    import gymnasium as gym
+    from openai_server import FakeOpenAI
+
+    from lafite_core import FeedbackWrapper
+    from lafite_core.feedback.jsonl import read_jsonl
+
+    server = FakeOpenAI(default=("reply", "good move"), models=["judge"])
+    try:
+        env = FeedbackWrapper(
+            gym.make("lafite/PandaLift-v0", horizon=8), source="llm_openai", total_steps=48, out=tmp_path,
+            options={"base_url": server.base_url, "model": "judge", "tools": "none"},
+            model={"budget": 3, "warmup": 1, "retrain_every": 1},
+        )  # fmt: skip
+        env.reset(seed=0)
+        infos = [env.step(np.array([0.0, 0.0, -1.0, 1.0], dtype=np.float32))[-1]["lafite"] for _ in range(48)]
+        checked = len(server.requests) - len(read_jsonl(tmp_path / "feedback.jsonl"))  # the probe before training
+        asker = env.teacher.loop.model
+        env.close()
+    finally:
+        server.close()
+    rows = read_jsonl(tmp_path / "feedback.jsonl")
+    assert len(rows) == asker.spent == len(asker.y) == 3 and checked == 1  # the teacher's answers only
+    assert all(r["source"] == "llm_openai" and r["score"] == 1 for r in rows)
+    assert asker.fitted_at == 3 and sum(i["queried"] for i in infos) > 3  # the model answered the other queries
