@@ -194,6 +194,17 @@ def _feedback(source: str, options: Any, schedule: Any, weight: float, reference
             "reference": reference, **extra}  # fmt: skip
 
 
+def _check_policy_stats(schedule: Any, policy_stats: PolicyStats | None, who: str) -> None:
+    """The ``uncertainty`` schedule reads the policy at every step: without ``policy_stats`` it is refused
+    before the first step, in one line."""
+    if policy_stats is None and isinstance(schedule, dict) and schedule.get("name") == "uncertainty":
+        key = "log_prob" if schedule.get("signal") == "surprise" else "value"
+        raise ConfigError(
+            f"{who}: feedback.schedule uncertainty reads the policy's {key} at every step; pass policy_stats=, "
+            f'a callable returning {{"{key}": an array of one per env}} for the action about to be stepped'
+        )
+
+
 class FeedbackWrapper(gym.Wrapper):
     """One Lafite task env with teacher feedback in its reward (module docstring: ``info["lafite"]``).
 
@@ -225,6 +236,7 @@ class FeedbackWrapper(gym.Wrapper):
     ) -> None:
         super().__init__(env)
         task = _task_of(getattr(env.unwrapped, "task", None), env.unwrapped, "FeedbackWrapper")
+        _check_policy_stats(schedule, policy_stats, "FeedbackWrapper")
         fb = _feedback(source, options, schedule, weight, reference, feedback)
         self.teacher = Teacher(task, 1, fb, total_steps, seed, out)
         self.policy_stats = policy_stats
@@ -291,6 +303,7 @@ class FeedbackVectorWrapper(gym.vector.VectorWrapper):
             )
         task = _vector_task(env)
         if teacher is None:
+            _check_policy_stats(schedule, policy_stats, "FeedbackVectorWrapper")
             fb = _feedback(source, options, schedule, weight, reference, feedback)
             teacher = Teacher(task, env.num_envs, fb, total_steps, seed, out)
         self.teacher = teacher

@@ -47,6 +47,40 @@ def test_the_wrapper_adds_weight_times_the_verdict_on_queried_steps_only(tmp_pat
     assert [r["score"] for r in logged] == [lf["score"] for lf in queried]
 
 
+def test_policy_stats_feed_the_uncertainty_schedule_its_asks_follow_the_surprise():
+    """A learner's own loop hands the uncertainty schedule its policy's log-probabilities."""
+    calls = []
+
+    def stats():  # every 3rd step very surprising (-log pi = 6), the others not (0.1)
+        calls.append(1)
+        return {"log_prob": np.array([-6.0 if len(calls) % 3 == 0 else -0.1])}
+
+    env = FeedbackWrapper(
+        gym.make("lafite/PandaLift-v0", horizon=HORIZON), source="rule_oracle", policy_stats=stats,
+        schedule={"name": "uncertainty", "signal": "surprise", "rate": 0.25, "window": 16},
+    )  # fmt: skip
+    _, info = env.reset(seed=0)
+    asked = []
+    for step in range(1, 4 * HORIZON + 1):
+        obs, reward, terminated, truncated, info = env.step(toward_cube(info["scene"]))
+        if info["lafite"]["queried"]:
+            asked.append(step)
+        if terminated or truncated:
+            _, info = env.reset()
+    env.close()
+    assert len(calls) == 4 * HORIZON  # once per step, before the step's schedule decides
+    # until 16 scores are in, a token's worth of steps (1 in 4) is asked; then only where the policy was surprised
+    assert [step for step in asked if step <= 16] == [4, 8, 12, 16], asked
+    late = [step for step in asked if step > 16]
+    assert late and all(step % 3 == 0 for step in late), asked
+    # without the callback: refused before the first step, saying what to pass
+    said = r"FeedbackWrapper: feedback.schedule uncertainty reads the policy's log_prob at every step; pass policy_"
+    bare = gym.make("lafite/PandaLift-v0")
+    with pytest.raises(ConfigError, match=said):
+        FeedbackWrapper(bare, schedule={"name": "uncertainty", "signal": "surprise"})
+    bare.close()
+
+
 @pytest.mark.parametrize("mode", ["same_step", "next_step"])
 def test_the_vector_wrapper_in_both_autoreset_modes(mode):
     autoreset = {"same_step": gym.vector.AutoresetMode.SAME_STEP, "next_step": gym.vector.AutoresetMode.NEXT_STEP}
