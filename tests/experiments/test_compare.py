@@ -366,6 +366,10 @@ def test_code_json_lists_each_attempt_and_never_stops_a_run(tmp_path, monkeypatc
     first = json.loads((tmp_path / "code.json").read_text())
     assert first["attempts"] == [first["source"]] and first["source"] == code_fingerprint()["source"]
     assert first["machines"] == [first["machine"]["cpu"]] and first["machine"] == machine_fingerprint()
+    from importlib.metadata import version
+
+    for lib in ("torch", "rsl-rl-lib", "stable-baselines3", "mujoco"):  # both learners' libraries
+        assert first["versions"][lib] == version(lib), lib
     # resumed after a code change, on another CPU type: both attempts' code and machine are on record
     moved = {"source": "0123456789ab", "machine": {"cpu": "Other CPU"}}
     monkeypatch.setattr("lafite_core.experiments.fingerprint.code_fingerprint", lambda: dict(moved))

@@ -87,6 +87,14 @@ def test_sac_trains_through_the_teacher_writes_a_run_and_the_same_seed_gives_the
     # lafite eval reads the run's latest model_<env steps>.zip with the teacher off
     out = lafite("eval", str(a), "--episodes", "2")
     assert json.loads(out.stdout)["checkpoint"] == "model_800.zip"
+    import importlib.util
+
+    if importlib.util.find_spec("imageio"):  # the video extra (CI installs it): the SAC policy on camera
+        import imageio.v3 as iio
+
+        said = lafite("eval", str(a), "--video", "clip.gif", "--episodes", "1").stderr
+        frames = iio.imread(a / "clip.gif", index=None)
+        assert f"{frames.shape[0]} frames" in said and 2 <= frames.shape[0] <= 51  # the first, then one per step
     import torch
     from tensordict import TensorDict
 
