@@ -58,6 +58,9 @@ class Noise:
     """Rationality beta per metre: good with probability sigmoid(beta * progress); 0: off."""
     delay: int = option(0, ge=0)
     """Steps a verdict arrives late (the latest earlier verdict of the env at least this old)."""
+    gives_advice: bool = True
+    """Give corrective advice when the run uses it (``feedback.advice`` not ``off``); ``False``: a
+    teacher that only judges, beside an advice pass that then learns from the model's advice or none."""
     seed: int = 0
     """Seed of the noise's random draws."""
     rng: random.Random = field(init=False, repr=False)

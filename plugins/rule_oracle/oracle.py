@@ -59,7 +59,7 @@ class RuleOracle(FeedbackSource):
     ``skip_below``, ``equal``, ``myopic``, ``stochastic``, ``delay``, ``seed``). With ``advice``
     (a run's ``feedback.advice`` not ``off``) each verdict carries the direction toward the phase
     target from the queried state (:func:`lafite_core.feedback.advice.advise`); ``mistake`` flips
-    each advised axis with its probability.
+    each advised axis with its probability, and ``gives_advice: false`` turns the advice off.
 
     Args:
         task: the task, with its rules.
@@ -88,7 +88,8 @@ class RuleOracle(FeedbackSource):
         given = dict(options or {})
         _, noise = parse_split((Rules, Noise), given, "feedback.options", BOUNDS)
         rules = {key: given[key] for key in given if key in RULE_KEYS}
-        return RuleOracle(task.with_rules(rules), noise=noise, advice=bool(getattr(ctx, "advice", False)))
+        advice = bool(getattr(ctx, "advice", False)) and noise.gives_advice
+        return RuleOracle(task.with_rules(rules), noise=noise, advice=advice)
 
     def judge(self, queries: list[Query]) -> list[Verdict]:
         out = []

@@ -110,6 +110,8 @@ def test_the_oracle_advises_only_when_asked_and_noise_flips_axes():
     assert noisy.advice == (1, 0, 1, 1) and noisy.info["advice_flipped"] == 3 and noisy.score == -1
     only = RuleOracle.from_options(LIFT, {"advice_mistake": 1.0}, SimpleNamespace(advice=True)).judge([q])[0]
     assert only.advice == (1, 0, 1, 1) and only.score == 1  # noisy advice, exact verdict
+    silent = RuleOracle.from_options(LIFT, {"gives_advice": False}, SimpleNamespace(advice=True)).judge([q])[0]
+    assert silent.advice is None and silent.score == 1  # its own switch: verdicts only, in a run that uses advice
 
 
 def test_bad_advice_settings_and_values_are_one_line():
