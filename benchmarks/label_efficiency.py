@@ -54,6 +54,7 @@ VARIANTS = {
     "eager": {"profile": "decreasing", "warmup": 20, "agree": False},
     "dense": {"profile": "decreasing", "warmup": 10, "retrain_every": 5},
     "phase": {"balance": "phase"},
+    "mix": {"random_share": 0.5},
     "phasewarm": {"balance": "phase", "warmup": 20},
     "phaseearly": {"balance": "phase", "profile": "decreasing", "warmup": 20},
 }

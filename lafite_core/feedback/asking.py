@@ -81,6 +81,11 @@ class AskOptions:
     """Which of the queries that exist now go to the teacher: where the members disagree most
     (the variance of their probabilities), where the prediction is least confident, or at random
     (the control arm)."""
+    random_share: float = option(0.0, ge=0, le=1)
+    """The share of the questions chosen at random instead of by ``choose`` (drawn per round of
+    questions, after the warm-up): disagreement passes over the common motions (a grasp, a lift
+    that solves the task) for the rare hard ones, and a random share keeps them coming. ``0``:
+    none, and no draw is made."""
     balance: str = option("none", choices=BALANCES)
     """``phase``: among the queries that exist now, those of the task phase with the fewest answers
     so far go first (then by ``choose``), so the first motions of a phase the policy just reached
@@ -185,7 +190,9 @@ class ModelAsker:
         allowance = min(int(self.target(progress)) - self.spent, self.options.budget - self.spent, len(unsure))
         if allowance <= 0:
             return []
-        if self.options.choose == "random" or len(self.y) < self.options.warmup:
+        share = self.options.random_share  # drawn only when set: runs without it draw as before
+        at_random = self.options.choose == "random" or len(self.y) < self.options.warmup
+        if at_random or (share and self.rng.random() < share):
             return sorted(int(i) for i in self.rng.choice(len(unsure), size=allowance, replace=False))
         order = np.argsort(-unsure, kind="stable")
         if self.options.balance == "phase" and phases is not None:

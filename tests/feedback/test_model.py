@@ -125,6 +125,22 @@ def test_random_choice_under_the_same_budget_is_the_control_arm():
     assert len(src.seen) == 12 and len({q.env_index for q in src.seen}) > 1
 
 
+def test_a_random_share_mixes_random_questions_into_the_disagreement_choice():
+    from dataclasses import replace
+
+    task = replace(LIFT, features=features_by_env)
+    seen = {}
+    for share in (0.0, 0.5, 1.0):
+        asker = ModelAsker(task, Members(disputed={2}), AskOptions(budget=30, warmup=0, random_share=share), seed=0)
+        src = Recorder()
+        run_loop(asker, src)
+        seen[share] = [q.env_index for q in src.seen]
+        assert asker.spent == len(src.seen) == 30  # the budget, spent exactly either way
+    assert set(seen[0.0]) == {2}  # disagreement alone: only the disputed env
+    others = [sum(e != 2 for e in seen[s]) for s in (0.5, 1.0)]
+    assert 0 < others[0] < others[1]  # half its questions at random: some elsewhere, fewer than all random
+
+
 def test_balance_phase_asks_about_the_phase_with_the_fewest_answers_first():
     asker = make_asker(LIFT, {"budget": 6, "warmup": 0, "balance": "phase", "steps": 5}, BUILTIN, seed=0)
     for _ in range(3):
