@@ -469,3 +469,25 @@ def test_executors_by_name_and_progress_by_column_name(tmp_path):
     assert env_steps(metrics) is None
     metrics.write_text("iteration,queries,env_steps\n0,4,32\n1,4,64\n")
     assert env_steps(metrics) == 64
+
+
+def test_arms_may_differ_in_learner(tmp_path):
+    """One sweep, PPO against SAC: the same teacher, task and envs; each run is its learner's own."""
+    cfg = tmp_path / "compare.yaml"
+    sac = "{learning_starts: 32, batch_size: 16, gradient_steps: 1, log_every: 32, checkpoint_every: 32}"
+    cfg.write_text(
+        f"base: {REPO / 'configs' / 'lift_oracle.yaml'}\nseeds: [0]\n"
+        "set: {env.num_envs: 2, env.workers: 1, env.horizon: 20, train.total_steps: 64, eval.episodes: 1}\n"
+        "arms:\n  - {name: ppo, set: {train.rsl_rl.num_steps_per_env: 16}}\n"
+        f"  - {{name: sac, set: {{train.learner: sac, train.options: {sac}}}}}\n"
+    )
+    out = tmp_path / "sweep"
+    compare(cfg, out)
+    summary = json.loads((out / "summary.json").read_text())
+    for arm, learner, ckpt in (("ppo", "ppo", "model_*.pt"), ("sac", "sac", "model_*.zip")):
+        run = out / arm / "seed0"
+        assert yaml.safe_load((run / "config.yaml").read_text())["train"]["learner"] == learner
+        assert list(run.glob(ckpt)), f"{arm}: no {ckpt}"
+        (r,) = summary["arms"][arm]["runs"]
+        assert r["queries"] == 16 and r["eval_episodes"] == 1  # every 4th step of 2 envs x 32 steps
+    assert "| ppo |" in (out / "summary.md").read_text() and "| sac |" in (out / "summary.md").read_text()
