@@ -91,7 +91,8 @@ def _run_summary(d: Path, seed: int) -> dict[str, Any]:
         "node": placed.get("node"),
         "code": "+".join(dict.fromkeys(str(a) for a in code.get("attempts", [code.get("source")]))) if code else None,
         "libraries": code.get("versions"),
-        "machine": "+".join(dict.fromkeys(str(m) for m in code["machines"])) if code.get("machines") else None,
+        # its attempts' known machines ("A+B": resumed on another); ones from before machines were kept say nothing
+        "machine": "+".join(dict.fromkeys(m for m in code.get("machines") or [] if m)) or None,
     }
 
 
@@ -199,11 +200,13 @@ def machine_note(runs: list[tuple[str, dict[str, Any]]]) -> str:
     ''
     >>> machine_note([run(0, "Xeon"), run(1, "EPYC"), run(2, None)])
     ' Runs of 2 machine types (...): Xeon: a s0; EPYC: a s1; unrecorded: a s2.'
+    >>> machine_note([run(0, "Xeon+EPYC"), run(1, "Xeon+EPYC")])  # each resumed on the other type
+    ' Runs of 2 machine types (...): Xeon+EPYC: a s0, a s1.'
     """
     by: dict[str, list[str]] = {}
     for arm, r in runs:
         by.setdefault(r.get("machine") or "unrecorded", []).append(f"{arm} s{r['seed']}")
-    known = len(set(by) - {"unrecorded"})
+    known = len({m for label in by if label != "unrecorded" for m in label.split("+")})  # "A+B": a run on both
     if known < 2:
         return ""
     parts = "; ".join(f"{cpu}: {', '.join(names)}" for cpu, names in by.items())

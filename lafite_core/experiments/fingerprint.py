@@ -64,6 +64,18 @@ def machine_fingerprint() -> dict[str, str]:
     return {"cpu": cpu or platform.processor() or "unknown", "arch": platform.machine(), "simd": simd}
 
 
+def machine_label(machine: dict[str, str] | None) -> str | None:
+    """A machine type in one string, as ``code.json``'s ``machines`` lists it: the CPU and torch's
+    SIMD level (two hosts that both say "Intel Xeon" may differ in it); ``None`` when unknown.
+
+    >>> machine_label({"cpu": "AMD EPYC", "arch": "x86_64", "simd": "AVX2"})
+    'AMD EPYC (AVX2)'
+    """
+    if not machine or not machine.get("cpu"):
+        return None
+    return f"{machine['cpu']} ({machine['simd']})" if machine.get("simd") else machine["cpu"]
+
+
 def code_fingerprint() -> dict[str, Any]:
     """What code a run is trained with: ``packages``, the :func:`source_hash` of ``lafite_core`` and of
     each installed ``lafite`` entry point's module or package (``"not found"`` where it cannot be
@@ -127,5 +139,5 @@ def record_code(out: Path) -> None:
     except (OSError, ValueError, AttributeError):
         pass  # a first attempt (or an unreadable record, replaced)
     fp["attempts"] = [*attempts, fp["source"]]
-    fp["machines"] = [*machines, (fp.get("machine") or {}).get("cpu")]
+    fp["machines"] = [*machines, machine_label(fp.get("machine"))]
     write_atomic(out / "code.json", json.dumps(fp, indent=2))

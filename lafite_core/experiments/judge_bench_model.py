@@ -19,7 +19,7 @@ import numpy as np
 
 from lafite_core.envs.tasks import TaskSpec
 from lafite_core.experiments.judge_bench_set import collect, row_query
-from lafite_core.feedback.model import CLASSES, transition_features
+from lafite_core.feedback.model import CLASSES, features_of
 
 ANSWERS = (50, 100, 200, 500, 1000, 2000)
 """Default answer counts of the curve."""
@@ -51,17 +51,17 @@ def model_curve(
     pool = pool_rows(task, max(answers), seed)
     order = np.random.default_rng(seed).permutation(len(pool))
     pool = [pool[i] for i in order]
-    features_of = task.features or transition_features  # what the task's runs train their model on
+    features = features_of(task)  # what the task's runs train their model on
     xs, ys, phases = [], [], []
     for i in range(0, len(pool), batch):
         chunk = [row_query(i + j, r) for j, r in enumerate(pool[i : i + batch])]
         for q, v in zip(chunk, source.judge(chunk)):
             if v is None or v.error is not None or v.info.get("timeout"):
                 continue
-            xs.append(features_of(task, q.transition))
+            xs.append(features(task, q.transition))
             ys.append(CLASSES.index(v.score))
             phases.append(task.phase(q.transition.before))
-    x_bench = np.asarray([features_of(task, row_query(i, r).transition) for i, r in enumerate(bench)])
+    x_bench = np.asarray([features(task, row_query(i, r).transition) for i, r in enumerate(bench)])
     oracle = np.asarray([r["oracle"] for r in bench])
     bench_phases = [r["phase"] for r in bench]
     decisive = oracle != 0

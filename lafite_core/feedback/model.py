@@ -86,6 +86,12 @@ def transition_features(task: TaskSpec, tr: Transition) -> list[float]:
     return onehot + b + a + [y - x for x, y in zip(b, a)] + [steps / 10.0]
 
 
+def features_of(task: TaskSpec) -> Any:
+    """The function a feedback model reads a motion of ``task`` with: the task's own
+    :attr:`~lafite_core.envs.tasks.TaskSpec.features`, else :func:`transition_features`."""
+    return task.features or transition_features
+
+
 class FeedbackModel(ABC):
     """Learns transition features -> verdict probabilities from a teacher's answers.
 

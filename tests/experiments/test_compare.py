@@ -9,7 +9,13 @@ from conftest import REPO, lafite
 
 from lafite_core.config import ConfigError
 from lafite_core.experiments.compare import load_compare
-from lafite_core.experiments.fingerprint import code_fingerprint, machine_fingerprint, record_code, source_hash
+from lafite_core.experiments.fingerprint import (
+    code_fingerprint,
+    machine_fingerprint,
+    machine_label,
+    record_code,
+    source_hash,
+)
 
 TINY = """
 base: {base}
@@ -164,7 +170,7 @@ def test_compare_results_archive_continues_a_sweep_elsewhere(tmp_path):
     assert second["arms"] == first["arms"]
     assert not list((tmp_path / "second").glob("*/seed0/model_*.pt"))  # nothing was trained
     # a run trained on another CPU type: the table says which machine trained which run
-    here = machine_fingerprint()["cpu"]
+    here = machine_label(machine_fingerprint())
     assert json.loads((archive / "none-s0" / "code.json").read_text())["machines"] == [here]
     elsewhere = archive / "rule_oracle-s0" / "code.json"
     elsewhere.write_text(json.dumps({**json.loads(elsewhere.read_text()), "machines": ["Other CPU"]}))
@@ -365,7 +371,7 @@ def test_code_json_lists_each_attempt_and_never_stops_a_run(tmp_path, monkeypatc
     record_code(tmp_path)
     first = json.loads((tmp_path / "code.json").read_text())
     assert first["attempts"] == [first["source"]] and first["source"] == code_fingerprint()["source"]
-    assert first["machines"] == [first["machine"]["cpu"]] and first["machine"] == machine_fingerprint()
+    assert first["machines"] == [machine_label(first["machine"])] and first["machine"] == machine_fingerprint()
     from importlib.metadata import version
 
     for lib in ("torch", "rsl-rl-lib", "stable-baselines3", "mujoco"):  # both learners' libraries
@@ -376,7 +382,7 @@ def test_code_json_lists_each_attempt_and_never_stops_a_run(tmp_path, monkeypatc
     record_code(tmp_path)
     second = json.loads((tmp_path / "code.json").read_text())
     assert second["attempts"] == [first["source"], "0123456789ab"]
-    assert second["machines"] == [first["machine"]["cpu"], "Other CPU"]
+    assert second["machines"] == [machine_label(first["machine"]), "Other CPU"]
     # a record from before machines were kept: its attempts' machines are unknown, not guessed
     (tmp_path / "code.json").write_text(json.dumps({"source": "a", "attempts": ["a"]}))
     record_code(tmp_path)

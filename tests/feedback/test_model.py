@@ -133,7 +133,10 @@ def test_a_random_share_mixes_random_questions_into_the_disagreement_choice():
     for share in (0.0, 0.5, 1.0):
         asker = ModelAsker(task, Members(disputed={2}), AskOptions(budget=30, warmup=0, random_share=share), seed=0)
         src = Recorder()
+        drawn = dict(asker.rng.bit_generator.state)
         run_loop(asker, src)
+        if share == 0.0:  # no draw at all: a run without the option is the run it was before
+            assert asker.rng.bit_generator.state == drawn
         seen[share] = [q.env_index for q in src.seen]
         assert asker.spent == len(src.seen) == 30  # the budget, spent exactly either way
     assert set(seen[0.0]) == {2}  # disagreement alone: only the disputed env
@@ -206,14 +209,19 @@ def test_bad_model_options_name_the_key(tmp_path):
     # a task's own features that cannot be computed are found before training, not mid-run
     from dataclasses import replace
 
-    broken = replace(LIFT, features=lambda task, tr: [tr.before.measures["door_angle"]])
-    with pytest.raises(ValueError, match=r"task 'lift'.s features fail on a made-up motion .*KeyError: 'door_angle'"):
+    broken = replace(LIFT, features=lambda task, tr: [tr.before.position("handle")[0]])
+    with pytest.raises(ValueError, match=r"task lift fail on a made-up motion .*KeyError: .unknown object 'handle'"):
         make_asker(broken, {"budget": 10}, BUILTIN, seed=0)
-    nan = replace(LIFT, features=lambda task, tr: [1.0, float("nan")])
-    with pytest.raises(
-        ValueError, match=r"features of a made-up motion are \[ 1. nan\] \(shape \(2,\)\); expected a flat"
-    ):
-        make_asker(nan, {"budget": 10}, BUILTIN, seed=0)
+    huge = replace(LIFT, features=lambda task, tr: [1.0, 1e39])
+    said = r"features of task lift on a made-up motion are \[ 1. inf\] \(shape \(2,\), as float32\); expected a flat"
+    with pytest.raises(ValueError, match=said):
+        make_asker(huge, {"budget": 10}, BUILTIN, seed=0)
+    # a measure a real scene reports and a made-up one lacks (Stack's clearance_z) is no reason to refuse
+    stack = BUILTIN_TASKS["stack"]
+    reads = replace(
+        stack, features=lambda task, tr: [tr.after.measures["clearance_z"] - tr.before.position("cubeA")[2]]
+    )
+    assert make_asker(reads, {"budget": 10}, BUILTIN, seed=0) is not None
 
 
 def test_with_advice_on_the_model_learns_the_teachers_advice_and_gives_it_where_it_answers(tmp_path):
