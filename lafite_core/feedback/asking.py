@@ -46,7 +46,7 @@ import numpy as np
 from lafite_core.feedback.advice import AXES
 from lafite_core.feedback.advice_model import AdviceLearner, retrain_due, sure_classes
 from lafite_core.feedback.jsonl import read_jsonl
-from lafite_core.feedback.model import CLASSES, FeedbackModel, features_of
+from lafite_core.feedback.model import CLASSES, FeedbackModel, check_features, features_of
 from lafite_core.options import check_fields, option
 from lafite_core.values import SceneState, Transition, Verdict
 
@@ -354,35 +354,6 @@ def make_asker(
         if asker.reused_advice:
             asker.advice.fit()
     return asker
-
-
-def check_features(task: TaskSpec) -> None:
-    """The task's features (:func:`~lafite_core.feedback.model.features_of`) of a made-up motion of
-    its scene are a flat list of finite numbers, or one line saying what they are: features that
-    fail mid-run would end the run. A made-up scene cannot hold every measure a real one reports
-    (``clearance_z`` ...): a measure it lacks reads 0 here."""
-    from collections import defaultdict
-    from dataclasses import replace
-
-    from lafite_core.feedback.track import probe_query
-
-    probe = probe_query(task, lambda t, tr: "").transition
-    before, after = (replace(s, measures=defaultdict(float, s.measures)) for s in (probe.before, probe.after))
-    try:
-        x = np.asarray(features_of(task)(task, replace(probe, before=before, after=after, previous=before)))
-        with np.errstate(over="ignore"):  # as the model stores them: a number too large for float32 is inf
-            x = x.astype(np.float32)
-    except Exception as exc:  # noqa: BLE001 - a plugin task's function: whatever it raises is reported
-        raise ValueError(
-            f"feedback.model: the features of task {task.name} fail on a made-up motion of its scene "
-            f"({type(exc).__name__}: {exc}); TaskSpec.features must take any Transition of the task"
-        ) from None
-    if x.ndim != 1 or not x.size or not np.isfinite(x).all():
-        raise ValueError(
-            f"feedback.model: the features of task {task.name} on a made-up motion are "
-            f"{np.array2string(x, threshold=8)} (shape {x.shape}, as float32); expected a flat, non-empty "
-            "list of finite numbers"
-        )
 
 
 def say_model(asker: ModelAsker, expected: int | None, file: Any = None) -> None:

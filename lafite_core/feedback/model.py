@@ -92,6 +92,35 @@ def features_of(task: TaskSpec) -> Any:
     return task.features or transition_features
 
 
+def check_features(task: TaskSpec) -> None:
+    """The task's features (:func:`~lafite_core.feedback.model.features_of`) of a made-up motion of
+    its scene are a flat list of finite numbers, or one line saying what they are: features that
+    fail mid-run would end the run. A made-up scene cannot hold every measure a real one reports
+    (``clearance_z`` ...): a measure it lacks reads 0 here."""
+    from collections import defaultdict
+    from dataclasses import replace
+
+    from lafite_core.feedback.track import probe_query
+
+    probe = probe_query(task, lambda t, tr: "").transition
+    before, after = (replace(s, measures=defaultdict(float, s.measures)) for s in (probe.before, probe.after))
+    try:
+        x = np.asarray(features_of(task)(task, replace(probe, before=before, after=after, previous=before)))
+        with np.errstate(over="ignore"):  # as the model stores them: a number too large for float32 is inf
+            x = x.astype(np.float32)
+    except Exception as exc:  # noqa: BLE001 - a plugin task's function: whatever it raises is reported
+        raise ValueError(
+            f"feedback.model: the features of task {task.name} fail on a made-up motion of its scene "
+            f"({type(exc).__name__}: {exc}); TaskSpec.features must take any Transition of the task"
+        ) from None
+    if x.ndim != 1 or not x.size or not np.isfinite(x).all():
+        raise ValueError(
+            f"feedback.model: the features of task {task.name} on a made-up motion are "
+            f"{np.array2string(x, threshold=8)} (shape {x.shape}, as float32); expected a flat, non-empty "
+            "list of finite numbers"
+        )
+
+
 class FeedbackModel(ABC):
     """Learns transition features -> verdict probabilities from a teacher's answers.
 
