@@ -83,6 +83,9 @@ class HumanOptions:
 class PersonAsked:
     """What both human teachers keep of their :class:`HumanOptions`."""
 
+    answer_seconds: tuple[float, float] | None = (3.0, 10.0)
+    """A verdict, or a direction and a verdict: a few seconds (:attr:`FeedbackSource.answer_seconds`)."""
+
     def configure(self, options: HumanOptions, advise: bool = False) -> None:
         """Read ``options``; with ``advise`` (advice keys in use) a verdict key may not be one of them."""
         self.keys = key_map(options.keys)

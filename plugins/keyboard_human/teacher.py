@@ -55,7 +55,6 @@ class KeyboardTeacher(PersonAsked, FeedbackSource):
 
     name = "keyboard_human"
     owns_terminal = True
-    answer_seconds = (3.0, 10.0)  # a verdict, or a direction and a verdict: a few seconds
 
     def __init__(
         self,

@@ -54,7 +54,6 @@ class WebTeacher(PersonAsked, FeedbackSource):
 
     name = "web_human"
     wants_frames = True
-    answer_seconds = (3.0, 10.0)  # a verdict, or a direction and a verdict: a few seconds
 
     def __init__(
         self, task: TaskSpec, options: WebOptions | None = None, *, out: IO[str] | None = None, advise: bool = False
