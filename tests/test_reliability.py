@@ -24,11 +24,16 @@ from lafite_core.training.train import check_run_config
 SMALL = ["env.num_envs=2", "train.rsl_rl.num_steps_per_env=8", "eval.episodes=2", "env.horizon=40"]
 
 
-def start_train(out: Path, total_steps: int, extra: list[str] = ()) -> subprocess.Popen:  # type: ignore[assignment]
+def start_train(out: Path, total_steps: int, extra: list[str] = (), group: bool = False) -> subprocess.Popen:  # type: ignore[assignment]
+    """``group``: the run in a process group of its own (its workers too), as a shell job or a cluster job has."""
     args = ["train", "configs/lift_oracle.yaml", "--out", str(out), "--no-progress"]
     args += sets([*SMALL, f"train.total_steps={total_steps}", *extra])
     return subprocess.Popen(
-        [sys.executable, "-m", "lafite_core.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-m", "lafite_core.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=group,
     )
 
 
@@ -105,11 +110,15 @@ def test_a_run_killed_in_its_first_iteration_resumes_too(tmp_path):
     assert_complete(out, 6)
 
 
-def interrupt(out: Path, sig: int, iterations: int, after_rows: int) -> tuple[int, str]:
-    """Start a run of ``iterations``, send ``sig`` once it has ``after_rows`` rows; (exit code, stderr)."""
-    proc = start_train(out, 16 * iterations)
+def interrupt(out: Path, sig: int, iterations: int, after_rows: int, group: bool = False) -> tuple[int, str]:
+    """Start a run of ``iterations``, send ``sig`` once it has ``after_rows`` rows (``group``: to its
+    whole process group, workers included, as `timeout`, `kill -- -PGID` and scancel do); (exit code, stderr)."""
+    proc = start_train(out, 16 * iterations, group=group)
     wait_rows(out, after_rows, proc)
-    proc.send_signal(sig)
+    if group:
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert "Traceback" not in err, err
     return proc.returncode, err
@@ -132,10 +141,27 @@ def test_sigint_stops_cleanly_with_a_resumable_checkpoint(tmp_path):
     assert load_config(out / f"config.{16 * 10}.yaml").train.total_steps == 16 * 10
 
 
-def test_sigterm_exits_143(tmp_path):
-    code, err = interrupt(tmp_path / "run", signal.SIGTERM, 40, 1)
+def test_sigterm_to_the_process_group_exits_143_without_losing_a_worker(tmp_path):
+    # the workers get the SIGTERM too: they leave stopping to the main process, which must not
+    # take them for crashed ones and start new workers while it stops
+    code, err = interrupt(tmp_path / "run", signal.SIGTERM, 40, 1, group=True)
     assert code == 143, err
     assert "interrupted by SIGTERM" in err and "--resume" in err
+    assert "crashed" not in err, err
+    assert all(r["worker_restarts"] == "0" for r in metrics(tmp_path / "run"))
+
+
+def test_a_vector_env_left_open_does_not_hold_up_the_interpreters_exit():
+    # its workers ignore SIGTERM, so multiprocessing's own exit hook alone (terminate, join) would wait forever
+    code = (
+        "from lafite_core.envs.tasks import BUILTIN_TASKS; from lafite_core.envs.vector_env import PandaVectorEnv; "
+        "v = PandaVectorEnv({'task': BUILTIN_TASKS['lift'], 'horizon': 5}, num_envs=2, workers=2); "
+        "v.reset(seed=0); print(*v.worker_pids)"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    pids = [int(p) for p in proc.stdout.split()]
+    assert len(pids) == 2 and not any(Path(f"/proc/{p}").exists() for p in pids)
 
 
 def _worker_pids(pid: int) -> list[int]:

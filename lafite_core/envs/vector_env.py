@@ -44,6 +44,8 @@ one run raise :class:`WorkerCrashed`.
 
 from __future__ import annotations
 
+import atexit
+import functools
 import logging
 import multiprocessing as mp
 import os
@@ -56,7 +58,7 @@ from gymnasium.vector.utils import batch_space
 
 from lafite_core.envs.tasks import BUILTIN_TASKS, TaskSpec, builtin_task
 from lafite_core.envs.vector_infos import StepResult
-from lafite_core.envs.vector_worker import EnvStep, ResetBatch, run_worker
+from lafite_core.envs.vector_worker import EnvStep, ResetBatch, run_worker, stop_workers
 
 __all__ = ["AUTO_WORKERS_ENV", "PandaVectorEnv", "StepResult", "WorkerCrashed", "resolve_workers"]
 
@@ -146,6 +148,10 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             conn, proc = self._spawn(idx)
             self._conns.append(conn)
             self._procs.append(proc)
+        # workers ignore SIGTERM, so multiprocessing's own exit hook (terminate, then join) would wait
+        # forever on a vector env never closed: this hook, registered after it, runs first and stops them
+        self._stop = functools.partial(stop_workers, self._conns, self._procs)
+        atexit.register(self._stop)
         spaces = [self._recv(c) for c in self._conns]
         self.single_observation_space, self.single_action_space = spaces[0]
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -381,17 +387,9 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
 
     def close_extras(self, **kwargs: Any) -> None:
         """Stop the worker processes (each closes its envs)."""
-        for conn in getattr(self, "_conns", []):
-            try:
-                conn.send(("close", None))
-                if conn.poll(10):
-                    conn.recv()
-            except (BrokenPipeError, EOFError, OSError):
-                pass
-        for proc in getattr(self, "_procs", []):
-            proc.join(timeout=5)
-            if proc.is_alive():
-                proc.terminate()
+        if hasattr(self, "_stop"):
+            atexit.unregister(self._stop)
+            self._stop()
 
     def __del__(self) -> None:
         try:

@@ -45,8 +45,11 @@ class ResetBatch(NamedTuple):
 def run_worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
     """A worker process's loop: make its envs, then answer ``reset``, ``step`` and ``close`` on ``conn``."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    # Ctrl-C reaches the whole process group: the main process decides how to stop
+    # Ctrl-C, `timeout`, `kill -- -PGID` and a cluster's scancel signal the whole process group:
+    # the main process decides how to stop (it closes its workers; a worker whose main process
+    # is gone reads EOF and exits), so a worker ignores both
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     from lafite_core.envs.panda_env import PandaTaskEnv
 
     try:
@@ -88,3 +91,20 @@ def run_worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
             conn.send(("error", traceback.format_exc()))
         except (BrokenPipeError, OSError):
             pass
+
+
+def stop_workers(conns: list[Any], procs: list[Any]) -> None:
+    """Ask each worker to close its envs, then kill one still alive after 5 s (workers ignore SIGTERM,
+    so ``Process.terminate`` would not stop them). Safe to call again on stopped workers."""
+    for conn in conns:
+        try:
+            conn.send(("close", None))
+            if conn.poll(10):
+                conn.recv()
+        except (BrokenPipeError, EOFError, OSError):
+            pass
+    for proc in procs:
+        proc.join(timeout=5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=5)
