@@ -74,9 +74,10 @@ def _normalized(text: str) -> dict[str, Any]:
     changes nothing), only the options the named source gets, the rules in effect, and without the
     keys that do not change what a run learns (``feedback.check``, ``feedback.max_error_rate``);
     without a teacher (``feedback.source: none``) the teacher's options, prompts and rules do not
-    count; an off-policy learner's ``train.options`` over its defaults (an option left out is its
-    default)."""
+    count; an off-policy learner's ``train.options`` and ``feedback.model`` over their defaults (an
+    option left out is its default)."""
     from lafite_core.config import config_from_dict
+    from lafite_core.feedback.asking import model_with_defaults
     from lafite_core.plugins import get_task
     from lafite_core.training.offpolicy import with_defaults
 
@@ -85,6 +86,7 @@ def _normalized(text: str) -> dict[str, Any]:
     cfg.feedback.options, cfg.feedback.sources = cfg.feedback.source_options(), {}
     cfg.feedback.rules = dataclasses.asdict(get_task(cfg.task).with_rules(cfg.feedback.rules).rules)
     cfg.feedback.check, cfg.feedback.max_error_rate = True, 1.0
+    cfg.feedback.model = model_with_defaults(cfg.feedback.model)
     if cfg.feedback.source == "none":
         cfg.feedback.options, cfg.feedback.prompts, cfg.feedback.rules = {}, {}, {}
     return flat_keys(cfg.to_dict())

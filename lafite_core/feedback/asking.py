@@ -37,7 +37,7 @@ import logging
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -112,6 +112,30 @@ class AskOptions:
 
 ASK_KEYS = tuple(AskOptions.__dataclass_fields__)
 """The keys of ``feedback.model`` that :class:`AskOptions` reads; the model's factory gets the others."""
+
+
+def model_with_defaults(spec: dict[str, Any]) -> dict[str, Any]:
+    """``feedback.model`` as the run it describes: every key of :class:`AskOptions` and of a built-in
+    model's options at its default where ``spec`` leaves it out (a plugin model's keys as given), so
+    ``lafite compare`` matches an archived run to a config that writes a default out. ``{}``: no model.
+
+    Example:
+        >>> model_with_defaults({"budget": 200})["random_share"], model_with_defaults({})
+        (0.0, {})
+    """
+    if not spec:
+        return {}
+    from lafite_core.feedback.model import BUILTIN
+    from lafite_core.options import parse_options
+
+    own = {k: v for k, v in spec.items() if k not in ASK_KEYS}
+    try:
+        ask = asdict(parse_options(AskOptions, {k: v for k, v in spec.items() if k in ASK_KEYS}, "feedback.model"))
+        if ask["name"] in BUILTIN:
+            own = asdict(parse_options(BUILTIN[ask["name"]].options, own, "feedback.model"))
+    except ValueError:
+        return dict(spec)  # one that does not parse is compared as written
+    return {**ask, **own}
 
 
 @dataclass

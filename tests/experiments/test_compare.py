@@ -252,6 +252,11 @@ def test_an_archived_config_without_a_later_default_key_is_the_same_run():
     sac = lambda **o: dump_config(config_from_dict({"train": {"learner": "sac", "options": o}}))  # noqa: E731
     assert _same_config(sac(), sac(critic_anchor=False, batch_size=256))
     assert not _same_config(sac(), sac(critic_anchor=True))
+    # so is a feedback model's (random_share came after runs that were archived without it)
+    model = lambda **o: dump_config(config_from_dict({"feedback": {"model": {"budget": 1000, **o}}}))  # noqa: E731
+    assert _same_config(model(), model(random_share=0.0, members=5))
+    assert not _same_config(model(), model(random_share=0.5))
+    assert not _same_config(model(), model(hidden=32))
 
 
 def test_set_and_seeds_apply_to_every_arm(tmp_path):
