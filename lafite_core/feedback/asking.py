@@ -132,7 +132,8 @@ def model_with_defaults(spec: dict[str, Any]) -> dict[str, Any]:
     try:
         ask = asdict(parse_options(AskOptions, {k: v for k, v in spec.items() if k in ASK_KEYS}, "feedback.model"))
         if ask["name"] in BUILTIN:
-            own = asdict(parse_options(BUILTIN[ask["name"]].options, own, "feedback.model"))
+            declared: Any = BUILTIN[ask["name"]]  # declare_options gives the factory its .options
+            own = asdict(parse_options(declared.options, own, "feedback.model"))
     except ValueError:
         return dict(spec)  # one that does not parse is compared as written
     return {**ask, **own}
