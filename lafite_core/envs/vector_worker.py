@@ -3,9 +3,12 @@ records it sends to the main process (named tuples: as cheap to pickle as plain 
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
+import sys
 import traceback
+import types
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -80,10 +83,13 @@ def run_worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
                     out.append(EnvStep(o, r, term, trunc, info, reset_info, frame, reset_frame, final_obs))
                 conn.send(("ok", out))
             elif cmd == "close":
-                for env in envs:
-                    env.close()
+                close_envs(envs)
                 conn.send(("ok", None))
-                return
+                # nothing is left to save: skip the interpreter's teardown of torch, numba and
+                # robosuite (about 2 s per worker)
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(0)
     except (KeyboardInterrupt, EOFError, BrokenPipeError):
         return
     except Exception:
@@ -93,12 +99,33 @@ def run_worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
             pass
 
 
+def close_envs(envs: list[Any]) -> None:
+    """Close ``envs`` with one garbage collection for all: robosuite's ``MjSim.free`` runs a full
+    ``gc.collect()`` per env, and in a worker's heap (torch, numba, 16 envs) that took 5 s."""
+    from robosuite.utils import binding_utils
+
+    real = binding_utils.gc
+    binding_utils.gc = types.SimpleNamespace(collect=lambda *args: 0)
+    try:
+        for env in envs:
+            env.close()
+    finally:
+        binding_utils.gc = real
+    gc.collect()
+
+
 def stop_workers(conns: list[Any], procs: list[Any]) -> None:
-    """Ask each worker to close its envs, then kill one still alive after 5 s (workers ignore SIGTERM,
-    so ``Process.terminate`` would not stop them). Safe to call again on stopped workers."""
+    """Ask every worker to close its envs (all at once), then kill one still alive after 5 s (workers
+    ignore SIGTERM, so ``Process.terminate`` would not stop them). Safe to call again on stopped workers."""
+    asked = []
     for conn in conns:
         try:
             conn.send(("close", None))
+            asked.append(conn)
+        except (BrokenPipeError, EOFError, OSError):
+            pass
+    for conn in asked:
+        try:
             if conn.poll(10):
                 conn.recv()
         except (BrokenPipeError, EOFError, OSError):

@@ -184,3 +184,16 @@ def test_envs_without_an_info_are_masked_out(venv):
     assert infos["frame"].shape == (2, 2, 2) and infos["frame"].tolist() == [[[0, 0], [0, 0]], [[1, 1], [1, 1]]]
     assert infos["final_info"]["x"].tolist() == [0.0, 2.5] and infos["final_info"]["_x"].tolist() == [False, True]
     assert venv._batch_infos([None, None]) == {}
+
+
+def test_a_worker_closes_its_envs_with_robosuites_collection_put_back():
+    import gc
+
+    from robosuite.utils import binding_utils
+
+    from lafite_core.envs.vector_worker import close_envs
+
+    envs = [PandaTaskEnv(task=BUILTIN_TASKS["lift"], horizon=HORIZON) for _ in range(2)]
+    close_envs(envs)
+    assert all(env._env.sim is None for env in envs)  # robosuite freed each sim
+    assert binding_utils.gc is gc
