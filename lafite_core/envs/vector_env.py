@@ -44,10 +44,9 @@ one run raise :class:`WorkerCrashed`.
 
 from __future__ import annotations
 
-import atexit
-import functools
 import logging
 import multiprocessing as mp
+import multiprocessing.util as mp_util
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -144,14 +143,14 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._slices = [list(map(int, s)) for s in splits]
         self._conns: list[Any] = []
         self._procs: list[Any] = []
+        # workers ignore SIGTERM, so multiprocessing's exit (terminate, then join its children) would
+        # wait forever on a vector env never closed: a finalizer of priority >= 0 runs before that,
+        # in any process, and stops them (filled in place: it sees every worker, restarted ones too)
+        self._stop = mp_util.Finalize(self, stop_workers, args=(self._conns, self._procs), exitpriority=10)
         for idx in self._slices:
             conn, proc = self._spawn(idx)
             self._conns.append(conn)
             self._procs.append(proc)
-        # workers ignore SIGTERM, so multiprocessing's own exit hook (terminate, then join) would wait
-        # forever on a vector env never closed: this hook, registered after it, runs first and stops them
-        self._stop = functools.partial(stop_workers, self._conns, self._procs)
-        atexit.register(self._stop)
         spaces = [self._recv(c) for c in self._conns]
         self.single_observation_space, self.single_action_space = spaces[0]
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -388,8 +387,7 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     def close_extras(self, **kwargs: Any) -> None:
         """Stop the worker processes (each closes its envs)."""
         if hasattr(self, "_stop"):
-            atexit.unregister(self._stop)
-            self._stop()
+            self._stop()  # once: a finalizer runs its callback at most once
 
     def __del__(self) -> None:
         try:

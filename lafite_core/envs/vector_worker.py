@@ -3,6 +3,7 @@ records it sends to the main process (named tuples: as cheap to pickle as plain 
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import os
 import signal
@@ -89,6 +90,7 @@ def run_worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
                 # robosuite (about 2 s per worker)
                 sys.stdout.flush()
                 sys.stderr.flush()
+                ctypes.CDLL(None).fflush(None)  # C output too (MuJoCo's warnings), buffered in a file or pipe
                 os._exit(0)
     except (KeyboardInterrupt, EOFError, BrokenPipeError):
         return
