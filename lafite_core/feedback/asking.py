@@ -118,6 +118,7 @@ def model_with_defaults(spec: dict[str, Any]) -> dict[str, Any]:
     """``feedback.model`` as the run it describes: every key of :class:`AskOptions` and of a built-in
     model's options at its default where ``spec`` leaves it out (a plugin model's keys as given), so
     ``lafite compare`` matches an archived run to a config that writes a default out. ``{}``: no model.
+    These are today's defaults (were one changed, runs archived without the key would need retraining).
 
     Example:
         >>> model_with_defaults({"budget": 200})["random_share"], model_with_defaults({})
