@@ -388,9 +388,3 @@ class PandaVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         """Stop the worker processes (each closes its envs)."""
         if hasattr(self, "_stop"):
             self._stop()  # once: a finalizer runs its callback at most once
-
-    def __del__(self) -> None:
-        try:
-            self.close()
-        except Exception:
-            pass
