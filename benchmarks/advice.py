@@ -24,7 +24,10 @@ every arm gets the same teacher answers; one change each:
   ``_phase`` on a ``_200`` arm asks the teacher about the phase with the fewest answers first
   (``feedback.model.balance: phase``), for probes on the tuning seed.
 
-Each finished run's small files go to ``benchmarks/results/advice_lift/`` (``--commit`` commits
+``--task stack --steps 1000000`` runs the same arms on another task (the config with ``task``
+swapped, as ``benchmarks/learning.py`` does); its table and runs are named ``advice_<task>``.
+
+Each finished run's small files go to ``benchmarks/results/advice_<task>/`` (``--commit`` commits
 them), so the sweep continues where it stopped, on any machine. Prints a markdown table (eval
 success mean ± std with the per-seed values, env steps to 50% training success per seed) and writes
 ``benchmarks/results/advice.json`` / ``.md`` (``advice_tuning_s3`` for the tuning seed,
@@ -79,16 +82,17 @@ def run(a: argparse.Namespace) -> dict:
     from lafite_core.experiments.compare_report import code_note
 
     sets = {arm: arm_set(arm) for arm in a.arms}
-    results = Path(a.results) / "advice_lift"
+    results = Path(a.results) / f"advice_{a.task}"
     runs: dict[str, list[dict]] = {}
     for seed in a.seeds:
         spec = {
             "base": str(ROOT / "configs" / "lift_oracle.yaml"),
             "seeds": [seed],
-            "set": {"train.total_steps": a.steps, "eval.episodes": a.eval_episodes},
+            "set": {"train.total_steps": a.steps, "eval.episodes": a.eval_episodes}
+            | ({"task": a.task} if a.task != "lift" else {}),
             "arms": [{"name": arm, "set": sets[arm]} for arm in a.arms],
         }
-        out = Path(a.out) / f"s{seed}"
+        out = Path(a.out) / (f"s{seed}" if a.task == "lift" else f"{a.task}-s{seed}")
         out.mkdir(parents=True, exist_ok=True)
         (out / "compare.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
         summary = run_compare(out / "compare.yaml", out, results=results, commit=a.commit, report=a.report)
@@ -102,7 +106,7 @@ def table(entry: dict, a: argparse.Namespace) -> str:
     import numpy as np
 
     lines = [
-        f"Lift, {a.steps} env steps, every_k k = 4 (the same answers in every arm), "
+        f"{a.task.replace('_', ' ').capitalize()}, {a.steps} env steps, every_k k = 4 (the same answers in every arm), "
         f"{a.eval_episodes} deterministic eval episodes per seed (teacher off)",
         "",
         "| arm | eval success (mean ± std) | per seed | env steps to 50% training success |",
@@ -121,6 +125,7 @@ def table(entry: dict, a: argparse.Namespace) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--arms", nargs="+", default=list(ARMS))
+    ap.add_argument("--task", default="lift", help="a task name (lafite tasks lists them); default lift")
     ap.add_argument("--steps", type=int, default=200_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--eval-episodes", type=int, default=100)
@@ -135,7 +140,8 @@ def main() -> int:
     res = Path(a.results)
     # seeds 0-2 are held out; seed 3 chose the settings ("tuning"); a partial held-out set says its seeds
     which = "_".join(map(str, a.seeds))
-    name = "advice" if a.seeds == [0, 1, 2] else (f"advice_tuning_s{which}" if 3 in a.seeds else f"advice_s{which}")
+    name = "advice" if a.task == "lift" else f"advice_{a.task}"
+    name = name if a.seeds == [0, 1, 2] else (f"{name}_tuning_s{which}" if 3 in a.seeds else f"{name}_s{which}")
     (res / f"{name}.json").write_text(json.dumps({**entry, "seeds": a.seeds, "steps": a.steps}, indent=2))
     (res / f"{name}.md").write_text(text)
     return 0
