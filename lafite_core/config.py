@@ -143,7 +143,7 @@ class FeedbackConfig:
     model: dict[str, Any] = field(default_factory=dict)
     """A feedback model that learns the teacher's verdicts and answers the scheduled queries the
     teacher is not asked: ``{budget: 1000}`` asks the teacher 1,000 questions, where the model is
-    least sure (:class:`~lafite_core.feedback.asking.AskOptions`, and the model's own options, e.g.
+    least sure (:class:`~lafite_core.feedback.ask_options.AskOptions`, and the model's own options, e.g.
     :class:`~lafite_core.feedback.model.EnsembleOptions`). Empty (the default): the teacher gets
     every query."""
     advice: str = option("off", choices=ADVICE_MODES)
@@ -252,10 +252,10 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     _move_rules(cfg.feedback)
     _check_asynchronous(cfg.feedback)
     if cfg.feedback.model:
-        from lafite_core.feedback.asking import ASK_KEYS, AskOptions
+        from lafite_core.feedback.ask_options import split_model
 
         try:
-            parse_options(AskOptions, {k: v for k, v in cfg.feedback.model.items() if k in ASK_KEYS}, "feedback.model")
+            split_model(cfg.feedback.model)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
     if cfg.env.horizon is None:

@@ -209,7 +209,7 @@ def test_the_shipped_few_answers_and_human_configs_are_the_benchmark_arms():
     arm: the oracle config with one feedback.model block (and the human's advice settings), the same
     once the model's defaults are filled in."""
     from lafite_core.config import dump_config, load_config
-    from lafite_core.feedback.asking import AskOptions
+    from lafite_core.feedback.ask_options import AskOptions
     from lafite_core.options import parse_options
 
     def arm(path, *sets):

@@ -77,7 +77,7 @@ def _normalized(text: str) -> dict[str, Any]:
     count; an off-policy learner's ``train.options`` and ``feedback.model`` over their defaults (an
     option left out is its default)."""
     from lafite_core.config import config_from_dict
-    from lafite_core.feedback.asking import model_with_defaults
+    from lafite_core.feedback.ask_options import model_with_defaults
     from lafite_core.plugins import get_task
     from lafite_core.training.offpolicy import with_defaults
 

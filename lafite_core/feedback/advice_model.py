@@ -12,7 +12,7 @@ import numpy as np
 from lafite_core.feedback.model import CLASSES, FeedbackModel
 
 if TYPE_CHECKING:
-    from lafite_core.feedback.asking import AskOptions
+    from lafite_core.feedback.ask_options import AskOptions
 
 
 def sure_classes(probs: np.ndarray, options: AskOptions) -> tuple[np.ndarray, np.ndarray]:

@@ -6,7 +6,8 @@ import pytest
 
 from lafite_core import FeedbackSource, SceneState, Transition, Verdict
 from lafite_core.envs.tasks import BUILTIN_TASKS
-from lafite_core.feedback.asking import AskOptions, ModelAsker, make_asker
+from lafite_core.feedback.ask_options import AskOptions
+from lafite_core.feedback.asking import ModelAsker, make_asker
 from lafite_core.feedback.describe import describe_transition
 from lafite_core.feedback.loop import FeedbackLoop
 from lafite_core.feedback.model import BUILTIN, FeedbackModel, transition_features
