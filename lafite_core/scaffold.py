@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import keyword
 import re
+import sys
 from importlib.metadata import PackageNotFoundError, distribution, entry_points
 from pathlib import Path
 
@@ -262,11 +263,19 @@ def _taken(name: str, kind: str) -> str | None:
     with contextlib.suppress(PackageNotFoundError):
         distribution(package)
         return f"the package {package} is installed (pip would replace it)"
-    reg = collect_registry(make_plugin_manager(only=installed))  # all of them, whatever LAFITE_LOAD_PLUGINS says
+    pm = make_plugin_manager(only=installed)  # all of them, whatever LAFITE_LOAD_PLUGINS says
+    reg = collect_registry(pm)
     table = {"source": reg.sources, "scheduler": reg.schedulers, "tool": reg.tools}.get(kind, {})
     if name in table:
         owner = reg.owners[(kind + "s", name)]
         return f"{kind} {name!r} is registered already, by plugin {owner!r} (every lafite command would stop)"
+    for p in pm.lafite_inactive:  # type: ignore[attr-defined]  # their names are unknown until they load
+        fix = f"; {p.install} to check them too" if p.install else ""
+        print(
+            f"lafite: new-plugin could not check the names plugin {p.name!r} registers: it does not load "
+            f"({p.reason}){fix}",
+            file=sys.stderr,
+        )
     return None
 
 

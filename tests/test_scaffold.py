@@ -64,3 +64,21 @@ def test_a_name_whose_package_is_installed_is_refused(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match=r"the package lafite-plugin-my-thing is installed \(pip would replace it\)"):
         new_plugin("my_thing", "source", tmp_path)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_plugin_that_does_not_load_is_named_as_unchecked(tmp_path, monkeypatch, capsys):
+    import lafite_core.plugins as plugins
+
+    real = plugins.make_plugin_manager
+
+    def with_inactive(**kwargs):
+        pm = real(**kwargs)
+        pm.lafite_inactive = [plugins.InactivePlugin("fancy", "fancy needs torchvision", 'pip install "lafite[fancy]"')]
+        return pm
+
+    monkeypatch.setattr(plugins, "make_plugin_manager", with_inactive)
+    root = new_plugin("my_thing", "source", tmp_path)  # not refused: only the names that loaded are known
+    assert root.is_dir()
+    err = capsys.readouterr().err
+    assert "could not check the names plugin 'fancy' registers: it does not load (fancy needs torchvision)" in err
+    assert 'pip install "lafite[fancy]" to check them too' in err
