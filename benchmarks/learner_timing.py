@@ -165,6 +165,7 @@ def timed_worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
     """:func:`~lafite_core.envs.vector_worker.run_worker` with its parts timed; totals to a file at close."""
     from multiprocessing.connection import Connection
 
+    from lafite_core.envs import vector_worker
     from lafite_core.envs.panda_env import PandaTaskEnv
     from lafite_core.envs.vector_worker import run_worker
 
@@ -185,17 +186,24 @@ def timed_worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
         return (first if seed is not None else later)(self, seed=seed, options=options)
 
     t0 = time.perf_counter()
+    out = Path(os.environ["LAFITE_WORKER_TIMES"]) / f"{os.getpid()}.json"
+
+    def write() -> None:
+        data = {"wall_s": time.perf_counter() - t0, "envs": len(indices), "seconds": dict(clock.seconds)}
+        out.write_text(json.dumps({**data, "cpu": dict(clock.cpu), "calls": dict(clock.calls)}))
+
+    close = vector_worker.close_envs
+
+    def close_and_write(envs: list[Any]) -> None:  # a closed worker ends with os._exit: write first
+        close(envs)
+        write()
+
     PandaTaskEnv.reset = timed_reset  # type: ignore[method-assign]
+    vector_worker.close_envs = close_and_write  # type: ignore[assignment]
     with patched(targets, clock):
         run_worker(conn, env_kwargs, indices)
-    out = Path(os.environ["LAFITE_WORKER_TIMES"]) / f"{os.getpid()}.json"
-    data = {
-        "wall_s": time.perf_counter() - t0,
-        "envs": len(indices),
-        "seconds": dict(clock.seconds),
-        "cpu": dict(clock.cpu),
-    }
-    out.write_text(json.dumps({**data, "calls": dict(clock.calls)}))
+    if not out.exists():  # it ended without a close (the main process went away)
+        write()
 
 
 @contextlib.contextmanager
