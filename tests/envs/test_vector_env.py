@@ -197,3 +197,22 @@ def test_a_worker_closes_its_envs_with_robosuites_collection_put_back():
     close_envs(envs)
     assert all(env._env.sim is None for env in envs)  # robosuite freed each sim
     assert binding_utils.gc is gc
+
+
+def test_benchmark_timed_workers_report_their_parts_when_closed(tmp_path, monkeypatch):
+    """``benchmarks/throughput.py --parts accounting`` times each worker's loop; a closed worker
+    ends with ``os._exit``, so its totals must be written before (they once never came)."""
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    import learner_timing
+
+    with learner_timing.timed_run(tmp_path / "workers"):
+        env = PandaVectorEnv({"task": BUILTIN_TASKS["lift"], "horizon": HORIZON}, num_envs=N, workers=1)
+        env.reset(seed=0)
+        for _ in range(3):
+            env.step(np.zeros((N, 4), dtype=np.float32))
+        env.close()
+    totals = learner_timing.worker_totals(tmp_path / "workers")
+    assert totals["workers"] == 1, totals
+    assert totals["seconds"]["step"] > 0 and totals["wall_s"] > 0, totals
