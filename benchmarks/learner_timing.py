@@ -188,9 +188,12 @@ def timed_worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
     t0 = time.perf_counter()
     out = Path(os.environ["LAFITE_WORKER_TIMES"]) / f"{os.getpid()}.json"
 
+    written: list[bool] = []
+
     def write() -> None:
         data = {"wall_s": time.perf_counter() - t0, "envs": len(indices), "seconds": dict(clock.seconds)}
         out.write_text(json.dumps({**data, "cpu": dict(clock.cpu), "calls": dict(clock.calls)}))
+        written.append(True)
 
     close = vector_worker.close_envs
 
@@ -202,7 +205,7 @@ def timed_worker(conn: Any, env_kwargs: dict, indices: list[int]) -> None:
     vector_worker.close_envs = close_and_write  # type: ignore[assignment]
     with patched(targets, clock):
         run_worker(conn, env_kwargs, indices)
-    if not out.exists():  # it ended without a close (the main process went away)
+    if not written:  # it ended without a close (the main process went away)
         write()
 
 

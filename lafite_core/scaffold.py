@@ -269,11 +269,16 @@ def _taken(name: str, kind: str) -> str | None:
     if name in table:
         owner = reg.owners[(kind + "s", name)]
         return f"{kind} {name!r} is registered already, by plugin {owner!r} (every lafite command would stop)"
+    if kind not in ("source", "scheduler", "tool"):
+        return None  # a describer or parser registers no name
+    versions = pm.lafite_versions  # type: ignore[attr-defined]
     for p in pm.lafite_inactive:  # type: ignore[attr-defined]  # their names are unknown until they load
-        fix = f"; {p.install} to check them too" if p.install else ""
+        if versions.get(p.name, "").startswith("lafite "):
+            continue  # lafite's own (llm_openai without its extra): each registers only its own name
+        fix = f"; {p.install} to check them too" if p.install and p.install not in p.reason else ""
         print(
-            f"lafite: new-plugin could not check the names plugin {p.name!r} registers: it does not load "
-            f"({p.reason}){fix}",
+            f"lafite: new-plugin could not check the {kind} names plugin {p.name!r} registers: it does not "
+            f"load ({p.reason}){fix}",
             file=sys.stderr,
         )
     return None

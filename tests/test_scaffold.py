@@ -70,15 +70,24 @@ def test_a_plugin_that_does_not_load_is_named_as_unchecked(tmp_path, monkeypatch
     import lafite_core.plugins as plugins
 
     real = plugins.make_plugin_manager
+    missing = 'fancy needs torchvision: pip install "lafite-plugin-fancy[vision]"'
 
     def with_inactive(**kwargs):
         pm = real(**kwargs)
-        pm.lafite_inactive = [plugins.InactivePlugin("fancy", "fancy needs torchvision", 'pip install "lafite[fancy]"')]
+        pm.lafite_inactive = [
+            plugins.InactivePlugin("fancy", missing, 'pip install "lafite-plugin-fancy[vision]"'),
+            plugins.InactivePlugin("odd", "odd needs a GPU", "pip install odd-gpu"),
+            plugins.InactivePlugin("llm_vllm", 'llm_vllm needs httpx: pip install "lafite[vllm]"', "x"),
+        ]
+        pm.lafite_versions.update({"fancy": "lafite-plugin-fancy 1.0", "llm_vllm": "lafite 0.1.0"})
         return pm
 
     monkeypatch.setattr(plugins, "make_plugin_manager", with_inactive)
     root = new_plugin("my_thing", "source", tmp_path)  # not refused: only the names that loaded are known
     assert root.is_dir()
     err = capsys.readouterr().err
-    assert "could not check the names plugin 'fancy' registers: it does not load (fancy needs torchvision)" in err
-    assert 'pip install "lafite[fancy]" to check them too' in err
+    assert f"could not check the source names plugin 'fancy' registers: it does not load ({missing})\n" in err
+    assert "plugin 'odd' registers: it does not load (odd needs a GPU); pip install odd-gpu to check them too" in err
+    assert "llm_vllm" not in err  # lafite's own plugins register only their own (installed) names
+    new_plugin("my_parser", "parser", tmp_path)  # a parser registers no name: nothing to check
+    assert capsys.readouterr().err == ""
