@@ -265,12 +265,12 @@ def _taken(name: str, kind: str) -> str | None:
         return f"the package {package} is installed (pip would replace it)"
     pm = make_plugin_manager(only=installed)  # all of them, whatever LAFITE_LOAD_PLUGINS says
     reg = collect_registry(pm)
-    table = {"source": reg.sources, "scheduler": reg.schedulers, "tool": reg.tools}.get(kind, {})
-    if name in table:
+    tables = {"source": reg.sources, "scheduler": reg.schedulers, "tool": reg.tools}
+    if kind not in tables:
+        return None  # a describer or parser registers no name
+    if name in tables[kind]:
         owner = reg.owners[(kind + "s", name)]
         return f"{kind} {name!r} is registered already, by plugin {owner!r} (every lafite command would stop)"
-    if kind not in ("source", "scheduler", "tool"):
-        return None  # a describer or parser registers no name
     versions = pm.lafite_versions  # type: ignore[attr-defined]
     for p in pm.lafite_inactive:  # type: ignore[attr-defined]  # their names are unknown until they load
         if versions.get(p.name, "").startswith("lafite "):
