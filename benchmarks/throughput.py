@@ -607,6 +607,12 @@ def main() -> None:
     ap.add_argument(
         "--accounting-report", nargs="+", metavar="JSON", help="print the accounting tables of saved runs, side by side"
     )
+    ap.add_argument(
+        "--switch-interval",
+        type=float,
+        metavar="S",
+        help="sys.setswitchinterval(S) before the runs (Python's default: 0.005 s); recorded in the settings",
+    )
     ap.add_argument("--full-run", action="store_true", help="also time a 200k-step Lift oracle run (fast physics)")
     ap.add_argument("--out", default="benchmarks/out/throughput.json")
     a = ap.parse_args()
@@ -617,7 +623,10 @@ def main() -> None:
                 runs.append({**r, "teacher": f"{Path(f).stem.rsplit('_', 1)[-1]}:{r['teacher']}"})
         _print_accounting(runs)
         return
+    if a.switch_interval is not None:
+        sys.setswitchinterval(a.switch_interval)
     res: dict = {"settings": vars(a), "cpus": os.cpu_count(), "python": sys.version.split()[0]}
+    res["switch_interval_s"] = sys.getswitchinterval()
     if "step" in a.parts:
         res["step"] = part_step(a.step_steps)
     if "vector" in a.parts:
