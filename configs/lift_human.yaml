@@ -7,7 +7,8 @@
 # says the number and the time before it starts: at 3-10 s an answer, 10-33 min of your time, on top of the run's ~10 minutes
 # of training.
 # Your directions are what teach: with the oracle in your place, 200 verdicts alone reach 9.7% and verdicts with
-# directions 83.7% (benchmarks/advice.py, arms verdicts_200 and loss_200_w03; docs/results.md, "Corrective advice").
+# directions 100% (86.3% with a fifth of the directions wrong) (benchmarks/advice.py, arms verdicts_200,
+# loss_200_w03_s05 and noisy_loss_200_w03_s05; docs/results.md, "Corrective advice").
 task: lift
 env:
   num_envs: 32
@@ -21,7 +22,8 @@ feedback:
   schedule: {name: every_k, k: 4}    # when a query exists; the model decides which go to you
   model: {name: ensemble, budget: 200, choose: disagreement}   # the model learns your verdicts and directions
   advice: loss                  # your directions pull the policy's actions (PPO's advice pass, annealed to 0)
-  advice_weight: 0.3            # = benchmarks/advice.py arm loss_200_w03 (chosen on seed 3; 0.1 reached 61.3%)
+  advice_weight: 0.3            # = benchmarks/advice.py arm loss_200_w03_s05 (chosen on seed 3; 0.1 reached 61.3%)
+  advice_step: 0.5              # the corrected action's step along your direction (chosen on seed 3; 0.2 reached 83.7%)
   rules: {move: 0.02}           # the rules the scene text states (and the oracle judges by, in a person's place)
   sources:
     keyboard_human: {timeout_s: 30.0, envs: all, max_per_step: 1, keys: {good: g, bad: b, skip: " "}}

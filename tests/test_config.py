@@ -205,8 +205,8 @@ def test_rule_thresholds_written_as_oracle_options_become_feedback_rules():
 
 def test_the_shipped_few_answers_and_human_configs_are_the_benchmark_arms():
     """configs/lift_few_answers.yaml is benchmarks/label_efficiency.py's model_1000 arm and
-    configs/lift_human.yaml, with the oracle in the person's place, benchmarks/advice.py's loss_200_w03
-    arm: the oracle config with one feedback.model block (and the human's advice settings), the same
+    configs/lift_human.yaml, with the oracle in the person's place, benchmarks/advice.py's
+    loss_200_w03_s05 arm: the oracle config with one feedback.model block (and the human's advice settings), the same
     once the model's defaults are filled in."""
     from lafite_core.config import dump_config, load_config
     from lafite_core.feedback.ask_options import AskOptions
@@ -222,7 +222,9 @@ def test_the_shipped_few_answers_and_human_configs_are_the_benchmark_arms():
     few, few_cfg = arm("configs/lift_few_answers.yaml")
     person, person_cfg = arm("configs/lift_human.yaml", "feedback.source=rule_oracle")
     assert few == AskOptions(budget=1000) and few_cfg == oracle
-    advised = arm("configs/lift_oracle.yaml", "feedback.advice=loss", "feedback.advice_weight=0.3")[1]
+    advised = arm(
+        "configs/lift_oracle.yaml", "feedback.advice=loss", "feedback.advice_weight=0.3", "feedback.advice_step=0.5"
+    )[1]
     assert person == AskOptions(budget=200) and person_cfg == advised != oracle
 
 
