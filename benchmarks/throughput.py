@@ -22,6 +22,10 @@ Parts (all in one run, so the ratios compare like with like on the same machine 
   (``configs/lift_oracle.yaml``: PPO; ``configs/lift_oracle_offpolicy.yaml``: SAC, and the same with
   ``critic_anchor`` and with TQC), env steps and gradient steps per second, from the ``metrics.csv``
   rows after the off-policy warm-up (``learning_starts``).
+- ``gradient``: milliseconds per gradient step of each off-policy learner (``GRADIENT_NETS``: the
+  shipped 256-unit networks, and CrossQ's own wide critics) at the shipped batch size (128), one
+  thread, on Lift's real observations (a replay buffer filled by one fast-physics env), and what the
+  gradient steps alone of a 200k-env-step run cost at the shipped 0.5 per env step.
 - ``accounting``: where a Lift run's time goes, part by part, in the learner and in the workers
   (:mod:`learner_timing`), with each ``--account-teachers`` at each ``--account-envs``, bare
   stepping of the same envs and workers before the first run and after each; ``--account-groups 1 2``
@@ -321,6 +325,57 @@ def part_learners(steps: int) -> dict:
     return out
 
 
+GRADIENT_NETS: dict[str, tuple[str, dict]] = {
+    "sac": ("sac", {"net_arch": [256, 256]}),
+    "tqc": ("tqc", {"net_arch": [256, 256]}),
+    "crossq": ("crossq", {"net_arch": [256, 256]}),
+    "crossq_qf512": ("crossq", {"net_arch": {"pi": [256, 256], "qf": [512, 512]}}),
+    "crossq_qf1024": ("crossq", {"net_arch": {"pi": [256, 256], "qf": [1024, 1024]}}),
+}
+"""The networks timed by ``--parts gradient``: the shipped config's 256-unit networks for each
+learner, and CrossQ with wider critics (sb3-contrib's default is 1,024 units)."""
+
+
+def part_gradient(reps: int, batch_size: int = 128) -> dict:
+    import torch
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from lafite_core.envs.panda_env import PandaTaskEnv
+    from lafite_core.training.offpolicy import algorithm_class
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as lafite train runs the learner
+    out: dict = {}
+    try:
+        for name, (learner, nets) in GRADIENT_NETS.items():
+            model = algorithm_class(learner)(
+                "MlpPolicy",
+                DummyVecEnv([lambda: PandaTaskEnv("lift")]),
+                learning_starts=1000,
+                buffer_size=5000,
+                batch_size=batch_size,
+                policy_kwargs=nets,
+                device="cpu",
+                seed=0,
+            )
+            model.learn(1000)  # fills the replay buffer; no gradient step yet
+            model.train(gradient_steps=5, batch_size=batch_size)  # warm-up (allocations)
+            t0 = time.perf_counter()
+            model.train(gradient_steps=reps, batch_size=batch_size)
+            ms = (time.perf_counter() - t0) / reps * 1e3
+            out[name] = {"learner": learner, "policy_kwargs": nets, "ms_per_gradient_step": ms}
+    finally:
+        torch.set_num_threads(threads)
+    sac = out["sac"]["ms_per_gradient_step"]
+    print(f"\nOff-policy gradient steps, Lift, batch {batch_size}, one thread ({reps} steps each)")
+    print(f"{'learner':<15}{'ms / gradient step':>20}{'vs sac':>8}{'200k env steps at 0.5 (min)':>30}")
+    for name, r in out.items():
+        r["vs_sac"] = r["ms_per_gradient_step"] / sac
+        r["min_per_200k_env_steps"] = r["ms_per_gradient_step"] * 100_000 / 1e3 / 60
+        print(f"{name:<15}{r['ms_per_gradient_step']:>20.1f}{r['vs_sac']:>8.1f}{r['min_per_200k_env_steps']:>30.0f}")
+    return out
+
+
 def part_render(steps: int) -> dict:
     sizes = {"off": None, "128x128": {"width": 128, "height": 128}, "256x256": {"width": 256, "height": 256}}
     runs: dict[str, list[float]] = {k: [] for k in sizes}
@@ -593,13 +648,14 @@ def _print_accounting(runs: list[dict]) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parts = ["step", "vector", "train", "render", "accounting", "learners"]
+    parts = ["step", "vector", "train", "render", "accounting", "learners", "gradient"]
     ap.add_argument("--parts", nargs="+", default=["step", "vector", "train"], choices=parts)
     ap.add_argument("--step-steps", type=int, default=300, help="control steps per task and physics")
     ap.add_argument("--vector-steps", type=int, default=4800, help="env steps per vectorised measurement (fast)")
     ap.add_argument("--train-steps", type=int, default=8192, help="env steps per training measurement (fast)")
     ap.add_argument("--account-steps", type=int, default=32768, help="env steps per accounted run")
     ap.add_argument("--learner-steps", type=int, default=24576, help="env steps per learner run (SAC warms up 5k)")
+    ap.add_argument("--gradient-reps", type=int, default=200, help="gradient steps timed per learner")
     ap.add_argument("--account-envs", type=int, nargs="+", default=[16, 32], help="env counts accounted")
     ap.add_argument("--account-teachers", nargs="+", default=list(ACCOUNT_TEACHERS), choices=list(ACCOUNT_TEACHERS))
     ap.add_argument("--account-groups", type=int, nargs="+", default=[1], help="env.groups values accounted")
@@ -627,6 +683,7 @@ def main() -> None:
         sys.setswitchinterval(a.switch_interval)
     res: dict = {"settings": vars(a), "cpus": os.cpu_count(), "python": sys.version.split()[0]}
     res["switch_interval_s"] = sys.getswitchinterval()
+    res["load_average_before"] = os.getloadavg()  # 1, 5, 15 min: what else ran on the machine
     if "step" in a.parts:
         res["step"] = part_step(a.step_steps)
     if "vector" in a.parts:
@@ -641,6 +698,8 @@ def main() -> None:
         )
     if "learners" in a.parts:
         res["learners"] = part_learners(a.learner_steps)
+    if "gradient" in a.parts:
+        res["gradient"] = part_gradient(a.gradient_reps)
     if a.full_run:
         r = _train("fast", "rule_oracle", 200_000, config="configs/lift_oracle.yaml")
         res["full_run"] = r
