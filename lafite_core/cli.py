@@ -250,7 +250,7 @@ def cmd_new_plugin(args: argparse.Namespace) -> int:
 
 def _add_train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """``lafite train``: its config, ``--set`` overrides, run directory and ``--resume``."""
-    p = sub.add_parser("train", help="train PPO with a teacher, then evaluate and plot")
+    p = sub.add_parser("train", help="train a policy (PPO, SAC, TQC, CrossQ) with a teacher, then evaluate and plot")
     p.add_argument("config", nargs="?", help="YAML config (e.g. configs/lift_oracle.yaml)")
     p.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="override a config key, e.g. train.total_steps=4000"
