@@ -9,10 +9,12 @@ run's small files are archived in ``benchmarks/results/learners_<task>/<arm>-s<s
 (``--commit`` commits each), so a rerun continues where the sweep stopped. PPO's rows are read
 from ``benchmarks/results/learning.json`` (Lift) and ``tasks.json`` (the other tasks), the archive
 of ``benchmarks/learning.py``. Prints a markdown table and writes ``benchmarks/results/learners.json``
-and ``learners.md``: per arm and seed the evaluation success, the env steps at which training
-success over the last 100 episodes first reaches 50% and 90%, the run's env steps per second and
-gradient steps per second (from its ``metrics.csv``). ``--eval-at 102400`` also evaluates each run's
-checkpoint at that many env steps (``model_102400.zip``, kept in ``--out``) with the same episodes,
+and ``learners.md`` over every arm and seed archived for the tasks at these settings (a run of one
+arm and seed reports the others too; other tasks' rows already in ``learners.json`` are kept): per
+arm and seed the evaluation success, the env steps at which training success over the last 100
+episodes first reaches 50% and 90%, the run's env steps per second and gradient steps per second
+(from its ``metrics.csv``). ``--eval-at 102400`` also evaluates each run's checkpoint at that many
+env steps (``model_102400.zip``, kept in ``--out``) with the same episodes,
 into ``eval-model_102400-<N>ep.json`` in the archive, and adds the column (the issue's goal is
 Lift at 100k env steps; checkpoints fall every ``checkpoint_every`` = 20,480).
 """
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 import sys
 from pathlib import Path
 from statistics import mean, pstdev
@@ -137,7 +140,8 @@ def _mean_of(xs: list[float]) -> str:
 
 def table(per_task: dict, a: argparse.Namespace) -> str:
     lines = [
-        f"{a.eval_episodes} deterministic eval episodes per seed (teacher off), {a.steps} env steps",
+        f"{a.eval_episodes} deterministic eval episodes per seed (teacher off); env steps: "
+        + ", ".join(f"{task} {entry.get('steps', a.steps):,}" for task, entry in per_task.items()),
         "",
         "| task | learner | arm | eval success (mean ± std) | per seed | steps to 50% / 90% training success "
         "| env steps/s | gradient steps/s |" + (f" eval at {a.eval_at} (per seed) |" if a.eval_at else ""),
@@ -174,6 +178,12 @@ def table(per_task: dict, a: argparse.Namespace) -> str:
     return "\n".join(lines) + "\n"
 
 
+def archived_seeds(results: Path, task: str) -> set[int]:
+    """The seeds of the runs archived for ``task``, any arm."""
+    found = (re.fullmatch(r"(.+)-s(\d+)", d.name) for d in (results / f"learners_{task}").glob("*-s*"))
+    return {int(m.group(2)) for m in found if m and m.group(1) in ARMS}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", nargs="+", default=["lift", "door"])
@@ -189,14 +199,24 @@ def main() -> int:
     ap.add_argument("--eval-at", type=int, default=0, metavar="ENV_STEPS", help="also evaluate model_<ENV_STEPS>.zip")
     a = ap.parse_args()
     res = Path(a.results)
-    per_task = {task: {"ppo": ppo_rows(task, res), **run_task(task, a)} for task in a.tasks}
+    per_task = {}
+    for task in a.tasks:
+        if not a.report:  # the asked runs (each archived as it finishes) ...
+            run_task(task, argparse.Namespace(**{**vars(a), "eval_at": 0}))
+        # ... then the table of every arm and seed archived for the task at these settings
+        every = {"arms": list(ARMS), "seeds": sorted(set(a.seeds) | archived_seeds(res, task)), "report": True}
+        rows = run_task(task, argparse.Namespace(**{**vars(a), **every}))
+        per_task[task] = {"ppo": ppo_rows(task, res), "steps": a.steps, **rows}
+    path = res / "learners.json"
+    held = json.loads(path.read_text()).get("tasks", {}) if path.is_file() else {}
+    per_task = {**{t: e for t, e in held.items() if t not in per_task}, **per_task}  # other tasks' rows kept
     text = table(per_task, a)
     print(text)
     res.mkdir(parents=True, exist_ok=True)
     settings = {k: v for k, v in vars(a).items() if k not in ("out", "results", "commit", "report")}
-    (res / "learners.json").write_text(json.dumps({"tasks": per_task, "settings": settings}, indent=2))
+    path.write_text(json.dumps({"tasks": per_task, "settings": settings}, indent=2))
     (res / "learners.md").write_text(text)
-    print(f"wrote {res / 'learners.json'} and {res / 'learners.md'}", file=sys.stderr)
+    print(f"wrote {path} and {res / 'learners.md'}", file=sys.stderr)
     return 0
 
 
