@@ -134,6 +134,21 @@ def _differs(archived: Path, run_dir: Path) -> bool:
     return False
 
 
+def _git(cmd: list[str], cwd: Path, tries: int = 40) -> None:
+    """Run ``cmd`` (a git command) in ``cwd``; wait out another process's ``index.lock`` (two sweeps
+    committing into one repository at the same moment) for up to ``tries`` half-seconds."""
+    import subprocess
+    import time
+
+    for attempt in range(tries):
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=cwd)
+        if proc.returncode == 0:
+            return
+        if "index.lock" not in proc.stderr or attempt == tries - 1:
+            raise subprocess.CalledProcessError(proc.returncode, cmd, proc.stdout, proc.stderr)
+        time.sleep(0.5)
+
+
 def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool) -> Path:
     """Copy a finished run's small files to ``results/<arm>-s<seed>/`` (and ``git commit`` them)."""
     import subprocess
@@ -159,9 +174,10 @@ def archive_run(results: Path, arm: str, seed: int, run_dir: Path, commit: bool)
             # cwd=dst: commit in the repository that holds the results, wherever the sweep runs from
             where = [str(p.resolve()) for p in paths]
             for cmd in (["git", "add", "-A", "--", *where], ["git", "commit", "-q", "-m", msg, "--", *where]):
-                subprocess.run(cmd, check=True, capture_output=True, timeout=60, cwd=dst)
+                _git(cmd, cwd=dst)
         except (OSError, subprocess.SubprocessError) as exc:
-            print(f"lafite compare: could not commit {dst}: {exc}", file=sys.stderr)
+            said = (getattr(exc, "stderr", None) or "").strip()
+            print(f"lafite compare: could not commit {dst}: {exc}{': ' + said if said else ''}", file=sys.stderr)
     return dst
 
 

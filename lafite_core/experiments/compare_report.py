@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import sys
 import warnings
 from pathlib import Path
@@ -328,7 +327,7 @@ def _finish_plot(fig: Any, axes: Any, keys: list[tuple[str, str]], drawn: dict[s
     """Titles, axes and the legend (on the first panel with a curve), then ``png`` written atomically."""
     from matplotlib.ticker import PercentFormatter
 
-    from lafite_core.training.plots import no_episode_note
+    from lafite_core.training.plots import no_episode_note, save_figure
 
     for ax, (key, title) in zip(axes, keys):
         if not drawn[key]:
@@ -342,6 +341,4 @@ def _finish_plot(fig: Any, axes: Any, keys: list[tuple[str, str]], drawn: dict[s
     if legend_ax is not None:
         legend_ax.legend()
     fig.tight_layout()
-    tmp = png.with_name(f".{png.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, png)
+    save_figure(fig, png)

@@ -120,6 +120,8 @@ def plot_coverage_accuracy(results: dict[str, Any], png: Path) -> None:
     commoner answer (overall labels); dotted: 50%."""
     from matplotlib.figure import Figure  # no pyplot: a notebook's backend and figures are left alone
 
+    from lafite_core.training.plots import save_figure
+
     panels = ["all", *results["phases"]]
     fig = Figure(figsize=(3.3 * len(panels), 3.2))
     axes = fig.subplots(1, len(panels), sharey=True, squeeze=False)
@@ -144,6 +146,4 @@ def plot_coverage_accuracy(results: dict[str, Any], png: Path) -> None:
     axes[0][-1].legend(fontsize=7, loc="lower left")
     fig.suptitle(f"judge-bench: {results['task']}, {results['transitions']} transitions", fontsize=9)
     fig.tight_layout()
-    tmp = png.with_name(f".{png.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, png)
+    save_figure(fig, png)

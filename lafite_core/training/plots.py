@@ -4,10 +4,29 @@ from __future__ import annotations
 
 import csv
 import os
+import tempfile
 from pathlib import Path
+from typing import Any
 
 WINDOW = 100
 """Episodes behind each point of a success-rate curve (a rolling mean; per-iteration rates are noise)."""
+
+
+def save_figure(fig: Any, png: str | os.PathLike[str], dpi: int = 110) -> Path:
+    """Save ``fig`` as ``png`` through a temp file of its own and a rename: never a half-written
+    figure, and two processes writing the same figure (two sweeps into one directory) never
+    rename each other's temp file."""
+    png = Path(png)
+    fd, tmp = tempfile.mkstemp(dir=png.parent, prefix=f".{png.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, png)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return png
 
 
 def rolling_success(rows: list[dict[str, str]], window: int = WINDOW) -> tuple[list[int], list[float], list[int]]:
@@ -94,8 +113,4 @@ def plot_run(metrics_csv: str | os.PathLike[str], out_png: str | os.PathLike[str
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    out = Path(out_png)
-    tmp = out.with_name(f".{out.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, out)
-    return out
+    return save_figure(fig, out_png)

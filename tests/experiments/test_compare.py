@@ -315,6 +315,16 @@ def test_archive_run_commits_and_keeps_another_configs_run(tmp_path):
     (replaced,) = results.glob("oracle-s0.replaced-*")
     assert json.loads((replaced / "eval.json").read_text())["success_rate"] == 0.25
     assert json.loads((results / "oracle-s0" / "eval.json").read_text())["success_rate"] == 0.9
+    # another sweep committing into this repository at the same moment holds git's index lock: the
+    # commit waits for it instead of leaving the run uncommitted
+    import threading
+
+    lock = tmp_path / ".git" / "index.lock"
+    lock.write_text("")
+    threading.Timer(1.0, lock.unlink).start()
+    archive_run(tmp_path / "results" / "other", "oracle", 1, finished("e", 1.0), commit=True)
+    assert not lock.exists() and "results/other/oracle-s1/eval.json" in git("ls-files").split()
+    assert git("status", "--porcelain") == "?? runs/\n"
 
 
 def test_the_source_hash_follows_the_code_not_where_it_is_installed(tmp_path):

@@ -227,6 +227,44 @@ def test_curves_say_when_no_episode_has_finished(tmp_path, monkeypatch):
     assert out.stat().st_size > 5_000 and len(notes) == 3
 
 
+def test_two_processes_saving_one_figure_each_get_a_whole_file(tmp_path):
+    """Two sweeps writing one ``compare.png`` at once (a real case: two ``learners.py`` runs into one
+    directory) each write a temp file of their own; neither renames the other's away."""
+    import multiprocessing
+
+    from lafite_core.training import plots
+
+    png = tmp_path / "compare.png"
+    ctx = multiprocessing.get_context("spawn")
+    start = ctx.Barrier(2)  # both write at the same time, not one after the other's start-up
+    procs = [ctx.Process(target=_save_many, args=(str(png), start)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+    assert [p.exitcode for p in procs] == [0, 0]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and not list(tmp_path.glob(".compare.png*"))
+    plots.save_figure(_figure(), png)  # and in a process of its own
+    assert png.stat().st_size > 1_000
+
+
+def _figure():
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(2, 2))
+    fig.subplots().plot([0, 1], [1, 0])
+    return fig
+
+
+def _save_many(png: str, start) -> None:
+    from lafite_core.training import plots
+
+    fig = _figure()
+    start.wait(60)
+    for _ in range(40):
+        plots.save_figure(fig, png)
+
+
 def test_plotting_leaves_a_notebooks_matplotlib_alone(tmp_path):
     import matplotlib
     import matplotlib.pyplot as plt
