@@ -1,4 +1,4 @@
-"""The off-policy learner (``train.learner: sac``) beside PPO: sparse baseline vs the rule oracle.
+"""The off-policy learners (``train.learner: sac``, ``tqc``, ``crossq``) beside PPO: sparse baseline vs the rule oracle.
 
     python benchmarks/learners.py [--tasks lift door] [--seeds 0 1 2] [--steps 200000] [--commit] [--report]
 
@@ -16,7 +16,9 @@ episodes first reaches 50% and 90%, the run's env steps per second and gradient 
 (from its ``metrics.csv``). ``--eval-at 102400`` also evaluates each run's checkpoint at that many
 env steps (``model_102400.zip``, kept in ``--out``) with the same episodes,
 into ``eval-model_102400-<N>ep.json`` in the archive, and adds the column (the issue's goal is
-Lift at 100k env steps; checkpoints fall every ``checkpoint_every`` = 20,480).
+Lift at 100k env steps; checkpoints fall every ``checkpoint_every`` = 20,480). ``--set
+train.learner=tqc`` (or ``crossq``) runs the arms with another learner; give it its own
+``--results`` folder, and the table's learner column follows each run's ``config.yaml``.
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
     cfg.write_text(yaml.safe_dump(spec, sort_keys=False))
     archive = Path(a.results) / f"learners_{task}"
     summary = run_compare(cfg, out, results=archive, commit=a.commit, report=a.report)
-    arms = {}
+    by_learner: dict[str, dict] = {}
     for arm, s in summary["arms"].items():
         runs = []
         for r in s["runs"]:
@@ -94,12 +96,20 @@ def run_task(task: str, a: argparse.Namespace) -> dict:
             if a.eval_at:
                 at = eval_checkpoint(out / arm / f"seed{r['seed']}", run, a.eval_at, a.eval_episodes)
                 runs[-1][f"eval_success_at_{a.eval_at}"] = at
-        arms[arm] = {
+        if not runs:
+            continue
+        learner = _learner(archive / f"{arm}-s{runs[0]['seed']}")
+        by_learner.setdefault(learner, {})[arm] = {
             "runs": runs,
             "eval_success_mean": s["eval_success_mean"],
             "eval_success_std": s["eval_success_std"],
         }
-    return {"sac": arms, "code": code_note(summary)}
+    return {**by_learner, "code": code_note(summary)}
+
+
+def _learner(run: Path) -> str:
+    """The learner an archived run trained with (its ``config.yaml``'s ``train.learner``)."""
+    return str(yaml.safe_load((run / "config.yaml").read_text())["train"].get("learner", "ppo"))
 
 
 def eval_checkpoint(run: Path, archived: Path, steps: int, episodes: int) -> float | None:
@@ -138,6 +148,10 @@ def _mean_of(xs: list[float]) -> str:
     return f"{mean(xs):.0f}" if xs else "-"
 
 
+NOT_LEARNERS = ("ppo", "code", "steps")
+"""The keys of a task's entry in ``learners.json`` that are not an off-policy learner's arms."""
+
+
 def table(per_task: dict, a: argparse.Namespace) -> str:
     lines = [
         f"{a.eval_episodes} deterministic eval episodes per seed (teacher off); env steps: "
@@ -148,7 +162,7 @@ def table(per_task: dict, a: argparse.Namespace) -> str:
         "|---|---|---|---|---|---|---|---|" + ("---|" if a.eval_at else ""),
     ]
     for task, entry in per_task.items():
-        for learner in ("ppo", "sac"):
+        for learner in ("ppo", *sorted(k for k in entry if k not in NOT_LEARNERS)):
             for arm, s in entry.get(learner, {}).items():
                 runs = s["runs"]
                 succ = [r["eval_success"] for r in runs]
@@ -173,7 +187,8 @@ def table(per_task: dict, a: argparse.Namespace) -> str:
     lines.append("")
     for task, entry in per_task.items():
         if entry.get("code"):
-            lines.append(f"- {task}, sac: {entry['code']}")
+            learners = ", ".join(sorted(k for k in entry if k not in NOT_LEARNERS))
+            lines.append(f"- {task}, {learners}: {entry['code']}")
     lines.append("- ppo rows: benchmarks/results/learning.md / tasks.md (their own code versions).")
     return "\n".join(lines) + "\n"
 
