@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
-import tempfile
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +17,8 @@ def save_figure(fig: Any, png: str | os.PathLike[str], dpi: int = 110) -> Path:
     figure, and two processes writing the same figure (two sweeps into one directory) never
     rename each other's temp file."""
     png = Path(png)
-    fd, tmp = tempfile.mkstemp(dir=png.parent, prefix=f".{png.name}.", suffix=".png")
-    os.close(fd)
+    # named by process and thread, not mkstemp's: its 0600 file would become the figure's mode
+    tmp = png.with_name(f".{png.name}.{os.getpid()}.{threading.get_ident()}.tmp.png")
     try:
         fig.savefig(tmp, dpi=dpi)
         os.replace(tmp, png)
