@@ -56,6 +56,9 @@ class TaskSpec:
         robosuite_kwargs: extra keyword arguments for ``robosuite.make``.
         near: distance (m) under which the gripper counts as at the ``reach`` object.
         settle_steps: still steps run inside ``reset`` (objects robosuite drops into place land).
+        top: metres from the ``reach`` object's centre up to its top, where its scene does not
+            report ``<reach>_top_z``: what ``feedback.rules.from_above`` needs to judge the
+            approach as the way in from above (Lift's and Stack's cubes: 0.02; ``None``: unknown).
         horizon: steps an episode gets unless ``env.horizon`` says otherwise; long enough for the
             scripted solution of ``benchmarks/scripted.py`` (PickPlaceCan and the nut need over 100).
         scene: reads the scene from the robosuite env (see :mod:`lafite_core.envs.scenes`).
@@ -87,6 +90,8 @@ class TaskSpec:
     robosuite_kwargs: dict[str, Any] = field(default_factory=dict)
     near: float = 0.03
     """Distance (m) under which the gripper counts as at the ``reach`` object."""
+    top: float | None = None
+    """Metres from the ``reach`` object's centre to its top (``feedback.rules.from_above``)."""
     settle_steps: int = 0
     """Still steps run inside ``reset`` so that objects robosuite drops into place have landed."""
     horizon: int = 100
@@ -143,7 +148,15 @@ class TaskSpec:
         """
         if not overrides:
             return self
-        return replace(self, rules=parse_options(Rules, {**asdict(self.rules), **overrides}, "feedback.rules"))
+        rules = parse_options(Rules, {**asdict(self.rules), **overrides}, "feedback.rules")
+        if rules.from_above and self.top is None:
+            able = sorted(n for n, t in BUILTIN_TASKS.items() if t.top is not None)
+            raise ValueError(
+                f"feedback.rules.from_above: task {self.name!r} does not know the top of its {self.reach!r} "
+                f"(TaskSpec.top); it works on {able}. "
+                "Remove the option, or give the task a top"
+            )
+        return replace(self, rules=rules)
 
     def phase(self, scene: SceneState) -> str:
         """The phase ``scene`` is in, from privileged state.
@@ -285,6 +298,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
             carry="cube",
             goal="goal",
             phases=("approach", "grasp", "lift"),
+            top=0.02,  # robosuite's Lift cube: half-size 0.020-0.022
         ),
         TaskSpec(
             name="stack",
@@ -298,6 +312,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
             goal="goal",
             release=True,
             phases=("approach", "grasp", "transport", "place"),
+            top=0.02,  # robosuite's Stack cubeA: half-size 0.02
         ),
         TaskSpec(
             name="door",
@@ -324,6 +339,7 @@ BUILTIN_TASKS: dict[str, TaskSpec] = {
             goal="goal",
             release=True,
             phases=("approach", "grasp", "transport", "place"),
+            top=0.04,  # the standing can's half-height; its scene's can_top_z (lying too) comes first
             horizon=200,  # its scripted solution needs over 100 (docs/results.md, "The other tasks")
         ),
         TaskSpec(

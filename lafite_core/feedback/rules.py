@@ -18,8 +18,9 @@ judge that reads only the text can give the oracle's verdicts (``text_rules``), 
 By the phase of the reference state:
 
 * approach: +1 if the gripper got ``move`` metres closer to the object to reach, -1 if farther.
-  Where the scene reports the object's top (PickPlaceCan's ``can_top_z``), "closer" is along
-  the way in from above, fingers open (:func:`reach_distance`), and knocking it over is -1.
+  Where the object's top is known and ``from_above`` allows (PickPlaceCan's ``can_top_z`` by
+  default; Lift's and Stack's cubes with ``from_above: true``), "closer" is along the way in
+  from above, fingers open (:func:`reach_distance`), and knocking it over is -1.
 * grasp (at the object, not holding it): +1 for grasping it or closing the gripper on it,
   -1 for opening it again; moving ``near_move`` (default ``move``) metres toward its centre is +1,
   away -1; leaving it is -1.
@@ -66,6 +67,12 @@ class Rules:
             judge that reads one motion at a time cannot). Bad events always count.
         near_move: metres of progress toward the object's centre that count inside ``near``
             (``None``: ``move``).
+        from_above: judge the approach as the way in from above, fingers open
+            (:func:`reach_distance`): ``None`` (default) where the scene reports the top of the
+            object to reach (``<reach>_top_z``: PickPlaceCan), ``True`` also from the task's
+            :attr:`TaskSpec.top <lafite_core.envs.tasks.TaskSpec.top>` (Lift, Stack: a gripper that
+            comes down beside the cube and pushes it is not approaching it), ``False`` never (the
+            straight line).
     """
 
     move: float = option(0.02, gt=0)
@@ -74,12 +81,13 @@ class Rules:
     close_xy: float | None = option(None, gt=0)
     events_once: bool = option(False)
     near_move: float | None = option(None, gt=0)
+    from_above: bool | None = option(None)
 
     def __post_init__(self) -> None:
         check_fields(self, "feedback.rules", BOUNDS)
 
 
-RULE_KEYS = ("move", "near", "angle", "close_xy", "events_once", "near_move")
+RULE_KEYS = ("move", "near", "angle", "close_xy", "events_once", "near_move", "from_above")
 """The fields of :class:`Rules` (``feedback.rules`` keys)."""
 
 EVENT = 1.0
@@ -135,8 +143,9 @@ def measure(task: TaskSpec, tr: Transition) -> Facts:
     near = near_of(task)
     da, db = a.distance("gripper", task.reach), b.distance("gripper", task.reach)
     top = f"{task.reach}_top_z"
+    tops = (top_of(task, a), top_of(task, b))
     way = None
-    if top in a.measures and top in b.measures:
+    if tops[0] is not None and tops[1] is not None:
         way = (reach_distance(task, a), reach_distance(task, b))
     off = None
     if task.grasp and not b.grasped and a.gripper_opening >= CLOSING > b.gripper_opening and db <= CLOSE_NEAR:
@@ -155,7 +164,12 @@ def measure(task: TaskSpec, tr: Transition) -> Facts:
         carry=(task.carry_distance(a), task.carry_distance(b)) if a.grasped and task.carry else None,
         at_goal=task.at_goal(a) if task.release and task.carry else None,
         closed_off_axis=off,
-        tipped=way is not None and a.measures[top] - b.measures[top] > TIPPED,
+        # a reported top (a can's, lying or standing) can fall; a cube's (its centre + TaskSpec.top) drops
+        # only as it lands from where robosuite spawned it
+        tipped=way is not None
+        and top in a.measures
+        and top in b.measures
+        and a.measures[top] - b.measures[top] > TIPPED,
     )
 
 
@@ -236,18 +250,35 @@ FINGERS = 0.5
 to open: 3.5 cm, a good move)."""
 
 
+def top_of(task: TaskSpec, scene: SceneState) -> float | None:
+    """The height of the top of the object to reach, where the approach is judged from above.
+
+    ``None`` (the straight line) unless ``rules.from_above`` allows: the scene's ``<reach>_top_z``
+    where it reports one, else (with ``from_above: true``) the object's centre plus the task's
+    :attr:`~lafite_core.envs.tasks.TaskSpec.top`.
+    """
+    if task.rules.from_above is False:
+        return None
+    top = scene.measures.get(f"{task.reach}_top_z")
+    if top is not None:
+        return top
+    if task.rules.from_above and task.top is not None:
+        return scene.position(task.reach)[2] + task.top
+    return None
+
+
 def reach_distance(task: TaskSpec, scene: SceneState) -> float:
     """How far the gripper is from the object to reach, for the approach rule (m).
 
-    The straight line, unless the scene reports the object's top (``<reach>_top_z``, e.g.
-    ``can_top_z``): then the way in from above. With the fingers open (:data:`OPEN`) and within
-    :data:`COLUMN` of the object's axis (:data:`RADIUS` once below its top), the straight line to
+    The straight line, unless the object's top is known (:func:`top_of`: ``<reach>_top_z``, e.g.
+    ``can_top_z``, or ``from_above: true`` on a task with a ``top``): then the way in from
+    above. With the fingers open (:data:`OPEN`) and within :data:`COLUMN` of the object's axis (:data:`RADIUS` once below its top), the straight line to
     it; otherwise the way to the point :data:`HOVER` above its top and down from there (blended
     over :data:`EDGE` and :data:`SHUT`), plus :data:`FINGERS` times the finger opening still
     missing. Coming down beside the object, or onto it with the fingers closed, is then moving
     away; opening the fingers on the way is progress (docs/teachers.md says what each term fixed).
     """
-    top = scene.measures.get(f"{task.reach}_top_z")
+    top = top_of(task, scene)
     if top is None:
         return scene.distance("gripper", task.reach)
     g, r = scene.position("gripper"), scene.position(task.reach)

@@ -309,12 +309,13 @@ def test_nut_is_carried_over_the_peg_and_down_it(envs):
     assert judge_transition(task, Transition(beside, nut(goal[0] - 0.04, goal[1], h - 0.05)))[0] == -1
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_scripted_stack_is_good_in_every_phase(long_env, seed):
-    """Grasp cubeA, up over cubeB, across, down onto it, release: solved, no bad verdict on the way."""
+@pytest.mark.parametrize("seed, rules", [(0, {}), (1, {}), (2, {}), (3, {"from_above": True})])
+def test_scripted_stack_is_good_in_every_phase(long_env, seed, rules):
+    """Grasp cubeA, up over cubeB, across, down onto it, release: solved, no bad verdict on the way
+    (also with the approach judged from above: the solver comes down over cubeA, fingers open)."""
     from lafite_core.experiments.judge_bench import ScriptedSolver, solver_options
 
-    task = BUILTIN_TASKS["stack"]
+    task = BUILTIN_TASKS["stack"].with_rules(rules)
     teacher = Recording(task)
     options, horizon = solver_options(task)
     total, solved, scores = run_policy(
@@ -386,6 +387,29 @@ def test_can_is_approached_from_above_fingers_open_and_knocking_it_over_is_bad()
     # the can falls over (its top drops from 0.90 to 0.87): bad, whatever the gripper did
     fallen = _at_can((0.04, 0.0, 0.92), can=(0.02, 0.0, 0.845), top=0.87)
     assert judge_transition(task, Transition(beside_high, fallen)) == (-1, "knocked can over")
+
+
+def _at_cube(gripper, opening=0.08):
+    objects = {"gripper": gripper, "cubeA": (0.0, 0.0, 0.82), "cubeB": (-0.1, 0.0, 0.825), "goal": (-0.1, 0.0, 0.87)}
+    return SceneState(objects=objects, gripper_opening=opening, measures={"clearance_z": 0.90})
+
+
+def test_cube_approached_from_above_with_from_above():
+    """``from_above: true`` on Stack: coming down beside cubeA to its height (where the policy
+    pushes it) is no longer progress; coming down over it is, as on PickPlaceCan."""
+    straight, above = BUILTIN_TASKS["stack"], BUILTIN_TASKS["stack"].with_rules({"from_above": True})
+    high, low = _at_cube((0.06, 0.0, 0.92)), _at_cube((0.06, 0.0, 0.84))
+    assert judge_transition(straight, Transition(high, low)) == (1, "approach: gripper 5.3 cm closer to cubeA")
+    assert judge_transition(above, Transition(high, low)) == (
+        0,
+        "approach: gripper 1.1 cm no progress toward cubeA, from above with the fingers open",
+    )
+    over = _at_cube((0.005, 0.0, 0.87))
+    assert judge_transition(above, Transition(_at_cube((0.06, 0.0, 0.87)), over))[0] == 1
+    assert judge_transition(above, Transition(over, _at_cube((0.005, 0.0, 0.83))))[0] == 1
+    assert judge_transition(above, Transition(over, _at_cube((0.005, 0.0, 0.85), opening=0.01)))[0] == -1
+    with pytest.raises(ValueError, match=r"task 'door' does not know the top of its 'handle'.*\['lift'"):
+        BUILTIN_TASKS["door"].with_rules({"from_above": True})
 
 
 def test_judge_bench_solver_solves_pick_place_can():
