@@ -271,12 +271,13 @@ def reach_distance(task: TaskSpec, scene: SceneState) -> float:
     """How far the gripper is from the object to reach, for the approach rule (m).
 
     The straight line, unless the object's top is known (:func:`top_of`: ``<reach>_top_z``, e.g.
-    ``can_top_z``, or ``from_above: true`` on a task with a ``top``): then the way in from
-    above. With the fingers open (:data:`OPEN`) and within :data:`COLUMN` of the object's axis (:data:`RADIUS` once below its top), the straight line to
-    it; otherwise the way to the point :data:`HOVER` above its top and down from there (blended
-    over :data:`EDGE` and :data:`SHUT`), plus :data:`FINGERS` times the finger opening still
-    missing. Coming down beside the object, or onto it with the fingers closed, is then moving
-    away; opening the fingers on the way is progress (docs/teachers.md says what each term fixed).
+    ``can_top_z``, or ``from_above: true`` on a task with a ``top``): then the way in from above.
+    With the fingers open (:data:`OPEN`) and within :data:`COLUMN` of the object's axis
+    (:data:`RADIUS` once below its top), the straight line to it; otherwise the way to the point
+    :data:`HOVER` above its top and down from there (blended over :data:`EDGE` and :data:`SHUT`),
+    plus :data:`FINGERS` times the finger opening still missing. Coming down beside the object, or
+    onto it with the fingers closed, is then moving away; opening the fingers on the way is progress
+    (docs/teachers.md says what each term fixed).
     """
     top = top_of(task, scene)
     if top is None:
