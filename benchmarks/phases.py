@@ -6,7 +6,9 @@ For each ``lafite train`` run directory (``config.yaml``, ``feedback.jsonl``, ``
 learner, any teacher that logs the scene), per ``--span`` env steps: the training success (over the
 episodes that ended in the span, from ``metrics.csv``), the queries, the share of them in each phase
 the teacher inferred (approach, grasp, then the task's own), the share of each verdict, and the
-median distance from the gripper to the task's ``reach`` object after the motion. Over the last
+median distance from the gripper to the task's ``reach`` object after the motion, and its two parts:
+the horizontal offset from the object's vertical axis and the height over the object's centre (a
+policy that hovers beside the object, or has come down beside it, shows there). Over the last
 ``--last`` queries: each phase's share and its commonest answers (numbers in them replaced by
 ``N``), which say what the teacher keeps seeing. Prints the tables and writes ``--out`` (default
 ``benchmarks/out/phases.json``).
@@ -62,13 +64,18 @@ def analyse(run: Path, span: int, last: int) -> dict:
     tail: list[tuple[str, str]] = []
     for r in _records(run / "feedback.jsonl"):
         k = int(r["step"]) * envs // span
-        s = spans.setdefault(k, {"queries": 0, "phases": Counter(), "verdicts": Counter(), "dist": []})
+        s = spans.setdefault(
+            k, {"queries": 0, "phases": Counter(), "verdicts": Counter(), "dist": [], "xy": [], "z": []}
+        )
         s["queries"] += 1
         s["phases"][r.get("phase")] += 1
         s["verdicts"][r.get("verdict")] += 1
         after = (r.get("after") or {}).get("objects") or {}
         if "gripper" in after and task.reach in after:
-            s["dist"].append(math.dist(after["gripper"], after[task.reach]))
+            g, o = after["gripper"], after[task.reach]
+            s["dist"].append(math.dist(g, o))
+            s["xy"].append(math.dist(g[:2], o[:2]))
+            s["z"].append(g[2] - o[2])
         tail.append((str(r.get("phase")), re.sub(r"-?\d+(\.\d+)?", "N", str(r.get("response", "")))[:100]))
         if len(tail) > 2 * last:
             del tail[:-last]
@@ -87,6 +94,8 @@ def analyse(run: Path, span: int, last: int) -> dict:
                 "phases": {p: s["phases"][p] / n for p in task.phases},
                 "verdicts": {v: s["verdicts"][v] / n for v in VERDICTS},
                 "median_gripper_to_reach_m": median(s["dist"]) if s["dist"] else None,
+                "median_gripper_off_axis_m": median(s["xy"]) if s["xy"] else None,
+                "median_gripper_height_m": median(s["z"]) if s["z"] else None,
             }
         )
     phases = Counter(p for p, _ in tail)
@@ -110,6 +119,7 @@ def analyse(run: Path, span: int, last: int) -> dict:
 def table(res: dict, last: int) -> str:
     phases = list(res["spans"][0]["phases"]) if res["spans"] else []
     head = ["env steps", "train success", "queries", *phases, *VERDICTS, f"gripper to {res['reach']} (median)"]
+    head += ["off its axis", "over its centre"]
     lines = [
         f"{res['run']}: {res['task']}, {res['learner']}, teacher {res['source']}",
         "",
@@ -118,10 +128,13 @@ def table(res: dict, last: int) -> str:
     ]
     for r in res["spans"]:
         ts = "-" if r["train_success"] is None else f"{100 * r['train_success']:.1f}%"
-        d = "-" if r["median_gripper_to_reach_m"] is None else f"{100 * r['median_gripper_to_reach_m']:.1f} cm"
+        d = [
+            "-" if r.get(key) is None else f"{100 * r[key]:.1f} cm"
+            for key in ("median_gripper_to_reach_m", "median_gripper_off_axis_m", "median_gripper_height_m")
+        ]
         cells = [f"{r['env_steps_from'] // 1000}-{r['env_steps_to'] // 1000}k", ts, str(r["queries"])]
         cells += [f"{100 * r['phases'][p]:.0f}%" for p in phases] + [f"{100 * r['verdicts'][v]:.0f}%" for v in VERDICTS]
-        lines.append("| " + " | ".join([*cells, d]) + " |")
+        lines.append("| " + " | ".join([*cells, *d]) + " |")
     lines += ["", f"Last {res['last']['queries']} queries (of the last {last} asked):"]
     for p, share in res["last"]["phases"].items():
         common = "; ".join(f"{100 * a['share']:.0f}% {a['answer']!r}" for a in res["last_answers"].get(p, []))
