@@ -4,29 +4,19 @@ from __future__ import annotations
 
 import csv
 import os
-import threading
 from pathlib import Path
 from typing import Any
+
+from lafite_core.config import replace_atomic
 
 WINDOW = 100
 """Episodes behind each point of a success-rate curve (a rolling mean; per-iteration rates are noise)."""
 
 
 def save_figure(fig: Any, png: str | os.PathLike[str], dpi: int = 110) -> Path:
-    """Save ``fig`` as ``png`` through a temp file of its own and a rename: never a half-written
-    figure, and two processes writing the same figure (two sweeps into one directory) never
-    rename each other's temp file."""
-    png = Path(png)
-    # named by process and thread, not mkstemp's: its 0600 file would become the figure's mode
-    tmp = png.with_name(f".{png.name}.{os.getpid()}.{threading.get_ident()}.tmp.png")
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, png)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return png
+    """Save ``fig`` as ``png`` through a temp file of its own and a rename
+    (:func:`~lafite_core.config.replace_atomic`): never a half-written figure."""
+    return replace_atomic(png, lambda tmp: fig.savefig(tmp, dpi=dpi))
 
 
 def rolling_success(rows: list[dict[str, str]], window: int = WINDOW) -> tuple[list[int], list[float], list[int]]:

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import subprocess
 import sys
 
@@ -246,6 +247,14 @@ def test_two_processes_saving_one_figure_each_get_a_whole_file(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and not list(tmp_path.glob(".compare.png*"))
     plots.save_figure(_figure(), png)  # and in a process of its own
     assert png.stat().st_size > 1_000
+    # results written atomically get the mode of any file the user writes (not mkstemp's 0600)
+    from lafite_core.config import write_atomic
+
+    write_atomic(tmp_path / "summary.json", "{}")
+    mask = os.umask(0o022)
+    os.umask(mask)
+    assert (tmp_path / "summary.json").read_text() == "{}"
+    assert {(tmp_path / n).stat().st_mode & 0o777 for n in ("summary.json", "compare.png")} == {0o666 & ~mask}
 
 
 def _figure():
