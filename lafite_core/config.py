@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import secrets
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -383,11 +384,12 @@ def replace_atomic(path: str | os.PathLike[str], write: Callable[[Path], None]) 
     one path (two sweeps into one directory) never rename each other's temp file.
 
     The temp file sits beside ``path`` with its suffix (``write`` may pick a format by it) and is
-    named by process and thread, not by ``mkstemp``, whose 0600 mode the file would keep.
+    named by process, thread and a random tag, not by ``mkstemp``, whose 0600 mode the file would keep.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp{path.suffix}")
+    tag = f"{os.getpid()}.{threading.get_ident()}.{secrets.token_hex(4)}"
+    tmp = path.with_name(f".{path.name}.{tag}.tmp{path.suffix}")
     try:
         write(tmp)
         os.replace(tmp, path)

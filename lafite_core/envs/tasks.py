@@ -56,9 +56,11 @@ class TaskSpec:
         robosuite_kwargs: extra keyword arguments for ``robosuite.make``.
         near: distance (m) under which the gripper counts as at the ``reach`` object.
         settle_steps: still steps run inside ``reset`` (objects robosuite drops into place land).
-        top: metres from the ``reach`` object's centre up to its top, where its scene does not
-            report ``<reach>_top_z``: what ``feedback.rules.from_above`` needs to judge the
-            approach as the way in from above (Lift's and Stack's cubes: 0.02; ``None``: unknown).
+        top: metres from the ``reach`` object's centre up to its top: what
+            ``feedback.rules.from_above: true`` needs to judge the approach as the way in from
+            above (Lift's and Stack's cubes: 0.02; ``None``: unknown, and the option is refused).
+            A scene that reports ``<reach>_top_z`` is judged from above by default, and its
+            measure comes first.
         horizon: steps an episode gets unless ``env.horizon`` says otherwise; long enough for the
             scripted solution of ``benchmarks/scripted.py`` (PickPlaceCan and the nut need over 100).
         scene: reads the scene from the robosuite env (see :mod:`lafite_core.envs.scenes`).
@@ -153,8 +155,8 @@ class TaskSpec:
             able = sorted(n for n, t in BUILTIN_TASKS.items() if t.top is not None)
             raise ValueError(
                 f"feedback.rules.from_above: task {self.name!r} does not know the top of its {self.reach!r} "
-                f"(TaskSpec.top); it works on {able}. "
-                "Remove the option, or give the task a top"
+                f"(TaskSpec.top); it works on {able}. Remove the option, or give the task a top "
+                f"(a scene that reports '{self.reach}_top_z' is judged from above without the option)"
             )
         return replace(self, rules=rules)
 

@@ -68,6 +68,7 @@ def format_facts(task: TaskSpec, f: Facts) -> str:
     )
     if f.way is not None:
         lines.append(f"- gripper's way in to {task.reach} (from above, fingers open): {_cm(f.way)}")
+    if f.way is not None or f.tipped:
         lines.append(f"- {task.reach} knocked over: {_yes(f.tipped)}")
     if task.grasp:
         lines.append(f"- {task.reach} grasped: {_yes(f.grasped[0])} -> {_yes(f.grasped[1])}")

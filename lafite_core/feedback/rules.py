@@ -164,12 +164,9 @@ def measure(task: TaskSpec, tr: Transition) -> Facts:
         carry=(task.carry_distance(a), task.carry_distance(b)) if a.grasped and task.carry else None,
         at_goal=task.at_goal(a) if task.release and task.carry else None,
         closed_off_axis=off,
-        # a reported top (a can's, lying or standing) can fall; a cube's (its centre + TaskSpec.top) drops
-        # only as it lands from where robosuite spawned it
-        tipped=way is not None
-        and top in a.measures
-        and top in b.measures
-        and a.measures[top] - b.measures[top] > TIPPED,
+        # a reported top (a can's, lying or standing) can fall, however the approach is judged; a
+        # cube's (its centre + TaskSpec.top) drops only as it lands from where robosuite spawned it
+        tipped=top in a.measures and top in b.measures and a.measures[top] - b.measures[top] > TIPPED,
     )
 
 

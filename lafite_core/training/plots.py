@@ -16,7 +16,8 @@ WINDOW = 100
 def save_figure(fig: Any, png: str | os.PathLike[str], dpi: int = 110) -> Path:
     """Save ``fig`` as ``png`` through a temp file of its own and a rename
     (:func:`~lafite_core.config.replace_atomic`): never a half-written figure."""
-    return replace_atomic(png, lambda tmp: fig.savefig(tmp, dpi=dpi))
+    fmt = Path(png).suffix[1:].lower() or "png"  # the temp file's suffix would not say it for a bare name
+    return replace_atomic(png, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))
 
 
 def rolling_success(rows: list[dict[str, str]], window: int = WINDOW) -> tuple[list[int], list[float], list[int]]:

@@ -387,6 +387,11 @@ def test_can_is_approached_from_above_fingers_open_and_knocking_it_over_is_bad()
     # the can falls over (its top drops from 0.90 to 0.87): bad, whatever the gripper did
     fallen = _at_can((0.04, 0.0, 0.92), can=(0.02, 0.0, 0.845), top=0.87)
     assert judge_transition(task, Transition(beside_high, fallen)) == (-1, "knocked can over")
+    # judged along the straight line (from_above: false), knocking it over is still bad
+    assert judge_transition(task.with_rules({"from_above": False}), Transition(beside_high, fallen)) == (
+        -1,
+        "knocked can over",
+    )
 
 
 def _at_cube(gripper, opening=0.08):
@@ -408,6 +413,15 @@ def test_cube_approached_from_above_with_from_above():
     assert judge_transition(above, Transition(_at_cube((0.06, 0.0, 0.87)), over))[0] == 1
     assert judge_transition(above, Transition(over, _at_cube((0.005, 0.0, 0.83))))[0] == 1
     assert judge_transition(above, Transition(over, _at_cube((0.005, 0.0, 0.85), opening=0.01)))[0] == -1
+    # the scene text states the way from above, and the text-only judge reads the oracle's verdicts off it
+    from lafite_core.feedback.describe import describe_transition
+    from lafite_rule_oracle import TextRulesJudge
+
+    motions = [Transition(high, low), Transition(over, _at_cube((0.005, 0.0, 0.83))), Transition(low, high)]
+    queries = [Query(i, 4, "stack", tr, describe_transition(above, tr), "approach") for i, tr in enumerate(motions)]
+    assert all("way in to cubeA (from above" in q.scene_text for q in queries)
+    oracle = [v.score for v in RuleOracle(above).judge(queries)]
+    assert [v.score for v in TextRulesJudge(above).judge(queries)] == oracle == [0, 1, 0]
     with pytest.raises(ValueError, match=r"task 'door' does not know the top of its 'handle'.*\['lift'"):
         BUILTIN_TASKS["door"].with_rules({"from_above": True})
 
