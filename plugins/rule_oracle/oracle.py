@@ -8,7 +8,7 @@ their thresholds for every teacher at once. This plugin adds the simulated-teach
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import asdict
 from typing import Any
 
 from lafite_core.envs.tasks import TaskSpec
@@ -46,7 +46,8 @@ def assess(task: TaskSpec, tr: Transition, th: Rules | None = None) -> tuple[int
 
 
 def _with(task: TaskSpec, rules: Rules) -> TaskSpec:
-    return task if task.rules == rules else replace(task, rules=rules)
+    """``task`` with ``rules``, checked as ``feedback.rules`` is (``from_above`` on a task without a top)."""
+    return task if task.rules == rules else task.with_rules(asdict(rules))
 
 
 class RuleOracle(FeedbackSource):

@@ -424,6 +424,8 @@ def test_cube_approached_from_above_with_from_above():
     assert [v.score for v in TextRulesJudge(above).judge(queries)] == oracle == [0, 1, 0]
     with pytest.raises(ValueError, match=r"task 'door' does not know the top of its 'handle'.*\['lift'"):
         BUILTIN_TASKS["door"].with_rules({"from_above": True})
+    with pytest.raises(ValueError, match="task 'door' does not know the top"):  # rules handed to the oracle too
+        RuleOracle(BUILTIN_TASKS["door"], Thresholds(from_above=True))
 
 
 def test_judge_bench_solver_solves_pick_place_can():
