@@ -20,7 +20,8 @@ By the phase of the reference state:
 * approach: +1 if the gripper got ``move`` metres closer to the object to reach, -1 if farther.
   Where the object's top is known and ``from_above`` allows (PickPlaceCan's ``can_top_z`` by
   default; Lift's and Stack's cubes with ``from_above: true``), "closer" is along the way in
-  from above, fingers open (:func:`reach_distance`), and knocking it over is -1.
+  from above, fingers open (:func:`reach_distance`). Where the scene reports the top, knocking
+  the object over is -1.
 * grasp (at the object, not holding it): +1 for grasping it or closing the gripper on it,
   -1 for opening it again; moving ``near_move`` (default ``move``) metres toward its centre is +1,
   away -1; leaving it is -1.
