@@ -38,7 +38,8 @@ from typing import Any, Literal
 
 import yaml
 
-from lafite_core.config import Config, ConfigError, differing_keys, flat_keys, load_config, write_atomic
+from lafite_core.atomic import write_atomic
+from lafite_core.config import Config, ConfigError, differing_keys, flat_keys, load_config
 from lafite_core.experiments.compare_spec import CompareSpec, load_compare, run_overrides
 from lafite_core.experiments.executors import EXECUTORS
 from lafite_core.experiments.jobs import Job, move_aside

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from lafite_core.config import write_atomic
+from lafite_core.atomic import write_atomic
 
 CLIP_SIZE = 160
 """Pixels (square) of the per-arm clips: a 100-step GIF stays around a megabyte."""

@@ -36,7 +36,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from lafite_core.config import ConfigError, write_atomic
+from lafite_core.atomic import write_atomic
+from lafite_core.config import ConfigError
 from lafite_core.envs.vector_env import AUTO_WORKERS_ENV
 from lafite_core.experiments.jobs import CompareInterrupted, Job, move_aside, run_local, train_job
 

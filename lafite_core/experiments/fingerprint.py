@@ -15,7 +15,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from lafite_core.config import write_atomic
+from lafite_core.atomic import write_atomic
 
 VERSIONED = ("robosuite", "mujoco", "torch", "rsl-rl-lib", "stable-baselines3", "sb3-contrib", "gymnasium", "numpy")
 """The libraries whose versions :func:`code_fingerprint` records (they decide the physics and the learning)."""

@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from lafite_core.config import write_atomic
+from lafite_core.atomic import write_atomic
 from lafite_core.experiments.fingerprint import record_code
 
 

@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from lafite_core.config import ConfigError, write_atomic
+from lafite_core.atomic import write_atomic
+from lafite_core.config import ConfigError
 from lafite_core.experiments.judge_bench_report import (
     expected_success,
     plot_coverage_accuracy,

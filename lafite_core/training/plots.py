@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from lafite_core.config import replace_atomic
+from lafite_core.atomic import replace_atomic
 
 WINDOW = 100
 """Episodes behind each point of a success-rate curve (a rolling mean; per-iteration rates are noise)."""
@@ -15,7 +15,7 @@ WINDOW = 100
 
 def save_figure(fig: Any, png: str | os.PathLike[str], dpi: int = 110) -> Path:
     """Save ``fig`` as ``png`` through a temp file of its own and a rename
-    (:func:`~lafite_core.config.replace_atomic`): never a half-written figure."""
+    (:func:`~lafite_core.atomic.replace_atomic`): never a half-written figure."""
     fmt = Path(png).suffix[1:].lower() or "png"  # the temp file's suffix would not say it for a bare name
     return replace_atomic(png, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))
 

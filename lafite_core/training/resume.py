@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from lafite_core.config import Config, ConfigError, differing_keys, dump_config, flat_keys, load_config, write_atomic
+from lafite_core.atomic import write_atomic
+from lafite_core.config import Config, ConfigError, differing_keys, dump_config, flat_keys, load_config
 from lafite_core.feedback.jsonl import FeedbackLog
 
 RESUME_FILE = "resume.pt"

@@ -17,7 +17,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from lafite_core.config import Config, ConfigError, load_config, write_atomic
+from lafite_core.atomic import write_atomic
+from lafite_core.config import Config, ConfigError, load_config
 from lafite_core.training.resume import usable_dir
 from lafite_core.training.runner import make_runner
 from lafite_core.training.train import Setup, _quiet_imports, env_kwargs, resolve

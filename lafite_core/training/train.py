@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from lafite_core.config import Config, ConfigError, dump_config, write_atomic
+from lafite_core.atomic import write_atomic
+from lafite_core.config import Config, ConfigError, dump_config
 from lafite_core.feedback.loop import FeedbackLog, FeedbackLoop, probe_query
 from lafite_core.feedback.sources import TeacherUnavailable, set_run_stopping
 from lafite_core.training.questions import say_answered, say_questions

@@ -248,7 +248,7 @@ def test_two_processes_saving_one_figure_each_get_a_whole_file(tmp_path):
     plots.save_figure(_figure(), png)  # and in a process of its own
     assert png.stat().st_size > 1_000
     # results written atomically get the mode of any file the user writes (not mkstemp's 0600)
-    from lafite_core.config import write_atomic
+    from lafite_core.atomic import write_atomic
 
     write_atomic(tmp_path / "summary.json", "{}")
     mask = os.umask(0o022)
