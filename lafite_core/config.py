@@ -124,10 +124,11 @@ class FeedbackConfig:
 
     rules: dict[str, Any] = field(default_factory=dict)
     """The teaching rules' thresholds over the task's own (``move``, ``near``, ``angle``, ``close_xy``,
-    ``events_once``, ``near_move``; :class:`~lafite_core.feedback.rules.Rules`): the rule oracle judges
-    by them and the scene text and the LLM's evaluator prompt state them, whichever teacher is asked.
-    Written as the rule oracle's options (``sources: {rule_oracle: {move: 0.02}}``, the older
-    spelling) they are moved here."""
+    ``events_once``, ``near_move``, ``from_above``, ``grasp_xy``;
+    :class:`~lafite_core.feedback.rules.Rules`): the rule oracle judges by them and the scene text
+    and the LLM's evaluator prompt state them, whichever teacher is asked. Written as the rule
+    oracle's options (``sources: {rule_oracle: {move: 0.02}}``, the older spelling) they are moved
+    here."""
     prompts: dict[str, str] = field(default_factory=dict)
     """LLM prompt files overriding the task's own: ``{observer: path, evaluator: path}``."""
     weight_schedule: dict[str, Any] = field(default_factory=dict)

@@ -72,6 +72,8 @@ def format_facts(task: TaskSpec, f: Facts) -> str:
         lines.append(f"- {task.reach} knocked over: {_yes(f.tipped)}")
     if task.grasp:
         lines.append(f"- {task.reach} grasped: {_yes(f.grasped[0])} -> {_yes(f.grasped[1])}")
+    if f.grasped_off_axis is not None:
+        lines.append(f"- grasped {f.grasped_off_axis * 100:.{DIGITS}f} cm off {task.reach}'s vertical axis")
     if f.at_goal is not None:
         lines.append(f"- {task.carry} over the {task.goal} at the reference state: {_yes(f.at_goal)}")
     if f.carry is not None:
@@ -101,6 +103,11 @@ _PAIR = rf"{_NUM} cm -> {_NUM} cm \({_NUM} cm (closer|farther)\)"
 
 def _find(pattern: str, text: str) -> re.Match[str] | None:
     return re.search(r"^- " + pattern + r"\s*$", text, re.MULTILINE)
+
+
+def _metres(m: re.Match[str] | None) -> float | None:
+    """A line's centimetres (its first group) in metres; ``None`` where the line is absent."""
+    return float(m.group(1)) / 100 if m else None
 
 
 def parse_facts(task: TaskSpec, text: str) -> Facts:
@@ -147,7 +154,6 @@ def parse_facts(task: TaskSpec, text: str) -> Facts:
     if task.carry and task.goal:
         carry_m = _find(rf"{re.escape(task.carry)} -> {re.escape(task.goal)}: {_PAIR}", text)
     cmd = need(r"gripper command: (open|close) -> (open|close)", "gripper command")
-    off = _find(rf"fingers closed {_NUM} cm off {r}'s vertical axis", text)
     return Facts(
         phase=phase,
         solved=solved,
@@ -159,8 +165,9 @@ def parse_facts(task: TaskSpec, text: str) -> Facts:
         measure=measure,
         carry=pair(carry_m) if carry_m else None,
         at_goal=at_goal,
-        closed_off_axis=float(off.group(1)) / 100 if off else None,
+        closed_off_axis=_metres(_find(rf"fingers closed {_NUM} cm off {r}'s vertical axis", text)),
         tipped=tipped,
+        grasped_off_axis=_metres(_find(rf"grasped {_NUM} cm off {r}'s vertical axis", text)),
     )
 
 
@@ -191,7 +198,10 @@ def rules_prompt(task: TaskSpec) -> str:
                 "then it was released there, a good move"
             )
         rules.append(lost + ".")
-        rules.append(f"The {reach} became grasped in this motion: good move.")
+        grasped = f"The {reach} became grasped in this motion: good move"
+        if r.grasp_xy is not None:
+            grasped += f", unless it was grasped more than {_cm_of(r.grasp_xy)} off its vertical axis: cannot tell"
+        rules.append(grasped + ".")
     if task.carry and task.goal:
         rules.append(
             f"The {reach} was grasped at the reference state: {task.carry} -> {task.goal} shrank by more than "

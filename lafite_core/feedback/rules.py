@@ -22,7 +22,8 @@ By the phase of the reference state:
   default; Lift's and Stack's cubes with ``from_above: true``), "closer" is along the way in
   from above, fingers open (:func:`reach_distance`). Where the scene reports the top, knocking
   the object over is -1.
-* grasp (at the object, not holding it): +1 for grasping it or closing the gripper on it,
+* grasp (at the object, not holding it): +1 for grasping it or closing the gripper on it
+  (with ``grasp_xy``, a grasp more than ``grasp_xy`` off the object's axis, at an edge, is 0),
   -1 for opening it again; moving ``near_move`` (default ``move``) metres toward its centre is +1,
   away -1; leaving it is -1.
 * lift / transport / place (holding it): +1 if the carried object got ``move`` metres closer
@@ -74,6 +75,11 @@ class Rules:
             :attr:`TaskSpec.top <lafite_core.envs.tasks.TaskSpec.top>` (Lift, Stack: a gripper that
             comes down beside the cube and pushes it is not approaching it), ``False`` never (the
             straight line).
+        grasp_xy: judge where the object is grasped (``None``: every grasp is +1): a grasp with the
+            gripper more than ``grasp_xy`` metres off the object's vertical axis is 0, too little to
+            tell. The fingers then pinch an edge, which the carry loses (docs/results.md: Stack's
+            SAC grasped cubeA 2 cm off its axis with the fingers 2 cm apart, and lost 85-90% of
+            its grasps; Lift's learned grasps are 0.7 cm off with the fingers around the cube).
     """
 
     move: float = option(0.02, gt=0)
@@ -83,12 +89,13 @@ class Rules:
     events_once: bool = option(False)
     near_move: float | None = option(None, gt=0)
     from_above: bool | None = option(None)
+    grasp_xy: float | None = option(None, gt=0)
 
     def __post_init__(self) -> None:
         check_fields(self, "feedback.rules", BOUNDS)
 
 
-RULE_KEYS = ("move", "near", "angle", "close_xy", "events_once", "near_move", "from_above")
+RULE_KEYS = ("move", "near", "angle", "close_xy", "events_once", "near_move", "from_above", "grasp_xy")
 """The fields of :class:`Rules` (``feedback.rules`` keys)."""
 
 EVENT = 1.0
@@ -131,6 +138,8 @@ class Facts:
     """The fingers closed near the object without grasping it this many metres off its axis."""
     tipped: bool = False
     """The object to reach was knocked over."""
+    grasped_off_axis: float | None = None
+    """It became grasped this many metres off its axis (measured where ``grasp_xy`` judges it)."""
 
 
 def near_of(task: TaskSpec) -> float:
@@ -152,6 +161,10 @@ def measure(task: TaskSpec, tr: Transition) -> Facts:
     if task.grasp and not b.grasped and a.gripper_opening >= CLOSING > b.gripper_opening and db <= CLOSE_NEAR:
         g, r = b.position("gripper"), b.position(task.reach)
         off = math.hypot(g[0] - r[0], g[1] - r[1])
+    held = None
+    if task.rules.grasp_xy is not None and b.grasped and not a.grasped:
+        g, r = b.position("gripper"), b.position(task.reach)
+        held = math.hypot(g[0] - r[0], g[1] - r[1])
     m = task.goal_measure
     return Facts(
         phase=task.phase(a),
@@ -168,6 +181,7 @@ def measure(task: TaskSpec, tr: Transition) -> Facts:
         # a reported top (a can's, lying or standing) can fall, however the approach is judged; a
         # cube's (its centre + TaskSpec.top) drops only as it lands from where robosuite spawned it
         tipped=top in a.measures and top in b.measures and a.measures[top] - b.measures[top] > TIPPED,
+        grasped_off_axis=held,
     )
 
 
@@ -197,6 +211,8 @@ def decide(task: TaskSpec, f: Facts) -> tuple[int, str, float]:
             return 1, f"released {task.carry} at the goal", EVENT
         return -1, f"lost the grasp of {task.reach}", -EVENT
     if f.grasped[1] and not f.grasped[0]:
+        if r.grasp_xy is not None and f.grasped_off_axis is not None and f.grasped_off_axis > r.grasp_xy:
+            return 0, f"grasp: grasped {task.reach} {f.grasped_off_axis * 100:.1f} cm off its axis (an edge)", 0.0
         return 1, f"grasped {task.reach}", EVENT
     if f.carry is not None:
         s = _sign(f.carry[0] - f.carry[1], r.move)

@@ -54,8 +54,9 @@ class RuleOracle(FeedbackSource):
     """The scripted teacher: the task's rules on every query, optionally with noise.
 
     Its thresholds are the task's rules (``feedback.rules``: ``move``, ``near``, ``angle``,
-    ``close_xy``, ``events_once``, ``near_move``, ``from_above``; :class:`~lafite_core.feedback.rules.Rules`), the
-    ones the scene text and the LLM's prompt state. Options (``feedback.options``): the
+    ``close_xy``, ``events_once``, ``near_move``, ``from_above``, ``grasp_xy``;
+    :class:`~lafite_core.feedback.rules.Rules`), the ones the scene text and the LLM's prompt
+    state. Options (``feedback.options``): the
     simulated-teacher noise of :class:`~lafite_rule_oracle.noise.Noise` (``mistake``, ``skip``,
     ``skip_below``, ``equal``, ``myopic``, ``stochastic``, ``delay``, ``seed``). With ``advice``
     (a run's ``feedback.advice`` not ``off``) each verdict carries the direction toward the phase

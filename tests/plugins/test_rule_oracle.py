@@ -468,6 +468,35 @@ def test_close_xy_judges_where_the_fingers_close():
     assert "closed the fingers" not in judge_transition(lift, Transition(at(0.04, 0.08), at(0.025, 0.04)))[1]
 
 
+def test_grasp_xy_does_not_pay_a_grasp_at_the_edge():
+    """Stack's SAC pinched cubeA's edge 2 cm off its axis and lost the grasp: with ``grasp_xy`` such
+    a grasp is 0, one on the axis +1; the scene text states the offset and the text judge agrees."""
+    from lafite_core.feedback.describe import describe_transition
+    from lafite_rule_oracle import TextRulesJudge
+
+    stack = BUILTIN_TASKS["stack"]
+    cube_b, goal = (0.1, 0.1, 0.825), (0.1, 0.1, 0.87)
+
+    def at(dx, opening, grasped=False):
+        objects = {"gripper": (dx, 0.0, 0.835), "cubeA": (0.0, 0.0, 0.82), "cubeB": cube_b, "goal": goal}
+        return SceneState(objects=objects, gripper_opening=opening, gripper_closed=opening < 0.07, grasped=grasped)
+
+    edge = Transition(at(0.022, 0.03), at(0.02, 0.019, grasped=True))
+    centre = Transition(at(0.007, 0.06), at(0.005, 0.045, grasped=True))
+    judged = stack.with_rules({"grasp_xy": 0.015})
+    assert judge_transition(judged, edge) == (0, "grasp: grasped cubeA 2.0 cm off its axis (an edge)")
+    assert judge_transition(judged, centre) == (1, "grasped cubeA")
+    assert judge_transition(stack, edge) == (1, "grasped cubeA")  # off by default
+    text = describe_transition(judged, edge)
+    assert "- grasped 2.00000 cm off cubeA's vertical axis" in text
+    assert "off its vertical axis" not in describe_transition(stack, edge)  # the text is unchanged without it
+    assert "unless it was grasped more than 1.5 cm off its vertical axis: cannot tell" in judged.prompt("evaluator")
+    queries = [Query(i, 4, "stack", t, describe_transition(judged, t), "grasp") for i, t in enumerate((edge, centre))]
+    assert [v.score for v in TextRulesJudge(judged).judge(queries)] == [0, 1]
+    with pytest.raises(ValueError, match="grasp_xy"):
+        stack.with_rules({"grasp_xy": -0.01})
+
+
 def test_events_once_pays_each_good_event_once_per_episode():
     lift = BUILTIN_TASKS["lift"]
 
