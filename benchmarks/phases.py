@@ -8,7 +8,10 @@ episodes that ended in the span, from ``metrics.csv``), the queries, the share o
 the teacher inferred (approach, grasp, then the task's own), the share of each verdict, and the
 median distance from the gripper to the task's ``reach`` object after the motion, and its two parts:
 the horizontal offset from the object's vertical axis and the height over the object's centre (a
-policy that hovers beside the object, or has come down beside it, shows there). Over the last
+policy that hovers beside the object, or has come down beside it, shows there); and the grasps:
+how many motions grasped the object and how many lost it, and at the grasp the median offset from
+the object's axis and the finger opening (a pinch of an edge is off the axis with the fingers
+closer than the object is wide, and is lost as it is carried). Over the last
 ``--last`` queries: each phase's share and its commonest answers (numbers in them replaced by
 ``N``), which say what the teacher keeps seeing. Prints the tables and writes ``--out`` (default
 ``benchmarks/out/phases.json``).
@@ -65,7 +68,9 @@ def analyse(run: Path, span: int, last: int) -> dict:
     for r in _records(run / "feedback.jsonl"):
         k = int(r["step"]) * envs // span
         s = spans.setdefault(
-            k, {"queries": 0, "phases": Counter(), "verdicts": Counter(), "dist": [], "xy": [], "z": []}
+            k,
+            {"queries": 0, "phases": Counter(), "verdicts": Counter(), "dist": [], "xy": [], "z": []}
+            | {"lost": 0, "grasp_xy": [], "grasp_open": []},
         )
         s["queries"] += 1
         s["phases"][r.get("phase")] += 1
@@ -76,6 +81,12 @@ def analyse(run: Path, span: int, last: int) -> dict:
             s["dist"].append(math.dist(g, o))
             s["xy"].append(math.dist(g[:2], o[:2]))
             s["z"].append(g[2] - o[2])
+        before = r.get("before") or {}
+        if before.get("grasped") and not (r.get("after") or {}).get("grasped"):
+            s["lost"] += 1
+        elif (r.get("after") or {}).get("grasped") and not before.get("grasped") and "gripper" in after:
+            s["grasp_xy"].append(math.dist(after["gripper"][:2], after[task.reach][:2]))
+            s["grasp_open"].append(float(r["after"].get("gripper_opening", math.nan)))
         tail.append((str(r.get("phase")), re.sub(r"-?\d+(\.\d+)?", "N", str(r.get("response", "")))[:100]))
         if len(tail) > 2 * last:
             del tail[:-last]
@@ -96,6 +107,10 @@ def analyse(run: Path, span: int, last: int) -> dict:
                 "median_gripper_to_reach_m": median(s["dist"]) if s["dist"] else None,
                 "median_gripper_off_axis_m": median(s["xy"]) if s["xy"] else None,
                 "median_gripper_height_m": median(s["z"]) if s["z"] else None,
+                "grasps": len(s["grasp_xy"]),
+                "grasps_lost": s["lost"],
+                "median_grasp_off_axis_m": median(s["grasp_xy"]) if s["grasp_xy"] else None,
+                "median_grasp_opening_m": median(s["grasp_open"]) if s["grasp_open"] else None,
             }
         )
     phases = Counter(p for p, _ in tail)
@@ -119,7 +134,7 @@ def analyse(run: Path, span: int, last: int) -> dict:
 def table(res: dict, last: int) -> str:
     phases = list(res["spans"][0]["phases"]) if res["spans"] else []
     head = ["env steps", "train success", "queries", *phases, *VERDICTS, f"gripper to {res['reach']} (median)"]
-    head += ["off its axis", "over its centre"]
+    head += ["off its axis", "over its centre", "grasps / lost", "grasp: off axis", "fingers apart"]
     lines = [
         f"{res['run']}: {res['task']}, {res['learner']}, teacher {res['source']}",
         "",
@@ -131,6 +146,11 @@ def table(res: dict, last: int) -> str:
         d = [
             "-" if r.get(key) is None else f"{100 * r[key]:.1f} cm"
             for key in ("median_gripper_to_reach_m", "median_gripper_off_axis_m", "median_gripper_height_m")
+        ]
+        d.append(f"{r.get('grasps', 0)} / {r.get('grasps_lost', 0)}")
+        d += [
+            "-" if r.get(key) is None else f"{100 * r[key]:.1f} cm"
+            for key in ("median_grasp_off_axis_m", "median_grasp_opening_m")
         ]
         cells = [f"{r['env_steps_from'] // 1000}-{r['env_steps_to'] // 1000}k", ts, str(r["queries"])]
         cells += [f"{100 * r['phases'][p]:.0f}%" for p in phases] + [f"{100 * r['verdicts'][v]:.0f}%" for v in VERDICTS]
