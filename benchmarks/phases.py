@@ -9,7 +9,8 @@ the teacher inferred (approach, grasp, then the task's own), the share of each v
 median distance from the gripper to the task's ``reach`` object after the motion, and its two parts:
 the horizontal offset from the object's vertical axis and the height over the object's centre (a
 policy that hovers beside the object, or has come down beside it, shows there); and the grasps:
-how many motions grasped the object and how many lost it, and at the grasp the median offset from
+from one query of an env to its next in the episode, how many grasped the object and how many
+lost it (not counting a solve), and at the grasp the median offset from
 the object's axis and the finger opening (a pinch of an edge is off the axis with the fingers
 closer than the object is wide, and is lost as it is carried). Over the last
 ``--last`` queries: each phase's share and its commonest answers (numbers in them replaced by
@@ -65,6 +66,7 @@ def analyse(run: Path, span: int, last: int) -> dict:
     envs = int(cfg["env"]["num_envs"])
     spans: dict[int, dict] = {}
     tail: list[tuple[str, str]] = []
+    held: dict[object, tuple[tuple, bool]] = {}
     for r in _records(run / "feedback.jsonl"):
         k = int(r["step"]) * envs // span
         s = spans.setdefault(
@@ -81,12 +83,19 @@ def analyse(run: Path, span: int, last: int) -> dict:
             s["dist"].append(math.dist(g, o))
             s["xy"].append(math.dist(g[:2], o[:2]))
             s["z"].append(g[2] - o[2])
-        before = r.get("before") or {}
-        if before.get("grasped") and not (r.get("after") or {}).get("grasped"):
+        # grasps from one query to the env's next in the episode (not from the reference state:
+        # under the anchored reference it stays put on a 0, and a long hold would count again)
+        now = r.get("after") or {}
+        episode = (r.get("env"), int(r["step"]) - int(r.get("episode_step") or 0))
+        was = held.get(r.get("env"), (None, False))
+        was_held = was[1] if was[0] == episode else False
+        held[r.get("env")] = (episode, bool(now.get("grasped")))
+        if was_held and not now.get("grasped") and not now.get("success"):
             s["lost"] += 1
-        elif (r.get("after") or {}).get("grasped") and not before.get("grasped") and "gripper" in after:
+        elif now.get("grasped") and not was_held and "gripper" in after and task.reach in after:
             s["grasp_xy"].append(math.dist(after["gripper"][:2], after[task.reach][:2]))
-            s["grasp_open"].append(float(r["after"].get("gripper_opening", math.nan)))
+            if now.get("gripper_opening") is not None:
+                s["grasp_open"].append(float(now["gripper_opening"]))
         tail.append((str(r.get("phase")), re.sub(r"-?\d+(\.\d+)?", "N", str(r.get("response", "")))[:100]))
         if len(tail) > 2 * last:
             del tail[:-last]

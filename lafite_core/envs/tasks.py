@@ -158,6 +158,12 @@ class TaskSpec:
                 f"(TaskSpec.top); it works on {able}. Remove the option, or give the task a top "
                 f"(a scene that reports '{self.reach}_top_z' is judged from above without the option)"
             )
+        if rules.grasp_xy is not None and self.top is None:
+            able = sorted(n for n, t in BUILTIN_TASKS.items() if t.top is not None)
+            raise ValueError(
+                f"feedback.rules.grasp_xy: task {self.name!r} does not grasp its {self.reach!r} around a "
+                f"vertical axis (no TaskSpec.top: a handle or a bar); it works on {able}. Remove the option"
+            )
         return replace(self, rules=rules)
 
     def phase(self, scene: SceneState) -> str:

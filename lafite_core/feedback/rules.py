@@ -78,8 +78,12 @@ class Rules:
         grasp_xy: judge where the object is grasped (``None``: every grasp is +1): a grasp with the
             gripper more than ``grasp_xy`` metres off the object's vertical axis is 0, too little to
             tell. The fingers then pinch an edge, which the carry loses (docs/results.md: Stack's
-            SAC grasped cubeA 2 cm off its axis with the fingers 2 cm apart, and lost 85-90% of
-            its grasps; Lift's learned grasps are 0.7 cm off with the fingers around the cube).
+            SAC grasped cubeA 2 cm off its axis with the fingers 2 cm apart, and lost most of its
+            grasps; Lift's learned grasps are 0.7 cm off with the fingers around the cube). Under
+            the anchored reference a 0 leaves the reference state before the grasp, so carrying
+            an edge grasp is not paid either: the motion stays "grasped ... off its axis" (0)
+            until the grip is centred (+1, then the carry rules) or lost. Tasks whose object is
+            not grasped around a vertical axis (Door's handle, the nut's) refuse it.
     """
 
     move: float = option(0.02, gt=0)
@@ -162,7 +166,7 @@ def measure(task: TaskSpec, tr: Transition) -> Facts:
         g, r = b.position("gripper"), b.position(task.reach)
         off = math.hypot(g[0] - r[0], g[1] - r[1])
     held = None
-    if task.rules.grasp_xy is not None and b.grasped and not a.grasped:
+    if task.grasp and task.rules.grasp_xy is not None and b.grasped and not a.grasped:
         g, r = b.position("gripper"), b.position(task.reach)
         held = math.hypot(g[0] - r[0], g[1] - r[1])
     m = task.goal_measure

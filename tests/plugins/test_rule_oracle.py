@@ -493,8 +493,18 @@ def test_grasp_xy_does_not_pay_a_grasp_at_the_edge():
     assert "unless it was grasped more than 1.5 cm off its vertical axis: cannot tell" in judged.prompt("evaluator")
     queries = [Query(i, 4, "stack", t, describe_transition(judged, t), "grasp") for i, t in enumerate((edge, centre))]
     assert [v.score for v in TextRulesJudge(judged).judge(queries)] == [0, 1]
+    # carried under the anchored reference (the reference stays before the grasp): still 0
+    lifted = SceneState(
+        objects={**edge.after.objects, "gripper": (0.02, 0.0, 0.885), "cubeA": (0.0, 0.0, 0.87)},
+        gripper_opening=0.019,
+        gripper_closed=True,
+        grasped=True,
+    )
+    assert judge_transition(judged, Transition(edge.before, lifted))[0] == 0
     with pytest.raises(ValueError, match="grasp_xy"):
         stack.with_rules({"grasp_xy": -0.01})
+    with pytest.raises(ValueError, match=r"grasp_xy: task 'door' does not grasp its 'handle' around a vertical axis"):
+        BUILTIN_TASKS["door"].with_rules({"grasp_xy": 0.015})
 
 
 def test_events_once_pays_each_good_event_once_per_episode():
