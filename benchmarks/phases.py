@@ -12,7 +12,10 @@ policy that hovers beside the object, or has come down beside it, shows there); 
 from one query of an env to its next in the episode, how many grasped the object and how many
 lost it (not counting a solve), and at the grasp the median offset from
 the object's axis and the finger opening (a pinch of an edge is off the axis with the fingers
-closer than the object is wide, and is lost as it is carried). Over the last
+closer than the object is wide, and is lost as it is carried); the motions that solved the task,
+and how many of them with the object held neither at the reference state nor at the env's
+previous query (pushed, not carried; robosuite's Stack success is cubeA's centre 4 cm over the
+table, touching cubeB and not grasped, so cubeA shoved to lean on cubeB counts). Over the last
 ``--last`` queries: each phase's share and its commonest answers (numbers in them replaced by
 ``N``), which say what the teacher keeps seeing. Prints the tables and writes ``--out`` (default
 ``benchmarks/out/phases.json``).
@@ -72,7 +75,7 @@ def analyse(run: Path, span: int, last: int) -> dict:
         s = spans.setdefault(
             k,
             {"queries": 0, "phases": Counter(), "verdicts": Counter(), "dist": [], "xy": [], "z": []}
-            | {"lost": 0, "grasp_xy": [], "grasp_open": []},
+            | {"lost": 0, "grasp_xy": [], "grasp_open": [], "solves": 0, "pushed": 0},
         )
         s["queries"] += 1
         s["phases"][r.get("phase")] += 1
@@ -90,6 +93,10 @@ def analyse(run: Path, span: int, last: int) -> dict:
         was = held.get(r.get("env"), (None, False))
         was_held = was[1] if was[0] == episode else False
         held[r.get("env")] = (episode, bool(now.get("grasped")))
+        before = r.get("before") or {}
+        if now.get("success") and not before.get("success"):
+            s["solves"] += 1
+            s["pushed"] += not (was_held or before.get("grasped"))
         if was_held and not now.get("grasped") and not now.get("success"):
             s["lost"] += 1
         elif now.get("grasped") and not was_held and "gripper" in after and task.reach in after:
@@ -120,6 +127,8 @@ def analyse(run: Path, span: int, last: int) -> dict:
                 "grasps_lost": s["lost"],
                 "median_grasp_off_axis_m": median(s["grasp_xy"]) if s["grasp_xy"] else None,
                 "median_grasp_opening_m": median(s["grasp_open"]) if s["grasp_open"] else None,
+                "solves": s["solves"],
+                "solves_not_held": s["pushed"],
             }
         )
     phases = Counter(p for p, _ in tail)
@@ -144,6 +153,7 @@ def table(res: dict, last: int) -> str:
     phases = list(res["spans"][0]["phases"]) if res["spans"] else []
     head = ["env steps", "train success", "queries", *phases, *VERDICTS, f"gripper to {res['reach']} (median)"]
     head += ["off its axis", "over its centre", "grasps / lost", "grasp: off axis", "fingers apart"]
+    head += ["solves / not held"]
     lines = [
         f"{res['run']}: {res['task']}, {res['learner']}, teacher {res['source']}",
         "",
@@ -161,6 +171,7 @@ def table(res: dict, last: int) -> str:
             "-" if r.get(key) is None else f"{100 * r[key]:.1f} cm"
             for key in ("median_grasp_off_axis_m", "median_grasp_opening_m")
         ]
+        d.append(f"{r.get('solves', 0)} / {r.get('solves_not_held', 0)}")
         cells = [f"{r['env_steps_from'] // 1000}-{r['env_steps_to'] // 1000}k", ts, str(r["queries"])]
         cells += [f"{100 * r['phases'][p]:.0f}%" for p in phases] + [f"{100 * r['verdicts'][v]:.0f}%" for v in VERDICTS]
         lines.append("| " + " | ".join([*cells, *d]) + " |")
