@@ -15,7 +15,8 @@ the object's axis and the finger opening (a pinch of an edge is off the axis wit
 closer than the object is wide, and is lost as it is carried); the motions that solved the task,
 and how many of them with the object held neither at the reference state nor at the env's
 previous query (pushed, not carried; robosuite's Stack success is cubeA's centre 4 cm over the
-table, touching cubeB and not grasped, so cubeA shoved to lean on cubeB counts). Over the last
+table, touching cubeB and not grasped, so cubeA shoved to lean on cubeB counts), and at the solve
+the median horizontal offset of the carried object from its goal (cubeA over cubeB: under 2 cm). Over the last
 ``--last`` queries: each phase's share and its commonest answers (numbers in them replaced by
 ``N``), which say what the teacher keeps seeing. Prints the tables and writes ``--out`` (default
 ``benchmarks/out/phases.json``).
@@ -75,7 +76,7 @@ def analyse(run: Path, span: int, last: int) -> dict:
         s = spans.setdefault(
             k,
             {"queries": 0, "phases": Counter(), "verdicts": Counter(), "dist": [], "xy": [], "z": []}
-            | {"lost": 0, "grasp_xy": [], "grasp_open": [], "solves": 0, "pushed": 0},
+            | {"lost": 0, "grasp_xy": [], "grasp_open": [], "solves": 0, "pushed": 0, "solve_xy": []},
         )
         s["queries"] += 1
         s["phases"][r.get("phase")] += 1
@@ -97,6 +98,8 @@ def analyse(run: Path, span: int, last: int) -> dict:
         if now.get("success") and not before.get("success"):
             s["solves"] += 1
             s["pushed"] += not (was_held or before.get("grasped"))
+            if task.carry in after and task.goal in after:
+                s["solve_xy"].append(math.dist(after[task.carry][:2], after[task.goal][:2]))
         if was_held and not now.get("grasped") and not now.get("success"):
             s["lost"] += 1
         elif now.get("grasped") and not was_held and "gripper" in after and task.reach in after:
@@ -129,6 +132,7 @@ def analyse(run: Path, span: int, last: int) -> dict:
                 "median_grasp_opening_m": median(s["grasp_open"]) if s["grasp_open"] else None,
                 "solves": s["solves"],
                 "solves_not_held": s["pushed"],
+                "median_solve_off_goal_m": median(s["solve_xy"]) if s["solve_xy"] else None,
             }
         )
     phases = Counter(p for p, _ in tail)
@@ -153,7 +157,7 @@ def table(res: dict, last: int) -> str:
     phases = list(res["spans"][0]["phases"]) if res["spans"] else []
     head = ["env steps", "train success", "queries", *phases, *VERDICTS, f"gripper to {res['reach']} (median)"]
     head += ["off its axis", "over its centre", "grasps / lost", "grasp: off axis", "fingers apart"]
-    head += ["solves / not held"]
+    head += ["solves / not held", "solve: off the goal's axis"]
     lines = [
         f"{res['run']}: {res['task']}, {res['learner']}, teacher {res['source']}",
         "",
@@ -172,6 +176,7 @@ def table(res: dict, last: int) -> str:
             for key in ("median_grasp_off_axis_m", "median_grasp_opening_m")
         ]
         d.append(f"{r.get('solves', 0)} / {r.get('solves_not_held', 0)}")
+        d.append("-" if r.get("median_solve_off_goal_m") is None else f"{100 * r['median_solve_off_goal_m']:.1f} cm")
         cells = [f"{r['env_steps_from'] // 1000}-{r['env_steps_to'] // 1000}k", ts, str(r["queries"])]
         cells += [f"{100 * r['phases'][p]:.0f}%" for p in phases] + [f"{100 * r['verdicts'][v]:.0f}%" for v in VERDICTS]
         lines.append("| " + " | ".join([*cells, *d]) + " |")
