@@ -14,9 +14,10 @@ lost it (not counting a solve), and at the grasp the median offset from
 the object's axis and the finger opening (a pinch of an edge is off the axis with the fingers
 closer than the object is wide, and is lost as it is carried); the motions that solved the task,
 and how many of them with the object held neither at the reference state nor at the env's
-previous query (pushed, not carried; robosuite's Stack success is cubeA's centre 4 cm over the
-table, touching cubeB and not grasped, so cubeA shoved to lean on cubeB counts), and at the solve
-the median horizontal offset of the carried object from its goal (cubeA over cubeB: under 2 cm). Over the last
+previous query (pushed, or grasped and solved within one motion, as Lift's lift is), and at the
+solve the median horizontal offset of the carried object from its goal's axis (cubeA on cubeB:
+under 2 cm; robosuite's Stack success is cubeA's centre 4 cm over the table, touching cubeB and
+not grasped, so cubeA shoved or dropped to lean on cubeB's side counts, 4-5 cm off). Over the last
 ``--last`` queries: each phase's share and its commonest answers (numbers in them replaced by
 ``N``), which say what the teacher keeps seeing. Prints the tables and writes ``--out`` (default
 ``benchmarks/out/phases.json``).
