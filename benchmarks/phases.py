@@ -77,7 +77,7 @@ def analyse(run: Path, span: int, last: int) -> dict:
         s = spans.setdefault(
             k,
             {"queries": 0, "phases": Counter(), "verdicts": Counter(), "dist": [], "xy": [], "z": []}
-            | {"lost": 0, "grasp_xy": [], "grasp_open": [], "solves": 0, "pushed": 0, "solve_xy": []},
+            | {"lost": 0, "grasp_xy": [], "grasp_open": [], "solves": 0, "not_held": 0, "solve_xy": []},
         )
         s["queries"] += 1
         s["phases"][r.get("phase")] += 1
@@ -98,7 +98,7 @@ def analyse(run: Path, span: int, last: int) -> dict:
         before = r.get("before") or {}
         if now.get("success") and not before.get("success"):
             s["solves"] += 1
-            s["pushed"] += not (was_held or before.get("grasped"))
+            s["not_held"] += not (was_held or before.get("grasped"))
             if task.carry in after and task.goal in after:
                 s["solve_xy"].append(math.dist(after[task.carry][:2], after[task.goal][:2]))
         if was_held and not now.get("grasped") and not now.get("success"):
@@ -132,7 +132,7 @@ def analyse(run: Path, span: int, last: int) -> dict:
                 "median_grasp_off_axis_m": median(s["grasp_xy"]) if s["grasp_xy"] else None,
                 "median_grasp_opening_m": median(s["grasp_open"]) if s["grasp_open"] else None,
                 "solves": s["solves"],
-                "solves_not_held": s["pushed"],
+                "solves_not_held": s["not_held"],
                 "median_solve_off_goal_m": median(s["solve_xy"]) if s["solve_xy"] else None,
             }
         )

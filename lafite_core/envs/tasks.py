@@ -151,15 +151,14 @@ class TaskSpec:
         if not overrides:
             return self
         rules = parse_options(Rules, {**asdict(self.rules), **overrides}, "feedback.rules")
-        if rules.from_above and self.top is None:
+        if self.top is None and (rules.from_above or rules.grasp_xy is not None):
             able = sorted(n for n, t in BUILTIN_TASKS.items() if t.top is not None)
-            raise ValueError(
-                f"feedback.rules.from_above: task {self.name!r} does not know the top of its {self.reach!r} "
-                f"(TaskSpec.top); it works on {able}. Remove the option, or give the task a top "
-                f"(a scene that reports '{self.reach}_top_z' is judged from above without the option)"
-            )
-        if rules.grasp_xy is not None and self.top is None:
-            able = sorted(n for n, t in BUILTIN_TASKS.items() if t.top is not None)
+            if rules.from_above:
+                raise ValueError(
+                    f"feedback.rules.from_above: task {self.name!r} does not know the top of its {self.reach!r} "
+                    f"(TaskSpec.top); it works on {able}. Remove the option, or give the task a top "
+                    f"(a scene that reports '{self.reach}_top_z' is judged from above without the option)"
+                )
             raise ValueError(
                 f"feedback.rules.grasp_xy: task {self.name!r} does not grasp its {self.reach!r} around a "
                 f"vertical axis (no TaskSpec.top: a handle or a bar); it works on {able}. Remove the option"
