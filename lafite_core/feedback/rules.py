@@ -151,6 +151,12 @@ def near_of(task: TaskSpec) -> float:
     return task.rules.near if task.rules.near is not None else task.near
 
 
+def axis_offset(task: TaskSpec, scene: SceneState) -> float:
+    """Metres of the gripper off the vertical axis of the object to reach (horizontal distance)."""
+    g, r = scene.position("gripper"), scene.position(task.reach)
+    return math.hypot(g[0] - r[0], g[1] - r[1])
+
+
 def measure(task: TaskSpec, tr: Transition) -> Facts:
     """The :class:`Facts` of ``tr`` on ``task``, from its scenes (privileged state)."""
     a, b = tr.before, tr.after
@@ -163,12 +169,10 @@ def measure(task: TaskSpec, tr: Transition) -> Facts:
         way = (reach_distance(task, a), reach_distance(task, b))
     off = None
     if task.grasp and not b.grasped and a.gripper_opening >= CLOSING > b.gripper_opening and db <= CLOSE_NEAR:
-        g, r = b.position("gripper"), b.position(task.reach)
-        off = math.hypot(g[0] - r[0], g[1] - r[1])
+        off = axis_offset(task, b)
     held = None
     if task.grasp and task.rules.grasp_xy is not None and b.grasped and not a.grasped:
-        g, r = b.position("gripper"), b.position(task.reach)
-        held = math.hypot(g[0] - r[0], g[1] - r[1])
+        held = axis_offset(task, b)
     m = task.goal_measure
     return Facts(
         phase=task.phase(a),

@@ -46,7 +46,7 @@ def assess(task: TaskSpec, tr: Transition, th: Rules | None = None) -> tuple[int
 
 
 def _with(task: TaskSpec, rules: Rules) -> TaskSpec:
-    """``task`` with ``rules``, checked as ``feedback.rules`` is (``from_above`` on a task without a top)."""
+    """``task`` with ``rules``, checked as ``feedback.rules`` is (``from_above``, ``grasp_xy`` need a top)."""
     return task if task.rules == rules else task.with_rules(asdict(rules))
 
 
